@@ -1,0 +1,240 @@
+"""A scenario compiled into flat arrays, and the one description of its dynamics.
+
+The closed-loop state of agent ``i`` is an array of shape ``(rows, n)``::
+
+    q1, q1', q2, q2', controller states (1 or 2 rows), s1, s2
+
+where ``s = integral of eps`` is carried for the closed-loop identity check. Each
+channel ``e`` (``senders[e] -> receivers[e]``, delay ``delays[e]``) delivers the
+sender's *link jet* ``(q1, q1', q1'', q1''')``: the first two measured, the last two
+from the sender's nominal model at its (delayed) state. Before ``t = 0`` the jet is
+the constant past ``(q1(0), 0, 0, 0)``.
+
+:func:`agent_dynamics` is elementwise (scalars or arrays): the NumPy reference path
+(:func:`derivatives`) and the compiled kernel both call it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import csr_matrix
+
+from flexsync.controllers.paper import (
+    desired_motor_sigma,
+    desired_motor_two_state,
+    motor_torque,
+    reference_torque_jet,
+)
+from flexsync.robots import link_acceleration, link_jerk, link_jet_rate, motor_acceleration
+from flexsync.scenario import Scenario
+
+__all__ = [
+    "ClosedLoop",
+    "agent_dynamics",
+    "link_jet",
+    "derivatives",
+    "transmitted",
+    "transmitted_rate",
+    "PLANT_ROWS",
+]
+
+Q1, V1, Q2, V2 = 0, 1, 2, 3
+#: Rows of the state that make up the plant (what channels carry and history keeps).
+PLANT_ROWS = 4
+#: Signals recorded at output times, each of shape (agent, joint).
+SIGNALS = ("u", "e1", "eps1", "eps2", "ur", "identity_link", "identity_motor")
+PARAMS = ("inertia", "link_damping", "gravity", "motor_inertia", "stiffness", "motor_damping")
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoop:
+    """Flat arrays of a :class:`~flexsync.scenario.Scenario`, what solvers consume.
+
+    Attributes
+    ----------
+    plant, model : ndarray, shape (6, N, n)
+        True and nominal parameters in the order of ``PARAMS``.
+    gains : ndarray, shape (7, N, n)
+        ``lam1, lam2, kd1, kd2, b1, b2, c_hat``.
+    indptr, senders, weights, delays : ndarray
+        Channels by receiver (CSR), with their delays [s].
+    two_state, velocity_damping : bool
+        Controller realisation and motor-damping reading.
+    x0 : ndarray, shape (N, rows, n)
+        Initial state.
+    past_jet : ndarray, shape (N, 4, n)
+        The jet each robot sent before ``t = 0``.
+    """
+
+    plant: np.ndarray
+    model: np.ndarray
+    gains: np.ndarray
+    indptr: np.ndarray
+    senders: np.ndarray
+    receivers: np.ndarray
+    weights: np.ndarray
+    delays: np.ndarray
+    two_state: bool
+    velocity_damping: bool
+    x0: np.ndarray
+    past_jet: np.ndarray
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> ClosedLoop:
+        """Compile ``scenario`` into flat arrays."""
+        sc = scenario
+        ctrl = sc.controller
+        n_ctrl = ctrl.n_states
+        x0 = np.zeros((sc.n_agents, PLANT_ROWS + n_ctrl + 2, sc.n_joints))
+        x0[:, Q1], x0[:, V1], x0[:, Q2], x0[:, V2] = sc.q1_0, sc.dq1_0, sc.q2_0, sc.dq2_0
+        past = np.zeros((sc.n_agents, 4, sc.n_joints))
+        past[:, 0] = sc.q1_0
+        g = sc.graph
+        return cls(
+            plant=np.stack([getattr(sc.plant, p) for p in PARAMS]),
+            model=np.stack([getattr(sc.nominal, p) for p in PARAMS]),
+            gains=np.stack(
+                [sc.gains[k] for k in ("lam1", "lam2", "kd1", "kd2", "b1", "b2", "c_hat")]
+            ),
+            indptr=g.indptr,
+            senders=g.senders,
+            receivers=g.receivers,
+            weights=g.weights,
+            delays=np.asarray(sc.delays, dtype=float),
+            two_state=ctrl.realisation == "two_state",
+            velocity_damping=ctrl.motor_damping == "velocity",
+            x0=x0,
+            past_jet=past,
+        )
+
+    @property
+    def n_agents(self) -> int:
+        return self.x0.shape[0]
+
+    @property
+    def n_rows(self) -> int:
+        return self.x0.shape[1]
+
+    @property
+    def n_joints(self) -> int:
+        return self.x0.shape[2]
+
+    @property
+    def n_controller_states(self) -> int:
+        return self.n_rows - PLANT_ROWS - 2
+
+    @property
+    def in_degree(self) -> np.ndarray:
+        """Weighted in-degree per agent, shape (N,)."""
+        return np.bincount(self.receivers, weights=self.weights, minlength=self.n_agents)
+
+    def reception(self) -> csr_matrix:
+        """Sparse ``(N, E)`` matrix summing weighted channel values into receivers."""
+        n_edges = self.senders.shape[0]
+        return csr_matrix(
+            (self.weights, (self.receivers, np.arange(n_edges))),
+            shape=(self.n_agents, n_edges),
+        )
+
+
+def link_jet(q1, v1, q2, v2, D, Bn, Mgl, K):
+    """Link jet ``(q1, q1', q1'', q1''')`` from a state and a nominal model."""
+    a1 = link_acceleration(q1, v1, q2, D, Bn, Mgl, K)
+    return q1, v1, a1, link_jerk(q1, v1, a1, v2, D, Bn, Mgl, K)
+
+
+def agent_dynamics(
+    q1, v1, q2, v2, c0, c1, s1, s2, e0, e1, e2, e3, a1n, j1n,
+    I, B, Mgl, J, K, B2,
+    Dn, Bn, Mgln, Jn, Kn, B2n,
+    lam1, lam2, kd1, kd2, b1, b2, c_hat,
+    two_state, velocity_damping,
+):  # fmt: skip
+    """Closed-loop dynamics of one agent-joint given its consensus-error jet.
+
+    Returns
+    -------
+    a1, a2 : link and motor accelerations of the true plant [rad/s^2]
+    dc0, dc1 : controller-state derivatives (``dc1 = 0`` for the one-state form)
+    eps1, eps2 : control errors [rad/s]
+    u, ur : motor torque and reference torque [N m]
+    identity_link, identity_motor : the left-hand sides of the design note's identity
+        (20) less its constant [N m]; ``s1, s2`` are the integrals of ``eps1, eps2``
+    """
+    ur, dur, ddur = reference_torque_jet(
+        q1, v1, a1n, j1n, e0, e1, e2, e3, Dn, Bn, Mgln, lam1, kd1, b1
+    )
+    if two_state:
+        q2d, dq2d, ddq2d, dc0, dc1 = desired_motor_two_state(
+            q2, v2, c0, c1, ur, dur, ddur, e0, e1, Kn, lam1, lam2, c_hat
+        )
+    else:
+        q2d, dq2d, ddq2d, dc0 = desired_motor_sigma(
+            q2, v2, c0, ur, dur, ddur, e0, e1, Kn, lam1, lam2, c_hat
+        )
+        dc1 = 0.0 * dc0
+    u, eps2 = motor_torque(q2, v2, q2d, dq2d, ddq2d, ur, Jn, B2n, lam2, kd2, b2, velocity_damping)
+    eps1 = v1 + lam1 * e0
+    a1 = link_acceleration(q1, v1, q2, I, B, Mgl, K)
+    a2 = motor_acceleration(q1, q2, v2, u, J, B2, K)
+    spring = Kn * (s1 - s2)
+    identity_link = Dn * (a1 + lam1 * e1) + kd1 * eps1 + spring + b1 * e1
+    identity_motor = Jn * (a2 - ddq2d + lam2 * (v2 - dq2d)) + kd2 * eps2 - spring + b2 * (v2 - dq2d)
+    return a1, a2, dc0, dc1, eps1, eps2, u, ur, identity_link, identity_motor
+
+
+def transmitted(cl: ClosedLoop, x: np.ndarray) -> np.ndarray:
+    """The link jets the agents send, shape (N, 4, n)."""
+    return np.stack(link_jet(x[:, Q1], x[:, V1], x[:, Q2], x[:, V2], *cl.model[[0, 1, 2, 4]]), 1)
+
+
+def transmitted_rate(cl: ClosedLoop, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """Time derivative of :func:`transmitted` along ``x' = dx``, shape (N, 4, n)."""
+    D, Bn, Mgl, _, K, _ = cl.model
+    a1n = link_acceleration(x[:, Q1], x[:, V1], x[:, Q2], D, Bn, Mgl, K)
+    rate = link_jet_rate(x[:, Q1], x[:, V1], dx[:, V1], dx[:, V2], a1n, x[:, V2], D, Bn, Mgl, K)
+    return np.stack(rate, 1)
+
+
+def derivatives(cl: ClosedLoop, x: np.ndarray, received: np.ndarray):
+    """NumPy reference right-hand side of the closed loop.
+
+    Parameters
+    ----------
+    cl : ClosedLoop
+    x : ndarray, shape (N, rows, n)
+        Current state.
+    received : ndarray, shape (E, 4, n)
+        The jet each channel delivers now (its sender's jet at ``t - T_e``).
+
+    Returns
+    -------
+    dx : ndarray, shape (N, rows, n)
+    signals : dict of ndarray (N, n), the entries of ``SIGNALS``
+    """
+    D, Bn, Mgln, Jn, Kn, B2n = cl.model
+    q1, v1, q2, v2 = x[:, Q1], x[:, V1], x[:, Q2], x[:, V2]
+    own = link_jet(q1, v1, q2, v2, D, Bn, Mgln, Kn)
+    deg = cl.in_degree[:, None]
+    gather = cl.reception()
+    e = [deg * own[k] - gather @ received[:, k] for k in range(4)]
+    ctrl = x[:, PLANT_ROWS:-2]
+    c1 = ctrl[:, 1] if cl.two_state else 0.0 * ctrl[:, 0]
+    out = agent_dynamics(
+        q1, v1, q2, v2, ctrl[:, 0], c1, x[:, -2], x[:, -1], *e, own[2], own[3],
+        *cl.plant, D, Bn, Mgln, Jn, Kn, B2n, *cl.gains,
+        cl.two_state, cl.velocity_damping,
+    )  # fmt: skip
+    a1, a2, dc0, dc1, eps1, eps2, u, ur, id_link, id_motor = out
+    dx = np.empty_like(x)
+    dx[:, Q1], dx[:, V1], dx[:, Q2], dx[:, V2] = v1, a1, v2, a2
+    dx[:, PLANT_ROWS] = dc0
+    if cl.two_state:
+        dx[:, PLANT_ROWS + 1] = dc1
+    dx[:, -2], dx[:, -1] = eps1, eps2
+    signals = dict(
+        u=u, e1=e[0], eps1=eps1, eps2=eps2, ur=ur, identity_link=id_link, identity_motor=id_motor
+    )
+    return dx, signals

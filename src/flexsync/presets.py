@@ -1,0 +1,99 @@
+"""Named experiments: the paper's Section V and standard test networks."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flexsync.controllers.paper import GAIN_NAMES, PaperController
+from flexsync.network import Graph
+from flexsync.robots import Robots, paper_robots
+from flexsync.scenario import Scenario
+
+__all__ = ["paper_scenario", "ring_scenario", "PAPER_DELAYS", "PAPER_Q1_0"]
+
+#: Initial link angles of Section V [rad] (25, 15 and 5 degrees).
+PAPER_Q1_0 = (0.4363, 0.2618, 0.0873)
+#: The four cases of Section V: no delay, then one delay on every channel [s].
+PAPER_DELAYS = (0.0, 0.05, 0.5, 2.5)
+PAPER_GAINS = dict(lam1=1.5, lam2=(3.0, 3.0, 0.5), kd1=0.25, kd2=0.5)
+
+
+def paper_scenario(delay: float = 0.0, **overrides) -> Scenario:
+    """The experiment of the paper's Section V.
+
+    Three one-joint robots of Table I (true inertia ``I`` and damping ``B`` in the
+    plant, nominal inertia ``D`` and no damping in the controller's model) on the
+    directed cycle 1 -> 2 -> 3 -> 1, links starting at 25, 15, 5 degrees with the
+    motors at the link angles, ``c_hat = 0``; ``lambda_1 = 1.5``,
+    ``Lambda_2 = (3, 3, 0.5)``, ``K_d1 = 0.25``, ``K_d2 = 0.5``.
+
+    Parameters
+    ----------
+    delay : float
+        The delay on every channel [s]. ``0`` uses Proposition 1 (law (8),
+        ``b1 = b2 = 0``); a positive delay Proposition 2 (law (19), ``b1 = 0.5``,
+        ``b2 = 0``).
+    **overrides
+        Scenario fields (``graph``, ``model``, ``q2_0``, ...) or controller gains
+        (``lam1``, ``b1``, ...) to change.
+    """
+    plant, model = paper_robots()
+    gain_overrides = {k: overrides.pop(k) for k in list(overrides) if k in GAIN_NAMES}
+    if delay == 0:
+        controller = PaperController(proposition=1, **{**PAPER_GAINS, **gain_overrides})
+    else:
+        controller = PaperController(proposition=2, b1=0.5, **{**PAPER_GAINS, **gain_overrides})
+    fields = dict(
+        plant=plant,
+        model=model,
+        graph=Graph.cycle(3),
+        controller=controller,
+        q1_0=PAPER_Q1_0,
+        delays=delay,
+        name=f"paper, delay {delay:g} s",
+    )
+    unknown = sorted(set(overrides) - set(fields) - {"q2_0", "dq1_0", "dq2_0"})
+    if unknown:
+        raise TypeError(
+            f"paper_scenario got unknown overrides {unknown}; allowed: Scenario fields "
+            f"{sorted(fields)} and controller gains {list(GAIN_NAMES)}"
+        )
+    return Scenario(**{**fields, **overrides})
+
+
+def ring_scenario(
+    n_agents: int, *, delay: float = 0.5, seed: int = 0, q1_range=(0.0, 0.5)
+) -> Scenario:
+    """A directed ring of ``n_agents`` copies of robot 2 of Table I (plant and model).
+
+    Initial link angles are uniform in ``q1_range`` [rad] from
+    ``numpy.random.default_rng(seed)``; Proposition 2 with the paper's gains
+    (``Lambda_2 = 3`` for all) and ``b1 = 0.5``; the same ``delay`` [s] on every
+    channel.
+    """
+    plant, model = paper_robots()
+    plant_n, model_n = (
+        Robots.from_values(n_agents=n_agents, **{k: getattr(r, k)[1, 0] for k in _ROBOT_FIELDS})
+        for r in (plant, model)
+    )
+    q1_0 = np.random.default_rng(seed).uniform(*q1_range, n_agents)
+    controller = PaperController(proposition=2, lam1=1.5, lam2=3.0, kd1=0.25, kd2=0.5, b1=0.5)
+    return Scenario(
+        plant=plant_n,
+        model=model_n,
+        graph=Graph.cycle(n_agents),
+        controller=controller,
+        q1_0=q1_0,
+        delays=delay,
+        name=f"ring of {n_agents}, delay {delay:g} s",
+    )
+
+
+_ROBOT_FIELDS = (
+    "inertia",
+    "link_damping",
+    "gravity",
+    "motor_inertia",
+    "stiffness",
+    "motor_damping",
+)

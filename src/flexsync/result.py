@@ -1,0 +1,150 @@
+"""Simulation results: immutable named arrays, xarray, NetCDF and CSV."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+__all__ = ["Result", "SimulationError", "load_result"]
+
+#: (name, dims after time, unit, description) of every array a Result holds.
+VARIABLES = (
+    ("q1", ("agent", "joint"), "rad", "link angle"),
+    ("dq1", ("agent", "joint"), "rad/s", "link velocity"),
+    ("q2", ("agent", "joint"), "rad", "motor angle"),
+    ("dq2", ("agent", "joint"), "rad/s", "motor velocity"),
+    ("u", ("agent", "joint"), "N m", "motor torque"),
+    ("e1", ("agent", "joint"), "rad", "consensus error (12)"),
+    ("eps", ("agent", "side", "joint"), "rad/s", "control errors eps1 (link), eps2 (motor)"),
+    ("controller_state", ("agent", "state", "joint"), "rad", "controller states"),
+    ("identity", ("agent", "side", "joint"), "N m", "residual of the closed-loop identity (20)"),
+)
+
+
+class SimulationError(RuntimeError):
+    """A simulation that could not be completed (for instance, it diverged)."""
+
+    def __init__(self, message: str, result: Result | None = None):
+        super().__init__(message)
+        self.result = result
+
+
+@dataclass(frozen=True, eq=False)
+class Result:
+    """One simulated trajectory, recorded at the output times.
+
+    Arrays are shaped ``(time, agent, joint)`` (``eps`` and ``identity``:
+    ``(time, agent, 2, joint)`` with link then motor row) and read-only.
+
+    Attributes
+    ----------
+    t : ndarray, shape (T,)
+        Output times [s].
+    q1, dq1, q2, dq2 : ndarray
+        Link and motor angles [rad] and velocities [rad/s].
+    u : ndarray
+        Motor torques [N m].
+    e1 : ndarray
+        Consensus error ``e_i1`` of (12) [rad].
+    eps : ndarray
+        Control errors ``eps1``, ``eps2`` [rad/s].
+    controller_state : ndarray
+        ``sigma`` (or ``zeta, z``) per joint.
+    identity : ndarray
+        Residual of the design note's closed-loop identity (20) [N m]: zero up to
+        integration error when the nominal model equals the plant.
+    scenario : Scenario or None
+        What was simulated (``None`` for a result read from a file).
+    status : str
+        ``"success"`` or ``"diverged"``.
+    message : str
+        Human-readable account of ``status``.
+    stats : dict
+        Steps, right-hand-side evaluations, wall time [s], solver name.
+    """
+
+    t: np.ndarray
+    q1: np.ndarray
+    dq1: np.ndarray
+    q2: np.ndarray
+    dq2: np.ndarray
+    u: np.ndarray
+    e1: np.ndarray
+    eps: np.ndarray
+    controller_state: np.ndarray
+    identity: np.ndarray
+    scenario: object = None
+    status: str = "success"
+    message: str = "completed"
+    stats: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("t",) + tuple(v[0] for v in VARIABLES):
+            arr = np.array(getattr(self, name), dtype=float)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    @property
+    def ok(self) -> bool:
+        """Whether the run reached ``t_end``."""
+        return self.status == "success"
+
+    @property
+    def n_agents(self) -> int:
+        return self.q1.shape[1]
+
+    def to_xarray(self) -> xr.Dataset:
+        """A labelled :class:`xarray.Dataset` with dims time, agent, joint; units in attrs."""
+        data = {}
+        for name, dims, unit, description in VARIABLES:
+            data[name] = xr.Variable(
+                ("time",) + dims, getattr(self, name), {"units": unit, "long_name": description}
+            )
+        coords = {
+            "time": ("time", self.t, {"units": "s"}),
+            "agent": np.arange(self.n_agents),
+            "joint": np.arange(self.q1.shape[2]),
+            "side": ["link", "motor"],
+        }
+        attrs = {"status": self.status, "message": self.message}
+        attrs.update({f"stats_{k}": v for k, v in self.stats.items()})
+        if self.scenario is not None:
+            attrs["scenario"] = repr(self.scenario)
+        return xr.Dataset(data, coords=coords, attrs=attrs)
+
+    def to_netcdf(self, path: str | Path) -> Path:
+        """Write the dataset to NetCDF (h5netcdf engine), atomically; returns the path."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".part")
+        self.to_xarray().to_netcdf(tmp, engine="h5netcdf")
+        tmp.replace(path)
+        return path
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write a long-format CSV: time, agent, joint and one column per signal."""
+        path = Path(path)
+        ds = self.to_xarray()
+        flat = ds[["q1", "dq1", "q2", "dq2", "u", "e1"]].to_dataframe()
+        for side in ("link", "motor"):
+            flat[f"eps_{side}"] = ds["eps"].sel(side=side).to_dataframe()["eps"]
+        tmp = path.with_name(path.name + ".part")
+        flat.reset_index().to_csv(tmp, index=False)
+        tmp.replace(path)
+        return path
+
+
+def load_result(path: str | Path) -> Result:
+    """Read a :class:`Result` written by :meth:`Result.to_netcdf` (without its scenario)."""
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        ds = ds.load()
+    stats = {k[len("stats_") :]: v for k, v in ds.attrs.items() if k.startswith("stats_")}
+    return Result(
+        t=ds["time"].values,
+        **{name: ds[name].values for name, *_ in VARIABLES},
+        status=str(ds.attrs.get("status", "success")),
+        message=str(ds.attrs.get("message", "")),
+        stats=stats,
+    )

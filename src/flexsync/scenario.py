@@ -1,0 +1,134 @@
+"""A scenario: robots, network, delays, controller and initial state, validated once."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from flexsync._validation import as_agent_joint_array
+from flexsync.controllers.paper import PaperController
+from flexsync.network import Graph, resolve_delays
+from flexsync.robots import Robots
+
+__all__ = ["Scenario"]
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """Everything that defines one closed-loop experiment.
+
+    Parameters
+    ----------
+    plant : Robots
+        The true robots that are simulated.
+    graph : Graph
+        Who hears whom; ``graph.n_agents`` must equal ``plant.n_agents``.
+    controller : PaperController
+        The control law and its gains.
+    q1_0 : array
+        Initial link angles [rad], scalar, ``(N,)`` or ``(N, n)``.
+    delays : float, mapping or array
+        Channel delays [s], in any form :func:`~flexsync.network.resolve_delays`
+        accepts; stored per channel. Unknown to the controller.
+    model : Robots, optional
+        The controller's nominal model; defaults to the plant (no uncertainty).
+    q2_0 : array, optional
+        Initial motor angles [rad]; default: the link angles (springs relaxed).
+    dq1_0, dq2_0 : array, optional
+        Initial link and motor velocities [rad/s]; default 0.
+    name : str
+        A label carried into results.
+
+    Notes
+    -----
+    Before ``t = 0`` every robot is taken to have rested at its initial link angle:
+    the link jet it sent then is ``(q1(0), 0, 0, 0)``.
+    """
+
+    plant: Robots
+    graph: Graph
+    controller: PaperController
+    q1_0: np.ndarray
+    delays: np.ndarray = 0.0
+    model: Robots | None = None
+    q2_0: np.ndarray | None = None
+    dq1_0: np.ndarray | None = None
+    dq2_0: np.ndarray | None = None
+    name: str = "scenario"
+    gains: dict[str, np.ndarray] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.plant, Robots):
+            raise TypeError(f"plant must be a Robots, got {type(self.plant).__name__}")
+        if not isinstance(self.graph, Graph):
+            raise TypeError(f"graph must be a Graph, got {type(self.graph).__name__}")
+        if not isinstance(self.controller, PaperController):
+            raise TypeError(
+                f"controller must be a PaperController, got {type(self.controller).__name__}"
+            )
+        model = self.nominal
+        if not isinstance(model, Robots):
+            raise TypeError(f"model must be a Robots, got {type(model).__name__}")
+        shape = (self.plant.n_agents, self.plant.n_joints)
+        if (model.n_agents, model.n_joints) != shape:
+            raise ValueError(
+                f"model has {model.n_agents} agents x {model.n_joints} joints, the plant "
+                f"{shape[0]} x {shape[1]}"
+            )
+        if self.graph.n_agents != shape[0]:
+            raise ValueError(
+                f"graph has {self.graph.n_agents} nodes but the plant has {shape[0]} robots"
+            )
+        self.graph.require(self.controller.connectivity)
+        delays = resolve_delays(self.delays, self.graph)
+        if self.controller.proposition == 1 and np.any(delays > 0):
+            raise ValueError(
+                "Proposition 1 assumes no delays (A.1), got delays up to "
+                f"{delays.max():g} s; use proposition2 for delayed channels"
+            )
+        q1_0 = as_agent_joint_array(self.q1_0, "q1_0", shape=shape)
+        start = {
+            "q1_0": q1_0,
+            "q2_0": q1_0 if self.q2_0 is None else self.q2_0,
+            "dq1_0": 0.0 if self.dq1_0 is None else self.dq1_0,
+            "dq2_0": 0.0 if self.dq2_0 is None else self.dq2_0,
+        }
+        for key, value in start.items():
+            arr = as_agent_joint_array(value, key, shape=shape)
+            arr.setflags(write=False)
+            object.__setattr__(self, key, arr)
+        delays.setflags(write=False)
+        object.__setattr__(self, "delays", delays)
+        object.__setattr__(self, "gains", self.controller.resolve(*shape))
+
+    @property
+    def n_agents(self) -> int:
+        """Number of robots ``N``."""
+        return self.plant.n_agents
+
+    @property
+    def n_joints(self) -> int:
+        """Joints per robot ``n``."""
+        return self.plant.n_joints
+
+    @property
+    def nominal(self) -> Robots:
+        """The controller's model: ``model``, or the plant when none was given."""
+        return self.plant if self.model is None else self.model
+
+    @property
+    def max_delay(self) -> float:
+        """Largest channel delay [s]."""
+        return float(self.delays.max(initial=0.0))
+
+    def replace(self, **changes) -> Scenario:
+        """A copy with some fields replaced, validated again."""
+        return replace(self, **changes)
+
+    def __repr__(self) -> str:
+        return (
+            f"Scenario(name={self.name!r}, n_agents={self.n_agents}, n_joints={self.n_joints}, "
+            f"n_edges={self.graph.n_edges}, max_delay={self.max_delay:g}, "
+            f"controller={self.controller!r})"
+        )

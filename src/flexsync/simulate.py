@@ -1,0 +1,166 @@
+"""The front door: ``simulate(scenario, t_end=..., dt=...) -> Result``."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from flexsync.closedloop import (
+    PLANT_ROWS,
+    ClosedLoop,
+    derivatives,
+    transmitted,
+    transmitted_rate,
+)
+from flexsync.result import Result, SimulationError
+from flexsync.scenario import Scenario
+from flexsync.solvers import reference
+from flexsync.solvers.grid import TimeGrid, make_grid
+
+__all__ = ["simulate", "SOLVERS"]
+
+#: Fixed-step classical RK4: compiled kernel (default) and the NumPy reference.
+SOLVERS = ("rk4", "rk4-reference")
+_ROW_NAMES = ("q1", "dq1", "q2", "dq2")
+
+
+def simulate(
+    scenario: Scenario,
+    *,
+    t_end: float,
+    dt: float = 1e-3,
+    save_every: int = 1,
+    solver: str = "rk4",
+    discontinuity_order: int = 3,
+    blowup: float = 1e6,
+    throw: bool = True,
+) -> Result:
+    """Simulate the delayed closed loop of ``scenario`` from ``t = 0`` to ``t_end``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        What to simulate.
+    t_end : float
+        Final time [s].
+    dt : float
+        RK4 step [s]; at most the smallest nonzero delay. Steps are split to land on
+        the sums of up to ``discontinuity_order`` delays, where the solution is not
+        smooth.
+    save_every : int
+        Record every ``save_every``-th step (output decimation).
+    solver : {"rk4", "rk4-reference"}
+        The compiled kernel or the plain NumPy reference (slow, for checking).
+    discontinuity_order : int
+        How many delays a landed breakpoint may sum; 3 keeps RK4's fourth order.
+    blowup : float
+        A state entry (angle, velocity, controller state) beyond this magnitude stops
+        the run as diverged.
+    throw : bool
+        Raise :class:`~flexsync.result.SimulationError` on divergence (default);
+        with ``False`` return the partial result with ``status="diverged"``.
+
+    Returns
+    -------
+    Result
+    """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    grid = make_grid(t_end, dt, scenario.delays, order=discontinuity_order, save_every=save_every)
+    cl = ClosedLoop.from_scenario(scenario)
+    start = time.perf_counter()
+    if solver == "rk4":
+        from flexsync.solvers import kernel
+
+        traj = kernel.integrate(cl, grid, blowup=blowup)
+    else:
+        traj = _integrate_reference(cl, grid, blowup)
+    wall = time.perf_counter() - start
+    result = _to_result(scenario, cl, grid, traj, solver, wall)
+    if throw and not result.ok:
+        raise SimulationError(result.message, result)
+    return result
+
+
+def _integrate_reference(cl: ClosedLoop, grid: TimeGrid, blowup: float):
+    shape = cl.x0.shape
+    joints = shape[2]
+    jet = PLANT_ROWS * joints
+    comps = cl.senders[:, None] * jet + np.arange(jet)
+    lags = reference.Lags(delays=cl.delays, components=comps)
+    past = cl.past_jet.reshape(-1)
+
+    def f(t, x, z):
+        dx, signals = derivatives(cl, x.reshape(shape), z.reshape(-1, PLANT_ROWS, joints))
+        return dx.reshape(-1), signals
+
+    traj = reference.integrate(
+        f,
+        cl.x0.reshape(-1),
+        grid,
+        lags,
+        lambda s, components: past[components],
+        transmit=lambda x: transmitted(cl, x.reshape(shape)).reshape(-1),
+        transmit_rate=lambda x, dx: transmitted_rate(
+            cl, x.reshape(shape), dx.reshape(shape)
+        ).reshape(-1),
+        blowup=blowup,
+    )
+    states = traj.states.reshape((-1,) + shape)
+    return (
+        traj.times,
+        states,
+        traj.signals,
+        traj.status,
+        traj.failed_time,
+        traj.failed_index,
+        (traj.n_rhs),
+    )
+
+
+def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
+    times, states, signals, status, failed_time, failed_index, n_rhs = traj
+    n, rows, joints = cl.x0.shape
+    K = cl.model[4]
+    c_link = -(K * (cl.x0[:, 0] - cl.x0[:, 2]) + signals["ur"][0])
+    identity = np.stack(
+        [signals["identity_link"] - c_link, signals["identity_motor"] + c_link], axis=2
+    )
+    message = "completed"
+    if status != "success":
+        agent, rest = divmod(failed_index, rows * joints)
+        row, joint = divmod(rest, joints)
+        what = _ROW_NAMES[row] if row < PLANT_ROWS else "controller state"
+        message = (
+            f"simulation diverged at t = {failed_time:.6g} s: agent {agent}, joint {joint}, "
+            f"{what} left the bound |x| <= blowup. Likely causes: dt too large for the "
+            f"stiffest joint (sqrt(K/J) up to {np.sqrt(K / cl.model[3]).max():.3g} rad/s), "
+            "gains outside the proposition's conditions, or a delay the loop cannot "
+            "tolerate with this nominal model."
+        )
+    return Result(
+        t=times,
+        q1=states[:, :, 0],
+        dq1=states[:, :, 1],
+        q2=states[:, :, 2],
+        dq2=states[:, :, 3],
+        u=signals["u"],
+        e1=signals["e1"],
+        eps=np.stack([signals["eps1"], signals["eps2"]], axis=2),
+        controller_state=states[:, :, PLANT_ROWS:-2],
+        identity=identity,
+        scenario=scenario,
+        status=status,
+        message=message,
+        stats=dict(
+            solver=solver,
+            n_steps=grid.n_steps,
+            n_rhs=int(n_rhs),
+            wall_s=wall,
+            dt=grid.dt,
+            t_end=float(grid.times[-1]),
+        ),
+    )

@@ -1,0 +1,1 @@
+"""Integrators for the delayed closed loop: step grids, the NumPy reference, the kernel."""

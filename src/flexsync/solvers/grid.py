@@ -1,0 +1,139 @@
+"""Step grids that land on the points where a delayed solution is not smooth.
+
+With a history that does not match the dynamics at ``t = 0``, the solution of a
+retarded delay equation has derivative jumps at ``t = 0`` and at the sums of delays
+``T_a + T_b + ...``; the jump moves one derivative higher with each delay added.
+Fixed-step RK4 keeps its fourth order only when steps do not straddle the first few
+of these points, so the grid is the uniform grid of step ``dt`` with every such point
+up to ``order`` delays inserted (a step that contains one is split in two).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flexsync._validation import positive_float
+
+__all__ = ["TimeGrid", "make_grid", "breakpoints"]
+
+
+@dataclass(frozen=True)
+class TimeGrid:
+    """Nodes of a fixed-step integration.
+
+    Attributes
+    ----------
+    times : ndarray, shape (K + 1,)
+        Step nodes [s], increasing, from 0 to ``t_end``.
+    jump : ndarray of bool, shape (K + 1,)
+        Nodes equal to a single delay: the first derivative of the state may jump
+        there, so both one-sided derivatives are kept.
+    record : ndarray of int
+        Indices of the nodes that are output times (every ``save_every``-th node of
+        the uniform grid, and ``t_end``).
+    dt : float
+        The uniform step [s].
+    """
+
+    times: np.ndarray
+    jump: np.ndarray
+    record: np.ndarray
+    dt: float
+
+    @property
+    def n_steps(self) -> int:
+        return self.times.shape[0] - 1
+
+
+def breakpoints(delays, t_end: float, order: int) -> np.ndarray:
+    """Sums of 1 to ``order`` positive delays that are ``<= t_end``, sorted, unique."""
+    lags = np.unique(np.asarray(delays, dtype=float))
+    lags = lags[lags > 0]
+    points = np.zeros(1)
+    found = []
+    for _ in range(order):
+        points = np.unique((points[:, None] + lags[None, :]).ravel())
+        points = points[points <= t_end * (1 + 1e-12)]
+        if points.size == 0:
+            break
+        found.append(points)
+    if not found:
+        return np.zeros(0)
+    return _merge_close(np.unique(np.concatenate(found)), 1e-12)
+
+
+def make_grid(t_end: float, dt: float, delays, *, order: int = 3, save_every: int = 1) -> TimeGrid:
+    """Uniform nodes ``k dt`` merged with the breakpoints of ``delays``.
+
+    Parameters
+    ----------
+    t_end : float
+        Final time [s]; rounded to a whole number of steps of ``dt`` (the uniform
+        step is then ``t_end / round(t_end / dt)``).
+    dt : float
+        Step [s]. Must not exceed the smallest positive delay, so that every delayed
+        value lies in an already completed step.
+    delays : array
+        Channel delays [s].
+    order : int
+        How many delays a breakpoint may sum (0 disables landing).
+    save_every : int
+        Record every ``save_every``-th uniform node.
+    """
+    t_end = positive_float(t_end, "t_end")
+    dt = positive_float(dt, "dt")
+    if not isinstance(order, int | np.integer) or order < 0:
+        raise ValueError(f"discontinuity order must be an integer >= 0, got {order!r}")
+    if not isinstance(save_every, int | np.integer) or save_every < 1:
+        raise ValueError(f"save_every must be an integer >= 1, got {save_every!r}")
+    if dt > t_end:
+        raise ValueError(f"dt must be <= t_end = {t_end:g} s, got {dt:g} s")
+    lags = np.asarray(delays, dtype=float)
+    positive = lags[lags > 0]
+    if positive.size and dt > positive.min() * (1 + 1e-12):
+        raise ValueError(
+            f"dt must be <= the smallest nonzero delay ({positive.min():g} s), got {dt:g} s"
+        )
+    n = max(1, int(round(t_end / dt)))
+    h = t_end / n
+    uniform = np.arange(n + 1) * h
+    uniform[-1] = t_end
+    points = breakpoints(lags, t_end, order)
+    points = points[(points > 0) & (points < t_end)]
+    # Drop uniform nodes that sit on a breakpoint; keep the breakpoint's exact value.
+    tol = 1e-9 * h
+    near = np.searchsorted(points, uniform)
+    close = np.zeros(n + 1, dtype=bool)
+    for offset in (-1, 0):
+        idx = np.clip(near + offset, 0, max(points.size - 1, 0))
+        if points.size:
+            close |= np.abs(points[idx] - uniform) <= tol
+    close[[0, -1]] = False
+    keep_uniform = ~close
+    times = np.concatenate([uniform[keep_uniform], points])
+    is_uniform = np.concatenate([np.nonzero(keep_uniform)[0], np.full(points.size, -1)])
+    # Breakpoints that replaced a uniform node stand in for it when recording.
+    if points.size:
+        replaced = np.nonzero(close)[0]
+        nearest = np.searchsorted(points, uniform[replaced] - tol)
+        is_uniform[np.count_nonzero(keep_uniform) + nearest] = replaced
+    order_idx = np.argsort(times, kind="stable")
+    times, is_uniform = times[order_idx], is_uniform[order_idx]
+    first_order = np.unique(positive)
+    jump = np.zeros(times.shape, dtype=bool)
+    if first_order.size:
+        nearest = np.clip(np.searchsorted(first_order, times), 1, first_order.size) - 1
+        for offset in (0, 1):
+            idx = np.clip(nearest + offset, 0, first_order.size - 1)
+            jump |= np.abs(first_order[idx] - times) <= tol
+    recorded = (is_uniform >= 0) & ((is_uniform % save_every == 0) | (is_uniform == n))
+    return TimeGrid(times=times, jump=jump, record=np.nonzero(recorded)[0], dt=h)
+
+
+def _merge_close(points: np.ndarray, rel: float) -> np.ndarray:
+    if points.size < 2:
+        return points
+    keep = np.concatenate([[True], np.diff(points) > rel * np.maximum(1.0, points[1:])])
+    return points[keep]
