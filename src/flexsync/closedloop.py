@@ -22,6 +22,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 
 from flexsync.controllers.paper import (
+    GAIN_NAMES,
     desired_motor_sigma,
     desired_motor_two_state,
     motor_torque,
@@ -95,9 +96,7 @@ class ClosedLoop:
         return cls(
             plant=np.stack([getattr(sc.plant, p) for p in PARAMS]),
             model=np.stack([getattr(sc.nominal, p) for p in PARAMS]),
-            gains=np.stack(
-                [sc.gains[k] for k in ("lam1", "lam2", "kd1", "kd2", "b1", "b2", "c_hat")]
-            ),
+            gains=np.stack([sc.gains[k] for k in GAIN_NAMES]),
             indptr=g.indptr,
             senders=g.senders,
             receivers=g.receivers,
@@ -147,7 +146,7 @@ def link_jet(q1, v1, q2, v2, D, Bn, Mgl, K):
 
 def agent_dynamics(
     q1, v1, q2, v2, c0, c1, s1, s2, e0, e1, e2, e3, a1n, j1n,
-    I, B, Mgl, J, K, B2,
+    Ip, Bp, Mglp, Jp, Kp, B2p,
     Dn, Bn, Mgln, Jn, Kn, B2n,
     lam1, lam2, kd1, kd2, b1, b2, c_hat,
     two_state, velocity_damping,
@@ -177,8 +176,8 @@ def agent_dynamics(
         dc1 = 0.0 * dc0
     u, eps2 = motor_torque(q2, v2, q2d, dq2d, ddq2d, ur, Jn, B2n, lam2, kd2, b2, velocity_damping)
     eps1 = v1 + lam1 * e0
-    a1 = link_acceleration(q1, v1, q2, I, B, Mgl, K)
-    a2 = motor_acceleration(q1, q2, v2, u, J, B2, K)
+    a1 = link_acceleration(q1, v1, q2, Ip, Bp, Mglp, Kp)
+    a2 = motor_acceleration(q1, q2, v2, u, Jp, B2p, Kp)
     spring = Kn * (s1 - s2)
     identity_link = Dn * (a1 + lam1 * e1) + kd1 * eps1 + spring + b1 * e1
     identity_motor = Jn * (a2 - ddq2d + lam2 * (v2 - dq2d)) + kd2 * eps2 - spring + b2 * (v2 - dq2d)
