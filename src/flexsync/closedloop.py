@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba.extending import register_jitable
 from scipy.sparse import csr_matrix
 
 from flexsync.controllers.paper import (
@@ -144,6 +145,7 @@ def link_jet(q1, v1, q2, v2, D, Bn, Mgl, K):
     return q1, v1, a1, link_jerk(q1, v1, a1, v2, D, Bn, Mgl, K)
 
 
+@register_jitable
 def agent_dynamics(
     q1, v1, q2, v2, c0, c1, s1, s2, e0, e1, e2, e3, a1n, j1n,
     Ip, Bp, Mglp, Jp, Kp, B2p,

@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
+from numba.extending import register_jitable
 
 from flexsync._validation import as_agent_joint_array
 
@@ -191,16 +192,19 @@ def paper_robots() -> tuple[Robots, Robots]:
 # Elementwise physics: valid on scalars and on broadcastable arrays.
 
 
+@register_jitable
 def link_acceleration(q1, v1, q2, inertia, damping, gravity, stiffness):
     """Link acceleration ``q1''`` [rad/s^2] of the link equation."""
     return (-damping * v1 - gravity * np.sin(q1) - stiffness * (q1 - q2)) / inertia
 
 
+@register_jitable
 def motor_acceleration(q1, q2, v2, u, motor_inertia, motor_damping, stiffness):
     """Motor acceleration ``q2''`` [rad/s^2] under motor torque ``u`` [N m]."""
     return (u - motor_damping * v2 + stiffness * (q1 - q2)) / motor_inertia
 
 
+@register_jitable
 def link_jerk(q1, v1, a1, v2, inertia, damping, gravity, stiffness):
     """Link jerk ``q1'''`` [rad/s^3]: time derivative of :func:`link_acceleration`.
 
@@ -209,6 +213,7 @@ def link_jerk(q1, v1, a1, v2, inertia, damping, gravity, stiffness):
     return (-damping * a1 - gravity * np.cos(q1) * v1 - stiffness * (v1 - v2)) / inertia
 
 
+@register_jitable
 def link_jet_rate(q1, v1, a1, a2, a1n, v2, inertia, damping, gravity, stiffness):
     """Time derivative of the nominal link jet ``(q1, q1', a1n, j1n)`` along the motion.
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba.extending import register_jitable
 
 from flexsync._validation import as_agent_joint_array
 
@@ -152,6 +153,7 @@ def proposition2(**gains) -> PaperController:
 # link acceleration and jerk from its nominal model.
 
 
+@register_jitable
 def reference_torque_jet(q1, v1, a1, j1, e0, e1, e2, e3, D, Bn, Mgl, lam1, kd1, b1):
     """``u_r`` [N m] and its exact first two time derivatives along the trajectory."""
     c = D * lam1 + b1
@@ -162,6 +164,7 @@ def reference_torque_jet(q1, v1, a1, j1, e0, e1, e2, e3, D, Bn, Mgl, lam1, kd1, 
     return ur, dur, ddur
 
 
+@register_jitable
 def desired_motor_sigma(q2, v2, sigma, ur, dur, ddur, e0, e1, K, lam1, lam2, c_hat):
     """Desired motor angle jet ``(q2d, q2d', q2d'')`` and ``sigma'`` (one-state form)."""
     q2d = ur / K + c_hat - sigma
@@ -171,6 +174,7 @@ def desired_motor_sigma(q2, v2, sigma, ur, dur, ddur, e0, e1, K, lam1, lam2, c_h
     return q2d, dq2d, ddq2d, dsigma
 
 
+@register_jitable
 def desired_motor_two_state(q2, v2, zeta, z, ur, dur, ddur, e0, e1, K, lam1, lam2, c_hat):
     """Desired motor angle jet and ``(zeta', z')`` in the paper's two-state form."""
     dzeta = lam1 * e0 - lam2 * q2
@@ -180,6 +184,7 @@ def desired_motor_two_state(q2, v2, zeta, z, ur, dur, ddur, e0, e1, K, lam1, lam
     return q2d, dq2d, ddq2d, dzeta, q2d
 
 
+@register_jitable
 def motor_torque(q2, v2, q2d, dq2d, ddq2d, ur, J, B2n, lam2, kd2, b2, velocity_damping):
     """Motor torque ``u`` [N m] and the motor control error ``eps2`` [rad/s]."""
     qt = q2 - q2d

@@ -103,16 +103,17 @@ def integrate(
     n_nodes = t.shape[0]
     x = np.asarray(x0, dtype=float).copy()
     y0 = transmit(x)
-    Y = np.empty((n_nodes, y0.size))
-    DYp = np.empty_like(Y)
-    DYm = np.empty_like(Y)
+    Y = np.zeros((n_nodes, y0.size))
+    DYp = np.zeros_like(Y)
+    DYm = np.zeros_like(Y)
     delays = np.asarray(lags.delays, dtype=float)
     comps = np.asarray(lags.components)
     now = delays == 0
     tol = _SNAP * grid.dt
     n_rhs = 0
 
-    def delayed(k: int, ts: float, xs: np.ndarray, side: int):
+    def delayed(kb: int, ts: float, xs: np.ndarray, side: int):
+        """Delayed values at stage time ``ts``; nodes up to ``kb`` are stored."""
         s = ts - delays
         past = ~now & ((s < -tol) | ((s <= tol) & (side == _END)))
         inner = ~now & ~past
@@ -120,7 +121,8 @@ def integrate(
         if np.any(past):
             z[past] = history(s[past], comps[past])
         if np.any(inner):
-            j = np.clip(np.searchsorted(t[: k + 1], s[inner], side="right") - 1, 0, max(k - 1, 0))
+            j = np.searchsorted(t[: kb + 1], s[inner], side="right") - 1
+            j = np.clip(j, 0, max(kb - 1, 0))
             h = t[j + 1] - t[j]
             theta = np.clip((s[inner] - t[j]) / h, 0.0, 1.0)[:, None]
             ci = comps[inner]
@@ -132,10 +134,10 @@ def integrate(
             z[now] = transmit(xs)[comps[now]]
         return z
 
-    def rhs(k, ts, xs, side):
+    def rhs(kb, ts, xs, side):
         nonlocal n_rhs
         n_rhs += 1
-        return f(ts, xs, delayed(k, ts, xs, side))
+        return f(ts, xs, delayed(kb, ts, xs, side))
 
     record = set(grid.record.tolist())
     rec_t, rec_x, rec_sig = [], [], []
@@ -143,9 +145,9 @@ def integrate(
     def node(k, xk):
         """Store node ``k`` (value and one-sided rates); return ``x'(t_k+)``."""
         if grid.jump[k]:
-            dx_left, _ = rhs(k, t[k], xk, _END)
+            dx_left, _ = rhs(k - 1, t[k], xk, _END)
             DYm[k] = transmit_rate(xk, dx_left)
-        dx, signals = rhs(k, t[k], xk, _START)
+        dx, signals = rhs(k - 1, t[k], xk, _START)
         Y[k] = transmit(xk)
         DYp[k] = transmit_rate(xk, dx)
         if not grid.jump[k]:
