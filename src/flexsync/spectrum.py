@@ -37,7 +37,7 @@ __all__ = [
     "delay_margin",
 ]
 
-#: Degree offset and ceiling of the default degree (see :func:`default_degree`).
+#: Offset and ceiling of the default degree (see :func:`characteristic_roots`).
 _DEGREE_OFFSET = 20
 _MAX_DEFAULT_DEGREE = 2000
 #: Largest collocation matrix that the sparse (shift-invert) path leaves to dense ``eig``.
@@ -85,8 +85,8 @@ class LinearDelaySystem:
     matrices : array_like, shape (K, m, m), or sequence of K scipy.sparse matrices
         Delayed coefficient matrices ``A_k``, in 1/time.
 
-    All inputs are stored as dense float arrays (sparse input is converted; the
-    collocation matrix is rebuilt sparse when the sparse eigensolver is used).
+    All inputs are stored as read-only dense float arrays (sparse input is converted;
+    the collocation matrix is assembled sparse for the sparse eigensolver).
 
     Raises
     ------
@@ -216,9 +216,14 @@ class Spectrum:
         return self.roots[:k]
 
 
+def _chebyshev_points(degree: int) -> np.ndarray:
+    """Chebyshev extreme points ``x_j = cos(j pi / N)``, ``j = 0..N`` (``x_0 = 1``)."""
+    return np.cos(np.pi * np.arange(degree + 1) / degree)
+
+
 def _chebyshev(degree: int) -> tuple[np.ndarray, np.ndarray]:
-    """Chebyshev points ``x_j = cos(j pi / N)`` and the differentiation matrix."""
-    x = np.cos(np.pi * np.arange(degree + 1) / degree)
+    """Chebyshev points and the differentiation matrix on them (Trefethen's ``cheb``)."""
+    x = _chebyshev_points(degree)
     c = np.ones(degree + 1)
     c[[0, -1]] = 2.0
     c *= (-1.0) ** np.arange(degree + 1)
@@ -335,7 +340,8 @@ def characteristic_roots(
         (``sigma = sigma_min``, or 0). Why: the collocation error of a root depends on
         ``|lam| tau_max`` and ``N``. Measured on ``y' = -a y(t - T)`` (Lambert W), the
         unrefined roots are accurate to 1e-10 for ``|lam| T`` up to 7.9, 20, 33, 64, 96
-        and 165 at ``N`` = 20, 30, 40, 60, 80 and 120, i.e. for ``|lam| T <~ 1.4 (N - 18)``.
+        and 165 at ``N`` = 20, 30, 40, 60, 80 and 120, i.e. at least up to
+        ``|lam| T = 1.4 (N - 18)``.
         The default therefore resolves the whole window (and a margin of at least
         ``8 / tau_max`` beyond it) to about 1e-10 before Newton polishes it. A
         ``sigma_min`` far left makes ``rho`` grow like ``exp(-sigma_min tau_max)``;
@@ -389,7 +395,7 @@ def characteristic_roots(
             )
         else:
             values, vectors = scipy.linalg.eig(matrix.toarray())
-        theta = tau * (np.cos(np.pi * np.arange(degree + 1) / degree) - 1.0) / 2.0
+        theta = tau * (_chebyshev_points(degree) - 1.0) / 2.0
         trusted = _exponential_mismatch(values, vectors, theta) <= _EXPONENTIAL_TOL
         values, vectors = values[trusted], vectors[:, trusted]
     roots = values.astype(complex)
