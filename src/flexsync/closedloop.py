@@ -46,7 +46,7 @@ Q1, V1, Q2, V2 = 0, 1, 2, 3
 #: Rows of the state that make up the plant (what channels carry and history keeps).
 PLANT_ROWS = 4
 #: Signals recorded at output times, each of shape (agent, joint).
-SIGNALS = ("u", "e1", "eps1", "eps2", "ur", "identity_link", "identity_motor")
+SIGNALS = ("u", "e1", "eps1", "eps2", "ur", "identity_link", "identity_motor", "q2d")
 PARAMS = ("inertia", "link_damping", "gravity", "motor_inertia", "stiffness", "motor_damping")
 
 
@@ -163,6 +163,7 @@ def agent_dynamics(
     u, ur : motor torque and reference torque [N m]
     identity_link, identity_motor : the left-hand sides of the design note's identity
         (20) less its constant [N m]; ``s1, s2`` are the integrals of ``eps1, eps2``
+    q2d : desired motor angle [rad]
     """
     ur, dur, ddur = reference_torque_jet(
         q1, v1, a1n, j1n, e0, e1, e2, e3, Dn, Bn, Mgln, lam1, kd1, b1
@@ -183,7 +184,7 @@ def agent_dynamics(
     spring = Kn * (s1 - s2)
     identity_link = Dn * (a1 + lam1 * e1) + kd1 * eps1 + spring + b1 * e1
     identity_motor = Jn * (a2 - ddq2d + lam2 * (v2 - dq2d)) + kd2 * eps2 - spring + b2 * (v2 - dq2d)
-    return a1, a2, dc0, dc1, eps1, eps2, u, ur, identity_link, identity_motor
+    return a1, a2, dc0, dc1, eps1, eps2, u, ur, identity_link, identity_motor, q2d
 
 
 def transmitted(cl: ClosedLoop, x: np.ndarray) -> np.ndarray:
@@ -228,7 +229,7 @@ def derivatives(cl: ClosedLoop, x: np.ndarray, received: np.ndarray):
         *cl.plant, D, Bn, Mgln, Jn, Kn, B2n, *cl.gains,
         cl.two_state, cl.velocity_damping,
     )  # fmt: skip
-    a1, a2, dc0, dc1, eps1, eps2, u, ur, id_link, id_motor = out
+    a1, a2, dc0, dc1, eps1, eps2, u, ur, id_link, id_motor, q2d = out
     dx = np.empty_like(x)
     dx[:, Q1], dx[:, V1], dx[:, Q2], dx[:, V2] = v1, a1, v2, a2
     dx[:, PLANT_ROWS] = dc0
@@ -236,6 +237,13 @@ def derivatives(cl: ClosedLoop, x: np.ndarray, received: np.ndarray):
         dx[:, PLANT_ROWS + 1] = dc1
     dx[:, -2], dx[:, -1] = eps1, eps2
     signals = dict(
-        u=u, e1=e[0], eps1=eps1, eps2=eps2, ur=ur, identity_link=id_link, identity_motor=id_motor
+        u=u,
+        e1=e[0],
+        eps1=eps1,
+        eps2=eps2,
+        ur=ur,
+        identity_link=id_link,
+        identity_motor=id_motor,
+        q2d=q2d,
     )
     return dx, signals

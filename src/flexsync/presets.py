@@ -18,7 +18,7 @@ PAPER_DELAYS = (0.0, 0.05, 0.5, 2.5)
 PAPER_GAINS = dict(lam1=1.5, lam2=(3.0, 3.0, 0.5), kd1=0.25, kd2=0.5)
 
 
-def paper_scenario(delay: float = 0.0, **overrides) -> Scenario:
+def paper_scenario(delay: float = 0.0, *, proposition: int | None = None, **overrides) -> Scenario:
     """The experiment of the paper's Section V.
 
     Three one-joint robots of Table I (true inertia ``I`` and damping ``B`` in the
@@ -30,19 +30,20 @@ def paper_scenario(delay: float = 0.0, **overrides) -> Scenario:
     Parameters
     ----------
     delay : float
-        The delay on every channel [s]. ``0`` uses Proposition 1 (law (8),
-        ``b1 = b2 = 0``); a positive delay Proposition 2 (law (19), ``b1 = 0.5``,
-        ``b2 = 0``).
+        The delay on every channel [s].
+    proposition : {1, 2}, optional
+        Which controller: 1 is law (8) with ``b1 = b2 = 0``, 2 is law (19) with
+        ``b1 = 0.5``, ``b2 = 0``. Default: 1 without delay, 2 with.
     **overrides
         Scenario fields (``graph``, ``model``, ``q2_0``, ...) or controller gains
         (``lam1``, ``b1``, ...) to change.
     """
     plant, model = paper_robots()
     gain_overrides = {k: overrides.pop(k) for k in list(overrides) if k in GAIN_NAMES}
-    if delay == 0:
-        controller = PaperController(proposition=1, **{**PAPER_GAINS, **gain_overrides})
-    else:
-        controller = PaperController(proposition=2, b1=0.5, **{**PAPER_GAINS, **gain_overrides})
+    if proposition is None:
+        proposition = 1 if delay == 0 else 2
+    gains = {**PAPER_GAINS, **({"b1": 0.5} if proposition == 2 else {}), **gain_overrides}
+    controller = PaperController(proposition=proposition, **gains)
     fields = dict(
         plant=plant,
         model=model,

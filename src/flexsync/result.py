@@ -16,6 +16,7 @@ VARIABLES = (
     ("dq1", ("agent", "joint"), "rad/s", "link velocity"),
     ("q2", ("agent", "joint"), "rad", "motor angle"),
     ("dq2", ("agent", "joint"), "rad/s", "motor velocity"),
+    ("q2d", ("agent", "joint"), "rad", "desired motor angle"),
     ("u", ("agent", "joint"), "N m", "motor torque"),
     ("e1", ("agent", "joint"), "rad", "consensus error (12)"),
     ("eps", ("agent", "side", "joint"), "rad/s", "control errors eps1 (link), eps2 (motor)"),
@@ -45,6 +46,8 @@ class Result:
         Output times [s].
     q1, dq1, q2, dq2 : ndarray
         Link and motor angles [rad] and velocities [rad/s].
+    q2d : ndarray
+        Desired motor angle [rad]; ``q2 - q2d`` is the motor tracking error.
     u : ndarray
         Motor torques [N m].
     e1 : ndarray
@@ -71,6 +74,7 @@ class Result:
     dq1: np.ndarray
     q2: np.ndarray
     dq2: np.ndarray
+    q2d: np.ndarray
     u: np.ndarray
     e1: np.ndarray
     eps: np.ndarray
@@ -127,7 +131,7 @@ class Result:
         """Write a long-format CSV: time, agent, joint and one column per signal."""
         path = Path(path)
         ds = self.to_xarray()
-        flat = ds[["q1", "dq1", "q2", "dq2", "u", "e1"]].to_dataframe()
+        flat = ds[["q1", "dq1", "q2", "dq2", "q2d", "u", "e1"]].to_dataframe()
         for side in ("link", "motor"):
             flat[f"eps_{side}"] = ds["eps"].sel(side=side).to_dataframe()["eps"]
         tmp = path.with_name(path.name + ".part")

@@ -147,6 +147,7 @@ def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
         dq1=states[:, :, 1],
         q2=states[:, :, 2],
         dq2=states[:, :, 3],
+        q2d=signals["q2d"],
         u=signals["u"],
         e1=signals["e1"],
         eps=np.stack([signals["eps1"], signals["eps2"]], axis=2),

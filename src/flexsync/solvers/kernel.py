@@ -132,7 +132,7 @@ def _rhs(
                 gains[4, i, q], gains[5, i, q], gains[6, i, q],
                 two_state, velocity_damping,
             )  # fmt: skip
-            a1, a2, dc0, dc1, eps1, eps2, u_, ur, id_link, id_motor = out
+            a1, a2, dc0, dc1, eps1, eps2, u_, ur, id_link, id_motor, q2d = out
             dx[i, 0, q] = x[i, 1, q]
             dx[i, 1, q] = a1
             dx[i, 2, q] = x[i, 3, q]
@@ -150,6 +150,7 @@ def _rhs(
                 sig[i, 4, q] = ur
                 sig[i, 5, q] = id_link
                 sig[i, 6, q] = id_motor
+                sig[i, 7, q] = q2d
 
 
 @nb.njit(cache=True)
@@ -166,7 +167,7 @@ def _run(
     k2 = np.empty_like(x)
     k3 = np.empty_like(x)
     k4 = np.empty_like(x)
-    sig = np.empty((N, N_SIGNALS, n))
+    sig = np.empty((N, rec_sig.shape[2], n))
     jets = np.empty((N, 4, n))
     Yh = np.zeros((B, N, 4, n))
     DYh = np.zeros((B, N, 3, n))
