@@ -1,0 +1,79 @@
+"""Measures of a simulated consensus: disagreement, settling, effort, identity residuals."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flexsync._validation import positive_float
+from flexsync.result import Result
+
+__all__ = [
+    "disagreement",
+    "consensus_value",
+    "settling_time",
+    "peak_effort",
+    "rms_effort",
+    "control_error_norm",
+    "identity_residual",
+    "summary",
+]
+
+
+def disagreement(result: Result) -> np.ndarray:
+    """``max_ij |q1_i - q1_j|`` over agents (and the largest over joints) [rad], shape (T,)."""
+    return np.ptp(result.q1, axis=1).max(axis=-1)
+
+
+def consensus_value(result: Result) -> np.ndarray:
+    """Mean final link angle over agents [rad], shape (n,)."""
+    return result.q1[-1].mean(axis=0)
+
+
+def settling_time(result: Result, tol: float = 0.02) -> float:
+    """First time [s] after which the disagreement stays below ``tol`` times its
+    initial value; ``nan`` if it does not settle within the run."""
+    tol = positive_float(tol, "tol")
+    d = disagreement(result)
+    above = np.nonzero(d > tol * d[0])[0]
+    if above.size == 0:
+        return float(result.t[0])
+    last = above[-1]
+    return float(result.t[last + 1]) if last + 1 < d.size else float("nan")
+
+
+def peak_effort(result: Result) -> np.ndarray:
+    """``max_t |u_i|`` per robot (largest over joints) [N m], shape (N,)."""
+    return np.abs(result.u).max(axis=(0, 2))
+
+
+def rms_effort(result: Result) -> np.ndarray:
+    """Root-mean-square motor torque per robot over the run [N m], shape (N,)."""
+    return np.sqrt(np.mean(result.u**2, axis=(0, 2)))
+
+
+def control_error_norm(result: Result) -> np.ndarray:
+    """Euclidean norm of all control errors ``eps`` [rad/s], shape (T,)."""
+    return np.sqrt(np.sum(result.eps**2, axis=(1, 2, 3)))
+
+
+def identity_residual(result: Result) -> np.ndarray:
+    """Largest residual of the closed-loop identity (20) over agents, rows and joints
+    [N m], shape (T,). Zero up to integration error when the nominal model equals the
+    plant (see ``shared/design/controller.md``)."""
+    return np.abs(result.identity).max(axis=(1, 2, 3))
+
+
+def summary(result: Result, *, tol: float = 0.02) -> dict:
+    """The figures a results table shows for one run (plain Python types)."""
+    d = disagreement(result)
+    return {
+        "t_end_s": float(result.t[-1]),
+        "status": result.status,
+        "initial_disagreement_rad": float(d[0]),
+        "final_disagreement_rad": float(d[-1]),
+        "consensus_value_rad": consensus_value(result).tolist(),
+        f"settling_time_{round(tol * 100)}pct_s": settling_time(result, tol),
+        "peak_effort_Nm": peak_effort(result).tolist(),
+        "final_eps_norm": float(control_error_norm(result)[-1]),
+        "final_link_speed_rad_s": float(np.abs(result.dq1[-1]).max()),
+    }

@@ -1,0 +1,101 @@
+"""Figures: the paper's (Section V) and the standard views of one run."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from flexsync import metrics  # noqa: E402
+from flexsync.result import Result  # noqa: E402
+
+__all__ = ["SIGNALS", "signal", "plot_signal", "panels", "standard_figure", "save"]
+
+#: Plottable signals: name -> (label, unit, function of a Result giving (T, N, n)).
+SIGNALS = {
+    "q1": ("link angle $q_{i1}$", "rad", lambda r: r.q1),
+    "q2": ("motor angle $q_{i2}$", "rad", lambda r: r.q2),
+    "e1": ("consensus error $e_{i1}$", "rad", lambda r: r.e1),
+    "tracking": ("tracking error $q_{i2} - q_{i2d}$", "rad", lambda r: r.q2 - r.q2d),
+    "eps1": (r"control error $\epsilon_{i1}$", "rad/s", lambda r: r.eps[:, :, 0]),
+    "eps2": (r"control error $\epsilon_{i2}$", "rad/s", lambda r: r.eps[:, :, 1]),
+    "u": ("motor torque $u_i$", "N m", lambda r: r.u),
+}
+
+
+def signal(result: Result, name: str) -> np.ndarray:
+    """The named signal of ``result``, shape (T, N, n)."""
+    if name not in SIGNALS:
+        raise ValueError(f"signal must be one of {sorted(SIGNALS)}, got {name!r}")
+    return SIGNALS[name][2](result)
+
+
+def plot_signal(result: Result, name: str, ax=None, *, degrees: bool = False):
+    """Plot one signal of every robot (and joint) against time on ``ax``."""
+    ax = ax or plt.gca()
+    label, unit, _ = SIGNALS[name]
+    values = signal(result, name)
+    if degrees and unit == "rad":
+        values, unit = np.degrees(values), "deg"
+    n_joints = values.shape[2]
+    for i in range(values.shape[1]):
+        for k in range(n_joints):
+            suffix = f", joint {k + 1}" if n_joints > 1 else ""
+            ax.plot(result.t, values[:, i, k], lw=1.2, label=f"robot {i + 1}{suffix}")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(f"{label} [{unit}]")
+    ax.grid(alpha=0.3)
+    return ax
+
+
+def panels(
+    items: Sequence[tuple[Result, str, str]],
+    *,
+    degrees: bool = False,
+    suptitle: str | None = None,
+):
+    """Stacked panels, one per ``(result, signal name, title)``."""
+    fig, axes = plt.subplots(len(items), 1, figsize=(7, 2.6 * len(items)), squeeze=False)
+    for ax, (res, name, title) in zip(axes[:, 0], items, strict=True):
+        plot_signal(res, name, ax, degrees=degrees)
+        ax.set_title(title, fontsize=10)
+    axes[0, 0].legend(fontsize=8, loc="best")
+    if suptitle:
+        fig.suptitle(suptitle)
+    fig.tight_layout()
+    return fig
+
+
+def standard_figure(result: Result, *, degrees: bool = True):
+    """Link angles, consensus errors, torques and the disagreement (log scale)."""
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6.5))
+    plot_signal(result, "q1", axes[0, 0], degrees=degrees)
+    plot_signal(result, "e1", axes[0, 1])
+    plot_signal(result, "u", axes[1, 0])
+    d = metrics.disagreement(result)
+    axes[1, 1].semilogy(result.t, np.maximum(d, 1e-16), color="k")
+    axes[1, 1].set_xlabel("time [s]")
+    axes[1, 1].set_ylabel(r"disagreement $\max_{ij}|q_{i1}-q_{j1}|$ [rad]")
+    axes[1, 1].grid(alpha=0.3, which="both")
+    if result.n_agents <= 10:
+        axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def save(fig, path_stem: str | Path, formats: Sequence[str] = ("png", "pdf")) -> list[Path]:
+    """Save ``fig`` as ``path_stem.<format>`` for each format (atomically); close it."""
+    paths = []
+    for fmt in formats:
+        path = Path(f"{path_stem}.{fmt}")
+        tmp = path.with_name(f".{path.name}.part")
+        fig.savefig(tmp, format=fmt, dpi=150)
+        tmp.replace(path)
+        paths.append(path)
+    plt.close(fig)
+    return paths
