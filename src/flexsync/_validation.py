@@ -41,7 +41,7 @@ def check_finite(arr: np.ndarray, name: str) -> None:
     bad = ~np.isfinite(arr)
     if np.any(bad):
         idx = tuple(int(k) for k in np.argwhere(bad)[0])
-        raise ValueError(f"{name} must be finite, got {arr[idx]!r} at index {idx}")
+        raise ValueError(f"{name} must be finite, got {float(arr[idx])!r} at index {idx}")
 
 
 def positive_float(value, name: str, *, allow_zero: bool = False) -> float:

@@ -67,7 +67,7 @@ class Graph:
         check_finite(w, "weights")
         if np.any(w <= 0):
             k = int(np.argmax(w <= 0))
-            raise ValueError(f"weights[{k}] must be > 0, got {w[k]!r}")
+            raise ValueError(f"weights[{k}] must be > 0, got {float(w[k])!r}")
         adjacency = np.zeros((n, n))
         for (s, r), wk in zip(pairs.astype(int), w, strict=True):
             if adjacency[r, s]:
@@ -84,7 +84,7 @@ class Graph:
         check_finite(a, "adjacency")
         if np.any(a < 0):
             i, j = np.argwhere(a < 0)[0]
-            raise ValueError(f"adjacency[{i}, {j}] must be >= 0, got {a[i, j]!r}")
+            raise ValueError(f"adjacency[{i}, {j}] must be >= 0, got {float(a[i, j])!r}")
         if np.any(np.diag(a) != 0):
             i = int(np.flatnonzero(np.diag(a))[0])
             raise ValueError(f"adjacency[{i}, {i}] is a self-loop; the diagonal must be 0")
@@ -299,7 +299,7 @@ def resolve_delays(delays, graph: Graph) -> np.ndarray:
         e = int(np.argmax(values < 0))
         raise ValueError(
             f"delays must be >= 0: channel {graph.senders[e]} -> {graph.receivers[e]} has "
-            f"delay {values[e]!r}"
+            f"delay {float(values[e])!r}"
         )
     return values
 

@@ -78,7 +78,7 @@ class Robots:
                 agent, joint = (int(k) for k in np.argwhere(bad)[0])
                 raise ValueError(
                     f"Robots.{f.name}[agent {agent}, joint {joint}] must be "
-                    f"{'> 0' if strict else '>= 0'}, got {value[agent, joint]!r}"
+                    f"{'> 0' if strict else '>= 0'}, got {float(value[agent, joint])!r}"
                 )
             value.setflags(write=False)
             object.__setattr__(self, f.name, value)
@@ -151,6 +151,12 @@ class Robots:
     def gravity_torque(self, q1: np.ndarray) -> np.ndarray:
         """Gravity torques ``G(q1) = Mgl sin q1``, shape ``(N, n)`` [N m]."""
         return self.gravity * np.sin(q1)
+
+    def gravity_jet(self, q1: np.ndarray, dq1: np.ndarray, ddq1: np.ndarray):
+        """``G(q1)`` and its first two time derivatives along ``(q1, q1', q1'')`` [N m]."""
+        sin, cos = np.sin(q1), np.cos(q1)
+        g = self.gravity
+        return g * sin, g * cos * dq1, g * (cos * ddq1 - sin * dq1 * dq1)
 
     def stiffness_matrix(self) -> np.ndarray:
         """Joint stiffness matrices ``K``, shape ``(N, n, n)`` [N m/rad]."""
