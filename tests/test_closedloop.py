@@ -108,7 +108,7 @@ def test_reference_torque_derivatives_are_exact():
     h = 1e-4
 
     def signals(t):
-        q1, v1, a1, j1, s1 = (np.sin(t), np.cos(t), -np.sin(t), -np.cos(t), np.sin(t))
+        q1, v1, a1, j1 = np.sin(t), np.cos(t), -np.sin(t), -np.cos(t)
         e = [np.exp(-t) * c for c in (1.0, -1.0, 1.0, -1.0)]
         return paper.reference_torque_jet(q1, v1, a1, j1, *e, 0.05, 0.01, 1.2, 1.5, 0.25, 0.5)
 
