@@ -120,10 +120,10 @@ class Result:
         return xr.Dataset(data, coords=coords, attrs=attrs)
 
     def to_netcdf(self, path: str | Path) -> Path:
-        """Write the dataset to NetCDF (h5netcdf engine), atomically; returns the path."""
+        """Write the dataset to NetCDF (netCDF4 engine), atomically; returns the path."""
         path = Path(path)
         tmp = path.with_name(path.name + ".part")
-        self.to_xarray().to_netcdf(tmp, engine="h5netcdf")
+        self.to_xarray().to_netcdf(tmp, engine="netcdf4")
         tmp.replace(path)
         return path
 
@@ -142,7 +142,7 @@ class Result:
 
 def load_result(path: str | Path) -> Result:
     """Read a :class:`Result` written by :meth:`Result.to_netcdf` (without its scenario)."""
-    with xr.open_dataset(path, engine="h5netcdf") as ds:
+    with xr.open_dataset(path, engine="netcdf4") as ds:
         ds = ds.load()
     stats = {k[len("stats_") :]: v for k, v in ds.attrs.items() if k.startswith("stats_")}
     return Result(

@@ -1,0 +1,150 @@
+"""simulate() at the boundary: argument validation, divergence, results and files."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import flexsync as fs
+from flexsync import metrics
+
+
+def test_public_contract_of_the_readme_example():
+    sc = fs.paper_scenario(delay=0.5)
+    res = fs.simulate(sc, t_end=2.0, dt=1e-3)
+    assert res.t.shape == (2001,) and res.q1.shape == (2001, 3, 1)
+    assert res.scenario is sc and res.ok
+    ds = res.to_xarray()
+    assert ds["q1"].dims == ("time", "agent", "joint")
+    assert ds["q1"].attrs["units"] == "rad" and ds["time"].attrs["units"] == "s"
+    with pytest.raises(ValueError, match="read-only"):
+        res.q1[0, 0, 0] = 1.0
+
+
+def test_netcdf_and_csv_round_trip(tmp_path):
+    res = fs.simulate(fs.paper_scenario(0.5), t_end=1.0, save_every=10)
+    path = res.to_netcdf(tmp_path / "run.nc")
+    back = fs.load_result(path)
+    for name in ("t", "q1", "dq1", "q2", "dq2", "q2d", "u", "e1", "eps", "identity"):
+        assert np.array_equal(getattr(back, name), getattr(res, name)), name
+    assert back.stats["solver"] == "rk4"
+    csv = res.to_csv(tmp_path / "run.csv")
+    table = np.genfromtxt(csv, delimiter=",", names=True)
+    assert table.size == res.t.size * 3
+    assert {"time", "agent", "joint", "q1", "u", "eps_link", "eps_motor"} <= set(table.dtype.names)
+    assert not list(tmp_path.glob("*.part"))
+    assert isinstance(xr.open_dataset(path, engine="netcdf4"), xr.Dataset)
+
+
+def test_output_decimation_keeps_every_kth_sample():
+    sc = fs.paper_scenario(0.5)
+    full = fs.simulate(sc, t_end=2.0)
+    every = fs.simulate(sc, t_end=2.0, save_every=50)
+    assert np.array_equal(every.t, full.t[::50])
+    assert np.array_equal(every.q1, full.q1[::50])
+
+
+def test_divergence_names_time_and_agent():
+    # dt = 0.05 s is beyond RK4's stability for the stiffest joint (sqrt(K/J) = 88 1/s).
+    sc = fs.paper_scenario(0.0)
+    with pytest.raises(fs.SimulationError, match=r"diverged at t = [\d.]+ s: agent \d, joint 0"):
+        fs.simulate(sc, t_end=10.0, dt=0.05)
+    res = fs.simulate(sc, t_end=10.0, dt=0.05, throw=False)
+    assert res.status == "diverged" and not res.ok
+    assert res.t[-1] < 10.0 and np.all(np.isfinite(res.q1))
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, message",
+    [
+        (dict(t_end=0.0), ValueError, "t_end must be a finite number > 0, got 0"),
+        (dict(t_end=1.0, dt=0.1), ValueError, r"dt must be <= the smallest nonzero delay"),
+        (dict(t_end=1.0, dt=-1e-3), ValueError, "dt must be a finite number > 0"),
+        (dict(t_end=1.0, solver="euler"), ValueError, "solver must be one of"),
+        (dict(t_end=1.0, save_every=0), ValueError, "save_every must be an integer >= 1"),
+        (dict(t_end=np.nan), ValueError, "t_end must be a finite number"),
+    ],
+)
+def test_simulate_validates_its_arguments(kwargs, error, message):
+    with pytest.raises(error, match=message):
+        fs.simulate(fs.paper_scenario(0.05), **kwargs)
+
+
+def test_simulate_rejects_non_scenarios():
+    with pytest.raises(TypeError, match="scenario must be a Scenario, got dict"):
+        fs.simulate({}, t_end=1.0)
+
+
+@pytest.mark.parametrize(
+    "build, message",
+    [
+        (lambda: fs.paper_scenario(0.5, proposition=1), "Proposition 1 assumes no delays"),
+        (lambda: fs.paper_scenario(0.5, graph=fs.Graph.path(3)), "node 0 cannot be reached"),
+        (lambda: fs.paper_scenario(0.5, graph=fs.Graph.cycle(4)), "graph has 4 nodes"),
+        (lambda: fs.paper_scenario(0.5, q1_0=[0.1, 0.2]), "q1_0 must be a scalar, a per-agent"),
+        (lambda: fs.paper_scenario(0.5, q1_0=[0.1, np.nan, 0.2]), "q1_0 must be finite"),
+        (lambda: fs.paper_scenario(0.5, lam1=-1.0), "controller.lam1 must be > 0"),
+        (lambda: fs.paper_scenario(0.5, kd2=[0.5, -0.5, 0.5]), "controller.kd2 must be >= 0"),
+        (lambda: fs.paper_scenario(0.0, b1=0.5), "b1 must be 0 for Proposition 1"),
+        (lambda: fs.paper_scenario(0.5, delays=-1.0), "delays must be >= 0"),
+        (lambda: fs.paper_scenario(0.5, colour="red"), "unknown overrides \\['colour'\\]"),
+        (lambda: fs.PaperController(realisation="three"), "realisation must be one of"),
+        (lambda: fs.PaperController(motor_damping="x"), "motor_damping must be one of"),
+        (
+            lambda: fs.Robots.from_values(
+                n_agents=2, inertia=[0.1, -0.1], gravity=1.0, motor_inertia=0.01, stiffness=10
+            ),
+            r"Robots.inertia\[agent 1, joint 0\] must be > 0, got -0.1",
+        ),
+        (
+            lambda: fs.Robots.from_values(
+                n_agents=2, inertia=[0.1, 0.2, 0.3], gravity=1, motor_inertia=1, stiffness=1
+            ),
+            "Robots.inertia must be a scalar, a per-agent array of length 2",
+        ),
+    ],
+)
+def test_scenario_validation_errors(build, message):
+    with pytest.raises((ValueError, TypeError), match=message):
+        build()
+
+
+def test_proposition1_accepts_a_graph_with_only_a_spanning_tree():
+    sc = fs.paper_scenario(0.0, graph=fs.Graph.path(3))
+    res = fs.simulate(sc, t_end=30.0, save_every=100)
+    assert metrics.disagreement(res)[-1] < 1e-6
+
+
+def test_metrics_on_a_known_run():
+    res = fs.simulate(fs.paper_scenario(0.05), t_end=20.0, save_every=10)
+    d = metrics.disagreement(res)
+    ts = metrics.settling_time(res, 0.02)
+    assert d[res.t >= ts].max() <= 0.02 * d[0]
+    assert d[np.searchsorted(res.t, ts) - 1] > 0.02 * d[0]
+    assert metrics.peak_effort(res).shape == (3,)
+    assert np.all(metrics.rms_effort(res) <= metrics.peak_effort(res))
+    summary = metrics.summary(res)
+    assert summary["final_disagreement_rad"] == pytest.approx(d[-1])
+    json.dumps(summary)
+    long = fs.simulate(fs.paper_scenario(2.5), t_end=20.0, save_every=100)
+    assert np.isnan(metrics.settling_time(long, 0.001))
+
+
+def test_reproduce_command_writes_figures_and_summaries(tmp_path):
+    out = tmp_path / "paper"
+    done = subprocess.run(
+        [sys.executable, "-m", "flexsync.cli", "reproduce", "--out", str(out), "--t-end", "6"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert str(out) in done.stdout
+    for k in range(2, 7):
+        assert len(list(out.glob(f"fig{k}_*.png"))) == 1
+        assert len(list(out.glob(f"fig{k}_*.pdf"))) == 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) == {"0", "0.05", "0.5", "2.5"}
+    assert "| 0.5 |" in (out / "summary.md").read_text()
