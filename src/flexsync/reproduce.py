@@ -87,9 +87,11 @@ def _markdown(summary: dict, t_end: float, dt: float) -> str:
     ]
     for delay, s in summary.items():
         peaks = ", ".join(f"{p:.3f}" for p in s["peak_effort_Nm"])
+        settle = s["settling_time_2pct_s"]
+        settle = f"{settle:.2f}" if settle == settle else f"> {t_end:g}"
         lines.append(
             f"| {delay} | {s['final_disagreement_rad']:.3g} | "
-            f"{s['consensus_value_rad'][0]:.6f} | {s['settling_time_2pct_s']:.2f} | "
+            f"{s['consensus_value_rad'][0]:.6f} | {settle} | "
             f"{peaks} | {s['final_eps_norm']:.3g} |"
         )
     return "\n".join(lines) + "\n"
