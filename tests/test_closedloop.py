@@ -233,7 +233,10 @@ def _order_on_closed_loop(delay, jump_rates=True):
         t, q1 = run(dt)
         idx = np.searchsorted(t_ref, t - 1e-9)
         assert np.allclose(t_ref[idx], t)
-        errors.append(np.abs(q1 - ref[idx]).max())
+        # Before t = T every robot still sees its neighbours' constant past: measure
+        # where the delay acts.
+        late = t > delay
+        errors.append(np.abs(q1 - ref[idx])[late].max())
     return np.polyfit(np.log(dts), np.log(errors), 1)[0], errors
 
 
