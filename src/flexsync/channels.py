@@ -1,0 +1,293 @@
+"""What a receiver sees of a sender's past: channel models as timestamp maps.
+
+Every channel delivers the sender's link jet as it was at a *sender time* ``s(t)``
+that depends on the receiver's time ``t``:
+
+* :class:`ConstantDelay`: ``s = t - T`` (the paper's channel);
+* :class:`SineDelay`: ``s = t - T0 - A sin(2 pi f t + phase)``, bounded and causal
+  (``2 pi f A < 1`` so ``s`` increases and packets stay in order);
+* :class:`SwitchingDelay`: a piecewise-constant delay that switches at given times,
+  or at a fixed period with seeded random values (i.i.d. jitter above a minimum, or a
+  bounded random walk); with ``in_order`` the receiver never goes back to an older
+  packet than the newest it has seen (the sender time is held until it catches up);
+* :class:`Sampled`: the sender transmits every ``1 / rate`` seconds, each packet
+  travels ``delay`` seconds, and may be lost (seeded Bernoulli or Gilbert-Elliott
+  bursts); the receiver holds the newest packet received (zero-order hold).
+
+``timestamps(t)`` evaluates ``s`` exactly (no smoothing) for increasing receiver
+times, and ``jumps(t_end)`` lists the receiver times where ``s`` is discontinuous, on
+which a fixed-step integrator must land. The controllers never see any of this: they
+only receive the jets.
+
+Which of the paper's guarantees apply: Proposition 2 is proved for constant delays.
+For time-varying delays, loss and sampling the proof does not apply (the
+Lyapunov-Krasovskii functional assumes constant ``T_ir``); simulations show what
+happens, and the stability tools assume constant delays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flexsync._validation import positive_float
+
+__all__ = ["ConstantDelay", "SineDelay", "SwitchingDelay", "Sampled", "Channel"]
+
+
+class Channel:
+    """Base class: a map from receiver time to sender time."""
+
+    def timestamps(self, t: np.ndarray) -> np.ndarray:
+        """Sender time ``s(t)`` [s] for receiver times ``t`` (right-continuous)."""
+        raise NotImplementedError
+
+    def jumps(self, t_end: float) -> np.ndarray:
+        """Receiver times in ``(0, t_end]`` where ``s`` jumps."""
+        return np.zeros(0)
+
+    def max_delay(self, t_end: float) -> float:
+        """Largest ``t - s(t)`` on ``[0, t_end]`` [s] (sizes the history)."""
+        raise NotImplementedError
+
+    def min_delay(self, t_end: float) -> float:
+        """Smallest ``t - s(t)`` on ``[0, t_end]`` [s]."""
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class ConstantDelay(Channel):
+    """``s(t) = t - delay``."""
+
+    delay: float
+
+    def __post_init__(self):
+        object.__setattr__(self, "delay", positive_float(self.delay, "delay", allow_zero=True))
+
+    def timestamps(self, t):
+        return np.asarray(t, dtype=float) - self.delay
+
+    def max_delay(self, t_end):
+        return self.delay
+
+    def min_delay(self, t_end):
+        return self.delay
+
+
+@dataclass(frozen=True)
+class SineDelay(Channel):
+    """``T(t) = mean + amplitude sin(2 pi frequency t + phase)``; needs
+    ``0 <= amplitude <= mean`` and ``2 pi frequency amplitude < 1`` (causal, in order).
+    """
+
+    mean: float
+    amplitude: float
+    frequency: float
+    phase: float = 0.0
+
+    def __post_init__(self):
+        mean = positive_float(self.mean, "mean")
+        amp = positive_float(self.amplitude, "amplitude", allow_zero=True)
+        freq = positive_float(self.frequency, "frequency", allow_zero=True)
+        if amp > mean:
+            raise ValueError(f"amplitude must be <= mean ({mean:g} s), got {amp:g} s")
+        if 2 * np.pi * freq * amp >= 1:
+            raise ValueError(
+                "2 pi frequency amplitude must be < 1 (the delay may not grow faster than "
+                f"time), got {2 * np.pi * freq * amp:g}"
+            )
+        object.__setattr__(self, "phase", float(self.phase))
+
+    def delay_at(self, t):
+        """``T(t)`` [s]."""
+        w = 2 * np.pi * self.frequency
+        return self.mean + self.amplitude * np.sin(w * np.asarray(t, dtype=float) + self.phase)
+
+    def timestamps(self, t):
+        t = np.asarray(t, dtype=float)
+        return t - self.delay_at(t)
+
+    def max_delay(self, t_end):
+        return self.mean + self.amplitude
+
+    def min_delay(self, t_end):
+        return self.mean - self.amplitude
+
+
+@dataclass(frozen=True)
+class SwitchingDelay(Channel):
+    """A piecewise-constant delay ``values[k]`` on ``[times[k], times[k+1])``.
+
+    ``times[0]`` must be 0. With ``in_order`` (default) a switch to a longer delay
+    holds the newest packet's sender time until ``t - T`` catches up with it.
+    Build random sequences with :meth:`jitter` or :meth:`random_walk`.
+    """
+
+    times: tuple
+    values: tuple
+    in_order: bool = True
+
+    def __post_init__(self):
+        times = np.asarray(self.times, dtype=float)
+        values = np.asarray(self.values, dtype=float)
+        if times.ndim != 1 or times.shape != values.shape or times.size == 0:
+            raise ValueError(
+                f"times and values must be 1-D of equal length, got {times.shape} and "
+                f"{values.shape}"
+            )
+        if times[0] != 0 or np.any(np.diff(times) <= 0):
+            raise ValueError("times must start at 0 and increase strictly")
+        if not np.all(np.isfinite(values)) or np.any(values < 0):
+            raise ValueError(f"values must be finite delays >= 0, got min {values.min()!r}")
+        object.__setattr__(self, "times", tuple(times.tolist()))
+        object.__setattr__(self, "values", tuple(values.tolist()))
+
+    @classmethod
+    def jitter(cls, *, minimum, spread, period, t_end, seed, in_order=True):
+        """I.i.d. delays ``minimum + Uniform(0, spread)`` redrawn every ``period`` s."""
+        period = positive_float(period, "period")
+        n = int(np.ceil(positive_float(t_end, "t_end") / period)) + 1
+        rng = np.random.default_rng(seed)
+        values = positive_float(minimum, "minimum", allow_zero=True) + rng.uniform(
+            0, positive_float(spread, "spread", allow_zero=True), n
+        )
+        return cls(tuple(np.arange(n) * period), tuple(values), in_order)
+
+    @classmethod
+    def random_walk(cls, *, start, step, lower, upper, period, t_end, seed, in_order=True):
+        """A random walk of the delay (steps ``+-step`` every ``period`` s), reflected
+        into ``[lower, upper]``."""
+        if not 0 <= lower <= start <= upper:
+            raise ValueError(f"need 0 <= lower <= start <= upper, got {lower}, {start}, {upper}")
+        period = positive_float(period, "period")
+        n = int(np.ceil(positive_float(t_end, "t_end") / period)) + 1
+        rng = np.random.default_rng(seed)
+        values = np.empty(n)
+        values[0] = start
+        for k in range(1, n):
+            v = values[k - 1] + step * rng.choice((-1.0, 1.0))
+            values[k] = (
+                upper - (v - upper) if v > upper else (lower + (lower - v) if v < lower else v)
+            )
+        return cls(tuple(np.arange(n) * period), tuple(values), in_order)
+
+    def _raw(self, t):
+        times, values = np.asarray(self.times), np.asarray(self.values)
+        k = np.searchsorted(times, t, side="right") - 1
+        return t - values[k]
+
+    def timestamps(self, t):
+        t = np.asarray(t, dtype=float)
+        raw = self._raw(t)
+        if not self.in_order:
+            return raw
+        # Newest sender time seen so far: the raw map is increasing between switches, so
+        # its running maximum is the max of its value now and its left limits at the
+        # switches before t.
+        times, values = np.asarray(self.times), np.asarray(self.values)
+        left = times[1:] - values[:-1]  # s just before each switch
+        best = np.maximum.accumulate(np.concatenate([[-np.inf], left]))
+        k = np.searchsorted(times, t, side="right") - 1
+        return np.maximum(raw, best[k])
+
+    def jumps(self, t_end):
+        times, values = np.asarray(self.times), np.asarray(self.values)
+        inside = (times > 0) & (times <= t_end)
+        # A switch to a shorter delay makes s jump forward; to a longer one, backward
+        # (or, in order, it holds: continuous, with a kink where it catches up).
+        up = inside.copy()
+        up[1:] &= values[1:] < values[:-1]
+        down = inside.copy()
+        down[1:] &= values[1:] > values[:-1]
+        jumps = times[up]
+        if not self.in_order:
+            jumps = np.concatenate([jumps, times[down]])
+        return np.unique(jumps)
+
+    def max_delay(self, t_end):
+        return float(max(v for t, v in zip(self.times, self.values, strict=True) if t <= t_end))
+
+    def min_delay(self, t_end):
+        return float(min(v for t, v in zip(self.times, self.values, strict=True) if t <= t_end))
+
+
+@dataclass(frozen=True)
+class Sampled(Channel):
+    """Packets every ``1 / rate`` s (first at ``offset``), each delivered ``delay`` s
+    later unless lost; the receiver holds the newest packet received.
+
+    Parameters
+    ----------
+    rate : float
+        Transmissions per second [Hz].
+    delay : float
+        Transport delay of every packet [s].
+    loss : float
+        Bernoulli loss probability, or with ``burst`` the loss probability in the
+        Gilbert-Elliott "bad" state (0 in the good state).
+    burst : tuple (p_good_to_bad, p_bad_to_good), optional
+        Gilbert-Elliott transition probabilities per packet.
+    seed : int
+        Seed of the loss sequence.
+    offset : float
+        Time of the first transmission [s], in ``[0, 1 / rate)``.
+    """
+
+    rate: float
+    delay: float = 0.0
+    loss: float = 0.0
+    burst: tuple | None = None
+    seed: int = 0
+    offset: float = 0.0
+
+    def __post_init__(self):
+        positive_float(self.rate, "rate")
+        positive_float(self.delay, "delay", allow_zero=True)
+        if not 0 <= self.loss <= 1:
+            raise ValueError(f"loss must be a probability in [0, 1], got {self.loss!r}")
+        if self.burst is not None:
+            if len(self.burst) != 2 or not all(0 <= p <= 1 for p in self.burst):
+                raise ValueError(f"burst must be two probabilities, got {self.burst!r}")
+        if not 0 <= self.offset < 1 / self.rate:
+            raise ValueError(f"offset must be in [0, 1/rate), got {self.offset!r}")
+
+    def lost(self, n_packets: int) -> np.ndarray:
+        """Which of the first ``n_packets`` packets are lost (seeded, reproducible)."""
+        rng = np.random.default_rng(self.seed)
+        draws = rng.random(n_packets)
+        if self.burst is None:
+            return draws < self.loss
+        p_gb, p_bg = self.burst
+        switch = rng.random(n_packets)
+        bad = np.zeros(n_packets, dtype=bool)
+        state = False
+        for k in range(n_packets):
+            state = switch[k] < (1 - p_bg if state else p_gb)
+            bad[k] = state
+        return bad & (draws < self.loss)
+
+    def _packets(self, t_end):
+        n = int(np.floor((t_end - self.offset - self.delay) * self.rate)) + 1
+        n = max(n, 0)
+        sent = self.offset + np.arange(n) / self.rate
+        keep = ~self.lost(n)
+        return sent[keep], sent[keep] + self.delay
+
+    def timestamps(self, t):
+        t = np.asarray(t, dtype=float)
+        sent, arrived = self._packets(float(np.max(t, initial=0.0)))
+        k = np.searchsorted(arrived, t + 1e-12 / self.rate, side="right") - 1
+        # Before the first packet arrives the receiver holds the sender's past: its
+        # jet at rest, i.e. any time before 0.
+        return np.where(k >= 0, sent[np.maximum(k, 0)], -np.inf)
+
+    def jumps(self, t_end):
+        _, arrived = self._packets(t_end)
+        return arrived[(arrived > 0) & (arrived <= t_end)]
+
+    def max_delay(self, t_end):
+        return float(t_end)  # a burst of losses can hold an old packet for long
+
+    def min_delay(self, t_end):
+        return float(self.delay)

@@ -1,0 +1,83 @@
+import numpy as np
+import pytest
+
+from flexsync.channels import ConstantDelay, Sampled, SineDelay, SwitchingDelay
+
+T = np.linspace(0.0, 20.0, 20001)
+
+
+def test_constant_in_fact_is_the_constant_delay():
+    const = ConstantDelay(0.5).timestamps(T)
+    assert np.array_equal(SineDelay(0.5, 0.0, 1.0).timestamps(T), const)
+    assert np.array_equal(SwitchingDelay((0.0, 3.0), (0.5, 0.5)).timestamps(T), const)
+    assert SwitchingDelay((0.0, 3.0), (0.5, 0.5)).jumps(20.0).size == 0
+
+
+def test_sine_delay_is_bounded_and_in_order():
+    ch = SineDelay(mean=0.5, amplitude=0.2, frequency=0.5)
+    s = ch.timestamps(T)
+    assert np.all(np.diff(s) > 0)
+    assert np.all((T - s >= 0.3 - 1e-12) & (T - s <= 0.7 + 1e-12))
+    with pytest.raises(ValueError, match="2 pi frequency amplitude must be < 1"):
+        SineDelay(mean=1.0, amplitude=0.5, frequency=1.0)
+
+
+def test_in_order_switching_never_goes_back():
+    ch = SwitchingDelay((0.0, 2.0, 4.0), (0.2, 1.0, 0.1), in_order=True)
+    s = ch.timestamps(T)
+    assert np.all(np.diff(s) >= 0)
+    # After switching to the longer delay the receiver holds the packet sent at 1.8 s
+    # until t - 1.0 catches up (t = 2.8).
+    hold = (T >= 2.0) & (T < 2.8)
+    assert np.allclose(s[hold], 1.8)
+    assert np.allclose(s[(T >= 2.8) & (T < 4.0)], T[(T >= 2.8) & (T < 4.0)] - 1.0)
+    assert np.allclose(ch.jumps(20.0), [4.0])  # to a shorter delay: jumps forward
+    out_of_order = SwitchingDelay(ch.times, ch.values, in_order=False)
+    assert np.any(np.diff(out_of_order.timestamps(T)) < 0)
+    assert np.allclose(out_of_order.jumps(20.0), [2.0, 4.0])
+
+
+def test_random_sequences_are_seeded():
+    a = SwitchingDelay.jitter(minimum=0.1, spread=0.3, period=0.5, t_end=20, seed=1)
+    b = SwitchingDelay.jitter(minimum=0.1, spread=0.3, period=0.5, t_end=20, seed=1)
+    c = SwitchingDelay.jitter(minimum=0.1, spread=0.3, period=0.5, t_end=20, seed=2)
+    assert a == b and a != c
+    assert min(a.values) >= 0.1 and max(a.values) <= 0.4
+    walk = SwitchingDelay.random_walk(start=0.5, step=0.1, lower=0.2, upper=0.8, period=1.0,
+                                      t_end=50, seed=3)  # fmt: skip
+    assert 0.2 - 1e-12 <= min(walk.values) and max(walk.values) <= 0.8 + 1e-12
+    assert np.allclose(np.abs(np.diff(walk.values)), 0.1)
+
+
+def test_sampled_hold_without_loss_and_fast_sampling_is_the_ideal_channel():
+    ch = Sampled(rate=1e5, delay=0.5)
+    s = ch.timestamps(T)
+    late = T >= 0.5 + 1e-5
+    assert np.abs(s[late] - (T[late] - 0.5)).max() <= 1e-5 + 1e-12
+    assert np.all(s[T < 0.5] == -np.inf)
+
+
+def test_sampled_loss_is_seeded_and_held():
+    lossy = Sampled(rate=10.0, delay=0.05, loss=0.3, seed=4)
+    again = Sampled(rate=10.0, delay=0.05, loss=0.3, seed=4)
+    other = Sampled(rate=10.0, delay=0.05, loss=0.3, seed=5)
+    assert np.array_equal(lossy.lost(200), again.lost(200))
+    assert not np.array_equal(lossy.lost(200), other.lost(200))
+    assert 0.2 < lossy.lost(2000).mean() < 0.4
+    s = lossy.timestamps(T)
+    s = s[np.isfinite(s)]
+    assert np.all(np.diff(s) >= 0)  # in order: a held packet is never replaced by an older one
+    held = np.unique(s)
+    assert np.allclose(held * 10, np.round(held * 10))  # only sampling instants are held
+    bursty = Sampled(rate=10.0, delay=0.05, loss=1.0, burst=(0.05, 0.3), seed=4)
+    runs = np.diff(np.flatnonzero(np.diff(bursty.lost(5000).astype(int))))
+    assert runs.mean() > 2  # losses come in bursts
+
+
+def test_channel_validation():
+    with pytest.raises(ValueError, match="delay must be a finite number >= 0"):
+        ConstantDelay(-1.0)
+    with pytest.raises(ValueError, match="loss must be a probability"):
+        Sampled(rate=10, loss=1.5)
+    with pytest.raises(ValueError, match="times must start at 0"):
+        SwitchingDelay((1.0, 2.0), (0.1, 0.2))
