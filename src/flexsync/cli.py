@@ -1,11 +1,30 @@
-"""The ``flexsync`` command line."""
+"""The ``flexsync`` command line.
+
+Exit status: 0 success; 1 the simulation diverged or an unexpected error; 2 bad input
+(an invalid scenario file or override, a bad argument, an output that exists without
+``--force``); 130 interrupted. Problems are reported without a traceback unless
+``--debug`` is given.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
+from pathlib import Path
 
-__all__ = ["main"]
+__all__ = ["main", "build_parser", "UsageError"]
+
+EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+class UsageError(Exception):
+    """Bad command-line input (exit status 2)."""
+
+
+# ---------------------------------------------------------------------------
+# reproduce (from the core issue)
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -18,37 +37,581 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------
+# run / validate / schema
+
+
+def _load(args: argparse.Namespace):
+    from flexsync import files
+
+    return files.load(args.file, overrides=args.set or None)
+
+
+def _planned(out: Path, output) -> list[Path]:
+    """The files ``run`` will write, in order."""
+    paths = []
+    if output.result:
+        paths.append(out / "result.nc")
+    if output.scenario:
+        paths.append(out / "scenario.toml")
+    if output.summary:
+        paths.append(out / "summary.json")
+    if output.csv:
+        paths.append(out / "result.csv")
+    paths += _figure_paths(out, output.figures, output.formats)
+    return paths
+
+
+def _figure_paths(out: Path, figures, formats) -> list[Path]:
+    return [out / f"fig_{name}.{fmt}" for name in figures for fmt in formats]
+
+
+def _refuse_overwrite(paths: list[Path], force: bool) -> None:
+    existing = [str(p) for p in paths if p.exists()]
+    if existing and not force:
+        shown = ", ".join(existing[:5]) + (
+            f" and {len(existing) - 5} more" if len(existing) > 5 else ""
+        )
+        raise UsageError(f"refusing to overwrite {shown}; pass --force to replace")
+
+
+def _check_out_dir(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a folder")
+
+
+def _run(args: argparse.Namespace) -> int:
+    from flexsync import files
+    from flexsync.progress import Stages
+
+    run = _load(args)
+    out = Path(args.out) if args.out else Path("results") / Path(args.file).stem
+    _check_out_dir(out)
+    planned = _planned(out, run.output)
+    _refuse_overwrite(planned, args.force)
+    show = not (args.quiet or args.json) and sys.stdout.isatty()
+    sc = run.scenario
+    n_stages = 1 + len(planned)
+    with Stages(n_stages, enabled=show) as progress:
+        progress.stage(
+            f"simulating {sc.n_agents} robots, {sc.graph.n_edges} channels to "
+            f"t = {run.simulation['t_end']:g} s"
+        )
+        try:
+            result = run.simulate(throw=False)
+        except (ValueError, TypeError) as exc:
+            raise files.ScenarioFileError(
+                [files.Issue("simulation", str(exc))], run.source
+            ) from exc
+        progress.advance()
+        written = _write_outputs(result, run, out, args.set or [], progress)
+    summary = _summary(result, run, written)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    elif not args.quiet:
+        print(_summary_text(summary, result, out, written))
+    if not result.ok:
+        print(f"error: {result.message}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def _write_outputs(result, run, out: Path, overrides, progress) -> list[Path]:
+    output = run.output
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    try:
+        _write_each(result, run, out, overrides, progress, output, written)
+    except BaseException:
+        if created and not any(out.iterdir()):
+            out.rmdir()
+        raise
+    return written
+
+
+def _write_each(result, run, out, overrides, progress, output, written) -> None:
+    from flexsync import files
+
+    if output.result:
+        progress.stage("writing result.nc")
+        ds = files.result_dataset(result, run, overrides=overrides)
+        written.append(_atomic(out / "result.nc", lambda tmp: ds.to_netcdf(tmp)))
+        progress.advance()
+    if output.scenario:
+        progress.stage("writing scenario.toml")
+        path = out / "scenario.toml"
+        files.atomic_write_text(path, run.to_toml(header=_header(run, overrides)))
+        written.append(path)
+        progress.advance()
+    if output.summary:
+        progress.stage("writing summary.json")
+        text = json.dumps(_summary(result, run, None), indent=2) + "\n"
+        path = out / "summary.json"
+        files.atomic_write_text(path, text)
+        written.append(path)
+        progress.advance()
+    if output.csv:
+        progress.stage("writing result.csv")
+        written.append(_atomic(out / "result.csv", lambda tmp: _csv(result, tmp)))
+        progress.advance()
+    if output.figures:
+        written += _figures(
+            result, out, output.figures, output.formats, output.degrees, progress=progress
+        )
+
+
+def _header(run, overrides) -> str:
+    from flexsync import __version__
+
+    lines = [f"Resolved by flexsync {__version__}: every value explicit."]
+    if run.source:
+        lines.append(
+            f"From {run.source}" + (f" with --set {' '.join(overrides)}" if overrides else "")
+        )
+    return "\n".join(lines)
+
+
+def _csv(result, tmp: Path) -> None:
+    result.to_csv(tmp)
+
+
+def _atomic(path: Path, write) -> Path:
+    """Call ``write(tmp)`` on a temporary name beside ``path``, then rename it."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _figures(result, out: Path, figures, formats, degrees: bool, *, progress=None) -> list[Path]:
+    from flexsync import plots
+
+    paths = []
+    for name in figures:
+        if progress is not None:
+            progress.stage(f"drawing fig_{name}")
+        if name == "standard":
+            fig = plots.standard_figure(result, degrees=degrees)
+        else:
+            label = plots.SIGNALS[name][0]
+            fig = plots.panels([(result, name, label)], degrees=degrees)
+        paths += plots.save(fig, out / f"fig_{name}", formats)
+        if progress is not None:
+            for _ in formats:
+                progress.advance()
+    return paths
+
+
+def _summary(result, run, written) -> dict:
+    from flexsync import __version__, metrics
+
+    out = {
+        "scenario": run.scenario.name,
+        "status": result.status,
+        "message": result.message,
+        "n_agents": run.scenario.n_agents,
+        "n_joints": run.scenario.n_joints,
+        "n_channels": run.scenario.graph.n_edges,
+        "max_delay_s": run.scenario.max_delay,
+        "seed": run.seed,
+        "flexsync_version": __version__,
+        "wall_s": float(result.stats.get("wall_s", float("nan"))),
+        "n_steps": int(result.stats.get("n_steps", 0)),
+    }
+    out.update(metrics.summary(result, tol=run.output.settling_tol))
+    if written is not None:
+        out["files"] = [str(p) for p in written]
+    return _json_safe(out)
+
+
+def _json_safe(value):
+    """NaN and infinities as null, so that the output is strict JSON."""
+    if isinstance(value, float):
+        return value if value == value and abs(value) != float("inf") else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def _summary_text(s: dict, result, out: Path, written) -> str:
+    settle_key = next(k for k in s if k.startswith("settling_time_"))
+    pct = settle_key.removeprefix("settling_time_").removesuffix("pct_s")
+    settle = s[settle_key]
+    peaks = s["peak_effort_Nm"]
+    worst = max(range(len(peaks)), key=peaks.__getitem__)
+    consensus = ", ".join(f"{v:.6g}" for v in s["consensus_value_rad"])
+    rows = [
+        ("robots", f"{s['n_agents']} x {s['n_joints']} joint(s), {s['n_channels']} channels"),
+        ("delays", f"up to {s['max_delay_s']:g} s"),
+        (
+            "horizon",
+            f"t = {s['t_end_s']:g} s, {s['n_steps']} steps in {s['wall_s']:.2f} s",
+        ),
+        (
+            "disagreement",
+            f"{s['final_disagreement_rad']:.3g} rad (initial {s['initial_disagreement_rad']:.3g})",
+        ),
+        (f"settling ({pct} %)", "not settled" if settle is None else f"{settle:.3g} s"),
+        ("consensus value", f"{consensus} rad"),
+        ("peak |u|", f"{peaks[worst]:.3g} N m (agent {worst})"),
+        ("final |eps|", f"{s['final_eps_norm']:.3g}"),
+    ]
+    width = max(len(k) for k, _ in rows)
+    lines = [f"{s['scenario']}: {s['status']}" + ("" if result.ok else f" ({s['message']})")]
+    lines += [f"  {k:<{width}}  {v}" for k, v in rows]
+    lines.append(f"wrote {out}{os.sep}: " + ", ".join(p.name for p in written))
+    return "\n".join(lines)
+
+
+def _validate(args: argparse.Namespace) -> int:
+    run = _load(args)
+    sc = run.scenario
+    if args.resolved:
+        print(run.to_toml(), end="")
+        return EXIT_OK
+    sim = run.simulation
+    info = {
+        "ok": True,
+        "file": args.file,
+        "scenario": sc.name,
+        "n_agents": sc.n_agents,
+        "n_joints": sc.n_joints,
+        "n_channels": sc.graph.n_edges,
+        "max_delay_s": sc.max_delay,
+        "proposition": sc.controller.proposition,
+        "t_end_s": sim["t_end"],
+        "dt_s": sim["dt"],
+    }
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        print(
+            f"{args.file}: valid. {sc.name!r}: {sc.n_agents} robots x {sc.n_joints} joint(s), "
+            f"{sc.graph.n_edges} channels, delays up to {sc.max_delay:g} s, Proposition "
+            f"{sc.controller.proposition}; t_end = {sim['t_end']:g} s, dt = {sim['dt']:g} s"
+        )
+    return EXIT_OK
+
+
+def _schema(args: argparse.Namespace) -> int:
+    from flexsync import files
+
+    print(json.dumps(files.json_schema(), indent=args.indent))
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------
+# plot / info
+
+
+def _open_result(path: str):
+    """The result and its dataset attributes, or a UsageError."""
+    import xarray as xr
+
+    from flexsync.result import load_result
+
+    p = Path(path)
+    if not p.is_file():
+        raise UsageError(f"{path}: no such file")
+    try:
+        with xr.open_dataset(p) as ds:
+            attrs = dict(ds.attrs)
+        result = load_result(p)
+    except Exception as exc:  # noqa: BLE001 - any reader failure means "not a result"
+        raise UsageError(
+            f"{path}: not a flexsync result file ({type(exc).__name__}: {exc})"
+        ) from exc
+    return result, attrs
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from flexsync import files
+
+    names = (
+        [s.strip() for s in args.signals.split(",") if s.strip()] if args.signals else ["standard"]
+    )
+    allowed = ("standard",) + files.SIGNAL_NAMES
+    bad = [s for s in names if s not in allowed]
+    if bad:
+        raise UsageError(f"--signals: unknown {', '.join(bad)}; choose from {', '.join(allowed)}")
+    formats = [f.strip() for f in args.formats.split(",") if f.strip()]
+    bad = [f for f in formats if f not in files.FIGURE_FORMATS]
+    if bad or not formats:
+        raise UsageError(
+            f"--formats: expected some of {', '.join(files.FIGURE_FORMATS)}, got {args.formats!r}"
+        )
+    result, _ = _open_result(args.result)
+    out = Path(args.out) if args.out else Path(args.result).parent
+    _check_out_dir(out)
+    _refuse_overwrite(_figure_paths(out, names, formats), args.force)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = _figures(result, out, names, formats, not args.radians)
+    for p in paths:
+        print(p)
+    return EXIT_OK
+
+
+def _info(args: argparse.Namespace) -> int:
+    from flexsync import metrics
+
+    result, attrs = _open_result(args.result)
+    if args.scenario:
+        text = attrs.get("scenario")
+        if not text or not str(text).lstrip().startswith("#"):
+            raise UsageError(
+                f"{args.result}: holds no resolved scenario (not written by flexsync run)"
+            )
+        print(text, end="" if str(text).endswith("\n") else "\n")
+        return EXIT_OK
+    T, N, n = result.q1.shape
+    meta = {
+        "file": args.result,
+        "scenario": attrs.get("scenario_name"),
+        "status": result.status,
+        "message": result.message,
+        "flexsync_version": attrs.get("flexsync_version"),
+        "seed": _plain_attr(attrs.get("seed")),
+        "source_file": attrs.get("source_file"),
+        "overrides": json.loads(attrs.get("overrides", "[]") or "[]"),
+        "n_times": T,
+        "n_agents": N,
+        "n_joints": n,
+        "t_start_s": float(result.t[0]),
+        "t_end_s": float(result.t[-1]),
+        "stats": {k: _plain_attr(v) for k, v in result.stats.items()},
+        "summary": metrics.summary(result),
+    }
+    meta = _json_safe(meta)
+    if args.json:
+        print(json.dumps(meta, indent=2))
+        return EXIT_OK
+    s = meta["summary"]
+    lines = [
+        f"{args.result}",
+        f"  scenario          {meta['scenario']}",
+        f"  status            {meta['status']} ({meta['message']})",
+        f"  written by        flexsync {meta['flexsync_version']}, seed {meta['seed']}",
+        f"  source            {meta['source_file'] or '-'}"
+        + (f" with --set {' '.join(meta['overrides'])}" if meta["overrides"] else ""),
+        f"  shape             {T} times x {N} robots x {n} joint(s)",
+        f"  time              {meta['t_start_s']:g} .. {meta['t_end_s']:g} s",
+        f"  solver            {meta['stats'].get('solver', '?')}, dt = "
+        f"{meta['stats'].get('dt', float('nan')):g} s, {meta['stats'].get('n_steps', '?')} steps",
+        f"  disagreement      {s['final_disagreement_rad']:.3g} rad at the end "
+        f"(initial {s['initial_disagreement_rad']:.3g})",
+        "  variables         " + ", ".join(["q1", "dq1", "q2", "dq2", "q2d", "u", "e1", "eps"]),
+        f"  (flexsync info {args.result} --scenario prints the resolved scenario)",
+    ]
+    print("\n".join(lines))
+    return EXIT_OK
+
+
+def _plain_attr(value):
+    if hasattr(value, "item"):
+        return value.item()
+    return value
+
+
+# ---------------------------------------------------------------------------
+# examples
+
+
+def _examples_dir():
+    from importlib.resources import files as resources
+
+    return resources("flexsync") / "examples"
+
+
+def bundled_examples() -> dict[str, object]:
+    """``{name: resource}`` of the example scenario files shipped with flexsync."""
+    folder = _examples_dir()
+    return {
+        p.name.removesuffix(".toml"): p
+        for p in sorted(folder.iterdir(), key=lambda p: p.name)
+        if p.name.endswith(".toml")
+    }
+
+
+def _examples(args: argparse.Namespace) -> int:
+    import tomllib
+
+    found = bundled_examples()
+    names = args.names or list(found)
+    unknown = [n for n in names if n.removesuffix(".toml") not in found]
+    if unknown:
+        raise UsageError(f"no bundled example {', '.join(unknown)}; there are {', '.join(found)}")
+    chosen = {n.removesuffix(".toml"): found[n.removesuffix(".toml")] for n in names}
+    if args.copy is None:
+        width = max(len(n) for n in chosen)
+        for name, res in chosen.items():
+            text = res.read_text(encoding="utf-8")
+            try:
+                desc = tomllib.loads(text).get("description", "")
+            except tomllib.TOMLDecodeError:
+                desc = ""
+            print(f"{name:<{width}}  {desc.splitlines()[0] if desc else ''}")
+        print("\nCopy them with: flexsync examples --copy DIR  (then: flexsync run DIR/NAME.toml)")
+        return EXIT_OK
+    out = Path(args.copy)
+    _check_out_dir(out)
+    targets = {name: out / f"{name}.toml" for name in chosen}
+    _refuse_overwrite(list(targets.values()), args.force)
+    out.mkdir(parents=True, exist_ok=True)
+    from flexsync.files import atomic_write_text
+
+    for name, target in targets.items():
+        atomic_write_text(target, chosen[name].read_text(encoding="utf-8"))
+        print(target)
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------
+# parser and entry point
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
     parser = argparse.ArgumentParser(
         prog="flexsync",
         description="Consensus of networked flexible-joint robots over delayed channels.",
+        epilog="Exit status: 0 ok, 1 simulation failed, 2 bad input, 130 interrupted.",
     )
     parser.add_argument("--version", action="store_true", help="print the version and exit")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument(
+        "--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     rep = sub.add_parser(
-        "reproduce", help="reproduce the paper's Section V (Figures 2-6, summary tables)"
+        "reproduce",
+        help="reproduce the paper's Section V (Figures 2-6, summary tables)",
+        parents=[common],
     )
     rep.add_argument("--out", default="results/paper", help="output folder (default: %(default)s)")
     rep.add_argument("--t-end", type=float, default=40.0, help="horizon [s] (default: 40)")
     rep.add_argument("--dt", type=float, default=1e-3, help="RK4 step [s] (default: 0.001)")
     rep.set_defaults(func=_reproduce)
+
+    overrides = argparse.ArgumentParser(add_help=False)
+    overrides.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        default=[],
+        help="change a value by its dotted path, e.g. --set controller.lam1=2 --set "
+        "delays=0.3 --set network.edges[2]=[1,0] (values are TOML; repeatable)",
+    )
+    run = sub.add_parser(
+        "run",
+        help="run a scenario file: result.nc, summary.json, figures",
+        parents=[common, overrides],
+        description="Validate and simulate a scenario file; write result.nc (with the "
+        "resolved scenario), scenario.toml, summary.json and the figures to --out.",
+    )
+    run.add_argument("file", help="scenario file (TOML)")
+    run.add_argument("--out", help="output folder (default: results/<file name>)")
+    run.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    run.add_argument("--quiet", action="store_true", help="no progress display, no summary")
+    run.add_argument("--json", action="store_true", help="print the summary as JSON")
+    run.set_defaults(func=_run)
+
+    val = sub.add_parser(
+        "validate",
+        help="check a scenario file without running it",
+        parents=[common, overrides],
+    )
+    val.add_argument("file", help="scenario file (TOML)")
+    val.add_argument("--json", action="store_true", help="print the result as JSON")
+    val.add_argument(
+        "--resolved", action="store_true", help="print the resolved scenario (every value explicit)"
+    )
+    val.set_defaults(func=_validate)
+
+    sch = sub.add_parser("schema", help="print the JSON Schema of scenario files", parents=[common])
+    sch.add_argument("--indent", type=int, default=2, help="JSON indentation (default: 2)")
+    sch.set_defaults(func=_schema)
+
+    plo = sub.add_parser("plot", help="draw figures from a result.nc", parents=[common])
+    plo.add_argument("result", help="a result.nc written by flexsync run")
+    plo.add_argument(
+        "--signals",
+        help="comma-separated: standard, q1, q2, e1, tracking, eps1, eps2, u (default: standard)",
+    )
+    plo.add_argument("--out", help="output folder (default: the result's folder)")
+    plo.add_argument(
+        "--formats", default="png", help="comma-separated: png, pdf, svg (default: png)"
+    )
+    plo.add_argument("--radians", action="store_true", help="angles in radians (default: degrees)")
+    plo.add_argument("--force", action="store_true", help="overwrite existing figures")
+    plo.set_defaults(func=_plot)
+
+    inf = sub.add_parser("info", help="describe a result.nc", parents=[common])
+    inf.add_argument("result", help="a result.nc written by flexsync run")
+    inf.add_argument("--json", action="store_true", help="print as JSON")
+    inf.add_argument(
+        "--scenario", action="store_true", help="print the resolved scenario it was run from"
+    )
+    inf.set_defaults(func=_info)
+
+    exa = sub.add_parser(
+        "examples", help="list or copy the bundled example scenarios", parents=[common]
+    )
+    exa.add_argument("names", nargs="*", help="examples to list or copy (default: all)")
+    exa.add_argument("--copy", metavar="DIR", help="copy them into DIR")
+    exa.add_argument("--force", action="store_true", help="overwrite existing files in DIR")
+    exa.set_defaults(func=_examples)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``flexsync`` console script."""
+    """Entry point of the ``flexsync`` console script; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.version:
         from flexsync import __version__
 
         print(__version__)
-        return 0
+        return EXIT_OK
     if not getattr(args, "func", None):
         parser.print_help()
-        return 2
-    return args.func(args)
+        return EXIT_INPUT
+    debug = getattr(args, "debug", False)
+    json_out = getattr(args, "json", False)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as exc:
+        from flexsync.files import ScenarioFileError
+
+        if isinstance(exc, ScenarioFileError):
+            print(f"error: {exc.report()}", file=sys.stderr)
+            if json_out:
+                print(
+                    json.dumps({"ok": False, "errors": [i.to_dict() for i in exc.issues]}, indent=2)
+                )
+            status = EXIT_INPUT
+        elif isinstance(exc, UsageError):
+            print(f"error: {exc}", file=sys.stderr)
+            status = EXIT_INPUT
+        else:
+            print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
+            if not debug:
+                print("(run again with --debug for the traceback)", file=sys.stderr)
+            status = EXIT_FAILED
+        if debug:
+            import traceback
+
+            traceback.print_exc()
+        return status
 
 
 if __name__ == "__main__":

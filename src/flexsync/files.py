@@ -1,0 +1,2042 @@
+"""Scenario files: TOML in (validated with pydantic v2), resolved scenarios out.
+
+A scenario file describes one experiment: the robots, the network, the delays, the
+controller, the initial state, the simulation settings and what to save. See
+``docs/scenario-files.md`` for the format; :func:`json_schema` gives its JSON Schema.
+
+Reading happens in two phases, both reporting problems by the *path* of the field
+(``network.edges[3]``), with the file's line where one can be found:
+
+1. the TOML document is checked by pydantic models (types, ranges, unknown keys);
+2. it is *resolved*: per-agent sizes are reconciled, random parts are drawn from
+   their seeds and flexsync's own constructors build the :class:`~flexsync.Scenario`;
+   any ``ValueError`` they raise is mapped back to the field it came from.
+
+Every problem ends in one exception, :class:`ScenarioFileError`.
+
+Dotted-path overrides (``controller.lam1=2.0``, ``network.edges[3]=[1, 2]``) act on
+the plain document (:func:`apply_overrides`), so a sweep can derive many scenarios
+from one file with :func:`derive`.
+
+:func:`dumps` writes any :class:`~flexsync.Scenario` as a *resolved* file: every value
+explicit (per-agent tables, edge list, per-channel delays), so that reading it back
+gives the same scenario and bit-identical results.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import json
+import math
+import os
+import re
+import tomllib
+import zlib
+from collections.abc import Iterable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
+
+import numpy as np
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    StrictInt,
+    Tag,
+    ValidationError,
+    field_validator,
+)
+
+from flexsync.controllers.paper import PaperController
+from flexsync.network import Graph, resolve_delays
+from flexsync.robots import Robots, paper_robots
+from flexsync.scenario import Scenario
+from flexsync.simulate import SOLVERS
+
+__all__ = [
+    "FORMAT_VERSION",
+    "Issue",
+    "ScenarioFileError",
+    "ScenarioRun",
+    "ScenarioSpec",
+    "apply_overrides",
+    "derive",
+    "dump",
+    "dumps",
+    "from_document",
+    "json_schema",
+    "load",
+    "load_document",
+    "loads",
+    "parse_assignment",
+    "parse_path",
+    "parse_value",
+    "result_dataset",
+    "scenario_document",
+    "set_path",
+]
+
+#: Version of the file format this module reads and writes (``format_version``).
+FORMAT_VERSION = 1
+#: Limits that keep a valid file from asking for more than a machine has.
+MAX_AGENTS = 10_000
+MAX_JOINTS = 64
+MAX_STEPS = 100_000_000
+MAX_RECORD_BYTES = 8 * 2**30
+MAX_BREAKPOINT_WORK = 20_000_000
+#: ``dt * sqrt(K / J)`` above this lies outside RK4's stability region (radius 2.96).
+RK4_LIMIT = 3.0
+#: Signals that can be plotted (``flexsync.plots.SIGNALS``), and figure formats.
+SIGNAL_NAMES = ("q1", "q2", "e1", "tracking", "eps1", "eps2", "u")
+FIGURE_FORMATS = ("png", "pdf", "svg")
+FigureName = Literal[("standard",) + SIGNAL_NAMES]
+FigureFormat = Literal[FIGURE_FORMATS]
+ROBOT_FIELDS = (
+    "inertia",
+    "link_damping",
+    "gravity",
+    "motor_inertia",
+    "stiffness",
+    "motor_damping",
+)
+GAINS = ("lam1", "lam2", "kd1", "kd2", "b1", "b2", "c_hat")
+INITIAL_FIELDS = ("q1_0", "q2_0", "dq1_0", "dq2_0")
+SIMULATION_FIELDS = ("t_end", "dt", "save_every", "solver", "discontinuity_order", "blowup")
+
+
+# ---------------------------------------------------------------------------
+# Errors
+
+
+@dataclass(frozen=True)
+class Issue:
+    """One problem in a scenario document.
+
+    Attributes
+    ----------
+    path : str
+        Dotted path of the field (``"network.edges[3]"``); ``""`` for the whole file.
+    message : str
+        What is wrong: the rule, the value received and what was expected.
+    line, column : int or None
+        Where in the file, when known (1-based).
+    origin : str or None
+        The ``--set`` override that supplied the value, when one did.
+    """
+
+    path: str
+    message: str
+    line: int | None = None
+    column: int | None = None
+    origin: str | None = None
+
+    def format(self, source: str | None = None) -> str:
+        """``source:line: path: message``, as compilers print it."""
+        if self.origin:
+            where = f"--set {self.origin}"
+        else:
+            where = source or "<scenario>"
+            if self.line is not None:
+                where += f":{self.line}"
+                if self.column is not None:
+                    where += f":{self.column}"
+        path = f"{self.path}: " if self.path else ""
+        return f"{where}: {path}{self.message}"
+
+    def to_dict(self) -> dict:
+        return {
+            "path": self.path,
+            "message": self.message,
+            "line": self.line,
+            "column": self.column,
+            "origin": self.origin,
+        }
+
+
+class ScenarioFileError(ValueError):
+    """A scenario document that cannot be used; ``issues`` lists every problem found."""
+
+    def __init__(self, issues: Iterable[Issue], source: str | None = None):
+        self.issues = list(issues)
+        self.source = source
+        super().__init__(self.report())
+
+    def report(self) -> str:
+        """All issues, one per line, after a heading."""
+        n = len(self.issues)
+        head = f"invalid scenario{f' {self.source}' if self.source else ''}"
+        head += f" ({n} problem{'s' if n != 1 else ''}):"
+        return "\n".join([head] + [f"  {i.format(self.source)}" for i in self.issues])
+
+
+class _Stop(Exception):
+    """Internal: stop resolving, problems already recorded."""
+
+
+# ---------------------------------------------------------------------------
+# Value types
+
+
+def _values_tag(value):
+    if isinstance(value, list):
+        return "<per-agent-joint>" if any(isinstance(x, list) for x in value) else "<per-agent>"
+    return "<number>"
+
+
+def _distribution_tag(value):
+    if isinstance(value, dict):
+        kind = value.get("distribution")
+        return f"<{kind}>" if isinstance(kind, str) else None
+    return None
+
+
+def _random_tag(value):
+    return _distribution_tag(value) if isinstance(value, dict) else _values_tag(value)
+
+
+def _number(**rule):
+    return Annotated[float, Field(**rule)]
+
+
+def _values(number):
+    return Annotated[
+        Union[  # noqa: UP007 (tagged union members need Annotated tags)
+            Annotated[number, Tag("<number>")],
+            Annotated[list[number], Tag("<per-agent>")],
+            Annotated[list[list[number]], Tag("<per-agent-joint>")],
+        ],
+        Discriminator(_values_tag),
+    ]
+
+
+Finite = _number()
+Positive = _number(gt=0)
+NonNegative = _number(ge=0)
+Seed = Annotated[StrictInt, Field(ge=0, lt=2**63)]
+PositiveValues = _values(Positive)
+NonNegativeValues = _values(NonNegative)
+Values = _values(Finite)
+RelativeValues = _values(_number(gt=-1))
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(
+        extra="forbid", strict=True, allow_inf_nan=False, use_attribute_docstrings=True
+    )
+
+
+class Uniform(_Section):
+    """Independent draws, uniform on ``[low, high]``."""
+
+    distribution: Literal["uniform"]
+    low: Finite
+    high: Finite
+    seed: Seed | None = None
+    """Seed of this draw; default: derived from the top-level ``seed`` and the field's path."""
+
+
+class Normal(_Section):
+    """Independent normal draws ``mean + std * N(0, 1)``."""
+
+    distribution: Literal["normal"]
+    mean: Finite
+    std: NonNegative
+    seed: Seed | None = None
+
+
+class LogNormal(_Section):
+    """Independent draws ``median * exp(sigma * N(0, 1))``."""
+
+    distribution: Literal["lognormal"]
+    median: Positive
+    sigma: NonNegative
+    seed: Seed | None = None
+
+
+class Exponential(_Section):
+    """Independent draws ``offset + Exp(mean)``."""
+
+    distribution: Literal["exponential"]
+    mean: Positive
+    offset: Finite = 0.0
+    seed: Seed | None = None
+
+
+class Choice(_Section):
+    """Independent draws from ``values``, with optional ``weights``."""
+
+    distribution: Literal["choice"]
+    values: Annotated[list[Finite], Field(min_length=1)]
+    weights: list[NonNegative] | None = None
+    seed: Seed | None = None
+
+
+DISTRIBUTIONS = {
+    "uniform": Uniform,
+    "normal": Normal,
+    "lognormal": LogNormal,
+    "exponential": Exponential,
+    "choice": Choice,
+}
+Distribution = Annotated[
+    Union[tuple(Annotated[cls, Tag(f"<{k}>")] for k, cls in DISTRIBUTIONS.items())],  # noqa: UP007
+    Discriminator(_distribution_tag),
+]
+RandomValues = Annotated[
+    Union[  # noqa: UP007
+        Annotated[Finite, Tag("<number>")],
+        Annotated[list[Finite], Tag("<per-agent>")],
+        Annotated[list[list[Finite]], Tag("<per-agent-joint>")],
+        *(Annotated[cls, Tag(f"<{k}>")] for k, cls in DISTRIBUTIONS.items()),
+    ],
+    Discriminator(_random_tag),
+]
+
+
+# ---------------------------------------------------------------------------
+# The sections of a file
+
+
+class RobotTable(_Section):
+    """Robot parameters: a number (all agents), a list (one per agent) or a list of
+    per-joint lists. Fields left out come from the preset (or default to 0 for the
+    dampings)."""
+
+    inertia: PositiveValues | None = None
+    """Link inertia I [kg m^2], > 0."""
+    link_damping: NonNegativeValues | None = None
+    """Viscous link damping B [N m s/rad], >= 0 (default 0)."""
+    gravity: NonNegativeValues | None = None
+    """Gravity torque amplitude Mgl [N m], >= 0."""
+    motor_inertia: PositiveValues | None = None
+    """Motor inertia J [kg m^2], > 0."""
+    stiffness: PositiveValues | None = None
+    """Joint stiffness K [N m/rad], > 0."""
+    motor_damping: NonNegativeValues | None = None
+    """Viscous motor damping B2 [N m s/rad], >= 0 (default 0)."""
+
+
+class RelativeErrors(_Section):
+    """Nominal model as relative errors against the plant: ``model = plant * (1 + e)``."""
+
+    inertia: RelativeValues | None = None
+    link_damping: RelativeValues | None = None
+    gravity: RelativeValues | None = None
+    motor_inertia: RelativeValues | None = None
+    stiffness: RelativeValues | None = None
+    motor_damping: RelativeValues | None = None
+
+
+class ModelTable(RobotTable):
+    """The controller's nominal model. Fields left out are those of ``base``."""
+
+    base: Literal["preset", "plant"] | None = None
+    """Where unspecified fields come from: the preset's model (default with a preset)
+    or the plant (default without)."""
+    relative_error: RelativeErrors | None = None
+    """Fields given as relative errors against the plant (not also given directly)."""
+
+
+class RobotsSpec(_Section):
+    """The robots: the true plant and the controller's nominal model."""
+
+    preset: Literal["paper"] | None = None
+    """'paper': the three robots of Table I (plant and nominal model)."""
+    n_agents: Annotated[StrictInt, Field(ge=2, le=MAX_AGENTS)] | None = None
+    """Number of robots; needed when no preset or per-agent list gives it."""
+    n_joints: Annotated[StrictInt, Field(ge=1, le=MAX_JOINTS)] | None = None
+    """Joints per robot (default 1, or the length of the per-joint lists)."""
+    plant: RobotTable | None = None
+    """The true robots that are simulated."""
+    model: ModelTable | None = None
+    """The controller's nominal model (default: the preset's model, else the plant)."""
+
+
+class NetworkSpec(_Section):
+    """Who hears whom: exactly one of ``generator``, ``edges`` or ``adjacency``."""
+
+    generator: Literal["cycle", "path", "complete", "star", "random_strongly_connected"] | None = (
+        None
+    )
+    """A standard graph on the robots (see flexsync.Graph)."""
+    edges: (
+        list[Annotated[list[Annotated[StrictInt, Field(ge=0)]], Field(min_length=2, max_length=2)]]
+        | None
+    ) = None  # noqa: E501
+    """Channels as [sender, receiver] pairs (robot receiver hears robot sender)."""
+    weights: list[Positive] | None = None
+    """Channel weights a_ij > 0, one per edge (default 1); only with edges."""
+    adjacency: list[list[NonNegative]] | None = None
+    """Matrix A with A[i][j] = a_ij, the weight with which robot i hears robot j."""
+    directed: bool | None = None
+    """generator = 'path' only: one direction (default true) or both."""
+    p: Annotated[float, Field(ge=0, le=1)] | None = None
+    """generator = 'random_strongly_connected' only: probability of each extra channel."""
+    seed: Seed | None = None
+    """generator = 'random_strongly_connected' only: its seed (as in Python); default:
+    derived from the top-level seed."""
+
+
+_TripleItem = Annotated[
+    Union[  # noqa: UP007
+        Annotated[Annotated[StrictInt, Field(ge=0)], Tag("<integer>")],
+        Annotated[NonNegative, Tag("<float>")],
+    ],
+    Discriminator(lambda v: "<integer>" if type(v) is int else "<float>"),
+]
+
+
+class DelaysSpec(_Section):
+    """Channel delays [s]: exactly one of ``value``, ``per_edge``, ``matrix``, ``random``."""
+
+    value: NonNegative | None = None
+    """One delay for every channel."""
+    per_edge: (
+        Annotated[
+            Union[  # noqa: UP007
+                Annotated[list[NonNegative], Tag("<per-agent>")],
+                Annotated[
+                    list[Annotated[list[_TripleItem], Field(min_length=3, max_length=3)]],
+                    Tag("<per-agent-joint>"),
+                ],
+            ],
+            Discriminator(_values_tag),
+        ]
+        | None
+    ) = None
+    """[sender, receiver, delay] for every channel, or plain numbers in the order of
+    network.edges."""
+    matrix: list[list[NonNegative]] | None = None
+    """T[i][j]: delay of the channel by which robot i hears robot j."""
+    random: Distribution | None = None
+    """A seeded draw per channel, in the order of the channels sorted by receiver
+    then sender."""
+
+
+DelaysField = Annotated[
+    Union[  # noqa: UP007
+        Annotated[NonNegative, Tag("<number>")],
+        Annotated[DelaysSpec, Tag("<delays>")],
+    ],
+    Discriminator(lambda v: "<delays>" if isinstance(v, dict) else "<number>"),
+]
+
+_CONTROLLER_DEFAULTS = {name: f.default for name, f in PaperController.__dataclass_fields__.items()}
+
+
+class ControllerSpec(_Section):
+    """The paper's controller (Proposition 1 or 2); gains scalar or per agent."""
+
+    type: Literal["paper"] = "paper"
+    """The control law: "paper" (Propositions 1 and 2), the only one files describe so far."""
+    proposition: Literal[1, 2] = _CONTROLLER_DEFAULTS["proposition"]
+    """1: law (8), no delays, b1 = b2 = 0, spanning tree; 2: law (19), delays,
+    strongly connected graph."""
+    lam1: PositiveValues = _CONTROLLER_DEFAULTS["lam1"]
+    """Consensus gain lambda_1 [1/s], > 0."""
+    lam2: PositiveValues = _CONTROLLER_DEFAULTS["lam2"]
+    """Motor tracking gain Lambda_2 [1/s], > 0."""
+    kd1: NonNegativeValues = _CONTROLLER_DEFAULTS["kd1"]
+    """Link damping injection K_d1 [N m s/rad], >= 0."""
+    kd2: NonNegativeValues = _CONTROLLER_DEFAULTS["kd2"]
+    """Motor damping injection K_d2 [N m s/rad], >= 0."""
+    b1: NonNegativeValues = _CONTROLLER_DEFAULTS["b1"]
+    """Delay-robustifying damping b_1 [N m s/rad], >= 0 (0 for Proposition 1)."""
+    b2: NonNegativeValues = _CONTROLLER_DEFAULTS["b2"]
+    """Delay-robustifying damping b_2 [N m s/rad], >= 0 (0 for Proposition 1)."""
+    c_hat: Values = _CONTROLLER_DEFAULTS["c_hat"]
+    """The controller's estimate of q1(0) - q2(0) [rad]."""
+    realisation: Literal["sigma", "two_state"] = _CONTROLLER_DEFAULTS["realisation"]
+    """Controller state: one bounded sigma per joint, or the paper's (zeta, z)."""
+    motor_damping: Literal["tracking", "velocity"] = _CONTROLLER_DEFAULTS["motor_damping"]
+    """b2 acts on the tracking error rate (default) or on q2' (the paper's text)."""
+
+    @field_validator("proposition", mode="before")
+    @classmethod
+    def _integer_proposition(cls, value):
+        if type(value) is not int:
+            raise ValueError(f"expected the integer 1 or 2, got {_show(value)}")
+        return value
+
+
+class InitialSpec(_Section):
+    """Initial state [rad, rad/s]: numbers, per-agent lists, per-joint lists or a
+    seeded distribution."""
+
+    q1_0: RandomValues
+    """Initial link angles [rad]."""
+    q2_0: RandomValues | None = None
+    """Initial motor angles [rad] (default: the link angles, springs relaxed)."""
+    dq1_0: RandomValues = 0.0
+    """Initial link velocities [rad/s]."""
+    dq2_0: RandomValues = 0.0
+    """Initial motor velocities [rad/s]."""
+    history: Literal["rest"] = "rest"
+    """Before t = 0 every robot rested at its initial link angle (the only history)."""
+
+
+class SimulationSpec(_Section):
+    """How to integrate (arguments of flexsync.simulate)."""
+
+    t_end: Positive
+    """Final time [s], > 0."""
+    dt: Positive = 1e-3
+    """RK4 step [s]: <= t_end and <= the smallest nonzero delay."""
+    save_every: Annotated[StrictInt, Field(ge=1)] = 1
+    """Record every save_every-th step."""
+    solver: Literal[SOLVERS] = "rk4"
+    """One of flexsync.simulate.SOLVERS: "rk4" (compiled kernel), "rk4-reference"
+    (the slow NumPy reference), ..."""
+    discontinuity_order: Annotated[StrictInt, Field(ge=0, le=10)] = 3
+    """Steps land on sums of up to this many delays (3 keeps fourth order)."""
+    blowup: Positive = 1e6
+    """A state entry beyond this magnitude stops the run as diverged."""
+
+
+class OutputSpec(_Section):
+    """What ``flexsync run`` writes."""
+
+    result: bool = True
+    """result.nc: every signal, the resolved scenario, version and seed."""
+    scenario: bool = True
+    """scenario.toml: the resolved scenario, every value explicit (rerun it as is)."""
+    summary: bool = True
+    """summary.json: flexsync.metrics.summary of the run."""
+    csv: bool = False
+    """result.csv: long-format table of the signals."""
+    figures: list[FigureName] = ["standard"]
+    """Figures: 'standard' (angles, errors, torques, disagreement) and/or signals."""
+    formats: list[FigureFormat] = ["png"]
+    """Figure file formats."""
+    degrees: bool = True
+    """Angles in degrees in figures."""
+    settling_tol: Annotated[float, Field(gt=0, lt=1)] = 0.02
+    """Settling tolerance of the summary, a fraction of the initial disagreement."""
+
+
+class ScenarioSpec(_Section):
+    """A flexsync scenario file."""
+
+    model_config = ConfigDict(title="flexsync scenario")
+
+    format_version: Literal[1] = FORMAT_VERSION
+    """Version of the scenario file format."""
+    name: str | None = None
+    """A label carried into results (default: the file name)."""
+    description: str = ""
+    """Free text."""
+    seed: Seed = 0
+    """Seed of every random part that does not give its own."""
+    robots: RobotsSpec
+    network: NetworkSpec
+    delays: DelaysField = 0.0
+    """Channel delays [s]: one number, or a table."""
+    controller: ControllerSpec = ControllerSpec()
+    initial: InitialSpec
+    simulation: SimulationSpec
+    output: OutputSpec = OutputSpec()
+
+    @field_validator("name", "description")
+    @classmethod
+    def _unicode_text(cls, value):
+        if isinstance(value, str):
+            try:
+                value.encode("utf-8")
+            except UnicodeEncodeError as exc:
+                raise ValueError(
+                    f"must be valid Unicode text (character {exc.start} is a lone surrogate)"
+                ) from None
+        return value
+
+
+#: Tags of the tagged unions, and the models they select (for "did you mean").
+_TAGGED = {f"<{k}>": cls for k, cls in DISTRIBUTIONS.items()} | {"<delays>": DelaysSpec}
+_TAGS = set(_TAGGED) | {"<number>", "<per-agent>", "<per-agent-joint>", "<integer>", "<float>"}
+
+
+def json_schema() -> dict:
+    """The JSON Schema (draft 2020-12) of scenario files, for editors and checkers."""
+    schema = _drop_null(ScenarioSpec.model_json_schema())
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        **schema,
+    }
+
+
+def _drop_null(node):
+    """TOML has no null: optional fields are simply left out, so drop the null branches
+    and null defaults pydantic writes for them."""
+    if isinstance(node, list):
+        return [_drop_null(v) for v in node]
+    if not isinstance(node, dict):
+        return node
+    node = {k: _drop_null(v) for k, v in node.items() if not (k == "default" and v is None)}
+    for key in ("anyOf", "oneOf"):
+        if key in node:
+            branches = [b for b in node[key] if b != {"type": "null"}]
+            if len(branches) == 1:
+                del node[key]
+                node = {**branches[0], **node}
+            else:
+                node[key] = branches
+    return node
+
+
+# ---------------------------------------------------------------------------
+# The resolved result of reading a file
+
+
+@dataclass(frozen=True, eq=False)
+class ScenarioRun:
+    """A validated scenario file: the :class:`~flexsync.Scenario` and how to run it.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The experiment, validated by flexsync's constructors.
+    simulation : dict
+        Keyword arguments of :func:`flexsync.simulate` (``t_end``, ``dt``, ...).
+    output : OutputSpec
+        What ``flexsync run`` writes.
+    seed : int
+        The top-level seed.
+    description : str
+        The file's description.
+    document : dict
+        The plain document (after overrides) it was read from; derive variants with
+        :func:`derive`.
+    spec : ScenarioSpec
+        The validated document.
+    source : str or None
+        The file it came from.
+    """
+
+    scenario: Scenario
+    simulation: dict
+    output: OutputSpec
+    seed: int
+    description: str
+    document: dict = field(repr=False)
+    spec: ScenarioSpec = field(repr=False)
+    source: str | None = None
+
+    def simulate(self, **changes):
+        """Run :func:`flexsync.simulate` with the file's settings (``changes`` win)."""
+        from flexsync.simulate import simulate
+
+        return simulate(self.scenario, **{**self.simulation, **changes})
+
+    def to_toml(self, *, header: str | None = None) -> str:
+        """The resolved file: every value explicit (see :func:`dumps`)."""
+        return dumps(
+            self.scenario,
+            simulation=self.simulation,
+            output=self.output.model_dump(),
+            seed=self.seed,
+            description=self.description,
+            header=header,
+        )
+
+    def to_document(self) -> dict:
+        """The resolved file as a plain dict."""
+        return scenario_document(
+            self.scenario,
+            simulation=self.simulation,
+            output=self.output.model_dump(),
+            seed=self.seed,
+            description=self.description,
+        )
+
+
+# ---------------------------------------------------------------------------
+# Reading
+
+
+def load_document(path: str | os.PathLike) -> dict:
+    """The plain TOML document of ``path`` (raises :class:`ScenarioFileError`)."""
+    text = _read_text(path)
+    return _parse(text, str(path))
+
+
+def load(path: str | os.PathLike, overrides=None) -> ScenarioRun:
+    """Read, validate and resolve the scenario file ``path``.
+
+    Parameters
+    ----------
+    path : path
+        A TOML scenario file.
+    overrides : mapping or iterable, optional
+        Dotted-path changes applied before validation (see :func:`apply_overrides`).
+
+    Raises
+    ------
+    ScenarioFileError
+        Naming every problem by its field path and line.
+    """
+    text = _read_text(path)
+    return loads(text, overrides=overrides, source=str(path), default_name=Path(path).stem)
+
+
+def loads(
+    text: str,
+    *,
+    overrides=None,
+    source: str | None = None,
+    default_name: str = "scenario",
+) -> ScenarioRun:
+    """Read, validate and resolve a scenario from TOML ``text``."""
+    doc = _parse(text, source)
+    return from_document(
+        doc, overrides=overrides, source=source, text=text, default_name=default_name
+    )
+
+
+def from_document(
+    document: Mapping,
+    *,
+    overrides=None,
+    source: str | None = None,
+    text: str | None = None,
+    default_name: str = "scenario",
+) -> ScenarioRun:
+    """Validate and resolve a plain document (the dict ``tomllib`` gives).
+
+    ``text`` (the TOML it came from) lets problems carry line numbers.
+    """
+    origins = []
+    if overrides:
+        document, origins = _apply(document, overrides, source)
+    else:
+        document = _plain(document, "")
+    lines = _LineIndex(text) if text is not None else None
+
+    def locate(issue: Issue) -> Issue:
+        origin = next(
+            (
+                o
+                for p, o in reversed(origins)
+                if issue.path == p or issue.path.startswith((p + ".", p + "["))
+            ),
+            None,
+        )
+        if origin is not None:
+            return Issue(issue.path, issue.message, origin=origin)
+        if lines is not None and issue.line is None:
+            return Issue(issue.path, issue.message, line=lines.find(issue.path))
+        return issue
+
+    try:
+        spec = ScenarioSpec.model_validate(document)
+    except ValidationError as exc:
+        issues = [_from_pydantic(e) for e in exc.errors(include_url=False)]
+        raise ScenarioFileError([locate(i) for i in _dedupe(issues)], source) from None
+    problems = _Problems()
+    try:
+        run = _resolve(spec, document, problems, source, default_name)
+    except _Stop:
+        run = None
+    if problems.issues:
+        raise ScenarioFileError([locate(i) for i in problems.issues], source) from None
+    return run
+
+
+def derive(base, overrides, **kwargs) -> ScenarioRun:
+    """A scenario derived from ``base`` by dotted-path ``overrides``.
+
+    ``base`` is a file path, a plain document or a :class:`ScenarioRun` (whose
+    ``document`` is used). This is what a sweep calls once per member::
+
+        base = files.load_document("ring.toml")
+        runs = [files.derive(base, {"delays": d}) for d in (0.1, 0.5, 1.0)]
+    """
+    if isinstance(base, ScenarioRun):
+        kwargs.setdefault("source", base.source)
+        base = base.document
+    elif isinstance(base, str | os.PathLike):
+        kwargs.setdefault("source", str(base))
+        kwargs.setdefault("default_name", Path(base).stem)
+        base = load_document(base)
+    return from_document(base, overrides=overrides, **kwargs)
+
+
+def _read_text(path) -> str:
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise ScenarioFileError(
+            [Issue("", f"cannot read the file: {exc.strerror or exc}")], str(path)
+        ) from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioFileError(
+            [Issue("", f"not UTF-8 text (byte {exc.start}); TOML files are UTF-8")], str(path)
+        ) from None
+
+
+_TOML_POSITION = re.compile(r"\(at line (\d+), column (\d+)\)")
+
+
+def _parse(text: str, source: str | None) -> dict:
+    try:
+        return tomllib.loads(text)
+    except RecursionError:
+        raise ScenarioFileError([Issue("", "TOML nested too deeply")], source) from None
+    except ValueError as exc:
+        message = str(exc)
+        m = _TOML_POSITION.search(message)
+        line = column = None
+        if m:
+            line, column = int(m.group(1)), int(m.group(2))
+            message = message[: m.start()].rstrip()
+        path = _LineIndex(text).path_at(line) if line else ""
+        raise ScenarioFileError(
+            [Issue(path, f"TOML syntax error: {message}", line=line, column=column)], source
+        ) from None
+
+
+# ---------------------------------------------------------------------------
+# pydantic errors -> issues
+
+
+def _from_pydantic(err: dict) -> Issue:
+    raw = tuple(err["loc"])
+    kind = err["type"]
+    loc = [p for p in raw if p not in _TAGS]
+    if kind == "extra_forbidden":  # the last entry is the user's key, even if it looks like a tag
+        loc = [p for p in raw[:-1] if p not in _TAGS] + [raw[-1]]
+    value = err.get("input")
+    ctx = err.get("ctx") or {}
+    if kind == "extra_forbidden":
+        known = _keys_at(raw[:-1])
+        key = str(loc[-1])
+        message = f"unknown key {key!r}"
+        close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
+        if close:
+            message += f"; did you mean {close[0]!r}?"
+        if known:
+            message += f" (allowed here: {', '.join(known)})"
+        if len(loc) > 1 and key in ScenarioSpec.model_fields:
+            message += (
+                f"; {key!r} is a top-level key: in TOML it must come before the first "
+                "[table] header, or every key after a header belongs to that table"
+            )
+        return Issue(_format_path(loc), message)
+    if kind == "missing":
+        return Issue(_format_path(loc), "required, but missing")
+    tag = raw[-1] if raw and raw[-1] in _TAGS else None
+    got = f", got {_show(value)}"
+    if kind in ("float_type", "float_parsing"):
+        if tag == "<number>" and len(raw) >= 2 and raw[-2] not in ("value", "delays"):
+            what = "a number, a list with one number per agent, or a list of per-joint lists"
+        else:
+            what = "a number"
+        message = f"expected {what}{got}"
+    elif kind == "finite_number":
+        message = f"expected a finite number{got}"
+    elif kind in ("int_type", "int_parsing", "int_from_float"):
+        message = f"expected an integer{got}"
+    elif kind == "bool_type":
+        message = f"expected true or false{got}"
+    elif kind == "string_type":
+        message = f"expected a string{got}"
+    elif kind == "list_type":
+        message = f"expected a list{got}"
+    elif kind in ("model_type", "model_attributes_type", "dict_type"):
+        message = f"expected a table{got}"
+    elif kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        op = {
+            "greater_than": ">",
+            "greater_than_equal": ">=",
+            "less_than": "<",
+            "less_than_equal": "<=",
+        }[kind]
+        bound = next(iter(ctx.values()))
+        if isinstance(bound, int):
+            message = f"expected an integer {op} {bound}{got}"
+        else:
+            message = f"expected a number {op} {bound:g}{got}"
+    elif kind in ("too_short", "too_long"):
+        lo = ctx.get("min_length")
+        n = ctx.get("actual_length")
+        message = f"expected {'at least' if kind == 'too_short' else 'at most'} "
+        if kind == "too_short":
+            message += f"{lo} item{'s' if lo != 1 else ''}, got {n}"
+        else:
+            message += f"{ctx.get('max_length')} items, got {n}"
+        if len(loc) >= 2 and loc[-2] == "edges":
+            message += " (an edge is [sender, receiver])"
+        if len(loc) >= 2 and loc[-2] == "per_edge":
+            message += " (a channel is [sender, receiver, delay])"
+    elif kind == "literal_error":
+        expected = str(ctx.get("expected", ""))
+        options = re.findall(r"'([^']*)'", expected)
+        expected = re.sub(r"'([^']*)'", lambda m: json.dumps(m.group(1)), expected)
+        message = f"expected {expected}{got}"
+        if isinstance(value, str):
+            close = difflib.get_close_matches(value, options, n=1, cutoff=0.6)
+            if close:
+                message += f"; did you mean {json.dumps(close[0])}?"
+    elif kind == "union_tag_invalid":
+        tag_value = str(ctx.get("tag", "")).strip("<>")
+        names = list(DISTRIBUTIONS)
+        message = f"unknown distribution {json.dumps(tag_value)}; expected one of " + ", ".join(
+            json.dumps(n) for n in names
+        )
+        close = difflib.get_close_matches(tag_value, names, n=1, cutoff=0.6)
+        if close:
+            message += f"; did you mean {json.dumps(close[0])}?"
+        loc = loc + ["distribution"]
+    elif kind == "union_tag_not_found":
+        names = ", ".join(json.dumps(n) for n in DISTRIBUTIONS)
+        if isinstance(value, dict):
+            message = f"a distribution table needs the key 'distribution' (one of {names})"
+            if "distribution" in value:
+                message += f", got {_show(value['distribution'])}"
+        else:
+            message = f"expected a table with the key 'distribution' (one of {names}){got}"
+    elif kind == "value_error":
+        message = str(err.get("msg", "")).removeprefix("Value error, ")
+    else:
+        message = f"{err.get('msg', kind)}{got}"
+    return Issue(_format_path(loc), message)
+
+
+def _keys_at(loc: tuple) -> list[str]:
+    """Field names of the model at ``loc`` (with union tags), for "did you mean"."""
+    cls: type[BaseModel] | None = ScenarioSpec
+    for part in loc:
+        if part in _TAGGED:
+            cls = _TAGGED[part]
+        elif isinstance(part, int) or part in _TAGS:
+            continue
+        elif cls is not None and part in cls.model_fields:
+            models = _models_in(cls.model_fields[part].annotation)
+            cls = models[0] if len(models) == 1 else None
+        else:
+            return []
+    return list(cls.model_fields) if cls is not None else []
+
+
+def _models_in(annotation) -> list[type[BaseModel]]:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    out: list[type[BaseModel]] = []
+    for arg in get_args(annotation) if get_origin(annotation) is not None else ():
+        for m in _models_in(arg):
+            if m not in out:
+                out.append(m)
+    return out
+
+
+def _dedupe(issues: list[Issue]) -> list[Issue]:
+    seen, out = set(), []
+    for i in issues:
+        if (i.path, i.message) not in seen:
+            seen.add((i.path, i.message))
+            out.append(i)
+    return out
+
+
+def _format_path(parts) -> str:
+    out = ""
+    for p in parts:
+        if isinstance(p, int):
+            out += f"[{p}]"
+        else:
+            out += f".{p}" if out else str(p)
+    return out
+
+
+def _show(value, limit: int = 60) -> str:
+    """A value as a TOML user would write it, shortened."""
+    if isinstance(value, bool):
+        text = "true" if value else "false"
+    elif isinstance(value, str):
+        text = json.dumps(value, ensure_ascii=False)
+    elif isinstance(value, float):
+        text = repr(value)
+    elif isinstance(value, dict):
+        text = "{" + ", ".join(f"{k} = {_show(v, limit)}" for k, v in value.items()) + "}"
+        text = f"a table {text}"
+    elif isinstance(value, list | tuple):
+        text = "[" + ", ".join(_show(v, limit) for v in value) + "]"
+    else:
+        text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+# ---------------------------------------------------------------------------
+# Resolution: document -> Scenario
+
+
+class _Problems:
+    def __init__(self):
+        self.issues: list[Issue] = []
+        self.agents_from = "robots.n_agents"  # where the sizes came from, for messages
+        self.joints_from = "robots.n_joints"
+
+    def add(self, path: str, message: str) -> None:
+        self.issues.append(Issue(path, message))
+
+    def stop_if_any(self) -> None:
+        if self.issues:
+            raise _Stop
+
+    @contextmanager
+    def at(self, path: str, fields: Iterable[str] = (), n_joints: int = 1) -> Iterator[None]:
+        """Map a ValueError/TypeError of a flexsync constructor to a field path."""
+        try:
+            yield
+        except (ValueError, TypeError) as exc:
+            self.add(*_map_message(path, str(exc), tuple(fields), n_joints))
+
+
+_LEADING = re.compile(
+    r"^(?P<name>[A-Za-z_][\w.]*)(?P<index>(\[[^\]]*\])*)(?P<sep>:\s*|\s+)(?P<rest>.*)$", re.S
+)
+
+
+def _map_message(section: str, message: str, fields: tuple, n_joints: int) -> tuple[str, str]:
+    """``("network", "weights[2] must be > 0")`` -> ``("network.weights[2]", "must be > 0")``."""
+    m = _LEADING.match(message)
+    if m:
+        name = m.group("name").split(".")[-1]
+        if name in fields:
+            index = ""
+            for inner in re.findall(r"\[([^\]]*)\]", m.group("index")):
+                numbers = [int(x) for x in re.findall(r"-?\d+", inner)]
+                if "agent" in inner and n_joints == 1:
+                    numbers = numbers[:1]
+                index += "".join(f"[{k}]" for k in numbers)
+            path = f"{section}.{name}{index}" if section else f"{name}{index}"
+            return path, m.group("rest")
+    return section, message
+
+
+def _resolve(spec: ScenarioSpec, document: dict, problems: _Problems, source, default_name):
+    n_agents, n_joints = _sizes(spec, problems)
+    problems.stop_if_any()
+    shape = (n_agents, n_joints)
+    plant, model = _robots(spec.robots, shape, problems)
+    graph = _network(spec.network, n_agents, spec.seed, problems)
+    controller, gains = _controller(spec.controller, shape, problems)
+    initial = _initial(spec.initial, shape, spec.seed, problems)
+    problems.stop_if_any()
+    try:
+        graph.require(controller.connectivity)
+    except ValueError as exc:
+        needs = {"strong": "a strongly connected", "spanning_tree": "a spanning tree in the"}
+        problems.add(
+            "network",
+            f"{exc}; controller.proposition = {controller.proposition} needs "
+            f"{needs[controller.connectivity]} network",
+        )
+    delays = _delays(spec.delays, spec.network, graph, spec.seed, problems)
+    problems.stop_if_any()
+    if controller.proposition == 1 and np.any(delays > 0):
+        problems.add(
+            "controller.proposition",
+            "Proposition 1 assumes no delays (A.1), but the delays go up to "
+            f"{delays.max():g} s; use proposition = 2 for delayed channels",
+        )
+        raise _Stop
+    name = spec.name if spec.name is not None else default_name
+    with problems.at(""):
+        scenario = Scenario(
+            plant=plant,
+            model=model,
+            graph=graph,
+            controller=controller,
+            delays=delays,
+            name=name,
+            **initial,
+        )
+    problems.stop_if_any()
+    sim = spec.simulation.model_dump()
+    _check_simulation(sim, scenario, problems)
+    return ScenarioRun(
+        scenario=scenario,
+        simulation=sim,
+        output=spec.output,
+        seed=spec.seed,
+        description=spec.description,
+        document=document,
+        spec=spec,
+        source=source,
+    )
+
+
+def _shape(value) -> tuple[int | None, int | None]:
+    if isinstance(value, list):
+        if any(isinstance(x, list) for x in value):
+            return len(value), (len(value[0]) if value else 0)
+        return len(value), None
+    return None, None
+
+
+def _sizes(spec: ScenarioSpec, problems: _Problems) -> tuple[int, int]:
+    """Number of agents and joints, from n_agents, the preset and the robot lists."""
+    robots = spec.robots
+    n_agents = n_joints = None
+    agents_from = joints_from = None
+    if robots.n_agents is not None:
+        n_agents, agents_from = robots.n_agents, "robots.n_agents"
+    if robots.preset == "paper":
+        if n_agents is not None and n_agents != 3:
+            problems.add(
+                "robots.n_agents",
+                f"the 'paper' preset has 3 robots, got n_agents = {n_agents}",
+            )
+            return 3, 1
+        n_agents, agents_from = 3, "robots.preset = 'paper'"
+    if robots.n_joints is not None:
+        n_joints, joints_from = robots.n_joints, "robots.n_joints"
+    tables = [("robots.plant", robots.plant), ("robots.model", robots.model)]
+    if robots.model is not None and robots.model.relative_error is not None:
+        tables.append(("robots.model.relative_error", robots.model.relative_error))
+    candidates = [
+        (f"{prefix}.{name}", getattr(table, name))
+        for prefix, table in tables
+        if table is not None
+        for name in ROBOT_FIELDS
+    ]
+    candidates += [(f"initial.{k}", getattr(spec.initial, k)) for k in INITIAL_FIELDS]
+    candidates += [(f"controller.{k}", getattr(spec.controller, k)) for k in GAINS]
+    for path, value in candidates:
+        n, k = _shape(value)
+        if n is not None and n_agents is None:
+            n_agents, agents_from = n, path
+        if k is not None and n_joints is None:
+            n_joints, joints_from = k, path
+    if n_agents is None and spec.network.adjacency is not None:
+        n_agents, agents_from = len(spec.network.adjacency), "network.adjacency"
+    if n_agents is None:
+        problems.add(
+            "robots.n_agents",
+            "required: no preset, per-agent list or adjacency matrix says how many robots "
+            "there are",
+        )
+        return 0, 0
+    if not 2 <= n_agents <= MAX_AGENTS:
+        problems.add(agents_from, f"expected 2 to {MAX_AGENTS} robots, got {n_agents}")
+        return 0, 0
+    if n_joints is None:
+        n_joints, joints_from = 1, "default"
+    if not 1 <= n_joints <= MAX_JOINTS:
+        problems.add(joints_from, f"expected 1 to {MAX_JOINTS} joints per robot, got {n_joints}")
+        return 0, 0
+    problems.agents_from, problems.joints_from = agents_from, joints_from
+    return n_agents, n_joints
+
+
+def _array(value, shape: tuple[int, int], path: str, problems: _Problems) -> np.ndarray | None:
+    """A number, per-agent list or per-joint lists as an ``(N, n)`` array."""
+    n_agents, n_joints = shape
+    if isinstance(value, list):
+        if len(value) != n_agents:
+            problems.add(
+                path,
+                f"{len(value)} values, but there are {n_agents} robots (from "
+                f"{problems.agents_from}); give one value per robot or a single number",
+            )
+            return None
+        if any(isinstance(x, list) for x in value):
+            for i, row in enumerate(value):
+                if not isinstance(row, list) or len(row) != n_joints:
+                    got = len(row) if isinstance(row, list) else "not a list"
+                    problems.add(
+                        f"{path}[{i}]",
+                        f"expected a list of {n_joints} value{'s' if n_joints != 1 else ''} "
+                        f"(one per joint, from "
+                        f"{problems.joints_from}), got {got}",
+                    )
+                    return None
+            return np.array(value, dtype=float)
+        return np.repeat(np.array(value, dtype=float)[:, None], n_joints, axis=1)
+    return np.full(shape, float(value))
+
+
+def _robots(spec: RobotsSpec, shape, problems: _Problems):
+    preset_plant = preset_model = None
+    if spec.preset == "paper":
+        preset_plant, preset_model = paper_robots()
+    plant_table = spec.plant or RobotTable()
+    plant_values = {}
+    for name in ROBOT_FIELDS:
+        given = getattr(plant_table, name)
+        path = f"robots.plant.{name}"
+        if given is not None:
+            plant_values[name] = _array(given, shape, path, problems)
+        elif preset_plant is not None:
+            plant_values[name] = np.array(np.broadcast_to(getattr(preset_plant, name), shape))
+        elif name in ("link_damping", "motor_damping"):
+            plant_values[name] = np.zeros(shape)
+        else:
+            problems.add(path, "required, but missing (no robots.preset gives it)")
+    if any(v is None for v in plant_values.values()) or len(plant_values) < len(ROBOT_FIELDS):
+        return None, None
+    with problems.at("robots.plant", ROBOT_FIELDS, shape[1]):
+        plant = Robots(**plant_values)
+    if problems.issues:
+        return None, None
+    table = spec.model
+    if table is None:
+        if preset_model is None:
+            return plant, None
+        table = ModelTable()
+    base = table.base or ("preset" if preset_model is not None else "plant")
+    if base == "preset" and preset_model is None:
+        problems.add("robots.model.base", "'preset' needs robots.preset; use 'plant'")
+        return plant, None
+    base_robots = preset_model if base == "preset" else plant
+    rel = table.relative_error or RelativeErrors()
+    model_values = {}
+    for name in ROBOT_FIELDS:
+        given, err = getattr(table, name), getattr(rel, name)
+        if given is not None and err is not None:
+            problems.add(
+                f"robots.model.relative_error.{name}",
+                f"robots.model.{name} is also given; give the value or its relative error",
+            )
+            continue
+        if given is not None:
+            value = _array(given, shape, f"robots.model.{name}", problems)
+        elif err is not None:
+            e = _array(err, shape, f"robots.model.relative_error.{name}", problems)
+            value = None if e is None else getattr(plant, name) * (1.0 + e)
+        else:
+            value = np.array(np.broadcast_to(getattr(base_robots, name), shape))
+        model_values[name] = value
+    if len(model_values) < len(ROBOT_FIELDS) or any(v is None for v in model_values.values()):
+        return plant, None
+    model = None
+    with problems.at("robots.model", ROBOT_FIELDS, shape[1]):
+        model = Robots(**model_values)
+    return plant, model
+
+
+def _derived_rng(seed: int, path: str) -> np.random.Generator:
+    """The generator of a random part without its own seed: the top-level seed and a
+    stream named by the field's path (stable across versions)."""
+    return np.random.default_rng(
+        np.random.SeedSequence(seed, spawn_key=(zlib.crc32(path.encode()),))
+    )
+
+
+def _network(spec: NetworkSpec, n_agents: int, seed: int, problems: _Problems) -> Graph | None:
+    forms = [k for k in ("generator", "edges", "adjacency") if getattr(spec, k) is not None]
+    if len(forms) != 1:
+        given = f"got {', '.join(forms)}" if forms else "got none"
+        problems.add("network", f"give exactly one of generator, edges or adjacency; {given}")
+        return None
+    form = forms[0]
+    ok = True
+    only = {
+        "weights": ("edges", form == "edges"),
+        "directed": ("generator = 'path'", spec.generator == "path"),
+        "p": ("generator = 'random_strongly_connected'", spec.generator == _RANDOM_GRAPH),
+        "seed": ("generator = 'random_strongly_connected'", spec.generator == _RANDOM_GRAPH),
+    }
+    for key, (needs, allowed) in only.items():
+        if getattr(spec, key) is not None and not allowed:
+            problems.add(f"network.{key}", f"only used with network.{needs}")
+            ok = False
+    if spec.generator == _RANDOM_GRAPH and spec.p is None:
+        problems.add("network.p", "required with generator = 'random_strongly_connected'")
+        ok = False
+    if not ok:
+        return None
+    fields = ("edges", "weights", "adjacency", "p", "n_agents")
+    graph = None
+    if form == "generator":
+        with problems.at("network", fields):
+            if spec.generator == "path":
+                graph = Graph.path(
+                    n_agents, directed=True if spec.directed is None else spec.directed
+                )
+            elif spec.generator == _RANDOM_GRAPH:
+                rng = spec.seed if spec.seed is not None else _derived_rng(seed, "network")
+                graph = Graph.random_strongly_connected(n_agents, spec.p, seed=rng)
+            else:
+                graph = getattr(Graph, spec.generator)(n_agents)
+        return graph
+    if form == "edges":
+        edges = spec.edges
+        seen: dict[tuple[int, int], int] = {}
+        for k, (s, r) in enumerate(edges):
+            for node in (s, r):
+                if node >= n_agents:
+                    problems.add(
+                        f"network.edges[{k}]",
+                        f"node {node} does not exist; agents are 0..{n_agents - 1}",
+                    )
+                    break
+            else:
+                if s == r:
+                    problems.add(f"network.edges[{k}]", f"self-loop at node {s} is not allowed")
+                elif (s, r) in seen:
+                    problems.add(
+                        f"network.edges[{k}]",
+                        f"edge [{s}, {r}] is given twice (also network.edges[{seen[(s, r)]}])",
+                    )
+                else:
+                    seen[(s, r)] = k
+        if spec.weights is not None and len(spec.weights) != len(edges):
+            problems.add("network.weights", f"{len(spec.weights)} weights for {len(edges)} edges")
+        if problems.issues:
+            return None
+        with problems.at("network", fields):
+            graph = Graph.from_edges(n_agents, [tuple(e) for e in edges], spec.weights)
+        return graph
+    a = spec.adjacency
+    if len(a) != n_agents or any(len(row) != n_agents for row in a):
+        rows = {len(row) for row in a}
+        cols = rows.pop() if len(rows) == 1 else "ragged"
+        problems.add(
+            "network.adjacency",
+            f"expected a {n_agents}x{n_agents} matrix (one row and column per robot), got "
+            f"{len(a)}x{cols}",
+        )
+        return None
+    with problems.at("network", fields):
+        graph = Graph.from_adjacency(a)
+    return graph
+
+
+_RANDOM_GRAPH = "random_strongly_connected"
+
+
+def _draw(spec, shape, rng: np.random.Generator, path: str, problems: _Problems):
+    kind = spec.distribution
+    if kind == "uniform":
+        if spec.high < spec.low:
+            problems.add(f"{path}.high", f"must be >= low = {spec.low!r}, got {spec.high!r}")
+            return None
+        return rng.uniform(spec.low, spec.high, size=shape)
+    if kind == "normal":
+        return spec.mean + spec.std * rng.standard_normal(size=shape)
+    if kind == "lognormal":
+        return rng.lognormal(math.log(spec.median), spec.sigma, size=shape)
+    if kind == "exponential":
+        return spec.offset + rng.exponential(spec.mean, size=shape)
+    values = np.array(spec.values, dtype=float)
+    p = None
+    if spec.weights is not None:
+        w = np.array(spec.weights, dtype=float)
+        if w.shape != values.shape:
+            problems.add(
+                f"{path}.weights", f"{w.size} weights for {values.size} values; give one each"
+            )
+            return None
+        if w.sum() <= 0:
+            problems.add(f"{path}.weights", "must not all be 0")
+            return None
+        p = w / w.sum()
+    return rng.choice(values, size=shape, p=p)
+
+
+def _random(spec, shape, seed: int, path: str, problems: _Problems):
+    rng = np.random.default_rng(spec.seed) if spec.seed is not None else _derived_rng(seed, path)
+    try:
+        with np.errstate(all="ignore"):
+            out = _draw(spec, shape, rng, path, problems)
+    except (ValueError, OverflowError) as exc:
+        problems.add(path, f"cannot draw from this distribution: {exc}")
+        return None
+    if out is not None and not np.all(np.isfinite(out)):
+        problems.add(path, "the distribution gave non-finite values; narrow its parameters")
+        return None
+    return out
+
+
+def _controller(spec: ControllerSpec, shape, problems: _Problems):
+    gains = {}
+    for name in GAINS:
+        value = getattr(spec, name)
+        gains[name] = (
+            _array(value, shape, f"controller.{name}", problems)
+            if isinstance(value, list)
+            else float(value)
+        )
+    if any(v is None for v in gains.values()):
+        return None, None
+    if spec.proposition == 1:
+        for name in ("b1", "b2"):
+            if np.any(np.asarray(gains[name]) != 0):
+                problems.add(
+                    f"controller.{name}",
+                    f"must be 0 for Proposition 1 (law (8) has no b terms), got "
+                    f"{_show(getattr(spec, name))}; use proposition = 2",
+                )
+        if problems.issues:
+            return None, None
+    controller = resolved = None
+    with problems.at("controller", GAINS + ("proposition", "realisation", "motor_damping")):
+        controller = PaperController(
+            proposition=spec.proposition,
+            realisation=spec.realisation,
+            motor_damping=spec.motor_damping,
+            **gains,
+        )
+        resolved = controller.resolve(*shape)
+    return controller, resolved
+
+
+def _initial(spec: InitialSpec, shape, seed: int, problems: _Problems) -> dict:
+    out = {}
+    for name in INITIAL_FIELDS:
+        value = getattr(spec, name)
+        path = f"initial.{name}"
+        if value is None:
+            continue
+        if isinstance(value, BaseModel):
+            out[name] = _random(value, shape, seed, path, problems)
+        else:
+            out[name] = _array(value, shape, path, problems)
+    if "q2_0" not in out and out.get("q1_0") is not None:
+        out["q2_0"] = out["q1_0"]
+    return out
+
+
+def _delays(delays, network: NetworkSpec, graph: Graph, seed: int, problems: _Problems):
+    if not isinstance(delays, DelaysSpec):
+        return _channel_delays(float(delays), graph, "delays", problems)
+    forms = [k for k in ("value", "per_edge", "matrix", "random") if getattr(delays, k) is not None]
+    if len(forms) != 1:
+        given = f"got {', '.join(forms)}" if forms else "got none"
+        problems.add("delays", f"give exactly one of value, per_edge, matrix or random; {given}")
+        return None
+    form = forms[0]
+    n = graph.n_agents
+    if form == "value":
+        return _channel_delays(delays.value, graph, "delays.value", problems)
+    if form == "matrix":
+        m = delays.matrix
+        if len(m) != n or any(len(row) != n for row in m):
+            problems.add(
+                "delays.matrix", f"expected a {n}x{n} matrix (one row and column per robot)"
+            )
+            return None
+        return _channel_delays(np.array(m, dtype=float), graph, "delays.matrix", problems)
+    if form == "random":
+        values = _random(delays.random, (graph.n_edges,), seed, "delays.random", problems)
+        if values is None:
+            return None
+        if np.any(values < 0):
+            e = int(np.argmax(values < 0))
+            problems.add(
+                "delays.random",
+                f"drew a negative delay {float(values[e])!r} for channel {graph.senders[e]} -> "
+                f"{graph.receivers[e]}; use a distribution bounded below by 0",
+            )
+            return None
+        return _channel_delays(values, graph, "delays.random", problems)
+    items = delays.per_edge
+    known = set(zip(graph.senders.tolist(), graph.receivers.tolist(), strict=True))
+    lookup: dict[tuple[int, int], float] = {}
+    if items and not isinstance(items[0], list):
+        if network.edges is None:
+            problems.add(
+                "delays.per_edge",
+                "plain numbers follow the order of network.edges, but the network is "
+                "given by a generator or adjacency; give [sender, receiver, delay] triples",
+            )
+            return None
+        if len(items) != len(network.edges):
+            problems.add(
+                "delays.per_edge",
+                f"{len(items)} delays for {len(network.edges)} edges in network.edges",
+            )
+            return None
+        lookup = {(s, r): float(v) for (s, r), v in zip(network.edges, items, strict=True)}
+    else:
+        for k, item in enumerate(items):
+            s, r, value = item
+            bad = [j for j in (0, 1) if type(item[j]) is not int]
+            if bad:
+                problems.add(
+                    f"delays.per_edge[{k}][{bad[0]}]",
+                    f"expected an integer node index, got {_show(item[bad[0]])}",
+                )
+                continue
+            if (s, r) not in known:
+                problems.add(
+                    f"delays.per_edge[{k}]",
+                    f"channel {s} -> {r} is not in the network",
+                )
+            elif (s, r) in lookup:
+                problems.add(f"delays.per_edge[{k}]", f"channel {s} -> {r} is given twice")
+            else:
+                lookup[(s, r)] = float(value)
+        missing = sorted(known - set(lookup))
+        if missing and not problems.issues:
+            shown = ", ".join(f"[{s}, {r}]" for s, r in missing[:8])
+            more = f" and {len(missing) - 8} more" if len(missing) > 8 else ""
+            problems.add(
+                "delays.per_edge", f"no delay for the channels (sender, receiver) {shown}{more}"
+            )
+        if problems.issues:
+            return None
+    return _channel_delays(lookup, graph, "delays.per_edge", problems)
+
+
+def _channel_delays(value, graph: Graph, path: str, problems: _Problems):
+    out = None
+    with problems.at(path):
+        out = resolve_delays(value, graph)
+    return out
+
+
+def _check_simulation(sim: dict, scenario: Scenario, problems: _Problems) -> None:
+    """The checks of flexsync.solvers.grid.make_grid, and the size of the run, without
+    building the grid."""
+    t_end, dt = sim["t_end"], sim["dt"]
+    if dt > t_end:
+        problems.add("simulation.dt", f"must be <= simulation.t_end = {t_end:g} s, got {dt:g} s")
+    if not sim["solver"].startswith("rk4"):
+        return  # the fixed-step checks below are RK4's
+    delays = scenario.delays
+    positive = delays[delays > 0]
+    if positive.size and dt > positive.min() * (1 + 1e-12):
+        problems.add(
+            "simulation.dt",
+            f"must be <= the smallest nonzero delay ({positive.min():g} s), got {dt:g} s",
+        )
+    omega = float(np.sqrt(scenario.plant.stiffness / scenario.plant.motor_inertia).max())
+    if dt * omega > RK4_LIMIT:
+        problems.add(
+            "simulation.dt",
+            f"{dt:g} s is too large for the stiffest joint: sqrt(K/J) = {omega:.3g} rad/s "
+            f"puts dt * sqrt(K/J) = {dt * omega:.3g} outside RK4's stability region; "
+            f"use dt <= {RK4_LIMIT / omega:.3g} s",
+        )
+    problems.stop_if_any()
+    steps = t_end / dt
+    if steps > MAX_STEPS:
+        problems.add(
+            "simulation.dt",
+            f"t_end / dt = {steps:.3g} steps; at most {MAX_STEPS:.0e} (raise dt or lower t_end)",
+        )
+        raise _Stop
+    records = steps / sim["save_every"] + 1
+    rows = 30  # floats kept per output time, agent and joint (states, signals, copies)
+    size = records * scenario.n_agents * scenario.n_joints * rows * 8
+    if size > MAX_RECORD_BYTES:
+        problems.add(
+            "simulation.save_every",
+            f"the run would record about {size / 2**30:.1f} GiB (at most "
+            f"{MAX_RECORD_BYTES / 2**30:.0f} GiB); raise save_every or lower t_end",
+        )
+    order = sim["discontinuity_order"]
+    distinct = np.unique(positive)
+    if distinct.size and order:
+        reach = int(min(order, t_end / distinct[0] + 1))
+        work = max(
+            math.comb(distinct.size + k - 2, k - 1) * distinct.size for k in range(1, reach + 1)
+        )
+        if work > MAX_BREAKPOINT_WORK:
+            problems.add(
+                "simulation.discontinuity_order",
+                f"{distinct.size} distinct delays give too many breakpoints of order "
+                f"{order} (~{work:.2g}); lower discontinuity_order (1 lands on the delays "
+                "themselves) or use fewer distinct delays",
+            )
+    problems.stop_if_any()
+    if steps <= 2_000_000:
+        from flexsync.solvers.grid import make_grid
+
+        with problems.at("simulation", SIMULATION_FIELDS):
+            make_grid(t_end, dt, delays, order=order, save_every=sim["save_every"])
+
+
+# ---------------------------------------------------------------------------
+# Dotted-path overrides
+
+
+_SEGMENT = re.compile(r"^([A-Za-z0-9_\-]+)((?:\[\d+\])*)$")
+
+
+def parse_path(path: str) -> tuple[str | int, ...]:
+    """``"network.edges[3]"`` -> ``("network", "edges", 3)``."""
+    if not isinstance(path, str) or not path:
+        raise ValueError(f"a path must be a non-empty string like 'controller.lam1', got {path!r}")
+    parts: list[str | int] = []
+    for segment in path.split("."):
+        m = _SEGMENT.match(segment.strip())
+        if not m:
+            raise ValueError(
+                f"bad path {path!r}: segment {segment!r} is not a key (letters, digits, _ or -) "
+                "optionally followed by [index]"
+            )
+        parts.append(m.group(1))
+        parts.extend(int(i) for i in re.findall(r"\[(\d+)\]", m.group(2)))
+    return tuple(parts)
+
+
+def set_path(document: dict, path: str | tuple, value) -> None:
+    """Set ``document[path] = value`` in place, creating tables on the way.
+
+    A list index may equal the list's length to append.
+    """
+    parts = parse_path(path) if isinstance(path, str) else tuple(path)
+    text = path if isinstance(path, str) else _format_path(parts)
+    node: Any = document
+    for depth, part in enumerate(parts):
+        last = depth == len(parts) - 1
+        where = _format_path(parts[:depth]) or "the document"
+        if isinstance(part, int):
+            if not isinstance(node, list):
+                raise ValueError(f"{text}: {where} is not a list, so [{part}] does not apply")
+            if part > len(node):
+                raise ValueError(
+                    f"{text}: index {part} is out of range ({where} has {len(node)} entries)"
+                )
+            if last:
+                if part == len(node):
+                    node.append(value)
+                else:
+                    node[part] = value
+                return
+            if part == len(node):
+                node.append({} if isinstance(parts[depth + 1], str) else [])
+            node = node[part]
+        else:
+            if not isinstance(node, dict):
+                raise ValueError(
+                    f"{text}: {where} is {_show(node)}, not a table, so it has no key {part!r}"
+                )
+            if last:
+                node[part] = value
+                return
+            if part not in node:
+                node[part] = {} if isinstance(parts[depth + 1], str) else []
+            node = node[part]
+
+
+def parse_value(text: str):
+    """A command-line value as TOML (``2``, ``0.5``, ``[1, 2]``, ``true``, ``"x"``);
+    anything that is not TOML is taken as a string (``cycle``)."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def parse_assignment(text: str) -> tuple[str, Any]:
+    """``"controller.lam1=2"`` -> ``("controller.lam1", 2)``."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise ValueError(f"expected KEY=VALUE (e.g. controller.lam1=2.0), got {text!r}")
+    return key.strip(), parse_value(value.strip())
+
+
+def apply_overrides(document: Mapping, overrides) -> dict:
+    """A copy of ``document`` with dotted-path ``overrides`` applied.
+
+    Parameters
+    ----------
+    document : mapping
+        A plain scenario document (as ``tomllib`` gives it).
+    overrides : mapping or iterable
+        ``{"controller.lam1": 2.0, "network.edges[3]": [1, 2]}``, or
+        ``"path=value"`` strings (values parsed as TOML, see :func:`parse_value`),
+        or ``(path, value)`` pairs. Applied in order.
+
+    Raises
+    ------
+    ScenarioFileError
+        For a path that cannot be set (the value itself is validated later).
+    """
+    out, _ = _apply(document, overrides, None)
+    return out
+
+
+def _apply(document, overrides, source) -> tuple[dict, list[tuple[str, str]]]:
+    doc = _plain(document, "")
+    if isinstance(overrides, Mapping):
+        items = list(overrides.items())
+    elif isinstance(overrides, str):
+        items = [overrides]
+    else:
+        items = list(overrides)
+    origins: list[tuple[str, str]] = []
+    issues = []
+    for item in items:
+        try:
+            if isinstance(item, str):
+                text = item
+                key, value = parse_assignment(item)
+            else:
+                key, value = item
+                text = f"{key}={_show(value)}"
+            parts = parse_path(key)
+            set_path(doc, parts, _plain(value, key))
+            origins.append((_format_path(parts), text))
+        except (ValueError, TypeError) as exc:
+            issues.append(Issue("", str(exc), origin=str(item) if isinstance(item, str) else None))
+    if issues:
+        raise ScenarioFileError(issues, source)
+    return doc, origins
+
+
+def _plain(value, path: str):
+    """Deep copy into TOML types (dict, list, str, int, float, bool)."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v, path) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist(), path)
+    if isinstance(value, list | tuple):
+        return [_plain(v, path) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return copy.copy(value)
+
+
+# ---------------------------------------------------------------------------
+# Line numbers of keys in a TOML text
+
+
+class _LineIndex:
+    """Lines of the tables and keys of a TOML text (a light scanner, not a parser)."""
+
+    _HEADER = re.compile(r"^\s*\[\[?\s*([^\[\]]+?)\s*\]\]?\s*(#.*)?$")
+    _KEY = re.compile(
+        r"^\s*((?:[A-Za-z0-9_\-]+|\"[^\"]*\"|'[^']*')(?:\s*\.\s*(?:[A-Za-z0-9_\-]+|\"[^\"]*\"|'[^']*'))*)\s*="
+    )
+
+    def __init__(self, text: str):
+        self.lines: dict[tuple[str, ...], int] = {}
+        self.owner: dict[int, tuple[str, ...]] = {}
+        table: tuple[str, ...] = ()
+        depth = 0
+        key: tuple[str, ...] = ()
+        in_string = None
+        for number, line in enumerate(text.splitlines(), start=1):
+            if in_string:
+                if in_string in line:
+                    in_string = None
+                self.owner[number] = key
+                continue
+            if depth == 0:
+                m = self._HEADER.match(line)
+                if m:
+                    table = self._split(m.group(1))
+                    self.lines.setdefault(table, number)
+                    self.owner[number] = key = table
+                    continue
+                m = self._KEY.match(line)
+                if m:
+                    key = table + self._split(m.group(1))
+                    self.lines.setdefault(key, number)
+                    rest = line[m.end() :]
+                else:
+                    rest = line
+            else:
+                rest = line
+            self.owner[number] = key
+            depth, in_string = self._scan(rest, depth)
+
+    @staticmethod
+    def _split(dotted: str) -> tuple[str, ...]:
+        parts = re.findall(r"\"([^\"]*)\"|'([^']*)'|([A-Za-z0-9_\-]+)", dotted)
+        return tuple(next(p for p in groups if p) if any(groups) else "" for groups in parts)
+
+    @staticmethod
+    def _scan(rest: str, depth: int):
+        i = 0
+        while i < len(rest):
+            c = rest[i]
+            if rest.startswith('"""', i) or rest.startswith("'''", i):
+                quote = rest[i : i + 3]
+                end = rest.find(quote, i + 3)
+                if end < 0:
+                    return depth, quote
+                i = end + 3
+                continue
+            if c in "\"'":
+                end = i + 1
+                while end < len(rest) and rest[end] != c:
+                    end += 2 if c == '"' and rest[end] == "\\" else 1
+                i = end + 1
+                continue
+            if c == "#":
+                break
+            if c in "[{":
+                depth += 1
+            elif c in "]}":
+                depth = max(0, depth - 1)
+            i += 1
+        return depth, None
+
+    def find(self, path: str) -> int | None:
+        """Line of the longest prefix of ``path`` (indices dropped) that appears."""
+        keys = tuple(p for p in re.split(r"\.|\[\d+\]", path) if p)
+        for n in range(len(keys), 0, -1):
+            if keys[:n] in self.lines:
+                return self.lines[keys[:n]]
+        return None
+
+    def path_at(self, line: int) -> str:
+        return ".".join(self.owner.get(line, ()))
+
+
+# ---------------------------------------------------------------------------
+# Writing: Scenario -> resolved document -> TOML
+
+
+def scenario_document(
+    scenario: Scenario,
+    *,
+    simulation: Mapping | None = None,
+    output: Mapping | None = None,
+    seed: int = 0,
+    description: str = "",
+) -> dict:
+    """The resolved document of ``scenario``: every value explicit.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Any scenario, however it was built.
+    simulation : mapping, optional
+        ``t_end`` (required) and the other arguments of :func:`flexsync.simulate`.
+    output : mapping, optional
+        The ``[output]`` table (default: the defaults).
+    seed : int
+        Recorded as the top-level seed.
+    """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    sim = dict(simulation or {})
+    if "t_end" not in sim:
+        raise ValueError("simulation must give t_end, the final time [s]")
+    unknown = sorted(set(sim) - set(SIMULATION_FIELDS))
+    if unknown:
+        raise ValueError(f"simulation has unknown keys {unknown}; allowed: {SIMULATION_FIELDS}")
+    sim = SimulationSpec.model_validate(_plain(sim, "simulation")).model_dump()
+    out = OutputSpec.model_validate(_plain(output or {}, "output")).model_dump()
+    sc = scenario
+    if not isinstance(sc.controller, PaperController):
+        raise TypeError(
+            "scenario files describe the paper's controller only so far, got a "
+            f"{type(sc.controller).__name__}"
+        )
+    robots: dict[str, Any] = {"n_agents": sc.n_agents, "n_joints": sc.n_joints}
+    robots["plant"] = {k: _compact(getattr(sc.plant, k)) for k in ROBOT_FIELDS}
+    if sc.model is not None:
+        robots["model"] = {"base": "plant"} | {
+            k: _compact(getattr(sc.model, k)) for k in ROBOT_FIELDS
+        }
+    g = sc.graph
+    network: dict[str, Any] = {
+        "edges": [[int(s), int(r)] for s, r in zip(g.senders, g.receivers, strict=True)]
+    }
+    if not np.all(g.weights == 1.0):
+        network["weights"] = [float(w) for w in g.weights]
+    d = np.asarray(sc.delays, dtype=float)
+    if d.size and _uniform(d):
+        delays: Any = float(d[0])
+    elif d.size == 0:
+        delays = 0.0
+    else:
+        delays = {
+            "per_edge": [
+                [int(s), int(r), float(t)]
+                for s, r, t in zip(g.senders, g.receivers, d, strict=True)
+            ]
+        }
+    ctrl = sc.controller
+    controller = {"type": "paper", "proposition": int(ctrl.proposition)}
+    controller |= {k: _compact(sc.gains[k]) for k in GAINS}
+    controller |= {"realisation": ctrl.realisation, "motor_damping": ctrl.motor_damping}
+    initial = {k: _compact(getattr(sc, k)) for k in INITIAL_FIELDS} | {"history": "rest"}
+    doc = {
+        "format_version": FORMAT_VERSION,
+        "name": sc.name,
+        "description": description,
+        "seed": int(seed),
+        "robots": robots,
+        "network": network,
+        "delays": delays,
+        "controller": controller,
+        "initial": initial,
+        "simulation": sim,
+        "output": out,
+    }
+    return doc
+
+
+def dumps(
+    scenario: Scenario,
+    *,
+    simulation: Mapping | None = None,
+    output: Mapping | None = None,
+    seed: int = 0,
+    description: str = "",
+    header: str | None = None,
+) -> str:
+    """``scenario`` as a resolved TOML scenario file (see :func:`scenario_document`).
+
+    Reading the text back with :func:`loads` gives the same scenario, and simulating
+    it gives bit-identical results (floats are written with ``repr``, exactly).
+    """
+    doc = scenario_document(
+        scenario, simulation=simulation, output=output, seed=seed, description=description
+    )
+    if header is None:
+        from flexsync import __version__
+
+        header = (
+            f"Resolved flexsync scenario (flexsync {__version__}, format {FORMAT_VERSION}): "
+            "every value explicit."
+        )
+    lines = [f"# {h}".rstrip() for h in header.splitlines()]
+    return "\n".join(lines) + "\n\n" + to_toml(doc)
+
+
+def dump(scenario: Scenario, path: str | os.PathLike, *, overwrite: bool = False, **kwargs) -> Path:
+    """Write :func:`dumps` to ``path`` atomically; refuses to overwrite unless told."""
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
+    text = dumps(scenario, **kwargs)
+    atomic_write_text(path, text)
+    return path
+
+
+def result_dataset(result, run: ScenarioRun | None = None, *, overrides=()):
+    """``result.to_xarray()`` with the provenance a result file keeps in its attributes:
+    the resolved scenario as TOML (``scenario``), its name, the flexsync version, the
+    seed, the source file and the overrides."""
+    from flexsync import __version__
+
+    ds = result.to_xarray()
+    ds.attrs["flexsync_version"] = __version__
+    ds.attrs["format_version"] = FORMAT_VERSION
+    if run is not None:
+        ds.attrs["scenario"] = run.to_toml()
+        ds.attrs["scenario_name"] = run.scenario.name
+        ds.attrs["seed"] = int(run.seed)
+        ds.attrs["source_file"] = run.source or ""
+    ds.attrs["overrides"] = json.dumps(list(overrides))
+    return ds
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to a temporary file beside ``path``, then rename it over ``path``."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _uniform(arr: np.ndarray) -> bool:
+    """All entries bit-identical (so -0.0 and 0.0 are told apart)."""
+    flat = np.ascontiguousarray(arr, dtype=float).reshape(-1)
+    bits = flat.view(np.int64)
+    return bool(np.all(bits == bits[0]))
+
+
+def _compact(arr) -> Any:
+    """An ``(N, n)`` array as a number, a per-agent list or per-joint lists."""
+    a = np.asarray(arr, dtype=float)
+    if _uniform(a):
+        return float(a.reshape(-1)[0])
+    if a.ndim == 2 and a.shape[1] == 1:
+        return [float(x) for x in a[:, 0]]
+    return [[float(x) for x in row] for row in a]
+
+
+def to_toml(document: Mapping) -> str:
+    """A plain document as TOML: scalars and arrays first, then sub-tables."""
+    out: list[str] = []
+    _emit_table(document, (), out)
+    return "\n".join(out).strip() + "\n"
+
+
+_BARE = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+_ESCAPES = {
+    '"': '\\"',
+    "\\": "\\\\",
+    "\b": "\\b",
+    "\t": "\\t",
+    "\n": "\\n",
+    "\f": "\\f",
+    "\r": "\\r",
+}
+
+
+def _toml_string(text: str) -> str:
+    """A TOML basic string: quotes, backslashes and control characters escaped."""
+    out = []
+    for c in text:
+        if c in _ESCAPES:
+            out.append(_ESCAPES[c])
+        elif ord(c) < 0x20 or ord(c) == 0x7F:
+            out.append(f"\\u{ord(c):04x}")
+        else:
+            out.append(c)
+    return '"' + "".join(out) + '"'
+
+
+def _key(k: str) -> str:
+    return k if _BARE.match(k) else _toml_string(k)
+
+
+def _emit_table(table: Mapping, prefix: tuple, out: list[str]) -> None:
+    scalars = {k: v for k, v in table.items() if not isinstance(v, Mapping)}
+    tables = {k: v for k, v in table.items() if isinstance(v, Mapping)}
+    if prefix and (scalars or not tables):
+        out.append("")
+        out.append(f"[{'.'.join(_key(p) for p in prefix)}]")
+    for k, v in scalars.items():
+        out.append(f"{_key(k)} = {_toml_value(v)}")
+    for k, v in tables.items():
+        _emit_table(v, prefix + (k,), out)
+
+
+def _toml_value(v, indent: int = 0) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+        return repr(v)
+    if isinstance(v, str):
+        return _toml_string(v)
+    if isinstance(v, Mapping):
+        return "{" + ", ".join(f"{_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    if isinstance(v, list | tuple):
+        items = [_toml_value(x, indent + 4) for x in v]
+        flat = "[" + ", ".join(items) + "]"
+        if len(flat) <= 88 - indent:
+            return flat
+        pad = " " * (indent + 4)
+        if v and not isinstance(v[0], list | tuple | Mapping):
+            # Wrap numbers several to a line.
+            rows, row = [], []
+            for item in items:
+                if row and len(pad) + len(", ".join(row + [item])) > 88:
+                    rows.append(", ".join(row))
+                    row = []
+                row.append(item)
+            rows.append(", ".join(row))
+            return "[\n" + ",\n".join(pad + r for r in rows) + ",\n" + " " * indent + "]"
+        return "[\n" + "".join(f"{pad}{item},\n" for item in items) + " " * indent + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")

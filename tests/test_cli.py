@@ -1,0 +1,240 @@
+"""The ``flexsync`` command, run as a subprocess the way a user runs it."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from flexsync import cli, files
+
+EXAMPLES = Path(files.__file__).parent / "examples"
+PAPER = EXAMPLES / "paper.toml"
+
+
+def flexsync(*args, cwd=None, tty=False):
+    """Run ``python -m flexsync.cli ARGS``; returns the CompletedProcess."""
+    cmd = [sys.executable, "-m", "flexsync.cli", *map(str, args)]
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
+def arrays(path: Path) -> dict:
+    with xr.open_dataset(path) as ds:
+        return {k: v.values.copy() for k, v in ds.data_vars.items()} | {
+            "time": ds["time"].values.copy()
+        }
+
+
+def test_run_writes_everything_and_repeats_bit_for_bit(tmp_path, capsys):
+    out = tmp_path / "a"
+    p = flexsync("run", PAPER, "--out", out, "--set", "simulation.t_end=0.5", "--json")
+    assert p.returncode == 0, p.stderr
+    summary = json.loads(p.stdout)
+    assert summary["status"] == "success" and summary["t_end_s"] == 0.5
+    assert "\x1b[" not in p.stdout  # no progress display when not on a terminal
+    names = {
+        "result.nc",
+        "scenario.toml",
+        "summary.json",
+        "fig_standard.png",
+        "fig_q1.png",
+        "fig_e1.png",
+        "fig_tracking.png",
+    }
+    assert {f.name for f in out.iterdir()} == names
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["final_disagreement_rad"] == summary["final_disagreement_rad"]
+    with xr.open_dataset(out / "result.nc") as ds:
+        attrs = dict(ds.attrs)
+    assert attrs["flexsync_version"] and attrs["seed"] == 0
+    assert json.loads(attrs["overrides"]) == ["simulation.t_end=0.5"]
+    assert attrs["source_file"] == str(PAPER)
+    resolved = files.loads(attrs["scenario"])
+    assert resolved.simulation["t_end"] == 0.5
+    assert resolved.to_toml() == files.loads((out / "scenario.toml").read_text()).to_toml()
+
+    # never overwritten without --force; nothing touched
+    stamp = (out / "result.nc").stat().st_mtime_ns
+    assert cli.main(["run", str(PAPER), "--out", str(out), "--set", "simulation.t_end=0.5"]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert (out / "result.nc").stat().st_mtime_ns == stamp
+    # the same file twice, and the resolved scenario it wrote: bit-identical arrays
+    second = flexsync("run", PAPER, "--out", tmp_path / "b", "--set", "simulation.t_end=0.5")
+    assert second.returncode == 0, second.stderr
+    assert "paper, delay 0.5 s: success" in second.stdout
+    third = flexsync("run", out / "scenario.toml", "--out", tmp_path / "c", "--quiet")
+    assert third.returncode == 0 and third.stdout == ""
+    a, b, c = (arrays(tmp_path / d / "result.nc") for d in "abc")
+    assert a.keys() == b.keys() == c.keys()
+    for k in a:
+        assert np.array_equal(a[k], b[k]) and np.array_equal(a[k], c[k]), k
+    time.sleep(0.01)
+    forced = ["run", str(PAPER), "--out", str(out), "--set", "simulation.t_end=0.5", "--force"]
+    assert cli.main(forced + ["--quiet"]) == 0
+    assert (out / "result.nc").stat().st_mtime_ns != stamp
+    assert not [f for f in out.iterdir() if f.name.endswith(".part")]
+
+
+@pytest.mark.parametrize("example", sorted(p.stem for p in EXAMPLES.glob("*.toml")))
+def test_every_example_runs(example, tmp_path, capsys):
+    args = ["run", str(EXAMPLES / f"{example}.toml"), "--out", str(tmp_path), "--json"]
+    assert cli.main(args + ["--set", "simulation.t_end=0.3"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["status"] == "success" and summary["t_end_s"] == 0.3
+    assert (tmp_path / "result.nc").is_file() and (tmp_path / "fig_standard.png").is_file()
+
+
+def test_bad_input_exits_2_without_traceback_and_writes_nothing(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(PAPER.read_text().replace("[0, 1], [1, 2], [2, 0]", "[0, 1], [1, 2], [2, 7]"))
+    out = tmp_path / "out"
+    p = flexsync("run", bad, "--out", out)
+    assert p.returncode == 2
+    assert "network.edges[2]: node 7 does not exist; agents are 0..2" in p.stderr
+    assert f"{bad}:" in p.stderr and "Traceback" not in p.stderr
+    assert not out.exists()
+    p = flexsync("validate", bad, "--json", "--debug")
+    assert p.returncode == 2 and "Traceback" in p.stderr
+    errors = json.loads(p.stdout)["errors"]
+    assert errors[0]["path"] == "network.edges[2]" and errors[0]["line"] is not None
+    assert cli.main(["run", str(PAPER), "--set", "controller.lam1=fast", "--out", str(out)]) == 2
+    assert "--set controller.lam1=fast: controller.lam1:" in capsys.readouterr().err
+    assert not out.exists()
+    assert cli.main(["run", str(tmp_path / "missing.toml")]) == 2
+    assert "cannot read" in capsys.readouterr().err
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["bad.toml"]
+
+
+def test_validate_schema_and_examples(tmp_path, capsys):
+    p = flexsync("validate", PAPER)
+    assert p.returncode == 0 and "valid" in p.stdout
+    assert cli.main(["schema"]) == 0
+    schema = json.loads(capsys.readouterr().out)
+    assert schema["title"] == "flexsync scenario" and "robots" in schema["properties"]
+    p = flexsync("examples")
+    assert p.returncode == 0
+    assert all(name in p.stdout for name in ("paper", "ring100", "random_network"))
+    p = flexsync("examples", "paper", "ring100", "--copy", tmp_path / "ex")
+    assert p.returncode == 0, p.stderr
+    assert sorted(f.name for f in (tmp_path / "ex").iterdir()) == ["paper.toml", "ring100.toml"]
+    assert (tmp_path / "ex" / "paper.toml").read_text() == PAPER.read_text()
+    assert cli.main(["examples", "--copy", str(tmp_path / "ex")]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert not (tmp_path / "ex" / "random_network.toml").exists()
+
+
+def test_plot_and_info(tmp_path, capsys):
+    out = tmp_path / "run"
+    p = flexsync("run", PAPER, "--out", out, "--set", "simulation.t_end=0.4",
+                 "--set", "output.figures=[]", "--quiet")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert not list(out.glob("fig_*"))
+    p = flexsync("plot", out / "result.nc", "--signals", "q1,e1,u", "--out", tmp_path / "figs",
+                 "--formats", "png,svg")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    made = sorted(f.name for f in (tmp_path / "figs").iterdir())
+    assert made == sorted(f"fig_{s}.{e}" for s in ("q1", "e1", "u") for e in ("png", "svg"))
+    assert (
+        cli.main(
+            ["plot", str(out / "result.nc"), "--signals", "q1", "--out", str(tmp_path / "figs")]
+        )
+        == 2
+    )
+    assert "--force" in capsys.readouterr().err
+    assert cli.main(["plot", str(out / "result.nc")]) == 0
+    assert (out / "fig_standard.png").is_file()
+    p = flexsync("info", out / "result.nc")
+    assert p.returncode == 0 and "paper, delay 0.5 s" in p.stdout and "success" in p.stdout
+    capsys.readouterr()
+    assert cli.main(["info", str(out / "result.nc"), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["n_agents"] == 3 and info["overrides"][0] == "simulation.t_end=0.4"
+    assert cli.main(["info", str(out / "result.nc"), "--scenario"]) == 0
+    assert files.loads(capsys.readouterr().out).simulation["t_end"] == 0.4
+
+
+def test_in_process_errors_of_plot_info_and_examples(tmp_path, capsys):
+    junk = tmp_path / "junk.nc"
+    junk.write_text("not netcdf")
+    assert cli.main(["info", str(junk)]) == 2
+    assert cli.main(["info", str(tmp_path / "none.nc")]) == 2
+    assert cli.main(["plot", str(junk), "--signals", "speed"]) == 2
+    assert cli.main(["plot", str(junk), "--formats", "gif"]) == 2
+    assert cli.main(["examples", "nope"]) == 2
+    assert cli.main(["run", str(PAPER), "--out", str(junk)]) == 2
+    assert cli.main(["run", str(PAPER), "--set", "no-equals-sign"]) == 2
+    err = capsys.readouterr().err
+    assert "not a flexsync result" in err and "speed" in err and "gif" in err
+    assert "no bundled example nope" in err and "not a folder" in err and "KEY=VALUE" in err
+    assert "Traceback" not in err
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["junk.nc"]
+
+
+def test_reproduce_keeps_its_interface():
+    p = flexsync("reproduce", "--help")
+    assert p.returncode == 0
+    for option in ("--out", "--t-end", "--dt"):
+        assert option in p.stdout
+    assert cli.build_parser().parse_args(["reproduce"]).out == "results/paper"
+
+
+def test_progress_display_on_a_terminal(tmp_path):
+    pty = pytest.importorskip("pty")
+    import select
+
+    master, slave = pty.openpty()
+    cmd = [sys.executable, "-m", "flexsync.cli", "run", str(PAPER), "--out", str(tmp_path),
+           "--set", "simulation.t_end=2", "--set", 'output.formats=["png", "pdf"]']  # fmt: skip
+    env = dict(os.environ, COLUMNS="100")
+    proc = subprocess.Popen(cmd, stdout=slave, stderr=subprocess.PIPE, env=env)
+    os.close(slave)
+    chunks = []
+    while True:
+        ready, _, _ = select.select([master], [], [], 60)
+        if not ready:
+            break
+        try:
+            data = os.read(master, 4096)
+        except OSError:
+            break
+        if not data:
+            break
+        chunks.append(data)
+    proc.wait(timeout=60)
+    os.close(master)
+    text = b"".join(chunks).decode(errors="replace")
+    assert proc.returncode == 0, proc.stderr.read()
+    assert "paper, delay 0.5 s: success" in text
+
+
+def test_stages_display_in_process(capsys):
+    from flexsync.progress import Stages
+
+    with Stages(3, enabled=True, delay=0.0) as s:
+        time.sleep(0.05)
+        s.stage("one")
+        s.advance()
+        s.stage("two", done=2)
+    with Stages(2, enabled=False) as s:
+        s.stage("hidden")
+        s.advance()
+    capsys.readouterr()
+
+
+def test_a_diverging_run_is_written_and_exits_1(tmp_path, capsys):
+    status = cli.main(
+        ["run", str(PAPER), "--out", str(tmp_path), "--quiet", "--set", "simulation.dt=0.03",
+         "--set", "simulation.t_end=10", "--set", "output.figures=[]"]
+    )  # fmt: skip
+    assert status == 1
+    assert "diverged" in capsys.readouterr().err
+    with xr.open_dataset(tmp_path / "result.nc") as ds:
+        assert ds.attrs["status"] == "diverged"
+    assert json.loads((tmp_path / "summary.json").read_text())["status"] == "diverged"
