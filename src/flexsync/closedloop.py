@@ -22,6 +22,7 @@ import numpy as np
 from numba.extending import register_jitable
 from scipy.sparse import csr_matrix
 
+from flexsync.controllers.baselines import motor_pd_torque, rigid_torque
 from flexsync.controllers.paper import (
     GAIN_NAMES,
     desired_motor_sigma,
@@ -43,6 +44,10 @@ __all__ = [
 ]
 
 Q1, V1, Q2, V2 = 0, 1, 2, 3
+#: Control laws the compiled kernel knows, by code.
+PAPER, RIGID, MOTOR_PD = 0, 1, 2
+#: Gain slots per agent-joint (the paper's law uses all; baselines the first two).
+N_GAINS = 7
 #: Rows of the state that make up the plant (what channels carry and history keeps).
 PLANT_ROWS = 4
 #: Signals recorded at output times, each of shape (agent, joint).
@@ -59,11 +64,13 @@ class ClosedLoop:
     plant, model : ndarray, shape (6, N, n)
         True and nominal parameters in the order of ``PARAMS``.
     gains : ndarray, shape (7, N, n)
-        ``lam1, lam2, kd1, kd2, b1, b2, c_hat``.
+        ``lam1, lam2, kd1, kd2, b1, b2, c_hat`` (paper), ``kp, kd, 0, ...`` (baselines).
     indptr, senders, weights, delays : ndarray
         Channels by receiver (CSR), with their delays [s].
+    law : int
+        ``PAPER``, ``RIGID`` or ``MOTOR_PD``.
     two_state, velocity_damping : bool
-        Controller realisation and motor-damping reading.
+        Controller realisation and motor-damping reading (paper's law).
     x0 : ndarray, shape (N, rows, n)
         Initial state.
     past_jet : ndarray, shape (N, 4, n)
@@ -78,6 +85,7 @@ class ClosedLoop:
     receivers: np.ndarray
     weights: np.ndarray
     delays: np.ndarray
+    law: int
     two_state: bool
     velocity_damping: bool
     x0: np.ndarray
@@ -88,7 +96,8 @@ class ClosedLoop:
         """Compile ``scenario`` into flat arrays."""
         sc = scenario
         ctrl = sc.controller
-        n_ctrl = ctrl.n_states
+        law = LAWS[type(ctrl).__name__]
+        n_ctrl = max(ctrl.n_states, 1)
         x0 = np.zeros((sc.n_agents, PLANT_ROWS + n_ctrl + 2, sc.n_joints))
         x0[:, Q1], x0[:, V1], x0[:, Q2], x0[:, V2] = sc.q1_0, sc.dq1_0, sc.q2_0, sc.dq2_0
         past = np.zeros((sc.n_agents, 4, sc.n_joints))
@@ -97,14 +106,15 @@ class ClosedLoop:
         return cls(
             plant=np.stack([getattr(sc.plant, p) for p in PARAMS]),
             model=np.stack([getattr(sc.nominal, p) for p in PARAMS]),
-            gains=np.stack([sc.gains[k] for k in GAIN_NAMES]),
+            gains=_gain_slots(sc.gains, sc.q1_0.shape),
             indptr=g.indptr,
             senders=g.senders,
             receivers=g.receivers,
             weights=g.weights,
             delays=np.asarray(sc.delays, dtype=float),
-            two_state=ctrl.realisation == "two_state",
-            velocity_damping=ctrl.motor_damping == "velocity",
+            law=law,
+            two_state=getattr(ctrl, "realisation", "sigma") == "two_state",
+            velocity_damping=getattr(ctrl, "motor_damping", "tracking") == "velocity",
             x0=x0,
             past_jet=past,
         )
@@ -137,6 +147,17 @@ class ClosedLoop:
             (self.weights, (self.receivers, np.arange(n_edges))),
             shape=(self.n_agents, n_edges),
         )
+
+
+LAWS = {"PaperController": PAPER, "RigidConsensus": RIGID, "MotorPD": MOTOR_PD}
+
+
+def _gain_slots(gains: dict, shape) -> np.ndarray:
+    out = np.zeros((N_GAINS,) + shape)
+    names = GAIN_NAMES if "lam1" in gains else ("kp", "kd")
+    for k, name in enumerate(names):
+        out[k] = gains[name]
+    return out
 
 
 def link_jet(q1, v1, q2, v2, D, Bn, Mgl, K):
@@ -187,13 +208,53 @@ def agent_dynamics(
     return a1, a2, dc0, dc1, eps1, eps2, u, ur, identity_link, identity_motor, q2d
 
 
+@register_jitable
+def closed_loop_dynamics(
+    law, q1, v1, q2, v2, c0, c1, s1, s2, e0, e1, e2, e3, a1n, j1n,
+    Ip, Bp, Mglp, Jp, Kp, B2p,
+    Dn, Bn, Mgln, Jn, Kn, B2n,
+    g0, g1, g2, g3, g4, g5, g6,
+    two_state, velocity_damping,
+):  # fmt: skip
+    """Dynamics of one agent-joint under control law ``law``.
+
+    Returns ``a1, a2, dc0, dc1, ds1, ds2`` (state rates) and the signals
+    ``eps1, eps2, u, ur, identity_link, identity_motor, q2d`` (NaN where the law does
+    not define them). ``e0..e3`` is the weighted consensus error of the packets.
+    """
+    if law == PAPER:
+        out = agent_dynamics(
+            q1, v1, q2, v2, c0, c1, s1, s2, e0, e1, e2, e3, a1n, j1n,
+            Ip, Bp, Mglp, Jp, Kp, B2p, Dn, Bn, Mgln, Jn, Kn, B2n,
+            g0, g1, g2, g3, g4, g5, g6, two_state, velocity_damping,
+        )  # fmt: skip
+        a1, a2, dc0, dc1, eps1, eps2, u, ur, id_link, id_motor, q2d = out
+        return a1, a2, dc0, dc1, eps1, eps2, eps1, eps2, u, ur, id_link, id_motor, q2d
+    if law == RIGID:
+        u = rigid_torque(q1, v1, e0, Mgln, g0, g1)
+    else:
+        u = motor_pd_torque(q1, v2, e0, Mgln, g0, g1)
+    a1 = link_acceleration(q1, v1, q2, Ip, Bp, Mglp, Kp)
+    a2 = motor_acceleration(q1, q2, v2, u, Jp, B2p, Kp)
+    zero = 0.0 * q1
+    nan = zero + np.nan
+    return a1, a2, zero, zero, zero, zero, nan, nan, u, nan, nan, nan, nan
+
+
 def transmitted(cl: ClosedLoop, x: np.ndarray) -> np.ndarray:
-    """The link jets the agents send, shape (N, 4, n)."""
+    """The packets the agents send, shape (N, 4, n): the link jet, or for
+    ``MOTOR_PD`` the motor angle and velocity (``q2, q2', 0, 0``)."""
+    if cl.law == MOTOR_PD:
+        zero = np.zeros_like(x[:, Q2])
+        return np.stack([x[:, Q2], x[:, V2], zero, zero], 1)
     return np.stack(link_jet(x[:, Q1], x[:, V1], x[:, Q2], x[:, V2], *cl.model[[0, 1, 2, 4]]), 1)
 
 
 def transmitted_rate(cl: ClosedLoop, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     """Time derivative of :func:`transmitted` along ``x' = dx``, shape (N, 4, n)."""
+    if cl.law == MOTOR_PD:
+        zero = np.zeros_like(x[:, Q2])
+        return np.stack([x[:, V2], dx[:, V2], zero, zero], 1)
     D, Bn, Mgl, _, K, _ = cl.model
     a1n = link_acceleration(x[:, Q1], x[:, V1], x[:, Q2], D, Bn, Mgl, K)
     rate = link_jet_rate(x[:, Q1], x[:, V1], dx[:, V1], dx[:, V2], a1n, x[:, V2], D, Bn, Mgl, K)
@@ -218,24 +279,25 @@ def derivatives(cl: ClosedLoop, x: np.ndarray, received: np.ndarray):
     """
     D, Bn, Mgln, Jn, Kn, B2n = cl.model
     q1, v1, q2, v2 = x[:, Q1], x[:, V1], x[:, Q2], x[:, V2]
-    own = link_jet(q1, v1, q2, v2, D, Bn, Mgln, Kn)
+    own = transmitted(cl, x)
+    jet = link_jet(q1, v1, q2, v2, D, Bn, Mgln, Kn)
     deg = cl.in_degree[:, None]
     gather = cl.reception()
-    e = [deg * own[k] - gather @ received[:, k] for k in range(4)]
+    e = [deg * own[:, k] - gather @ received[:, k] for k in range(4)]
     ctrl = x[:, PLANT_ROWS:-2]
     c1 = ctrl[:, 1] if cl.two_state else 0.0 * ctrl[:, 0]
-    out = agent_dynamics(
-        q1, v1, q2, v2, ctrl[:, 0], c1, x[:, -2], x[:, -1], *e, own[2], own[3],
+    out = closed_loop_dynamics(
+        cl.law, q1, v1, q2, v2, ctrl[:, 0], c1, x[:, -2], x[:, -1], *e, jet[2], jet[3],
         *cl.plant, D, Bn, Mgln, Jn, Kn, B2n, *cl.gains,
         cl.two_state, cl.velocity_damping,
     )  # fmt: skip
-    a1, a2, dc0, dc1, eps1, eps2, u, ur, id_link, id_motor, q2d = out
+    a1, a2, dc0, dc1, ds1, ds2, eps1, eps2, u, ur, id_link, id_motor, q2d = out
     dx = np.empty_like(x)
     dx[:, Q1], dx[:, V1], dx[:, Q2], dx[:, V2] = v1, a1, v2, a2
     dx[:, PLANT_ROWS] = dc0
     if cl.two_state:
         dx[:, PLANT_ROWS + 1] = dc1
-    dx[:, -2], dx[:, -1] = eps1, eps2
+    dx[:, -2], dx[:, -1] = ds1, ds2
     signals = dict(
         u=u,
         e1=e[0],

@@ -13,6 +13,7 @@ __all__ = [
     "settling_time",
     "peak_effort",
     "rms_effort",
+    "peak_deflection",
     "control_error_norm",
     "identity_residual",
     "summary",
@@ -49,6 +50,11 @@ def peak_effort(result: Result) -> np.ndarray:
 def rms_effort(result: Result) -> np.ndarray:
     """Root-mean-square motor torque per robot over the run [N m], shape (N,)."""
     return np.sqrt(np.mean(result.u**2, axis=(0, 2)))
+
+
+def peak_deflection(result: Result) -> np.ndarray:
+    """``max_t |q1_i - q2_i|`` per robot, the largest spring deflection [rad], (N,)."""
+    return np.abs(result.q1 - result.q2).max(axis=(0, 2))
 
 
 def control_error_norm(result: Result) -> np.ndarray:

@@ -14,7 +14,7 @@ import numpy as np  # noqa: E402
 from flexsync import metrics  # noqa: E402
 from flexsync.result import Result  # noqa: E402
 
-__all__ = ["SIGNALS", "signal", "plot_signal", "panels", "standard_figure", "save"]
+__all__ = ["SIGNALS", "signal", "plot_signal", "panels", "standard_figure", "overlay", "save"]
 
 #: Plottable signals: name -> (label, unit, function of a Result giving (T, N, n)).
 SIGNALS = {
@@ -84,6 +84,23 @@ def standard_figure(result: Result, *, degrees: bool = True):
     axes[1, 1].grid(alpha=0.3, which="both")
     if result.n_agents <= 10:
         axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def overlay(runs: dict[str, Result]):
+    """Disagreement (log scale) and largest torque of several runs of one scenario."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    for name, res in runs.items():
+        d = metrics.disagreement(res)
+        axes[0].semilogy(res.t, np.maximum(d, 1e-16), label=f"{name} ({res.status})")
+        axes[1].plot(res.t, np.abs(res.u).max(axis=(1, 2)), label=name)
+    axes[0].set_ylabel(r"disagreement $\max_{ij}|q_{i1}-q_{j1}|$ [rad]")
+    axes[1].set_ylabel(r"$\max_i |u_i|$ [N m]")
+    for ax in axes:
+        ax.set_xlabel("time [s]")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
 

@@ -7,11 +7,15 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from flexsync._validation import as_agent_joint_array
+from flexsync.controllers.baselines import MotorPD, RigidConsensus
 from flexsync.controllers.paper import PaperController
 from flexsync.network import Graph, resolve_delays
 from flexsync.robots import Robots
 
 __all__ = ["Scenario"]
+
+#: Controller types the simulator runs.
+CONTROLLERS = (PaperController, RigidConsensus, MotorPD)
 
 
 @dataclass(frozen=True, eq=False)
@@ -24,7 +28,7 @@ class Scenario:
         The true robots that are simulated.
     graph : Graph
         Who hears whom; ``graph.n_agents`` must equal ``plant.n_agents``.
-    controller : PaperController
+    controller : PaperController, RigidConsensus or MotorPD
         The control law and its gains.
     q1_0 : array
         Initial link angles [rad], scalar, ``(N,)`` or ``(N, n)``.
@@ -48,7 +52,7 @@ class Scenario:
 
     plant: Robots
     graph: Graph
-    controller: PaperController
+    controller: PaperController | RigidConsensus | MotorPD
     q1_0: np.ndarray
     delays: np.ndarray = 0.0
     model: Robots | None = None
@@ -63,9 +67,10 @@ class Scenario:
             raise TypeError(f"plant must be a Robots, got {type(self.plant).__name__}")
         if not isinstance(self.graph, Graph):
             raise TypeError(f"graph must be a Graph, got {type(self.graph).__name__}")
-        if not isinstance(self.controller, PaperController):
+        if not isinstance(self.controller, CONTROLLERS):
+            names = ", ".join(c.__name__ for c in CONTROLLERS)
             raise TypeError(
-                f"controller must be a PaperController, got {type(self.controller).__name__}"
+                f"controller must be one of {names}, got {type(self.controller).__name__}"
             )
         model = self.nominal
         if not isinstance(model, Robots):
@@ -82,7 +87,7 @@ class Scenario:
             )
         self.graph.require(self.controller.connectivity)
         delays = resolve_delays(self.delays, self.graph)
-        if self.controller.proposition == 1 and np.any(delays > 0):
+        if getattr(self.controller, "proposition", None) == 1 and np.any(delays > 0):
             raise ValueError(
                 "Proposition 1 assumes no delays (A.1), got delays up to "
                 f"{delays.max():g} s; use proposition2 for delayed channels"

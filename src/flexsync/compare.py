@@ -1,0 +1,117 @@
+"""Run one scenario under several controllers and tabulate how each does."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from flexsync import metrics, plots
+from flexsync.controllers import MotorPD, RigidConsensus
+from flexsync.result import Result
+from flexsync.scenario import Scenario
+from flexsync.simulate import simulate
+
+__all__ = ["compare", "default_controllers", "comparison_table", "write_comparison"]
+
+COLUMNS = (
+    "controller",
+    "status",
+    "final_disagreement_rad",
+    "settling_time_2pct_s",
+    "peak_effort_Nm",
+    "rms_effort_Nm",
+    "peak_deflection_rad",
+)
+
+
+def default_controllers(scenario: Scenario) -> dict[str, object]:
+    """The scenario's own controller (``paper``) and the two baselines with gains of
+    comparable stiffness: ``rigid`` (``kp = 1``, ``kd = 0.5``) and ``pd`` (same)."""
+    return {"paper": scenario.controller, "rigid": RigidConsensus(), "pd": MotorPD()}
+
+
+def compare(
+    scenario: Scenario,
+    controllers: Mapping[str, object] | None = None,
+    *,
+    t_end: float = 40.0,
+    dt: float = 1e-3,
+    save_every: int = 10,
+) -> dict[str, Result]:
+    """Simulate ``scenario`` once per controller (divergence is recorded, not raised).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The experiment; its controller is replaced in turn.
+    controllers : mapping name -> controller, optional
+        Default: :func:`default_controllers`.
+    t_end, dt, save_every
+        As for :func:`~flexsync.simulate.simulate`.
+    """
+    controllers = default_controllers(scenario) if controllers is None else controllers
+    runs = {}
+    for name, controller in controllers.items():
+        sc = scenario.replace(controller=controller, name=f"{scenario.name} [{name}]")
+        runs[name] = simulate(sc, t_end=t_end, dt=dt, save_every=save_every, throw=False)
+    return runs
+
+
+def comparison_table(runs: Mapping[str, Result]) -> list[dict]:
+    """One row per controller with the columns of ``COLUMNS``."""
+    rows = []
+    for name, res in runs.items():
+        finite = res.t.size > 1
+        rows.append(
+            {
+                "controller": name,
+                "status": res.status,
+                "final_disagreement_rad": float(metrics.disagreement(res)[-1])
+                if res.ok
+                else float("nan"),
+                "settling_time_2pct_s": metrics.settling_time(res) if res.ok else float("nan"),
+                "peak_effort_Nm": float(metrics.peak_effort(res).max()) if finite else np.nan,
+                "rms_effort_Nm": float(metrics.rms_effort(res).max()) if finite else np.nan,
+                "peak_deflection_rad": float(metrics.peak_deflection(res).max())
+                if finite
+                else np.nan,
+            }
+        )
+    return rows
+
+
+def write_comparison(runs: Mapping[str, Result], out: str | Path, *, title: str = "") -> list:
+    """Write ``comparison.json``, ``comparison.md`` and overlay figures to ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = comparison_table(runs)
+    files = [_write(out / "comparison.json", json.dumps(rows, indent=2) + "\n")]
+    files.append(_write(out / "comparison.md", markdown_table(rows, title)))
+    fig = plots.overlay({name: res for name, res in runs.items()})
+    files += plots.save(fig, out / "comparison")
+    return files
+
+
+def markdown_table(rows: list[dict], title: str = "") -> str:
+    """The comparison rows as a Markdown table."""
+    head = ["controller", "status", "final disagreement [rad]", "settling 2 % [s]",
+            "peak abs(u) [N m]", "RMS u [N m]", "peak abs(q1 - q2) [rad]"]  # fmt: skip
+    lines = [f"### {title}", ""] if title else []
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        lines.append(
+            f"| {r['controller']} | {r['status']} | {r['final_disagreement_rad']:.3g} | "
+            f"{r['settling_time_2pct_s']:.3g} | {r['peak_effort_Nm']:.3g} | "
+            f"{r['rms_effort_Nm']:.3g} | {r['peak_deflection_rad']:.3g} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _write(path: Path, text: str) -> Path:
+    tmp = path.with_name(f".{path.name}.part")
+    tmp.write_text(text)
+    tmp.replace(path)
+    return path
