@@ -67,6 +67,8 @@ class Result:
         Human-readable account of ``status``.
     stats : dict
         Steps, right-hand-side evaluations, wall time [s], solver name.
+    attrs : dict
+        Provenance kept with the result in files (scenario text, version, seed, ...).
     """
 
     t: np.ndarray
@@ -84,6 +86,7 @@ class Result:
     status: str = "success"
     message: str = "completed"
     stats: dict = field(default_factory=dict)
+    attrs: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("t",) + tuple(v[0] for v in VARIABLES):
@@ -117,13 +120,19 @@ class Result:
         attrs.update({f"stats_{k}": v for k, v in self.stats.items()})
         if self.scenario is not None:
             attrs["scenario"] = repr(self.scenario)
+        attrs.update(self.attrs)
         return xr.Dataset(data, coords=coords, attrs=attrs)
 
-    def to_netcdf(self, path: str | Path) -> Path:
-        """Write the dataset to NetCDF (netCDF4 engine), atomically; returns the path."""
+    def to_netcdf(self, path: str | Path, *, attrs: dict | None = None) -> Path:
+        """Write the dataset to NetCDF (netCDF4 engine), atomically; returns the path.
+
+        ``attrs`` are added to the file's global attributes (provenance).
+        """
         path = Path(path)
         tmp = path.with_name(path.name + ".part")
-        self.to_xarray().to_netcdf(tmp, engine="netcdf4")
+        ds = self.to_xarray()
+        ds.attrs.update(attrs or {})
+        ds.to_netcdf(tmp, engine="netcdf4")
         tmp.replace(path)
         return path
 
@@ -145,10 +154,16 @@ def load_result(path: str | Path) -> Result:
     with xr.open_dataset(path, engine="netcdf4") as ds:
         ds = ds.load()
     stats = {k[len("stats_") :]: v for k, v in ds.attrs.items() if k.startswith("stats_")}
+    kept = {
+        k: v
+        for k, v in ds.attrs.items()
+        if not k.startswith("stats_") and k not in ("status", "message")
+    }
     return Result(
         t=ds["time"].values,
         **{name: ds[name].values for name, *_ in VARIABLES},
         status=str(ds.attrs.get("status", "success")),
         message=str(ds.attrs.get("message", "")),
         stats=stats,
+        attrs=kept,
     )
