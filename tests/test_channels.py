@@ -81,3 +81,79 @@ def test_channel_validation():
         Sampled(rate=10, loss=1.5)
     with pytest.raises(ValueError, match="times must start at 0"):
         SwitchingDelay((1.0, 2.0), (0.1, 0.2))
+
+
+# --- channels in the delay solver --------------------------------------------------
+
+
+def _negative_feedback(channel, t_end=6.0, dt=0.01):
+    from flexsync.solvers import reference
+    from flexsync.solvers.grid import make_grid
+
+    jumps = np.concatenate([channel.jumps(t_end), channel.release(t_end)])
+    grid = make_grid(t_end, dt, [], jumps=jumps)
+    lags = reference.Lags(
+        delays=np.array([np.nan]), components=np.array([[0]]), channels=(channel,)
+    )
+    traj = reference.integrate(
+        lambda t, x, z: (-z[:, 0], None), np.ones(1), grid, lags, lambda s, c: np.ones(c.shape)
+    )
+    return traj.times, traj.states[:, 0]
+
+
+def test_a_time_varying_delay_that_is_constant_gives_the_constant_delay_path():
+    from test_dde_solver import solve_negative_feedback
+
+    t, y = solve_negative_feedback(0.7654321, 6.0, 0.01, order=1)
+    for channel in (
+        SwitchingDelay((0.0, 2.0), (0.7654321, 0.7654321)),
+        SineDelay(0.7654321, 0.0, 1.0),
+        ConstantDelay(0.7654321),
+    ):
+        t2, y2 = _negative_feedback(channel)
+        assert np.array_equal(t, t2) and np.array_equal(y, y2)
+
+
+def test_sine_delay_converges_at_high_order():
+    channel = SineDelay(mean=0.8, amplitude=0.3, frequency=0.25)
+    _, ref = _negative_feedback(channel, dt=0.00125)
+    errors = []
+    dts = (0.04, 0.02, 0.01)
+    for dt in dts:
+        t, y = _negative_feedback(channel, dt=dt)
+        errors.append(abs(y[-1] - ref[-1]))
+    slope = np.polyfit(np.log(dts), np.log(errors), 1)[0]
+    assert slope > 3.5 and errors[-1] < 1e-8
+
+
+def test_switching_delay_is_exact_across_the_switch():
+    """y' = -y(t - T(t)) with T = 1 then 0.5 from t = 1.5: on [1.5, 2] the solution
+    is 1 - (t... computed piecewise exactly: y(t) = y(1.5) - int y(s - 0.5)."""
+    channel = SwitchingDelay((0.0, 1.5), (1.0, 0.5), in_order=False)
+    t, y = _negative_feedback(channel, t_end=2.0, dt=0.01)
+
+    # Exact: y = 1 - t on [0, 1]; y = 1 - t + (t - 1)^2 / 2 on [1, 1.5]; on [1.5, 2]
+    # y' = -y(t - 0.5) with t - 0.5 in [1, 1.5].
+    def y_mid(s):
+        return 1 - s + (s - 1) ** 2 / 2
+
+    y15 = y_mid(1.5)
+    exact = y15 - ((t - 0.5) - (t - 0.5) ** 2 + (t - 0.5 - 1) ** 3 / 6
+                   - (1 - 1 + 0 - 0))  # fmt: skip
+    # integral of y_mid from 1 to t - 0.5: [s - s^2/2 + (s-1)^3/6] from 1 to t - 0.5
+    antider = lambda s: s - s**2 / 2 + (s - 1) ** 3 / 6  # noqa: E731
+    exact = y15 - (antider(t - 0.5) - antider(1.0))
+    late = t >= 1.5
+    assert np.abs(y[late] - exact[late]).max() < 1e-12
+
+
+def test_fast_sampling_with_hold_approaches_the_ideal_channel():
+    from test_dde_solver import exact_negative_feedback
+
+    errors = []
+    for rate in (200.0, 2000.0):
+        t, y = _negative_feedback(Sampled(rate=rate, delay=0.5), t_end=2.0, dt=0.01)
+        exact = np.array([exact_negative_feedback(x, 0.5) for x in t])
+        errors.append(np.abs(y - exact).max())
+        assert errors[-1] < 1.0 / rate  # the hold lags by at most one period
+    assert errors[0] / errors[1] > 8  # first order in the sampling period

@@ -14,10 +14,12 @@ that depends on the receiver's time ``t``:
   travels ``delay`` seconds, and may be lost (seeded Bernoulli or Gilbert-Elliott
   bursts); the receiver holds the newest packet received (zero-order hold).
 
-``timestamps(t)`` evaluates ``s`` exactly (no smoothing) for increasing receiver
-times, and ``jumps(t_end)`` lists the receiver times where ``s`` is discontinuous, on
-which a fixed-step integrator must land. The controllers never see any of this: they
-only receive the jets.
+``timestamps(t)`` evaluates ``s`` exactly (no smoothing), as the right-hand limit or,
+with ``left=True``, the left-hand limit; ``jumps(t_end)`` lists the receiver times
+where ``s`` is discontinuous and ``release(t_end)`` the time a streaming channel first
+delivers the sender's motion (``s`` reaches 0): a fixed-step integrator lands on both.
+``held`` says whether the receiver holds packets (``s`` piecewise constant). The
+controllers never see any of this: they only receive the jets.
 
 Which of the paper's guarantees apply: Proposition 2 is proved for constant delays.
 For time-varying delays, loss and sampling the proof does not apply (the
@@ -30,6 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import brentq
 
 from flexsync._validation import positive_float
 
@@ -39,12 +42,20 @@ __all__ = ["ConstantDelay", "SineDelay", "SwitchingDelay", "Sampled", "Channel"]
 class Channel:
     """Base class: a map from receiver time to sender time."""
 
-    def timestamps(self, t: np.ndarray) -> np.ndarray:
-        """Sender time ``s(t)`` [s] for receiver times ``t`` (right-continuous)."""
+    #: Whether the receiver holds packets (``s`` piecewise constant).
+    held = False
+
+    def timestamps(self, t: np.ndarray, left: bool = False) -> np.ndarray:
+        """Sender time ``s(t)`` [s] for receiver times ``t``: the right-hand limit, or
+        the left-hand one with ``left``."""
         raise NotImplementedError
 
     def jumps(self, t_end: float) -> np.ndarray:
         """Receiver times in ``(0, t_end]`` where ``s`` jumps."""
+        return np.zeros(0)
+
+    def release(self, t_end: float) -> np.ndarray:
+        """When a streaming channel's ``s`` first reaches 0 (within ``(0, t_end]``)."""
         return np.zeros(0)
 
     def max_delay(self, t_end: float) -> float:
@@ -65,8 +76,11 @@ class ConstantDelay(Channel):
     def __post_init__(self):
         object.__setattr__(self, "delay", positive_float(self.delay, "delay", allow_zero=True))
 
-    def timestamps(self, t):
+    def timestamps(self, t, left=False):
         return np.asarray(t, dtype=float) - self.delay
+
+    def release(self, t_end):
+        return np.array([self.delay]) if 0 < self.delay <= t_end else np.zeros(0)
 
     def max_delay(self, t_end):
         return self.delay
@@ -104,9 +118,14 @@ class SineDelay(Channel):
         w = 2 * np.pi * self.frequency
         return self.mean + self.amplitude * np.sin(w * np.asarray(t, dtype=float) + self.phase)
 
-    def timestamps(self, t):
+    def timestamps(self, t, left=False):
         t = np.asarray(t, dtype=float)
         return t - self.delay_at(t)
+
+    def release(self, t_end):
+        lo, hi = self.mean - self.amplitude, self.mean + self.amplitude
+        root = lo if lo > 0 and self.timestamps(lo) >= 0 else brentq(self.timestamps, 0.0, hi)
+        return np.array([root]) if 0 < root <= t_end else np.zeros(0)
 
     def max_delay(self, t_end):
         return self.mean + self.amplitude
@@ -172,24 +191,27 @@ class SwitchingDelay(Channel):
             )
         return cls(tuple(np.arange(n) * period), tuple(values), in_order)
 
-    def _raw(self, t):
-        times, values = np.asarray(self.times), np.asarray(self.values)
-        k = np.searchsorted(times, t, side="right") - 1
-        return t - values[k]
-
-    def timestamps(self, t):
+    def timestamps(self, t, left=False):
         t = np.asarray(t, dtype=float)
-        raw = self._raw(t)
+        times, values = np.asarray(self.times), np.asarray(self.values)
+        k = np.maximum(np.searchsorted(times, t, side="left" if left else "right") - 1, 0)
+        raw = t - values[k]
         if not self.in_order:
             return raw
         # Newest sender time seen so far: the raw map is increasing between switches, so
         # its running maximum is the max of its value now and its left limits at the
         # switches before t.
-        times, values = np.asarray(self.times), np.asarray(self.values)
-        left = times[1:] - values[:-1]  # s just before each switch
-        best = np.maximum.accumulate(np.concatenate([[-np.inf], left]))
-        k = np.searchsorted(times, t, side="right") - 1
+        before = times[1:] - values[:-1]  # s just before each switch
+        best = np.maximum.accumulate(np.concatenate([[-np.inf], before]))
         return np.maximum(raw, best[k])
+
+    def release(self, t_end):
+        times, values = np.asarray(self.times), np.asarray(self.values)
+        ends = np.append(times[1:], np.inf)
+        start = np.maximum(times, values)  # first t of each piece with t - value >= 0
+        ok = start < ends
+        first = start[ok][0] if np.any(ok) else np.inf
+        return np.array([first]) if 0 < first <= t_end else np.zeros(0)
 
     def jumps(self, t_end):
         times, values = np.asarray(self.times), np.asarray(self.values)
@@ -234,6 +256,8 @@ class Sampled(Channel):
         Time of the first transmission [s], in ``[0, 1 / rate)``.
     """
 
+    held = True
+
     rate: float
     delay: float = 0.0
     loss: float = 0.0
@@ -254,12 +278,12 @@ class Sampled(Channel):
 
     def lost(self, n_packets: int) -> np.ndarray:
         """Which of the first ``n_packets`` packets are lost (seeded, reproducible)."""
-        rng = np.random.default_rng(self.seed)
-        draws = rng.random(n_packets)
+        # One (loss, state switch) pair per packet: a prefix of the sequence does not
+        # depend on how many packets are drawn.
+        draws, switch = np.random.default_rng(self.seed).random((n_packets, 2)).T
         if self.burst is None:
             return draws < self.loss
         p_gb, p_bg = self.burst
-        switch = rng.random(n_packets)
         bad = np.zeros(n_packets, dtype=bool)
         state = False
         for k in range(n_packets):
@@ -268,18 +292,26 @@ class Sampled(Channel):
         return bad & (draws < self.loss)
 
     def _packets(self, t_end):
-        n = int(np.floor((t_end - self.offset - self.delay) * self.rate)) + 1
-        n = max(n, 0)
-        sent = self.offset + np.arange(n) / self.rate
-        keep = ~self.lost(n)
-        return sent[keep], sent[keep] + self.delay
+        """Send and arrival times of the delivered packets, covering at least
+        ``t_end`` (cached: later packets may be included)."""
+        n = max(int(np.floor((t_end - self.offset - self.delay) * self.rate)) + 1, 0)
+        cache = self.__dict__.get("_cache")
+        if cache is None or cache[0] < n:
+            total = max(n, 2 * (cache[0] if cache else 0), 64)
+            sent = self.offset + np.arange(total) / self.rate
+            sent = sent[~self.lost(total)]
+            cache = (total, sent, sent + self.delay)
+            object.__setattr__(self, "_cache", cache)
+        return cache[1], cache[2]
 
-    def timestamps(self, t):
+    def timestamps(self, t, left=False):
         t = np.asarray(t, dtype=float)
         sent, arrived = self._packets(float(np.max(t, initial=0.0)))
-        k = np.searchsorted(arrived, t + 1e-12 / self.rate, side="right") - 1
+        k = np.searchsorted(arrived, t, side="left" if left else "right") - 1
         # Before the first packet arrives the receiver holds the sender's past: its
         # jet at rest, i.e. any time before 0.
+        if sent.size == 0:
+            return np.full(t.shape, -np.inf)
         return np.where(k >= 0, sent[np.maximum(k, 0)], -np.inf)
 
     def jumps(self, t_end):

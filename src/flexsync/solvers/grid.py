@@ -64,7 +64,9 @@ def breakpoints(delays, t_end: float, order: int) -> np.ndarray:
     return _merge_close(np.unique(np.concatenate(found)), 1e-12)
 
 
-def make_grid(t_end: float, dt: float, delays, *, order: int = 3, save_every: int = 1) -> TimeGrid:
+def make_grid(
+    t_end: float, dt: float, delays, *, order: int = 3, save_every: int = 1, jumps=()
+) -> TimeGrid:
     """Uniform nodes ``k dt`` merged with the breakpoints of ``delays``.
 
     Parameters
@@ -81,6 +83,9 @@ def make_grid(t_end: float, dt: float, delays, *, order: int = 3, save_every: in
         How many delays a breakpoint may sum (0 disables landing).
     save_every : int
         Record every ``save_every``-th uniform node.
+    jumps : array, optional
+        Further times [s] where the right-hand side jumps (time-varying, sampled or
+        lossy channels): landed on and given both one-sided rates, not propagated.
     """
     t_end = positive_float(t_end, "t_end")
     dt = positive_float(dt, "dt")
@@ -100,8 +105,9 @@ def make_grid(t_end: float, dt: float, delays, *, order: int = 3, save_every: in
     h = t_end / n
     uniform = np.arange(n + 1) * h
     uniform[-1] = t_end
-    points = breakpoints(lags, t_end, order)
-    points = points[(points > 0) & (points < t_end)]
+    extra = np.asarray(jumps, dtype=float).ravel()
+    points = np.union1d(breakpoints(lags, t_end, order), extra)
+    points = _merge_close(points[(points > 0) & (points < t_end)], 1e-12)
     # Drop uniform nodes that sit on a breakpoint; keep the breakpoint's exact value.
     tol = 1e-9 * h
     near = np.searchsorted(points, uniform)
@@ -121,7 +127,7 @@ def make_grid(t_end: float, dt: float, delays, *, order: int = 3, save_every: in
         is_uniform[np.count_nonzero(keep_uniform) + nearest] = replaced
     order_idx = np.argsort(times, kind="stable")
     times, is_uniform = times[order_idx], is_uniform[order_idx]
-    first_order = np.unique(positive)
+    first_order = np.union1d(positive, extra)
     jump = np.zeros(times.shape, dtype=bool)
     if first_order.size:
         nearest = np.clip(np.searchsorted(first_order, times), 1, first_order.size) - 1

@@ -36,10 +36,14 @@ class Lags:
         Delays [s], >= 0.
     components : ndarray of int, shape (L, c)
         Indices into the transmitted signal ``y`` that each lag delivers.
+    channels : sequence of Channel or None, optional
+        Per lag, a :class:`~flexsync.channels.Channel` whose sender time replaces
+        ``t - delays[l]`` (``None``: the constant delay).
     """
 
     delays: np.ndarray
     components: np.ndarray
+    channels: tuple | None = None
 
 
 @dataclass(frozen=True)
@@ -108,14 +112,25 @@ def integrate(
     DYm = np.zeros_like(Y)
     delays = np.asarray(lags.delays, dtype=float)
     comps = np.asarray(lags.components)
-    now = delays == 0
+    channels = [
+        (ch, np.array([i for i, c in enumerate(lags.channels) if c is ch]))
+        for ch in {id(c): c for c in lags.channels or () if c is not None}.values()
+    ]
+    held = np.zeros(delays.shape, dtype=bool)
+    for ch, idx in channels:
+        held[idx] = ch.held
+    now = (delays == 0) & (np.array([c is None for c in lags.channels]) if lags.channels else True)
     tol = _SNAP * grid.dt
     n_rhs = 0
 
     def delayed(kb: int, ts: float, xs: np.ndarray, side: int):
         """Delayed values at stage time ``ts``; nodes up to ``kb`` are stored."""
         s = ts - delays
-        past = ~now & ((s < -tol) | ((s <= tol) & (side == _END)))
+        for ch, idx in channels:
+            s[idx] = ch.timestamps(ts, left=side == _END)
+        # At s = 0 a streaming channel's left limit is the past; a held packet sent
+        # at 0 carries the state at 0.
+        past = ~now & ((s < -tol) | ((s <= tol) & (side == _END) & ~held))
         inner = ~now & ~past
         z = np.empty(comps.shape)
         if np.any(past):
