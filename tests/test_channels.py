@@ -127,22 +127,16 @@ def test_sine_delay_converges_at_high_order():
 
 
 def test_switching_delay_is_exact_across_the_switch():
-    """y' = -y(t - T(t)) with T = 1 then 0.5 from t = 1.5: on [1.5, 2] the solution
-    is 1 - (t... computed piecewise exactly: y(t) = y(1.5) - int y(s - 0.5)."""
+    """y' = -y(t - T(t)), T = 1 then 0.5 from t = 1.5 (out of order): the exact
+    solution is y = 1 - t on [0, 1], Y(t) = 1 - t + (t - 1)^2 / 2 on [1, 1.5], and on
+    [1.5, 2] y(t) = Y(1.5) - int_1^(t - 0.5) Y(s) ds."""
     channel = SwitchingDelay((0.0, 1.5), (1.0, 0.5), in_order=False)
     t, y = _negative_feedback(channel, t_end=2.0, dt=0.01)
 
-    # Exact: y = 1 - t on [0, 1]; y = 1 - t + (t - 1)^2 / 2 on [1, 1.5]; on [1.5, 2]
-    # y' = -y(t - 0.5) with t - 0.5 in [1, 1.5].
-    def y_mid(s):
-        return 1 - s + (s - 1) ** 2 / 2
+    def antiderivative(s):  # of Y
+        return s - s**2 / 2 + (s - 1) ** 3 / 6
 
-    y15 = y_mid(1.5)
-    exact = y15 - ((t - 0.5) - (t - 0.5) ** 2 + (t - 0.5 - 1) ** 3 / 6
-                   - (1 - 1 + 0 - 0))  # fmt: skip
-    # integral of y_mid from 1 to t - 0.5: [s - s^2/2 + (s-1)^3/6] from 1 to t - 0.5
-    antider = lambda s: s - s**2 / 2 + (s - 1) ** 3 / 6  # noqa: E731
-    exact = y15 - (antider(t - 0.5) - antider(1.0))
+    exact = 1 - 1.5 + 0.5**2 / 2 - (antiderivative(t - 0.5) - antiderivative(1.0))
     late = t >= 1.5
     assert np.abs(y[late] - exact[late]).max() < 1e-12
 
