@@ -1,0 +1,436 @@
+"""Tests of flexsync.stability: the linearisation against the nonlinear closed loop, the
+predicted rates against simulated decay, the consensus mode, convergence in the degree."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+import flexsync
+from flexsync import stability
+from flexsync.robots import Robots, paper_robots
+from flexsync.solvers import reference
+from flexsync.solvers.grid import make_grid
+from flexsync.spectrum import LinearDelaySystem, characteristic_roots
+
+Q_C = 0.2618  # the mean initial link angle of Section V [rad]
+
+
+def static_start(delay: float, offsets, **overrides):
+    """The paper's network at rest near ``Q_C``: links at ``Q_C + offsets``, motors at the
+    spring deflection that holds gravity, and ``c_hat = Q_C`` so that the controller
+    starts (``sigma = 0``) at its equilibrium value."""
+    plant, _ = paper_robots()
+    q1 = Q_C + np.asarray(offsets, dtype=float)
+    q2 = q1 + plant.gravity[:, 0] * np.sin(q1) / plant.stiffness[:, 0]
+    return flexsync.paper_scenario(delay, proposition=2, q1_0=q1, q2_0=q2, c_hat=Q_C, **overrides)
+
+
+def stacked(result) -> np.ndarray:
+    """Simulated linear-state rows (q1, q1', q2, q2', sigma), shape (T, N, 5, n)."""
+    return np.stack(
+        [result.q1, result.dq1, result.q2, result.dq2, result.controller_state[:, :, 0]], axis=2
+    )
+
+
+def integrate_linear(system: LinearDelaySystem, x0: np.ndarray, t_end: float, save_every: int):
+    """The linear DDE from the constant history ``x0``, by the package's reference RK4."""
+    m, k = system.dim, system.delays.size
+    lags = reference.Lags(delays=system.delays, components=np.tile(np.arange(m), (k, 1)))
+
+    def f(t, x, z):
+        return system.a0 @ x + sum(system.matrices[j] @ z[j] for j in range(k)), None
+
+    grid = make_grid(t_end, 1e-3, system.delays, order=3, save_every=save_every)
+    traj = reference.integrate(f, x0, grid, lags, lambda s, comps: x0[comps])
+    return traj.times, traj.states
+
+
+# ---------------------------------------------------------------------------
+# (1) The linearisation against the nonlinear closed loop.
+
+
+def test_linearisation_predicts_nonlinear_trajectory():
+    """Nonlinear runs from eps-perturbations of the equilibrium against the linear DDE:
+    the mismatch is second order (halves with eps); ignoring the delay is far off."""
+    delay, t_end, offsets = 0.5, 6.0, np.array([1.0, 0.3, -1.0])
+    system = stability.linearise(static_start(delay, 1e-3 * offsets), q_c=Q_C)
+    x_eq = stability.equilibrium(static_start(delay, 1e-3 * offsets), q_c=Q_C)
+    assert np.abs(x_eq[:, 4]).max() < 1e-14  # sigma(0) = 0 is the equilibrium value
+    errors = []
+    for eps in (1e-3, 5e-4):
+        run = flexsync.simulate(static_start(delay, eps * offsets), t_end=t_end, save_every=10)
+        deviation = stacked(run) - x_eq
+        times, linear = integrate_linear(system, deviation[0].ravel(), t_end, 10)
+        np.testing.assert_allclose(times, run.t, atol=1e-12)
+        linear = linear.reshape(deviation.shape)
+        assert np.ptp(linear[-1, :, 0]) < 1e-3 * np.ptp(linear[0, :, 0])  # it converges
+        errors.append(np.abs(deviation - linear).max() / np.abs(linear).max())
+    assert errors[0] < 3e-4
+    assert 1.8 < errors[0] / errors[1] < 2.2
+    # Negative check: the same Jacobians with the delay dropped do not predict the run.
+    undelayed = LinearDelaySystem(
+        system.a0 + system.matrices.sum(axis=0), [], np.zeros((0, system.dim, system.dim))
+    )
+    _, wrong = integrate_linear(undelayed, deviation[0].ravel(), t_end, 10)
+    assert np.abs(deviation - wrong.reshape(deviation.shape)).max() > 0.1 * np.abs(linear).max()
+
+
+def test_equilibrium_is_at_rest_and_holds_gravity():
+    scenario = flexsync.paper_scenario(0.5)
+    x = stability.equilibrium(scenario, q_c=0.3)
+    plant, _ = paper_robots()
+    np.testing.assert_allclose(x[:, 0], 0.3)
+    np.testing.assert_allclose(x[:, [1, 3]], 0.0)
+    spring = plant.stiffness * (x[:, 2] - x[:, 0])
+    np.testing.assert_allclose(spring, plant.gravity * np.sin(0.3), rtol=1e-13)
+
+
+# ---------------------------------------------------------------------------
+# (2) Predicted rate against the decay of the simulated disagreement.
+
+# delay [s] -> (run length [s], fit window of the disagreement [rad])
+DECAY_RUNS = {
+    0.0: (30.0, (1e-10, 1e-3)),
+    0.05: (30.0, (1e-10, 1e-3)),
+    0.5: (30.0, (1e-10, 1e-3)),
+    2.5: (400.0, (1e-10, 1e-3)),
+    5.0: (600.0, (1e-10, 1e-2)),
+}
+
+
+@pytest.mark.parametrize("delay", sorted(DECAY_RUNS))
+def test_rate_matches_simulated_disagreement(delay):
+    """Proposition 2 (b1 = 0.5) at every delay, 0 included; runs decimated to 0.01 s."""
+    t_end, (low, high) = DECAY_RUNS[delay]
+    scenario = flexsync.paper_scenario(delay, proposition=2)
+    run = flexsync.simulate(scenario, t_end=t_end, dt=1e-3, save_every=10)
+    spread = np.ptp(run.q1, axis=1).max(axis=-1)
+    inside = np.flatnonzero((spread > low) & (spread < high) & (run.t > 1.0))
+    window = slice(inside[0], inside[-1] + 1)
+    assert run.t[window][-1] - run.t[window][0] > 10.0
+    fitted = -np.polyfit(run.t[window], np.log(spread[window]), 1)[0]
+    report = stability.analyse(scenario)
+    assert report.rate == pytest.approx(fitted, rel=0.05)
+    assert report.rate == pytest.approx(fitted, rel=2e-3)  # what is measured: < 0.08 %
+    independent = {0.0: 1.2, 0.05: None, 0.5: 1.4, 2.5: 0.065, 5.0: 0.012}[delay]
+    if independent is not None:
+        assert report.rate == pytest.approx(independent, rel=0.05)
+    assert report.settling_time == pytest.approx(np.log(50.0) / report.rate)
+
+
+def test_hidden_motor_filter_modes_do_not_set_the_rate():
+    """Without delay the abscissa is -min(Lambda_2) = -0.5 (the motor filter, which moves
+    no link), while the disagreement converges at 1.16 1/s."""
+    report = stability.analyse(flexsync.paper_scenario(0.0, proposition=2))
+    np.testing.assert_allclose(np.sort(report.hidden_roots.real), [-3.0, -3.0, -0.5], atol=1e-12)
+    assert report.abscissa == pytest.approx(-0.5, abs=1e-12)
+    assert report.rate == pytest.approx(1.16207, abs=1e-5)
+    assert report.disagreement_share[report.kind == "hidden"].max() < 1e-12
+
+
+# ---------------------------------------------------------------------------
+# (3) The consensus mode.
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.5, 2.5])
+def test_consensus_zero_root_is_found_and_set_aside(delay):
+    report = stability.analyse(flexsync.paper_scenario(delay, proposition=2))
+    assert report.consensus_roots.size == 1
+    assert abs(report.consensus_roots[0]) < 1e-12
+    assert report.consensus_residual < 1e-14
+    assert report.kind[0] == "consensus" and report.roots[0] == report.consensus_roots[0]
+    assert report.abscissa < 0 and report.stable
+    assert report.rate > 0
+
+
+def test_one_consensus_mode_per_joint():
+    """Two decoupled joints per robot: two zero roots, one per joint."""
+    common = dict(n_agents=3, n_joints=2, inertia=[0.05, 0.031, 0.062], gravity=[1.2, 0.8, 1.6])
+    robots = Robots.from_values(motor_inertia=0.006, stiffness=[46.5, 31.0, 62.0], **common)
+    scenario = flexsync.Scenario(
+        plant=robots,
+        graph=flexsync.Graph.cycle(3),
+        controller=flexsync.proposition2(lam1=1.5, lam2=3.0, kd1=0.25, kd2=0.5, b1=0.5),
+        q1_0=[[0.4, -0.1], [0.2, 0.0], [0.1, 0.3]],
+        delays=0.0,
+    )
+    report = stability.analyse(scenario)
+    assert report.consensus_roots.size == 2
+    assert np.abs(report.consensus_roots).max() < 1e-12
+    assert report.consensus_residual < 1e-14
+
+
+def test_missing_consensus_mode_warns():
+    """A zero_tol smaller than the zero root's rounding sees no consensus mode: warned."""
+    with pytest.warns(RuntimeWarning, match="consensus mode"):
+        stability.analyse(flexsync.paper_scenario(0.0, proposition=2), zero_tol=1e-30)
+
+
+# ---------------------------------------------------------------------------
+# (4) Convergence in the discretisation degree.
+
+
+@pytest.mark.parametrize("delay", [0.5, 5.0])
+def test_roots_converge_in_degree(delay):
+    """Unpolished collocation roots converge to the polished ones as the degree grows;
+    at the default degree (30) the 10 rightmost are resolved to 1e-10 before Newton."""
+    scenario = flexsync.paper_scenario(delay, proposition=2)
+    reference_report = stability.analyse(scenario, degree=60)
+    exact = reference_report.roots[reference_report.kind != "consensus"][:10]
+    system = stability.linearise(scenario)
+
+    def error(degree):
+        raw = characteristic_roots(system, degree=degree, refine=False).roots
+        return max(np.min(np.abs(raw - z)) / (1 + abs(z)) for z in exact)
+
+    errors = [error(d) for d in (8, 12, 16, 20, 30)]
+    assert all(b < a for a, b in zip(errors[:3], errors[1:4], strict=True))
+    assert errors[0] > 1e-3  # a coarse degree is visibly off: the test can fail
+    assert errors[-1] < 1e-10
+    assert stability.default_degree(delay) == 30
+    for degree in (14, 20, 30):
+        report = stability.analyse(scenario, degree=degree)
+        assert report.rate == pytest.approx(reference_report.rate, rel=1e-10)
+    report = stability.analyse(scenario)  # adaptive: 30, confirmed and kept at 45
+    assert report.degree == 45 and report.degree_change < 1e-9
+
+
+def mismatched_motor(delay: float):
+    """Nominal motor inertia 0.3 J and a small K_d2: stable without delay, not for all."""
+    _, model = paper_robots()
+    model = model.replace(motor_inertia=0.3 * model.motor_inertia)
+    return flexsync.paper_scenario(delay, proposition=2, kd2=0.11, model=model)
+
+
+def motor_speed_growth(scenario, t_end: float, start: float) -> float:
+    """Growth rate [1/s] of the per-second peak motor speed over ``[start, t_end]``."""
+    run = flexsync.simulate(scenario, t_end=t_end, dt=1e-3, save_every=10, throw=False)
+    speed = np.abs(run.dq2).max(axis=(1, 2))[:-1].reshape(-1, 100).max(axis=1)
+    seconds = np.arange(speed.size)
+    window = slice(int(start), int(t_end))
+    return np.polyfit(seconds[window], np.log(speed[window]), 1)[0]
+
+
+def test_adaptive_degree_finds_a_fast_unstable_root():
+    """At 0.6 s the mismatched motor loop is unstable at 94 rad/s (|lam| T ~ 56): degree
+    30 alone misses it, the adaptive default finds it, and a simulation grows at its
+    rate."""
+    scenario = mismatched_motor(0.6)
+    assert stability.analyse(scenario, degree=30).abscissa < 0
+    report = stability.analyse(scenario)
+    assert report.degree == 68 and report.resolved_frequency > 94
+    assert report.abscissa == pytest.approx(0.042835, rel=1e-4)
+    assert report.frequency == pytest.approx(93.82, rel=1e-3)
+    assert motor_speed_growth(scenario, 120.0, 40.0) == pytest.approx(report.abscissa, rel=0.02)
+
+
+@pytest.mark.slow
+def test_root_beyond_the_adaptive_window_needs_an_explicit_degree():
+    """The documented limitation: at 1 s the unstable pair (94 rad/s, |lam| T ~ 94) lies
+    beyond what degrees 30 and 45 resolve; degree 150 finds it."""
+    scenario = mismatched_motor(1.0)
+    default = stability.analyse(scenario)
+    assert default.abscissa < 0 and default.resolved_frequency < 94
+    report = stability.analyse(scenario, degree=150, solver="dense")
+    assert report.abscissa == pytest.approx(0.0326, abs=1e-3)
+
+
+# ---------------------------------------------------------------------------
+# Realisations, solvers, large networks, gravity.
+
+
+def test_two_state_realisation_has_the_same_spectrum():
+    scenario = flexsync.paper_scenario(0.5)
+    two_state = dataclasses.replace(scenario.controller, realisation="two_state")
+    sigma = stability.analyse(scenario, degree=30)
+    two = stability.analyse(scenario.replace(controller=two_state), degree=30)
+    np.testing.assert_allclose(two.roots[:20], sigma.roots[:20], atol=1e-10)
+
+
+def test_sparse_solver_matches_dense():
+    scenario = flexsync.ring_scenario(5, delay=0.5)
+    dense = stability.analyse(scenario, solver="dense", degree=30)
+    sparse = stability.analyse(scenario, solver="sparse", n_roots=12, degree=30)
+    assert sparse.rate == pytest.approx(dense.rate, rel=1e-10)
+    inside = sparse.roots[sparse.roots.real > dense.roots[-1].real]
+    assert inside.size >= 5
+    for z in inside:
+        assert np.min(np.abs(dense.roots - z)) < 1e-9 * (1 + abs(z))
+
+
+def test_ring_of_1000_robots_against_its_fourier_modes():
+    """Sparse path on 5000 states; the rightmost roots are those of the 10 x 10 real system
+    of Fourier modes k = +-1 of the circulant network (an independent dense solve)."""
+    n, delay = 1000, 0.5
+    scenario = flexsync.ring_scenario(n, delay=delay)
+    report = stability.analyse(scenario, q_c=0.25, n_roots=8, degree=20)
+    assert report.dim == 5 * n and report.consensus_roots.size == 1
+    assert report.residuals.max() < 1e-12
+    sys3 = stability.linearise(flexsync.ring_scenario(3, delay=delay), q_c=0.25, sparse=True)
+    own = sys3.a0.toarray()[:5, :5]  # agent 0's own block (same for every agent)
+    heard = sys3.matrices[0].toarray()[5:10, :5]  # agent 1 hears agent 0
+    w = np.exp(-2j * np.pi / n) * heard
+    a0 = np.kron(np.eye(2), own)
+    a1 = np.block([[w.real, -w.imag], [w.imag, w.real]])
+    modes = characteristic_roots(LinearDelaySystem(a0, [delay], [a1]), degree=30).roots
+    assert report.dominant_root.real == pytest.approx(modes[0].real, rel=1e-6)
+    assert report.frequency == pytest.approx(abs(modes[0].imag), rel=1e-8)
+    assert report.rate == pytest.approx(1.28877e-5, rel=1e-4)
+
+
+def test_spectrum_depends_on_q_c_only_through_gravity():
+    plant, model = paper_robots()
+    weightless = dict(
+        plant=plant.replace(gravity=np.zeros((3, 1))), model=model.replace(gravity=np.zeros((3, 1)))
+    )
+    rates = {}
+    for label, extra in (("gravity", {}), ("weightless", weightless)):
+        scenario = flexsync.paper_scenario(0.5, **extra)
+        a, b = (stability.analyse(scenario, q_c=q, degree=30) for q in (0.0, 1.2))
+        rates[label] = abs(a.rate - b.rate) / a.rate
+    assert rates["weightless"] < 1e-12
+    assert rates["gravity"] > 1e-7
+
+
+# ---------------------------------------------------------------------------
+# Sweeps and the report folder.
+
+
+def test_rate_against_delay_agrees_with_rebuilt_scenarios():
+    delays = [0.0, 0.5, 2.5]
+    chart = stability.rate_against_delay(flexsync.paper_scenario(0.0, proposition=2), delays)
+    for t, rate in zip(delays, chart, strict=True):
+        scenario = flexsync.paper_scenario(t, proposition=2)
+        assert rate == pytest.approx(stability.analyse(scenario).rate, rel=1e-10)
+    assert np.all(np.diff(chart[1:]) < 0)
+
+
+def test_paper_network_has_no_delay_margin():
+    """Proposition 2 keeps the linearised consensus for every delay up to 20 s."""
+    scenario = flexsync.paper_scenario(0.5)
+    assert stability.delay_margin(scenario, t_max=20.0, n_scan=4) is None
+    assert stability.rate_against_delay(scenario, [20.0])[0] > 0
+
+
+def test_delay_margin_is_confirmed_by_simulation():
+    """The mismatched motor loop loses stability at 0.0153 s (its 94 rad/s pair crosses):
+    simulations decay at 0.8 times the margin and grow, at the predicted rate, at 1.2."""
+    margin = stability.delay_margin(mismatched_motor(0.0), t_max=0.05, n_scan=10, degree=20)
+    assert margin == pytest.approx(0.015268, rel=1e-4)
+    below, above = stability.rate_against_delay(
+        mismatched_motor(0.0), [0.99 * margin, 1.01 * margin], quantity="abscissa"
+    )
+    assert below < 0 < above
+    assert motor_speed_growth(mismatched_motor(0.8 * margin), 30.0, 15.0) < 0
+    unstable = mismatched_motor(1.2 * margin)
+    predicted = stability.analyse(unstable).abscissa
+    assert motor_speed_growth(unstable, 30.0, 15.0) == pytest.approx(predicted, rel=0.1)
+
+
+def test_gain_map_agrees_with_analyse():
+    scenario = flexsync.paper_scenario(0.5)
+    table = stability.gain_map(
+        scenario, gain_a="lam1", values_a=[1.0, 1.5], gain_b="b1", values_b=[0.0, 0.5], degree=30
+    )
+    assert table.shape == (2, 2)
+    assert table[1, 1] == pytest.approx(stability.analyse(scenario).rate, rel=1e-10)  # degree 45
+    other = flexsync.paper_scenario(0.5, lam1=1.0, b1=0.0)
+    assert table[0, 0] == pytest.approx(stability.analyse(other).rate, rel=1e-10)
+
+
+def test_stability_report_writes_figures_and_summary(tmp_path):
+    paths = stability.stability_report(
+        flexsync.paper_scenario(0.5),
+        delays="0:1:0.5",
+        out_dir=tmp_path / "out",
+        gains=("lam1", [1.0, 1.5], "b1", [0.0, 0.5]),
+        degree=30,
+    )
+    expected = {"spectrum", "rate", "gain_map"}
+    assert set(paths) == {f"{k}_{e}" for k in expected for e in ("png", "pdf")} | {"summary_json"}
+    for path in paths.values():
+        assert path.exists() and path.stat().st_size > 0
+    summary = json.loads(paths["summary_json"].read_text())
+    assert summary["report"]["rate_per_s"] == pytest.approx(1.3938, rel=1e-4)
+    assert summary["chart"]["delays_s"] == [0.0, 0.5, 1.0]
+    assert summary["delay_margin_s"] is None
+    assert np.shape(summary["gain_map"]["rate_per_s"]) == (2, 2)
+
+
+def test_parse_delays():
+    np.testing.assert_allclose(stability.parse_delays("0:5:0.05")[[0, 1, -1]], [0, 0.05, 5])
+    assert stability.parse_delays("0:5:0.05").size == 101
+    np.testing.assert_allclose(stability.parse_delays("0,0.5,2.5"), [0, 0.5, 2.5])
+    np.testing.assert_allclose(stability.parse_delays("2.5"), [2.5])
+
+
+def test_report_to_dict_is_json():
+    report = stability.analyse(flexsync.paper_scenario(2.5))
+    data = json.loads(json.dumps(report.to_dict()))
+    assert data["rate_per_s"] == pytest.approx(0.0656253, rel=1e-6)
+    assert data["settling_time_2pct_s"] == pytest.approx(np.log(50) / 0.0656253, rel=1e-6)
+    assert "rate=0.0656" in repr(report)
+
+
+# ---------------------------------------------------------------------------
+# (5) Validation errors name the argument.
+
+PAPER = flexsync.paper_scenario(0.5)
+
+
+@pytest.mark.parametrize(
+    "call, words",
+    [
+        (lambda: stability.analyse(PAPER, degree=0), "degree"),
+        (lambda: stability.analyse(PAPER, n_roots=-2), "n_roots"),
+        (lambda: stability.analyse(PAPER, zero_tol=0.0), "zero_tol"),
+        (lambda: stability.analyse(PAPER, settle=1.5), "settle"),
+        (lambda: stability.analyse(PAPER, solver="qr"), "solver"),
+        (lambda: stability.analyse(PAPER, q_c="median"), "q_c"),
+        (lambda: stability.analyse(PAPER, q_c=[0.1, 0.2]), "q_c"),
+        (lambda: stability.analyse(PAPER, q_c=float("nan")), "q_c"),
+        (lambda: stability.analyse(flexsync.ring_scenario(20), degree=30), "n_roots"),
+        (lambda: stability.rate_against_delay(PAPER, [0.5, -1.0]), "delays"),
+        (lambda: stability.rate_against_delay(PAPER, []), "delays"),
+        (lambda: stability.rate_against_delay(PAPER, [0.5], quantity="speed"), "quantity"),
+        (lambda: stability.delay_margin(PAPER, t_max=0.0), "t_max"),
+        (lambda: stability.delay_margin(PAPER, t_max=1.0, n_scan=0), "n_scan"),
+        (lambda: stability.gain_map(PAPER, gain_a="zeta", values_a=[1], values_b=[1]), "gain_a"),
+        (lambda: stability.gain_map(PAPER, gain_b="lam1", values_a=[1], values_b=[1]), "gain_b"),
+        (lambda: stability.gain_map(PAPER, values_a=[1.0], values_b=[]), "values_b"),
+        (lambda: stability.gain_map(PAPER, values_a=[np.inf], values_b=[0.5]), "values_a"),
+        (lambda: stability.parse_delays("5:0:1"), "delays"),
+        (lambda: stability.parse_delays("a,b"), "delays"),
+        (lambda: stability.stability_report(PAPER, delays=[0.5], gains=("lam1",)), "gains"),
+    ],
+)
+def test_validation_errors_name_the_argument(call, words):
+    with pytest.raises(ValueError, match=words):
+        call()
+
+
+def test_type_errors_name_the_argument():
+    with pytest.raises(TypeError, match="scenario"):
+        stability.linearise("paper")
+    with pytest.raises(TypeError, match="scenario"):
+        stability.analyse(None)
+
+
+def test_no_equilibrium_is_explained():
+    """A nominal stiffness unlike the plant's: no consensus at q_c other than 0 or pi. At 0
+    there is no zero root but a slow real one, unstable: the common angle drifts away (a
+    simulation goes to pi), and at pi it is stable."""
+    _, model = paper_robots()
+    scenario = flexsync.paper_scenario(0.5, model=model.replace(stiffness=0.5 * model.stiffness))
+    with pytest.raises(ValueError, match="no consensus equilibrium at q_c"):
+        stability.linearise(scenario)
+    with pytest.warns(RuntimeWarning, match="found 0 roots"):
+        upright = stability.analyse(scenario, q_c=0.0, degree=30)
+    assert 0 < upright.roots[0].real < 0.1 and upright.roots[0].imag == 0
+    with pytest.warns(RuntimeWarning, match="found 0 roots"):
+        hanging = stability.analyse(scenario, q_c=np.pi, degree=30)
+    assert hanging.abscissa < 0
+    run = flexsync.simulate(scenario, t_end=200.0, save_every=1000)
+    np.testing.assert_allclose(run.q1[-1], np.pi, atol=1e-3)
