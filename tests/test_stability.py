@@ -120,6 +120,19 @@ def test_rate_matches_simulated_disagreement(delay):
     assert report.settling_time == pytest.approx(np.log(50.0) / report.rate)
 
 
+def test_rate_with_a_different_delay_per_channel():
+    """Three distinct delays (three delayed matrices): the same check against simulation."""
+    scenario = flexsync.paper_scenario(0.5, delays=[0.3, 0.8, 1.7])
+    report = stability.analyse(scenario)
+    assert report.delays.tolist() == [0.3, 0.8, 1.7]
+    run = flexsync.simulate(scenario, t_end=45.0, dt=1e-3, save_every=10)
+    spread = np.ptp(run.q1, axis=1).max(axis=-1)
+    inside = np.flatnonzero((spread > 1e-10) & (spread < 1e-3))
+    window = slice(inside[0], inside[-1] + 1)
+    fitted = -np.polyfit(run.t[window], np.log(spread[window]), 1)[0]
+    assert report.rate == pytest.approx(fitted, rel=0.01)
+
+
 def test_hidden_motor_filter_modes_do_not_set_the_rate():
     """Without delay the abscissa is -min(Lambda_2) = -0.5 (the motor filter, which moves
     no link), while the disagreement converges at 1.16 1/s."""

@@ -1218,6 +1218,11 @@ def delay_margin(
     return _first_crossing(abscissa, grid, values, rtol)
 
 
+def _gain_names(scenario: Scenario) -> tuple[str, ...]:
+    """The controller gains a map may vary (``c_hat`` is an estimate, not a gain)."""
+    return tuple(k for k in scenario.gains if k != "c_hat")
+
+
 def _with_gains(scenario: Scenario, changes: dict) -> Scenario:
     controller = dataclasses.replace(scenario.controller, **changes)
     return scenario.replace(controller=controller)
@@ -1247,8 +1252,8 @@ def gain_map(
     ----------
     scenario : Scenario
     gain_a, gain_b : str
-        Controller gains: ``lam1, lam2, kd1, kd2, b1, b2`` (``b1, b2`` need
-        Proposition 2).
+        Controller gains, the keys of ``scenario.gains`` but ``c_hat``: for the paper's
+        law ``lam1, lam2, kd1, kd2, b1, b2`` (``b1, b2`` need Proposition 2).
     values_a, values_b : array_like of float
         The values of each gain.
     quantity : {"rate", "abscissa"}
@@ -1260,7 +1265,8 @@ def gain_map(
     -------
     ndarray, shape (len(values_a), len(values_b))
     """
-    allowed = ("lam1", "lam2", "kd1", "kd2", "b1", "b2")
+    _check_scenario(scenario)
+    allowed = _gain_names(scenario)
     for name, gain in (("gain_a", gain_a), ("gain_b", gain_b)):
         if gain not in allowed:
             raise ValueError(f"{name} must be one of {allowed}, got {gain!r}")
@@ -1269,7 +1275,6 @@ def gain_map(
     if quantity not in QUANTITIES:
         raise ValueError(f"quantity must be one of {QUANTITIES}, got {quantity!r}")
     _check_options(degree, n_roots, zero_tol, 0.02, "auto")
-    _check_scenario(scenario)
     va, vb = _as_values(values_a, "values_a"), _as_values(values_b, "values_b")
     out = np.empty((va.size, vb.size))
     for i, a in enumerate(va):
@@ -1410,14 +1415,16 @@ def _resolve_gain_grid(scenario: Scenario, gains):
     if gains is False:
         return False
     if gains is None:
-        second = "b1" if scenario.controller.proposition == 2 else "kd1"
+        if "lam1" not in scenario.gains:  # not the paper's law: no default map
+            return False
+        second = "b1" if getattr(scenario.controller, "proposition", 2) == 2 else "kd1"
         return ("lam1", np.linspace(0.5, 3.0, 6), second, np.linspace(0.0, 1.0, 6))
     if not (isinstance(gains, tuple | list) and len(gains) == 4):
         raise ValueError(
             f"gains must be (gain_a, values_a, gain_b, values_b), None or False, got {gains!r}"
         )
     gain_a, values_a, gain_b, values_b = gains
-    allowed = ("lam1", "lam2", "kd1", "kd2", "b1", "b2")
+    allowed = _gain_names(scenario)
     for name, gain in (("gains[0] (gain_a)", gain_a), ("gains[2] (gain_b)", gain_b)):
         if gain not in allowed:
             raise ValueError(f"{name} must be one of {allowed}, got {gain!r}")
@@ -1451,13 +1458,13 @@ def stability_report(
     scenario : Scenario
     delays : str or array_like of float
         Common delays of the chart [s]; a string as :func:`parse_delays` reads it
-        (default ``"0:5:0.1"``).
+        (default ``"0:5:0.1"``). The chart always includes 0.
     out_dir : str or Path
         Output folder (created).
     gains : tuple (gain_a, values_a, gain_b, values_b), False or None
         The gain map; ``None``: ``lam1`` in 0.5..3 against ``b1`` in 0..1 (``kd1`` in
-        0..1 under Proposition 1), 6 x 6 points, at the scenario's delays. ``False``:
-        no map.
+        0..1 under Proposition 1), 6 x 6 points, at the scenario's delays (no map for a
+        controller without ``lam1``). ``False``: no map.
     t_max : float, optional
         Largest delay [s] searched for a margin; default the largest delay of the chart.
         The margin is found on the chart's points, then narrowed.
@@ -1476,7 +1483,7 @@ def stability_report(
     grid = parse_delays(delays) if isinstance(delays, str) else _as_values(delays, "delays")
     if np.any(grid < 0):
         raise ValueError(f"delays must be >= 0, got {grid[grid < 0][0]!r}")
-    grid = np.unique(grid)
+    grid = np.unique(np.concatenate([[0.0], grid]))  # the margin scan starts at 0
     if t_max is not None:
         if not (isinstance(t_max, int | float) and np.isfinite(t_max) and t_max > 0):
             raise ValueError(f"t_max must be a finite positive delay [s], got {t_max!r}")
