@@ -95,6 +95,10 @@ class ClosedLoop:
     def from_scenario(cls, scenario: Scenario) -> ClosedLoop:
         """Compile ``scenario`` into flat arrays."""
         sc = scenario
+        if sc.channels is not None:
+            raise NotImplementedError(
+                "channels other than constant delays are not wired into simulate yet"
+            )
         ctrl = sc.controller
         law = LAWS[type(ctrl).__name__]
         n_ctrl = max(ctrl.n_states, 1)

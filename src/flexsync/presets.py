@@ -53,7 +53,7 @@ def paper_scenario(delay: float = 0.0, *, proposition: int | None = None, **over
         delays=delay,
         name=f"paper, delay {delay:g} s",
     )
-    unknown = sorted(set(overrides) - set(fields) - {"q2_0", "dq1_0", "dq2_0"})
+    unknown = sorted(set(overrides) - set(fields) - {"q2_0", "dq1_0", "dq2_0", "channels"})
     if unknown:
         raise TypeError(
             f"paper_scenario got unknown overrides {unknown}; allowed: Scenario fields "

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from flexsync._validation import as_agent_joint_array
+from flexsync.channels import Channel
 from flexsync.controllers.baselines import MotorPD, RigidConsensus
 from flexsync.controllers.paper import PaperController
 from flexsync.network import Graph, resolve_delays
@@ -41,6 +42,10 @@ class Scenario:
         Initial motor angles [rad]; default: the link angles (springs relaxed).
     dq1_0, dq2_0 : array, optional
         Initial link and motor velocities [rad/s]; default 0.
+    channels : Channel, mapping or sequence, optional
+        Channels other than a constant delay (:mod:`flexsync.channels`): one for every
+        channel, a mapping ``{(sender, receiver): Channel}`` for some, or one per
+        channel (``None`` entries keep the constant delay). Stored per channel.
     name : str
         A label carried into results.
 
@@ -59,6 +64,7 @@ class Scenario:
     q2_0: np.ndarray | None = None
     dq1_0: np.ndarray | None = None
     dq2_0: np.ndarray | None = None
+    channels: tuple | None = None
     name: str = "scenario"
     gains: dict[str, np.ndarray] = field(init=False, repr=False)
 
@@ -105,6 +111,7 @@ class Scenario:
             object.__setattr__(self, key, arr)
         delays.setflags(write=False)
         object.__setattr__(self, "delays", delays)
+        object.__setattr__(self, "channels", resolve_channels(self.channels, self.graph))
         object.__setattr__(self, "gains", self.controller.resolve(*shape))
 
     @property
@@ -124,7 +131,7 @@ class Scenario:
 
     @property
     def max_delay(self) -> float:
-        """Largest channel delay [s]."""
+        """Largest constant channel delay [s]."""
         return float(self.delays.max(initial=0.0))
 
     def replace(self, **changes) -> Scenario:
@@ -137,3 +144,28 @@ class Scenario:
             f"n_edges={self.graph.n_edges}, max_delay={self.max_delay:g}, "
             f"controller={self.controller!r})"
         )
+
+
+def resolve_channels(channels, graph: Graph) -> tuple | None:
+    """One :class:`~flexsync.channels.Channel` or ``None`` per edge of ``graph``, or
+    ``None`` when every channel is a constant delay."""
+    if channels is None:
+        return None
+    if isinstance(channels, Channel):
+        out = (channels,) * graph.n_edges
+    elif isinstance(channels, dict):
+        pairs = list(zip(graph.senders.tolist(), graph.receivers.tolist(), strict=True))
+        unknown = sorted(set(channels) - set(pairs))
+        if unknown:
+            raise ValueError(f"channels given for channels that do not exist: {unknown}")
+        out = tuple(channels.get(pair) for pair in pairs)
+    else:
+        out = tuple(channels)
+        if len(out) != graph.n_edges:
+            raise ValueError(
+                f"channels must have one entry per channel ({graph.n_edges}), got {len(out)}"
+            )
+    for k, ch in enumerate(out):
+        if ch is not None and not isinstance(ch, Channel):
+            raise TypeError(f"channels[{k}] must be a Channel or None, got {type(ch).__name__}")
+    return None if all(ch is None for ch in out) else out
