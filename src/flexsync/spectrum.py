@@ -287,10 +287,16 @@ def _default_degree(system: LinearDelaySystem, sigma_min: float | None) -> int:
 
 
 def _residual(system: LinearDelaySystem, lam: complex) -> float:
-    """``sigma_min(Delta(lam))`` relative to the size of the terms of ``Delta(lam)``."""
+    """``sigma_min(Delta(lam))`` relative to the size of the terms of ``Delta(lam)``
+    (``inf`` where ``Delta(lam)`` overflows, e.g. a root far to the left)."""
+    if not np.isfinite(lam):
+        return float("inf")
     norms = [_norm_bound(a) for a in system.matrices]
     scale = abs(lam) + _norm_bound(system.a0) + np.dot(norms, np.exp(-lam.real * system.delays))
-    smallest = scipy.linalg.svdvals(system.characteristic_matrix(lam))[-1]
+    delta = system.characteristic_matrix(lam)
+    if not np.all(np.isfinite(delta)):
+        return float("inf")
+    smallest = scipy.linalg.svdvals(delta)[-1]
     return float(smallest / scale) if scale > 0 else float(smallest)
 
 
