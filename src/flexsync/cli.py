@@ -472,6 +472,81 @@ def _examples(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------
+# sweep / sweep-report
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from flexsync.sweep import (
+        ProgressBar,
+        SweepError,
+        SweepExecutionError,
+        load_sweep,
+        read_rows,
+    )
+    from flexsync.sweep import run as run_sweep
+
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers: expected a positive integer, got {args.workers}")
+    if args.batch_size is not None and args.batch_size < 1:
+        raise UsageError(f"--batch-size: expected a positive integer, got {args.batch_size}")
+    if args.workers is not None and args.scheduler:
+        raise UsageError("--workers starts a local cluster; it cannot go with --scheduler")
+    plan = load_sweep(args.file)
+    out = Path(args.out) if args.out else Path("sweeps") / Path(args.file).stem
+    show = not (args.quiet or args.json)
+    if show:
+        print(
+            f"{plan.name}: {plan.n_runs} runs ({' x '.join(map(str, plan.shape)) or '1'} over "
+            f"{', '.join(plan.dims) or 'no axis'}) into {out}",
+            file=sys.stderr,
+        )
+    try:
+        with ProgressBar(plan.n_runs, tty=None if show else False) as bar:
+            stats = run_sweep(
+                plan,
+                out,
+                scheduler=args.scheduler,
+                workers=args.workers,
+                batch_size=args.batch_size,
+                progress=bar if show else None,
+            )
+    except SweepExecutionError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except SweepError as exc:
+        raise UsageError(str(exc)) from exc
+    if args.json:
+        print(json.dumps(_json_safe({"out": str(out), **stats.to_dict()}), indent=2))
+    elif not args.quiet:
+        print(stats.text())
+        bad = read_rows(out).query("status != 'success'") if stats.failed else None
+        if bad is not None and len(bad):
+            print(f"failed runs (first of {len(bad)}):")
+            for _, r in bad.head(5).iterrows():
+                print(f"  run {r['run']}: {r['status']}: {str(r['message'])[:150]}")
+        print(f"results in {out}{os.sep}; tables and figures: flexsync sweep-report {out}")
+    return EXIT_OK if stats.complete else EXIT_FAILED
+
+
+def _sweep_report(args: argparse.Namespace) -> int:
+    from flexsync.sweep import SweepError
+    from flexsync.sweep_report import report
+
+    formats = [f.strip() for f in args.formats.split(",") if f.strip()]
+    bad = [f for f in formats if f not in ("png", "pdf", "svg")]
+    if bad or not formats:
+        raise UsageError(f"--formats: expected some of png, pdf, svg, got {args.formats!r}")
+    try:
+        written, text = report(args.dir, args.out, formats=formats, x=args.x, y=args.y)
+    except SweepError as exc:
+        raise UsageError(str(exc)) from exc
+    print(text)
+    for p in written:
+        print(p)
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------
 # parser and entry point
 
 
@@ -567,6 +642,45 @@ def build_parser() -> argparse.ArgumentParser:
     exa.add_argument("--copy", metavar="DIR", help="copy them into DIR")
     exa.add_argument("--force", action="store_true", help="overwrite existing files in DIR")
     exa.set_defaults(func=_examples)
+
+    swp = sub.add_parser(
+        "sweep",
+        help="run a sweep or Monte Carlo study on Dask (resumable)",
+        parents=[common],
+        description="Run every member of a sweep file (docs/sweeps.md) on a local Dask "
+        "cluster or an existing one; store one row per run in --out as it finishes. Run "
+        "it again with the same --out to finish an interrupted sweep.",
+    )
+    swp.add_argument("file", help="sweep file (TOML)")
+    swp.add_argument("--out", help="output folder (default: sweeps/<file name>)")
+    swp.add_argument(
+        "--scheduler", metavar="ADDR", help="address of a running Dask scheduler (tcp://...)"
+    )
+    swp.add_argument(
+        "--workers", type=int, help="workers of the local cluster (default: one per core)"
+    )
+    swp.add_argument(
+        "--batch-size", type=int, help="runs per task (default: about 2 s of work per task)"
+    )
+    swp.add_argument("--quiet", action="store_true", help="no progress display, no summary")
+    swp.add_argument("--json", action="store_true", help="print the summary as JSON")
+    swp.set_defaults(func=_sweep)
+
+    rpt = sub.add_parser(
+        "sweep-report",
+        help="tables and figures of a sweep folder",
+        parents=[common],
+        description="Summary tables, settling-time heatmap, settling time and final "
+        "disagreement against delay, and a map of the failed runs.",
+    )
+    rpt.add_argument("dir", help="a folder written by flexsync sweep")
+    rpt.add_argument("--out", help="where to write (default: DIR/report)")
+    rpt.add_argument(
+        "--formats", default="png,pdf", help="comma-separated: png, pdf, svg (default: png,pdf)"
+    )
+    rpt.add_argument("--x", help="column on the x axis of the heatmap (default: chosen)")
+    rpt.add_argument("--y", help="column on the y axis of the heatmap (default: chosen)")
+    rpt.set_defaults(func=_sweep_report)
     return parser
 
 
