@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -82,7 +83,12 @@ def test_run_writes_everything_and_repeats_bit_for_bit(tmp_path, capsys):
     assert not [f for f in out.iterdir() if f.name.endswith(".part")]
 
 
-@pytest.mark.parametrize("example", sorted(p.stem for p in EXAMPLES.glob("*.toml")))
+SCENARIO_EXAMPLES = sorted(
+    p.stem for p in EXAMPLES.glob("*.toml") if "base" not in tomllib.loads(p.read_text())
+)
+
+
+@pytest.mark.parametrize("example", SCENARIO_EXAMPLES)
 def test_every_example_runs(example, tmp_path, capsys):
     args = ["run", str(EXAMPLES / f"{example}.toml"), "--out", str(tmp_path), "--json"]
     assert cli.main(args + ["--set", "simulation.t_end=0.3"]) == 0

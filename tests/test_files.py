@@ -14,6 +14,11 @@ from flexsync import cli, files
 from flexsync.result import VARIABLES
 
 EXAMPLES = Path(files.__file__).parent / "examples"
+
+
+def scenario_examples():
+    """The bundled scenario files (sweep files, which have a ``base``, left out)."""
+    return [p for p in EXAMPLES.glob("*.toml") if "base" not in tomllib.loads(p.read_text())]
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "scenario-files.md"
 SHORT = {"t_end": 0.6, "dt": 1e-3}
 
@@ -115,7 +120,11 @@ def test_dump_is_atomic_and_refuses_to_overwrite(tmp_path):
 
 def test_examples_are_bundled_and_linked_from_the_top_level_folder():
     names = sorted(p.stem for p in EXAMPLES.glob("*.toml"))
-    assert names == ["paper", "random_network", "ring100"]
+    assert sorted(p.stem for p in scenario_examples()) == ["paper", "random_network", "ring100"]
+    assert sorted(set(names) - {p.stem for p in scenario_examples()}) == [
+        "delay-sweep",
+        "monte-carlo",
+    ]
     assert sorted(cli.bundled_examples()) == names
     top = Path(__file__).resolve().parents[1] / "examples"
     for name in names:
@@ -375,7 +384,7 @@ def test_json_schema_checks_the_examples_and_documents_every_key():
     schema = files.json_schema()
     jsonschema.Draft202012Validator.check_schema(schema)
     validator = jsonschema.Draft202012Validator(schema)
-    for path in EXAMPLES.glob("*.toml"):
+    for path in scenario_examples():
         validator.validate(tomllib.loads(path.read_text()))
     assert list(validator.iter_errors({"robots": {}, "netwrk": {}}))
     text = DOCS.read_text()
