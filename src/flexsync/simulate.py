@@ -20,8 +20,10 @@ from flexsync.solvers.grid import TimeGrid, make_grid
 
 __all__ = ["simulate", "SOLVERS"]
 
-#: Fixed-step classical RK4: compiled kernel (default) and the NumPy reference.
-SOLVERS = ("rk4", "rk4-reference")
+#: Fixed-step classical RK4: compiled kernel (default) and the NumPy reference;
+#: adaptive embedded pairs with error control (compiled): Bogacki-Shampine 3(2),
+#: Dormand-Prince 5(4).
+SOLVERS = ("rk4", "rk4-reference", "bs32", "dp54")
 _ROW_NAMES = ("q1", "dq1", "q2", "dq2")
 
 
@@ -32,9 +34,11 @@ def simulate(
     dt: float = 1e-3,
     save_every: int = 1,
     solver: str = "rk4",
-    discontinuity_order: int = 3,
+    discontinuity_order: int | None = None,
     blowup: float = 1e6,
     throw: bool = True,
+    rtol: float = 1e-6,
+    atol: float = 1e-6,
 ) -> Result:
     """Simulate the delayed closed loop of ``scenario`` from ``t = 0`` to ``t_end``.
 
@@ -47,19 +51,24 @@ def simulate(
     dt : float
         RK4 step [s]; at most the smallest nonzero delay. Steps are split to land on
         the sums of up to ``discontinuity_order`` delays, where the solution is not
-        smooth.
+        smooth. For the adaptive solvers, the output spacing (the times RK4 records).
     save_every : int
         Record every ``save_every``-th step (output decimation).
-    solver : {"rk4", "rk4-reference"}
-        The compiled kernel or the plain NumPy reference (slow, for checking).
-    discontinuity_order : int
-        How many delays a landed breakpoint may sum; 3 keeps RK4's fourth order.
+    solver : {"rk4", "rk4-reference", "bs32", "dp54"}
+        The compiled RK4 kernel, the plain NumPy reference (slow, for checking), or an
+        adaptive embedded pair (:mod:`flexsync.solvers.adaptive`) that chooses its
+        steps for ``rtol``/``atol``.
+    discontinuity_order : int, optional
+        How many delays a landed breakpoint may sum; default 3 for RK4 (keeps its
+        fourth order), the method's order for the adaptive solvers.
     blowup : float
         A state entry (angle, velocity, controller state) beyond this magnitude stops
         the run as diverged.
     throw : bool
         Raise :class:`~flexsync.result.SimulationError` on divergence (default);
         with ``False`` return the partial result with ``status="diverged"``.
+    rtol, atol : float
+        Relative and absolute tolerances of the adaptive solvers (ignored by RK4).
 
     Returns
     -------
@@ -69,7 +78,13 @@ def simulate(
         raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
-    grid = make_grid(t_end, dt, scenario.delays, order=discontinuity_order, save_every=save_every)
+    if solver in ("bs32", "dp54"):
+        return _simulate_adaptive(
+            scenario, solver, t_end, dt, save_every, discontinuity_order, blowup, throw,
+            rtol, atol,
+        )  # fmt: skip
+    order = 3 if discontinuity_order is None else discontinuity_order
+    grid = make_grid(t_end, dt, scenario.delays, order=order, save_every=save_every)
     cl = ClosedLoop.from_scenario(scenario)
     start = time.perf_counter()
     if solver == "rk4":
@@ -80,6 +95,33 @@ def simulate(
         traj = _integrate_reference(cl, grid, blowup)
     wall = time.perf_counter() - start
     result = _to_result(scenario, cl, grid, traj, solver, wall)
+    if throw and not result.ok:
+        raise SimulationError(result.message, result)
+    return result
+
+
+def _simulate_adaptive(
+    scenario, solver, t_end, dt, save_every, discontinuity_order, blowup, throw, rtol, atol
+) -> Result:
+    from flexsync.solvers import adaptive
+
+    times = adaptive.output_times(t_end, dt, save_every)
+    rtol, atol = adaptive.check_tolerances(rtol, atol)
+    cl = ClosedLoop.from_scenario(scenario)
+    start = time.perf_counter()
+    traj, info = adaptive.integrate(
+        cl, adaptive.METHODS[solver], t_end=float(times[-1]), times=times, rtol=rtol,
+        atol=atol, discontinuity_order=discontinuity_order, blowup=blowup,
+    )  # fmt: skip
+    wall = time.perf_counter() - start
+    grid = TimeGrid(times=times, jump=np.zeros(times.shape, bool), record=np.arange(times.size),
+                    dt=float(times[1] - times[0]) if times.size > 1 else float(t_end))  # fmt: skip
+    result = _to_result(scenario, cl, grid, traj, solver, wall)
+    result.stats.update(
+        n_steps=info["n_steps"], n_rejected=info["n_rejected"], rtol=rtol, atol=atol
+    )
+    if traj[3] != "success" and info["message"] != "diverged":
+        object.__setattr__(result, "message", result.message + f" ({info['message']})")
     if throw and not result.ok:
         raise SimulationError(result.message, result)
     return result

@@ -1,303 +1,983 @@
-"""Compiled RK4 kernel of the delayed closed loop (numba, cached on disk).
+"""Compiled kernels of the delayed closed loop (numba, cached on disk).
 
-The same algorithm as :mod:`flexsync.solvers.reference` specialised to the closed loop
-of :mod:`flexsync.closedloop` and written over flat arrays:
+The same algorithm as :mod:`flexsync.solvers.reference`, specialised to the closed loop
+of :mod:`flexsync.closedloop` and written over flat arrays. Inside the kernels every
+agent-joint ``p = i n + q`` owns one contiguous row of each array: its state
+``(q1, q1', q2, q2', controller states, s1, s2)``, its stage derivatives, its parameters
+(true plant, nominal model, gains, past jet, in-degree: :data:`N_PARAMS` floats) and
+its history.
 
-* the transmitted link jets and their rates live in a ring buffer of the last
-  ``B`` nodes (``B`` set by the largest delay and the grid), so memory does not grow
-  with ``t_end``;
-* channels are grouped by delay: one search pointer and one set of Hermite weights per
-  distinct delay and stage, so lookups cost O(1) per channel;
-* at a node equal to a delay, the left rate of the jet (which jumps there) is kept per
-  channel, only for the receivers whose input jumps;
+* The transmitted link jets and their rates live in a ring buffer of the last ``B``
+  nodes (a power of two set by the largest delay and the steps): 7 floats per
+  agent-joint and node, ``q1, q1', q1'', q1'''`` and the rates of the last three (the
+  rate of ``q1`` is ``q1'``). Memory does not grow with ``t_end``.
+* The graph is CSR by receiver. Channels are grouped by delay: one search pointer and
+  one set of Hermite weights per distinct delay and stage, so a lookup costs O(1) per
+  channel.
+* At a node equal to a delay the received jets jump, so the rates of the receivers'
+  jets jump: the left rates are kept per channel of that delay.
+
+One stage function, :func:`_stage_block`, evaluates the right-hand side of a block of
+agents at the stage state ``x + sum_m a_m K[m]`` (formed on the fly), optionally
+stores the history node and accumulates the embedded error estimate. The fixed-step
+RK4 driver :func:`_run_rk4` and the adaptive embedded-pair driver
+:func:`_run_adaptive` (tableaux in :mod:`flexsync.solvers.adaptive`) call it once per
+stage on all agents or, for large networks, through :func:`_stage_parallel`, which
+gives each thread one block of agents for the whole stage. Every compiled function is
+a distinct module-level function, so serial and parallel builds have separate cache
+entries. ``error_model="numpy"`` (no division checks) lets numba prune reference
+counting from the inner loops.
 
 The physics is the elementwise code of :mod:`flexsync.robots`,
 :mod:`flexsync.controllers.paper` and :func:`flexsync.closedloop.agent_dynamics`,
-compiled here, never rewritten.
+compiled here, never rewritten. numba's cache does not see edits in those modules:
+after changing them delete ``src/flexsync/**/__pycache__/*.nbi`` and ``*.nbc``.
 """
 
 from __future__ import annotations
 
 import numba as nb
 import numpy as np
+from numba.extending import register_jitable
 
 from flexsync import closedloop
-from flexsync.closedloop import agent_dynamics
+from flexsync.closedloop import MOTOR_PD, PAPER, agent_dynamics, closed_loop_dynamics
 from flexsync.robots import link_acceleration, link_jerk, link_jet_rate
 from flexsync.solvers.grid import TimeGrid
 
-__all__ = ["integrate"]
+__all__ = [
+    "integrate",
+    "ring_size",
+    "n_blocks",
+    "flatten",
+    "PARALLEL_MIN_AGENTS",
+    "N_PARAMS",
+]
 
 _SNAP = 1e-9
 _PAST, _INNER, _NOW = 0, 1, 2
 _START, _MID, _END = 0, 1, 2
 N_SIGNALS = len(closedloop.SIGNALS)
+#: Floats per agent-joint and node in the history ring.
+H_ROWS = 7
+#: Agent-joints from which the parallel build runs by default: a stage then takes about
+#: a millisecond, so the launch (microseconds) does not matter, and a thread that the
+#: operating system preempts on a busy machine costs at most a few stages.
+#: ``NUMBA_NUM_THREADS=1`` keeps every run serial.
+PARALLEL_MIN_AGENTS = 8192
+
+# Columns of the per-agent-joint parameter rows.
+_PLANT = 0  # I, B, Mgl, J, K, B2 of the true plant
+_MODEL = 6  # D, Bn, Mgl, J, K, B2 of the controller's nominal model
+_GAINS = 12  # lam1, lam2, kd1, kd2, b1, b2, c_hat
+_PAST_JET = 19  # the jet sent before t = 0
+_DEGREE = 23  # weighted in-degree
+N_PARAMS = 24
+# Columns of the integer lookup rows per delay class.
+_L_MODE, _L_S0, _L_S1, _L_JUMP, _L_PTR = 0, 1, 2, 3, 4
 
 
-@nb.njit(cache=True)
-def _rhs(
-    k, ts, side, x, dx, sig, want_signals, jets,
-    times, node_class, B, Yh, DYh, DJm, ptr, mode, coef, jump_right,
-    indptr, senders, receivers, weights, classes, cls_delay, in_degree, past_jet,
-    plant, model, gains, two_state, velocity_damping, tol,
-):  # fmt: skip
-    N, R, n = x.shape
-    # Per delay class: where its delayed time falls, and the Hermite weights.
+def n_blocks(n_rows: int, parallel: bool | None) -> int:
+    """Agent blocks per stage: 1 (serial) or one per numba thread (parallel)."""
+    if parallel is None:
+        parallel = n_rows >= PARALLEL_MIN_AGENTS
+    return max(1, nb.get_num_threads()) if parallel else 1
+
+
+# ---------------------------------------------------------------------------
+# Lookups in the history ring
+
+
+@register_jitable(inline="always")
+def _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc):
+    """Per delay class: is ``ts - tau`` in the past, now, or between stored nodes.
+
+    Nodes ``first``..``last`` (absolute indices) may be read. Fills the class's row of
+    ``Li`` (mode, ring slots of the bracketing nodes, delay class of the right node or
+    -1, search pointer kept between calls) and of ``Lc`` (Hermite weights).
+    """
     for c in range(cls_delay.shape[0]):
         tau = cls_delay[c]
         s = ts - tau
         if tau == 0.0:
-            mode[c] = _NOW
+            Li[c, _L_MODE] = _NOW
         elif s < -tol or (s <= tol and side == _END):
-            mode[c] = _PAST
+            Li[c, _L_MODE] = _PAST
         else:
-            mode[c] = _INNER
-            j = ptr[c]
-            while j + 1 <= k - 1 and times[j + 1] <= s:
+            Li[c, _L_MODE] = _INNER
+            if last < first + 1:  # one node stored: its value
+                Li[c, _L_S0] = first & mask
+                Li[c, _L_S1] = first & mask
+                Li[c, _L_JUMP] = -1
+                Lc[c, 0] = 1.0
+                Lc[c, 1] = 0.0
+                Lc[c, 2] = 0.0
+                Lc[c, 3] = 0.0
+                continue
+            j = min(max(Li[c, _L_PTR], first), last - 1)
+            while j + 1 < last and Th[(j + 1) & mask] <= s:
                 j += 1
-            ptr[c] = j
-            h = times[j + 1] - times[j]
-            th = min(max((s - times[j]) / h, 0.0), 1.0)
+            while j > first and Th[j & mask] > s:
+                j -= 1
+            Li[c, _L_PTR] = j
+            s0 = j & mask
+            s1 = (j + 1) & mask
+            h = Th[s1] - Th[s0]
+            th = min(max((s - Th[s0]) / h, 0.0), 1.0)
             t2 = th * th
             t3 = t2 * th
-            coef[c, 0] = 2 * t3 - 3 * t2 + 1
-            coef[c, 1] = (t3 - 2 * t2 + th) * h
-            coef[c, 2] = -2 * t3 + 3 * t2
-            coef[c, 3] = (t3 - t2) * h
-            jump_right[c] = node_class[j + 1]
-    # Own jets (needed first: zero-delay channels read them).
-    for i in range(N):
+            Lc[c, 0] = 2 * t3 - 3 * t2 + 1
+            Lc[c, 1] = (t3 - 2 * t2 + th) * h
+            Lc[c, 2] = -2 * t3 + 3 * t2
+            Lc[c, 3] = (t3 - t2) * h
+            Li[c, _L_S0] = s0
+            Li[c, _L_S1] = s1
+            Li[c, _L_JUMP] = Ch[s1]
+
+
+# ---------------------------------------------------------------------------
+# One stage on a block of agents
+
+
+@register_jitable(inline="always")
+def _stage_block(
+    lo, hi, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
+    Hh, DJm, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+):  # fmt: skip
+    """Right-hand side of agents ``lo..hi-1`` at the stage state.
+
+    The stage state ``X3[ib] + sum_{m0 <= m < ns} acoef[m] K[m]`` is written to
+    ``X3[it]``, its derivative to ``K[ko]``, the own nominal link acceleration and jerk
+    to ``jets``, the signals to ``sig`` (if ``want_sig``) and the history node to ring
+    slot ``node_slot`` (if >= 0). With ``ecoef`` non-empty (``ko`` must then be
+    ``ecoef.size - 1``) returns the block's sum of squared scaled errors
+    ``(sum_m ecoef[m] K[m] / (atol + rtol max(|X3[ib]|, |X3[it]|)))^2``, else 0.
+    """
+    indptr, senders, weights, classes = net
+    two_state, velocity_damping, law = flags
+    motor_packets = law == MOTOR_PD
+    R = X3.shape[2]
+    n = X3.shape[1] // (indptr.shape[0] - 1)
+    n_err = ecoef.shape[0]
+    acc = 0.0
+    for i in range(lo, hi):
+        c_lo = indptr[i]
+        c_hi = indptr[i + 1]
         for q in range(n):
-            a1n = link_acceleration(
-                x[i, 0, q], x[i, 1, q], x[i, 2, q],
-                model[0, i, q], model[1, i, q], model[2, i, q], model[4, i, q],
-            )  # fmt: skip
-            jets[i, 0, q] = x[i, 0, q]
-            jets[i, 1, q] = x[i, 1, q]
-            jets[i, 2, q] = a1n
-            jets[i, 3, q] = link_jerk(
-                x[i, 0, q], x[i, 1, q], a1n, x[i, 3, q],
-                model[0, i, q], model[1, i, q], model[2, i, q], model[4, i, q],
-            )  # fmt: skip
-    for i in range(N):
-        for q in range(n):
-            e0 = in_degree[i] * jets[i, 0, q]
-            e1 = in_degree[i] * jets[i, 1, q]
-            e2 = in_degree[i] * jets[i, 2, q]
-            e3 = in_degree[i] * jets[i, 3, q]
-            for ch in range(indptr[i], indptr[i + 1]):
+            p = i * n + q
+            for a in range(R):
+                v = X3[ib, p, a]
+                for m in range(m0, ns):
+                    v += acoef[m] * K[m, p, a]
+                X3[it, p, a] = v
+            q1 = X3[it, p, 0]
+            v1 = X3[it, p, 1]
+            q2 = X3[it, p, 2]
+            v2 = X3[it, p, 3]
+            c1 = X3[it, p, 5] if two_state else 0.0
+            D = Pr[p, _MODEL]
+            Bn = Pr[p, _MODEL + 1]
+            Mgln = Pr[p, _MODEL + 2]
+            Kn = Pr[p, _MODEL + 4]
+            a1n = link_acceleration(q1, v1, q2, D, Bn, Mgln, Kn)
+            j1n = link_jerk(q1, v1, a1n, v2, D, Bn, Mgln, Kn)
+            g0 = 0.0
+            g1 = 0.0
+            g2 = 0.0
+            g3 = 0.0
+            for ch in range(c_lo, c_hi):
                 r = senders[ch]
                 c = classes[ch]
                 w = weights[ch]
-                if mode[c] == _PAST:
-                    e0 -= w * past_jet[r, 0, q]
-                    e1 -= w * past_jet[r, 1, q]
-                    e2 -= w * past_jet[r, 2, q]
-                    e3 -= w * past_jet[r, 3, q]
-                elif mode[c] == _NOW:
-                    e0 -= w * jets[r, 0, q]
-                    e1 -= w * jets[r, 1, q]
-                    e2 -= w * jets[r, 2, q]
-                    e3 -= w * jets[r, 3, q]
-                else:
-                    s0 = ptr[c] % B
-                    s1 = (ptr[c] + 1) % B
-                    left = DYh[s1, r, 2, q]
-                    if jump_right[c] >= 0:  # right node is a jump: left rate
+                pr = r * n + q
+                mode = Li[c, _L_MODE]
+                if mode == _INNER:
+                    s0 = Li[c, _L_S0]
+                    s1 = Li[c, _L_S1]
+                    l4 = Hh[s1, pr, 4]
+                    l5 = Hh[s1, pr, 5]
+                    l6 = Hh[s1, pr, 6]
+                    cj = Li[c, _L_JUMP]
+                    if cj >= 0:  # the right node is a jump of this sender's input
                         for ch2 in range(indptr[r], indptr[r + 1]):
-                            if classes[ch2] == jump_right[c]:
-                                left = DJm[ch2, q]
+                            if classes[ch2] == cj:
+                                jm = ch2 * n + q
+                                l4 = DJm[jm, 0]
+                                l5 = DJm[jm, 1]
+                                l6 = DJm[jm, 2]
                                 break
-                    h0, h1, h2, h3 = coef[c, 0], coef[c, 1], coef[c, 2], coef[c, 3]
-                    y0 = Yh[s0, r]
-                    y1 = Yh[s1, r]
-                    d0 = DYh[s0, r]
-                    d1 = DYh[s1, r]
-                    e0 -= w * (h0 * y0[0, q] + h1 * y0[1, q] + h2 * y1[0, q] + h3 * y1[1, q])
-                    e1 -= w * (h0 * y0[1, q] + h1 * d0[0, q] + h2 * y1[1, q] + h3 * d1[0, q])
-                    e2 -= w * (h0 * y0[2, q] + h1 * d0[1, q] + h2 * y1[2, q] + h3 * d1[1, q])
-                    e3 -= w * (h0 * y0[3, q] + h1 * d0[2, q] + h2 * y1[3, q] + h3 * left)
-            c1 = 0.0
+                    h0 = Lc[c, 0]
+                    h1 = Lc[c, 1]
+                    h2 = Lc[c, 2]
+                    h3 = Lc[c, 3]
+                    g0 += w * (h0 * Hh[s0, pr, 0] + h1 * Hh[s0, pr, 1]
+                               + h2 * Hh[s1, pr, 0] + h3 * Hh[s1, pr, 1])  # fmt: skip
+                    g1 += w * (h0 * Hh[s0, pr, 1] + h1 * Hh[s0, pr, 4]
+                               + h2 * Hh[s1, pr, 1] + h3 * l4)  # fmt: skip
+                    g2 += w * (h0 * Hh[s0, pr, 2] + h1 * Hh[s0, pr, 5]
+                               + h2 * Hh[s1, pr, 2] + h3 * l5)  # fmt: skip
+                    g3 += w * (h0 * Hh[s0, pr, 3] + h1 * Hh[s0, pr, 6]
+                               + h2 * Hh[s1, pr, 3] + h3 * l6)  # fmt: skip
+                elif mode == _PAST:
+                    g0 += w * Pr[pr, _PAST_JET]
+                    g1 += w * Pr[pr, _PAST_JET + 1]
+                    g2 += w * Pr[pr, _PAST_JET + 2]
+                    g3 += w * Pr[pr, _PAST_JET + 3]
+                else:  # no delay: the sender's jet at its own stage state
+                    rq1 = X3[ib, pr, 0]
+                    rv1 = X3[ib, pr, 1]
+                    rq2 = X3[ib, pr, 2]
+                    rv2 = X3[ib, pr, 3]
+                    for m in range(m0, ns):
+                        rq1 += acoef[m] * K[m, pr, 0]
+                        rv1 += acoef[m] * K[m, pr, 1]
+                        rq2 += acoef[m] * K[m, pr, 2]
+                        rv2 += acoef[m] * K[m, pr, 3]
+                    rD = Pr[pr, _MODEL]
+                    rB = Pr[pr, _MODEL + 1]
+                    rM = Pr[pr, _MODEL + 2]
+                    rK = Pr[pr, _MODEL + 4]
+                    if motor_packets:
+                        g0 += w * rq2
+                        g1 += w * rv2
+                    else:
+                        ra = link_acceleration(rq1, rv1, rq2, rD, rB, rM, rK)
+                        rj = link_jerk(rq1, rv1, ra, rv2, rD, rB, rM, rK)
+                        g0 += w * rq1
+                        g1 += w * rv1
+                        g2 += w * ra
+                        g3 += w * rj
+            deg = Pr[p, _DEGREE]
+            if motor_packets:  # the packet is (q2, q2', 0, 0)
+                e0 = deg * q2 - g0
+                e1 = deg * v2 - g1
+                e2 = deg * 0.0 - g2
+                e3 = deg * 0.0 - g3
+            else:
+                e0 = deg * q1 - g0
+                e1 = deg * v1 - g1
+                e2 = deg * a1n - g2
+                e3 = deg * j1n - g3
+            if law == PAPER:
+                out = agent_dynamics(
+                    q1, v1, q2, v2, X3[it, p, 4], c1, X3[it, p, R - 2], X3[it, p, R - 1],
+                    e0, e1, e2, e3, a1n, j1n,
+                    Pr[p, _PLANT], Pr[p, _PLANT + 1], Pr[p, _PLANT + 2],
+                    Pr[p, _PLANT + 3], Pr[p, _PLANT + 4], Pr[p, _PLANT + 5],
+                    D, Bn, Mgln, Pr[p, _MODEL + 3], Kn, Pr[p, _MODEL + 5],
+                    Pr[p, _GAINS], Pr[p, _GAINS + 1], Pr[p, _GAINS + 2], Pr[p, _GAINS + 3],
+                    Pr[p, _GAINS + 4], Pr[p, _GAINS + 5], Pr[p, _GAINS + 6],
+                    two_state, velocity_damping,
+                )  # fmt: skip
+                a1, a2, dc0, dc1, eps1, eps2, u_, ur, id_link, id_motor, q2d = out
+                ds1 = eps1
+                ds2 = eps2
+            else:  # a baseline law (flexsync.controllers.baselines)
+                out2 = closed_loop_dynamics(
+                    law, q1, v1, q2, v2, X3[it, p, 4], c1, X3[it, p, R - 2], X3[it, p, R - 1],
+                    e0, e1, e2, e3, a1n, j1n,
+                    Pr[p, _PLANT], Pr[p, _PLANT + 1], Pr[p, _PLANT + 2],
+                    Pr[p, _PLANT + 3], Pr[p, _PLANT + 4], Pr[p, _PLANT + 5],
+                    D, Bn, Mgln, Pr[p, _MODEL + 3], Kn, Pr[p, _MODEL + 5],
+                    Pr[p, _GAINS], Pr[p, _GAINS + 1], Pr[p, _GAINS + 2], Pr[p, _GAINS + 3],
+                    Pr[p, _GAINS + 4], Pr[p, _GAINS + 5], Pr[p, _GAINS + 6],
+                    two_state, velocity_damping,
+                )  # fmt: skip
+                a1, a2, dc0, dc1, ds1, ds2, eps1, eps2, u_, ur, id_link, id_motor, q2d = out2
+            K[ko, p, 0] = v1
+            K[ko, p, 1] = a1
+            K[ko, p, 2] = v2
+            K[ko, p, 3] = a2
+            K[ko, p, 4] = dc0
             if two_state:
-                c1 = x[i, 5, q]
-            out = agent_dynamics(
-                x[i, 0, q], x[i, 1, q], x[i, 2, q], x[i, 3, q], x[i, 4, q], c1,
-                x[i, R - 2, q], x[i, R - 1, q], e0, e1, e2, e3,
-                jets[i, 2, q], jets[i, 3, q],
-                plant[0, i, q], plant[1, i, q], plant[2, i, q],
-                plant[3, i, q], plant[4, i, q], plant[5, i, q],
-                model[0, i, q], model[1, i, q], model[2, i, q],
-                model[3, i, q], model[4, i, q], model[5, i, q],
-                gains[0, i, q], gains[1, i, q], gains[2, i, q], gains[3, i, q],
-                gains[4, i, q], gains[5, i, q], gains[6, i, q],
-                two_state, velocity_damping,
-            )  # fmt: skip
-            a1, a2, dc0, dc1, eps1, eps2, u_, ur, id_link, id_motor, q2d = out
-            dx[i, 0, q] = x[i, 1, q]
-            dx[i, 1, q] = a1
-            dx[i, 2, q] = x[i, 3, q]
-            dx[i, 3, q] = a2
-            dx[i, 4, q] = dc0
-            if two_state:
-                dx[i, 5, q] = dc1
-            dx[i, R - 2, q] = eps1
-            dx[i, R - 1, q] = eps2
-            if want_signals:
-                sig[i, 0, q] = u_
-                sig[i, 1, q] = e0
-                sig[i, 2, q] = eps1
-                sig[i, 3, q] = eps2
-                sig[i, 4, q] = ur
-                sig[i, 5, q] = id_link
-                sig[i, 6, q] = id_motor
-                sig[i, 7, q] = q2d
+                K[ko, p, 5] = dc1
+            K[ko, p, R - 2] = ds1
+            K[ko, p, R - 1] = ds2
+            jets[p, 0] = a1n
+            jets[p, 1] = j1n
+            if want_sig:
+                sig[p, 0] = u_
+                sig[p, 1] = e0
+                sig[p, 2] = eps1
+                sig[p, 3] = eps2
+                sig[p, 4] = ur
+                sig[p, 5] = id_link
+                sig[p, 6] = id_motor
+                sig[p, 7] = q2d
+            if node_slot >= 0:
+                _store_node(Hh, node_slot, p, motor_packets, q1, v1, q2, v2, a1, a2, a1n, j1n,
+                            D, Bn, Mgln, Kn)  # fmt: skip
+            if n_err > 0:
+                for a in range(R):
+                    err = 0.0
+                    for m in range(n_err):
+                        err += ecoef[m] * K[m, p, a]
+                    err /= atol + rtol * max(abs(X3[ib, p, a]), abs(X3[it, p, a]))
+                    acc += err * err
+    return acc
 
 
-@nb.njit(cache=True)
-def _run(
-    x0, times, jump, node_class, record, B, indptr, senders, receivers, weights,
-    classes, cls_delay, in_degree, past_jet, plant, model, gains,
-    two_state, velocity_damping, tol, blowup, rec_x, rec_sig,
+@register_jitable(inline="always")
+def _store_node(Hh, slot, p, motor_packets, q1, v1, q2, v2, a1, a2, a1n, j1n, D, Bn, Mgl, K):
+    """The packet row ``p`` transmits and the rates of its last three entries."""
+    if motor_packets:  # (q2, q2', 0, 0)
+        Hh[slot, p, 0] = q2
+        Hh[slot, p, 1] = v2
+        Hh[slot, p, 2] = 0.0
+        Hh[slot, p, 3] = 0.0
+        Hh[slot, p, 4] = a2
+        Hh[slot, p, 5] = 0.0
+        Hh[slot, p, 6] = 0.0
+    else:  # the link jet of the nominal model
+        rate = link_jet_rate(q1, v1, a1, a2, a1n, v2, D, Bn, Mgl, K)
+        Hh[slot, p, 0] = q1
+        Hh[slot, p, 1] = v1
+        Hh[slot, p, 2] = a1n
+        Hh[slot, p, 3] = j1n
+        Hh[slot, p, 4] = rate[1]
+        Hh[slot, p, 5] = rate[2]
+        Hh[slot, p, 6] = rate[3]
+
+
+@register_jitable(inline="always")
+def _node_block(lo, hi, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
+    """Store the history node of agent-joint rows ``lo..hi-1`` from state ``X3[ix]``
+    and rate ``K[kk]``; returns the number of state entries beyond ``blowup``."""
+    R = X3.shape[2]
+    motor_packets = flags[2] == MOTOR_PD
+    bad = 0
+    for p in range(lo, hi):
+        _store_node(
+            Hh, node_slot, p, motor_packets, X3[ix, p, 0], X3[ix, p, 1], X3[ix, p, 2],
+            X3[ix, p, 3], K[kk, p, 1], K[kk, p, 3], jets[p, 0], jets[p, 1],
+            Pr[p, _MODEL], Pr[p, _MODEL + 1], Pr[p, _MODEL + 2], Pr[p, _MODEL + 4],
+        )  # fmt: skip
+        for a in range(R):
+            if not (abs(X3[ix, p, a]) <= blowup):
+                bad += 1
+    return bad
+
+
+@register_jitable(inline="always")
+def _rk4_update_block(lo, hi, X3, K, h, blowup):
+    """``x += h/6 (k1 + 2 k2 + 2 k3 + k4)`` on rows ``lo..hi-1``; returns bad entries."""
+    R = X3.shape[2]
+    bad = 0
+    for p in range(lo, hi):
+        for a in range(R):
+            v = X3[0, p, a] + h / 6.0 * (
+                K[0, p, a] + 2.0 * K[1, p, a] + 2.0 * K[2, p, a] + K[3, p, a]
+            )
+            X3[0, p, a] = v
+            if not (abs(v) <= blowup):
+                bad += 1
+    return bad
+
+
+# Parallel builds: one block of agents per thread for a whole pass. The prange bodies
+# call compiled (not inlined) copies of the block functions.
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _stage_block_call(
+    lo, hi, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
+    Hh, DJm, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
 ):  # fmt: skip
-    N, R, n = x0.shape
+    return _stage_block(
+        lo, hi, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
+        Hh, DJm, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+    )  # fmt: skip
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _node_block_call(lo, hi, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
+    return _node_block(lo, hi, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _rk4_update_block_call(lo, hi, X3, K, h, blowup):
+    return _rk4_update_block(lo, hi, X3, K, h, blowup)
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _stage_parallel(
+    nblk, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
+    Hh, DJm, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+):  # fmt: skip
+    N = net[0].shape[0] - 1
+    size = (N + nblk - 1) // nblk
+    part = np.zeros(nblk)
+    for b in nb.prange(nblk):
+        part[b] = _stage_block_call(
+            b * size, min(N, (b + 1) * size), X3, ib, it, K, m0, ns, acoef, ko, sig,
+            want_sig, jets, node_slot, Hh, DJm, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+        )  # fmt: skip
+    return part.sum()
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _node_parallel(nblk, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
+    Np = X3.shape[1]
+    size = (Np + nblk - 1) // nblk
+    part = np.zeros(nblk, dtype=np.int64)
+    for b in nb.prange(nblk):
+        part[b] = _node_block_call(
+            b * size, min(Np, (b + 1) * size), node_slot, X3, ix, K, kk, jets, Hh, Pr, flags,
+            blowup,
+        )  # fmt: skip
+    return part.sum()
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _rk4_update_parallel(nblk, X3, K, h, blowup):
+    Np = X3.shape[1]
+    size = (Np + nblk - 1) // nblk
+    part = np.zeros(nblk, dtype=np.int64)
+    for b in nb.prange(nblk):
+        part[b] = _rk4_update_block_call(b * size, min(Np, (b + 1) * size), X3, K, h, blowup)
+    return part.sum()
+
+
+@register_jitable(inline="always")
+def _stage(
+    nblk, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
+    Hh, DJm, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+):  # fmt: skip
+    if nblk > 1:
+        return _stage_parallel(
+            nblk, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
+            Hh, DJm, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+        )  # fmt: skip
+    return _stage_block(
+        0, net[0].shape[0] - 1, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets,
+        node_slot, Hh, DJm, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+    )  # fmt: skip
+
+
+@register_jitable(inline="always")
+def _node(nblk, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
+    if nblk > 1:
+        return _node_parallel(nblk, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup)
+    return _node_block(0, X3.shape[1], node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup)
+
+
+@register_jitable
+def _left_rates(cls, X3, ix, K, kk, jets, DJm, net, receivers, Pr, flags):
+    """Left rates of the receivers' packets at a node equal to delay class ``cls``, kept
+    per channel of that class (from state ``X3[ix]`` and left derivative ``K[kk]``)."""
+    indptr, _, _, classes = net
+    n = X3.shape[1] // (indptr.shape[0] - 1)
+    for ch in range(classes.shape[0]):
+        if classes[ch] == cls:
+            i = receivers[ch]
+            for q in range(n):
+                p = i * n + q
+                if flags[2] == MOTOR_PD:
+                    DJm[ch * n + q, 0] = K[kk, p, 3]
+                    DJm[ch * n + q, 1] = 0.0
+                    DJm[ch * n + q, 2] = 0.0
+                    continue
+                rate = link_jet_rate(
+                    X3[ix, p, 0], X3[ix, p, 1], K[kk, p, 1], K[kk, p, 3], jets[p, 0],
+                    X3[ix, p, 3],
+                    Pr[p, _MODEL], Pr[p, _MODEL + 1], Pr[p, _MODEL + 2], Pr[p, _MODEL + 4],
+                )  # fmt: skip
+                DJm[ch * n + q, 0] = rate[1]
+                DJm[ch * n + q, 1] = rate[2]
+                DJm[ch * n + q, 2] = rate[3]
+
+
+@register_jitable
+def _first_bad(x, blowup):
+    flat = x.ravel()
+    for idx in range(flat.size):
+        if not (abs(flat[idx]) <= blowup):
+            return idx
+    return 0
+
+
+# ---------------------------------------------------------------------------
+# Fixed-step RK4 on a grid
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _run_rk4(
+    x0, times, node_class, record, B, net, receivers, Pr, flags, cls_delay, tol, blowup,
+    rec_x, rec_sig, nblk,
+):  # fmt: skip
+    Np, R = x0.shape
+    E = net[3].shape[0]
+    n = Np // (net[0].shape[0] - 1)
+    mask = B - 1
+    X3 = np.empty((2, Np, R))
+    X3[0] = x0
+    K = np.empty((5, Np, R))  # k1..k4 and the left-hand derivative at a jump node
+    sig = np.empty((Np, rec_sig.shape[2]))
+    jets = np.empty((Np, 2))
+    Hh = np.zeros((B, Np, H_ROWS))
+    Th = np.zeros(B)
+    Ch = np.full(B, -1, dtype=np.int64)
+    DJm = np.zeros((E * n, 3))
     n_cls = cls_delay.shape[0]
-    x = x0.copy()
-    xs = np.empty_like(x)
-    k1 = np.empty_like(x)
-    k2 = np.empty_like(x)
-    k3 = np.empty_like(x)
-    k4 = np.empty_like(x)
-    sig = np.empty((N, rec_sig.shape[2], n))
-    jets = np.empty((N, 4, n))
-    Yh = np.zeros((B, N, 4, n))
-    DYh = np.zeros((B, N, 3, n))
-    DJm = np.zeros((senders.shape[0], n))
-    ptr = np.zeros(n_cls, dtype=np.int64)
-    mode = np.zeros(n_cls, dtype=np.int64)
-    coef = np.zeros((n_cls, 4))
-    jump_right = np.full(n_cls, -1, dtype=np.int64)
+    Li = np.zeros((n_cls, 5), dtype=np.int64)
+    Lc = np.zeros((n_cls, 4))
+    acoef = np.zeros(4)
+    no_err = np.zeros(0)
     n_rhs = 0
     n_rec = 0
     n_nodes = times.shape[0]
     for k in range(n_nodes):
-        if k > 0:
-            # One RK4 step from node k - 1 to node k.
-            h = times[k] - times[k - 1]
-            t0 = times[k - 1]
-            for idx in range(3):
-                c = 0.5 * h if idx < 2 else h
-                src = k1 if idx == 0 else (k2 if idx == 1 else k3)
-                dst = k2 if idx == 0 else (k3 if idx == 1 else k4)
-                for i in range(N):
-                    for a in range(R):
-                        for q in range(n):
-                            xs[i, a, q] = x[i, a, q] + c * src[i, a, q]
-                stage_side = _MID if idx < 2 else _END
-                _rhs(
-                    k - 1, t0 + c, stage_side, xs, dst, sig, False, jets,
-                    times, node_class, B, Yh, DYh, DJm, ptr, mode, coef, jump_right,
-                    indptr, senders, receivers, weights, classes, cls_delay, in_degree,
-                    past_jet, plant, model, gains, two_state, velocity_damping, tol,
-                )  # fmt: skip
-                n_rhs += 1
-            n_bad = 0
-            for i in range(N):
-                for a in range(R):
-                    for q in range(n):
-                        v = x[i, a, q] + h / 6.0 * (
-                            k1[i, a, q] + 2.0 * k2[i, a, q] + 2.0 * k3[i, a, q] + k4[i, a, q]
-                        )
-                        x[i, a, q] = v
-                        if not (abs(v) <= blowup):
-                            n_bad += 1
-            if n_bad > 0:
-                flat = x.ravel()
-                for idx in range(flat.size):
-                    if not (abs(flat[idx]) <= blowup):
-                        return k, idx, n_rhs, n_rec
-        slot = k % B
-        if jump[k]:
-            # Left-hand rate at a node where received jets jump: keep it for the
-            # channels of that delay, i.e. for the receivers whose input jumps.
-            _rhs(
-                k, times[k], _END, x, k2, sig, False, jets,
-                times, node_class, B, Yh, DYh, DJm, ptr, mode, coef, jump_right,
-                indptr, senders, receivers, weights, classes, cls_delay, in_degree,
-                past_jet, plant, model, gains, two_state, velocity_damping, tol,
+        first = max(0, k - B + 2)
+        slot = k & mask
+        h = times[k] - times[k - 1] if k > 0 else 0.0
+        want = n_rec < record.shape[0] and record[n_rec] == k
+        # Evaluations at this node: the three remaining stages of the RK4 step from node
+        # k - 1 (jobs 1-3), the left-hand derivative where received jets jump (job 4),
+        # and the node itself (job 5). One call site keeps the inlined stage single.
+        job = 1 if k > 0 else 4
+        while job <= 5:
+            if job == 4 and node_class[k] < 0:
+                job = 5
+            m0 = 0
+            ns = 0
+            ko = 0
+            node_slot = -1
+            ts = times[k]
+            side = _START
+            if job <= 3:
+                acoef[job - 1] = 0.5 * h if job < 3 else h
+                if job < 3:
+                    ts = times[k - 1] + h / 2
+                    side = _MID
+                else:
+                    side = _END
+                m0 = job - 1
+                ns = job
+                ko = job
+            elif job == 4:
+                side = _END
+                ko = 4
+            else:
+                node_slot = slot
+            _locate(ts, side, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
+            if job == 5:
+                Th[slot] = times[k]
+                Ch[slot] = node_class[k]
+            _stage(
+                nblk, X3, 0, 1, K, m0, ns, acoef, ko, sig, want and job == 5, jets,
+                node_slot, Hh, DJm, Li, Lc, net, Pr, flags, no_err, 0.0, 0.0,
             )  # fmt: skip
             n_rhs += 1
-            for ch in range(senders.shape[0]):
-                if classes[ch] == node_class[k]:
-                    i = receivers[ch]
-                    for q in range(n):
-                        rate = link_jet_rate(
-                            x[i, 0, q], x[i, 1, q], k2[i, 1, q], k2[i, 3, q],
-                            jets[i, 2, q], x[i, 3, q],
-                            model[0, i, q], model[1, i, q], model[2, i, q], model[4, i, q],
-                        )  # fmt: skip
-                        DJm[ch, q] = rate[3]
-        want = n_rec < record.shape[0] and record[n_rec] == k
-        _rhs(
-            k, times[k], _START, x, k1, sig, want, jets,
-            times, node_class, B, Yh, DYh, DJm, ptr, mode, coef, jump_right,
-            indptr, senders, receivers, weights, classes, cls_delay, in_degree,
-            past_jet, plant, model, gains, two_state, velocity_damping, tol,
-        )  # fmt: skip
-        n_rhs += 1
-        for i in range(N):
-            for q in range(n):
-                rate = link_jet_rate(
-                    x[i, 0, q], x[i, 1, q], k1[i, 1, q], k1[i, 3, q],
-                    jets[i, 2, q], x[i, 3, q],
-                    model[0, i, q], model[1, i, q], model[2, i, q], model[4, i, q],
-                )  # fmt: skip
-                for m in range(4):
-                    Yh[slot, i, m, q] = jets[i, m, q]
-                for m in range(3):
-                    DYh[slot, i, m, q] = rate[m + 1]
+            if job == 3:
+                if nblk > 1:
+                    n_bad = _rk4_update_parallel(nblk, X3, K, h, blowup)
+                else:
+                    n_bad = _rk4_update_block(0, Np, X3, K, h, blowup)
+                if n_bad > 0:
+                    return k, _first_bad(X3[0], blowup), n_rhs, n_rec
+            elif job == 4:
+                # Keep them for the channels of that delay: the receivers whose input jumps.
+                _left_rates(node_class[k], X3, 1, K, 4, jets, DJm, net, receivers, Pr, flags)
+            job += 1
         if want:
-            rec_x[n_rec] = x
+            rec_x[n_rec] = X3[0]
             rec_sig[n_rec] = sig
             n_rec += 1
     return n_nodes, -1, n_rhs, n_rec
 
 
+# ---------------------------------------------------------------------------
+# Adaptive embedded pair (FSAL) with dense output
+
+_JOB_NODE0, _JOB_HINIT, _JOB_TRIAL, _JOB_RIGHT, _JOB_OUT = 0, 1, 2, 3, 4
+#: Exit codes of :func:`_run_adaptive`.
+OK, DIVERGED, STEP_TOO_SMALL, TOO_MANY_STEPS = 0, 1, 2, 3
+
+
+@register_jitable
+def _scaled_rms(a, b, x, rtol, atol, inv_h):
+    """RMS over all entries of ``(a - b) inv_h / (atol + rtol |x|)``."""
+    fa = a.ravel()
+    fb = b.ravel()
+    fx = x.ravel()
+    acc = 0.0
+    for j in range(fa.size):
+        v = (fa[j] - fb[j]) * inv_h / (atol + rtol * abs(fx[j]))
+        acc += v * v
+    return np.sqrt(acc / fa.size)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _run_adaptive(
+    x0, A, c, e, P, expo, beta, order, rtol, atol, h_first, hmax, hmin, max_steps,
+    bps, bp_class, out_times, B, net, receivers, Pr, flags, cls_delay, tau_max, tol,
+    blowup, rec_x, rec_sig, nblk,
+):  # fmt: skip
+    """Integrate with the FSAL embedded pair ``(A, c, b = A[-1], e = b - bhat)``.
+
+    Steps land on every breakpoint ``bps`` (the last is ``t_end``); at those equal to a
+    delay (``bp_class >= 0``) the step ending there is evaluated from the left, the
+    left rates are kept and the next step starts from the right-hand derivative.
+    Accepted steps are stored in the history ring (grown when steps shrink); outputs at
+    ``out_times`` use the dense output ``x + h sum_m (sum_p P[m, p] theta^(p+1)) K[m]``
+    and one evaluation each for their signals.
+
+    Returns ``(code, t_fail, bad_index, n_acc, n_rej, n_rhs, n_out, B)``.
+    """
+    Np, R = x0.shape
+    S = c.shape[0]
+    E = net[3].shape[0]
+    n = Np // (net[0].shape[0] - 1)
+    M = Np * R
+    KR = S  # right-hand derivative at a jump node
+    KO = S + 1  # derivative at an output time (unused)
+    mask = B - 1
+    X3 = np.empty((3, Np, R))  # x, x_new (alternating) and a scratch stage state
+    X3[0] = x0
+    ix = 0
+    K = np.empty((S + 2, Np, R))
+    sig = np.empty((Np, rec_sig.shape[2]))
+    jets = np.empty((Np, 2))
+    Hh = np.zeros((B, Np, H_ROWS))
+    Th = np.zeros(B)
+    Ch = np.full(B, -1, dtype=np.int64)
+    DJm = np.zeros((E * n, 3))
+    n_cls = cls_delay.shape[0]
+    Li = np.zeros((n_cls, 5), dtype=np.int64)
+    Lc = np.zeros((n_cls, 4))
+    acoef = np.zeros(S)
+    ecoef = np.zeros(S)
+    no_err = np.zeros(0)
+    n_out = out_times.shape[0]
+    io = 0
+    t = 0.0
+    first = 0
+    last = -1
+    ib = 0
+    h = h_first
+    h0 = 0.0
+    hh = 0.0
+    t_new = 0.0
+    land = False
+    facold = 1e-4
+    rejected_before = False
+    n_acc = 0
+    n_rej = 0
+    n_rhs = 0
+    s = 1
+    new_slot = 0
+    facc1 = 5.0  # a step shrinks at most 5x
+    facc2 = 0.1  # and grows at most 10x
+    safe = 0.9
+    job = _JOB_NODE0
+    while True:
+        # ---- what to evaluate
+        base = ix
+        target = 2
+        m0 = 0
+        ns = 0
+        ko = 0
+        want = False
+        node_slot = -1
+        use_err = False
+        side = _START
+        ts = t
+        if job == _JOB_NODE0:
+            node_slot = 0
+            want = True
+            Th[0] = 0.0
+            Ch[0] = -1
+        elif job == _JOB_HINIT:
+            ts = h0
+            side = _MID
+            ns = 1
+            acoef[0] = h0
+            ko = KR
+        elif job == _JOB_TRIAL:
+            for m in range(s):
+                acoef[m] = hh * A[s, m]
+            ns = s
+            ko = s
+            if c[s] == 1.0:
+                ts = t_new
+                side = _END
+            else:
+                ts = t + c[s] * hh
+                side = _MID
+            if s == S - 1:
+                target = 1 - ix
+                use_err = True
+                for m in range(S):
+                    ecoef[m] = hh * e[m]
+        elif job == _JOB_RIGHT:
+            ts = t_new
+            base = 1 - ix
+            ko = KR
+            node_slot = new_slot
+        else:  # _JOB_OUT
+            ts = out_times[io]
+            th = (ts - t) / hh
+            for m in range(S):
+                v = 0.0
+                for pp in range(P.shape[1] - 1, -1, -1):
+                    v = (v + P[m, pp]) * th
+                acoef[m] = hh * v
+            ns = S
+            ko = KO
+            want = True
+        _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc)
+        acc = _stage(
+            nblk, X3, base, target, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
+            Hh, DJm, Li, Lc, net, Pr, flags, ecoef if use_err else no_err, rtol, atol,
+        )  # fmt: skip
+        n_rhs += 1
+        # ---- what follows
+        start_trial = False
+        after_step = False
+        if job == _JOB_NODE0:
+            last = 0
+            if n_out > 0 and out_times[0] <= 0.0:
+                rec_x[0] = X3[0]
+                rec_sig[0] = sig
+                io = 1
+            if h_first > 0.0:
+                h = min(h_first, hmax)
+                start_trial = True
+            else:  # Hairer's initial step from |x| and |x'| ...
+                acc0 = 0.0
+                acc1 = 0.0
+                for p in range(Np):
+                    for a in range(R):
+                        sk = atol + rtol * abs(X3[0, p, a])
+                        acc0 += (X3[0, p, a] / sk) ** 2
+                        acc1 += (K[0, p, a] / sk) ** 2
+                dny = np.sqrt(acc0 / M)
+                dnf = np.sqrt(acc1 / M)
+                h0 = 1e-6 if (dnf <= 1e-5 or dny <= 1e-5) else 0.01 * dny / dnf
+                h0 = min(h0, hmax)
+                job = _JOB_HINIT
+                continue
+        elif job == _JOB_HINIT:
+            # ... and the second difference of an explicit Euler step.
+            der2 = _scaled_rms(K[KR], K[0], X3[0], rtol, atol, 1.0 / h0)
+            acc1 = 0.0
+            for p in range(Np):
+                for a in range(R):
+                    acc1 += (K[0, p, a] / (atol + rtol * abs(X3[0, p, a]))) ** 2
+            der1 = np.sqrt(acc1 / M)
+            der12 = max(der2, der1)
+            h1 = max(1e-6, h0 * 1e-3) if der12 <= 1e-15 else (0.01 / der12) ** (1.0 / order)
+            h = min(100.0 * h0, h1, hmax)
+            start_trial = True
+        elif job == _JOB_TRIAL:
+            if s < S - 1:
+                s += 1
+                continue
+            err = np.sqrt(acc / M)
+            if err <= 1.0:
+                n_acc += 1
+                # Store the node, growing the ring if the steps got shorter.
+                if last + 1 - first >= B - 1:
+                    B2 = 2 * B
+                    Hh2 = np.zeros((B2, Np, H_ROWS))
+                    Th2 = np.zeros(B2)
+                    Ch2 = np.full(B2, -1, dtype=np.int64)
+                    for j in range(first, last + 1):
+                        Hh2[j & (B2 - 1)] = Hh[j & mask]
+                        Th2[j & (B2 - 1)] = Th[j & mask]
+                        Ch2[j & (B2 - 1)] = Ch[j & mask]
+                    for cc in range(n_cls):  # ring slots of the lookups moved
+                        Li[cc, _L_PTR] = max(Li[cc, _L_PTR], first)
+                    B = B2
+                    mask = B - 1
+                    Hh = Hh2
+                    Th = Th2
+                    Ch = Ch2
+                new_slot = (last + 1) & mask
+                Th[new_slot] = t_new
+                cls = bp_class[ib] if land else -1
+                Ch[new_slot] = cls
+                xn = 1 - ix
+                if cls >= 0:
+                    # A delay: the last stage (from the left) gives the left rates.
+                    _left_rates(cls, X3, xn, K, S - 1, jets, DJm, net, receivers, Pr, flags)
+                    n_bad = 0
+                    for p in range(Np):
+                        for a in range(R):
+                            if not (abs(X3[xn, p, a]) <= blowup):
+                                n_bad += 1
+                else:
+                    n_bad = _node(nblk, new_slot, X3, xn, K, S - 1, jets, Hh, Pr, flags, blowup)
+                if n_bad > 0:
+                    bad = _first_bad(X3[xn], blowup)
+                    return DIVERGED, t_new, bad, n_acc, n_rej, n_rhs, io, B
+                # Step-size control: Hairer's PI controller; a step shortened to land
+                # on a breakpoint does not shorten the next one.
+                fac11 = err**expo
+                fac = max(facc2, min(facc1, fac11 / facold**beta / safe))
+                hnew = hh / fac
+                if rejected_before:
+                    hnew = min(hnew, hh)
+                facold = max(err, 1e-4)
+                rejected_before = False
+                h = max(h, hnew) if hh < h else hnew
+                if cls >= 0:
+                    job = _JOB_RIGHT  # the right-hand derivative, stored as the node
+                    continue
+                last += 1
+                after_step = True
+            else:
+                n_rej += 1
+                if err == err:
+                    h = hh / min(facc1, err**expo / safe)
+                else:  # not finite: shrink hard
+                    h = hh / facc1
+                rejected_before = True
+                if n_acc + n_rej >= max_steps:
+                    return TOO_MANY_STEPS, t, -1, n_acc, n_rej, n_rhs, io, B
+                start_trial = True
+        elif job == _JOB_RIGHT:
+            last += 1
+            after_step = True
+        else:  # _JOB_OUT
+            rec_x[io] = X3[2]
+            rec_sig[io] = sig
+            io += 1
+            after_step = True
+        if after_step:
+            if io < n_out and out_times[io] <= t_new:
+                job = _JOB_OUT
+                continue
+            # The step is complete.
+            if Ch[new_slot] >= 0:
+                K[0] = K[KR]
+            else:
+                K[0] = K[S - 1]
+            ix = 1 - ix
+            t = t_new
+            if land:
+                ib += 1
+            while first + 1 < last and Th[(first + 1) & mask] <= t - tau_max:
+                first += 1
+            if ib >= bps.shape[0]:
+                return OK, t, -1, n_acc, n_rej, n_rhs, io, B
+            if n_acc + n_rej >= max_steps:
+                return TOO_MANY_STEPS, t, -1, n_acc, n_rej, n_rhs, io, B
+            start_trial = True
+        if start_trial:
+            # The next trial from t, shortened to land on the next breakpoint.
+            s = 1
+            job = _JOB_TRIAL
+            hh = min(h, hmax)
+            rem = bps[ib] - t
+            land = False
+            if rem <= hh * (1.0 + 1e-9):
+                hh = rem
+                land = True
+            elif rem < 2.0 * hh:
+                hh = 0.5 * rem
+            t_new = bps[ib] if land else t + hh
+            if hh < hmin:
+                return STEP_TOO_SMALL, t, _first_bad(X3[ix], blowup), n_acc, n_rej, n_rhs, io, B
+
+
+# ---------------------------------------------------------------------------
+# Python side
+
+
 def ring_size(times: np.ndarray, max_delay: float) -> int:
-    """Nodes the history must hold so every delayed lookup finds its interval."""
+    """Nodes the history must hold so every delayed lookup finds its interval, rounded
+    up to a power of two."""
     if max_delay <= 0:
-        return 2
-    start = np.searchsorted(times, times - max_delay, side="right") - 1
-    return int(np.max(np.arange(times.size) - np.maximum(start, 0))) + 2
+        need = 2
+    else:
+        start = np.searchsorted(times, times - max_delay, side="right") - 1
+        need = int(np.max(np.arange(times.size) - np.maximum(start, 0))) + 2
+    return 1 << int(np.ceil(np.log2(max(need, 2))))
 
 
-def integrate(cl: closedloop.ClosedLoop, grid: TimeGrid, *, blowup: float):
-    """Run the kernel on ``grid``; returns the tuple ``simulate`` turns into a Result."""
+def flatten(cl: closedloop.ClosedLoop):
+    """The kernels' inputs: ``x0`` as ``(N n, rows)``, the network tuple, receivers,
+    parameter rows ``(N n, N_PARAMS)``, flags and the distinct delays."""
+    N, R, n = cl.x0.shape
     unique, classes = np.unique(cl.delays, return_inverse=True)
+    net = (
+        cl.indptr.astype(np.int64),
+        cl.senders.astype(np.int64),
+        cl.weights.astype(float),
+        classes.astype(np.int64).reshape(-1),
+    )
+    Pr = np.empty((N, n, N_PARAMS))
+    Pr[:, :, _PLANT : _PLANT + 6] = np.moveaxis(cl.plant, 0, -1)
+    Pr[:, :, _MODEL : _MODEL + 6] = np.moveaxis(cl.model, 0, -1)
+    Pr[:, :, _GAINS : _GAINS + 7] = np.moveaxis(cl.gains[:7], 0, -1)
+    Pr[:, :, _PAST_JET : _PAST_JET + 4] = np.moveaxis(cl.past_jet, 1, -1)
+    Pr[:, :, _DEGREE] = cl.in_degree[:, None]
+    x0 = np.ascontiguousarray(np.moveaxis(cl.x0, 2, 1).reshape(N * n, R))
+    flags = (bool(cl.two_state), bool(cl.velocity_damping), int(getattr(cl, "law", PAPER)))
+    return (
+        x0,
+        net,
+        cl.receivers.astype(np.int64),
+        Pr.reshape(N * n, N_PARAMS),
+        flags,
+        unique.astype(float),
+    )
+
+
+def unflatten_states(rec: np.ndarray, n_agents: int) -> np.ndarray:
+    """``(T, N n, rows)`` kernel rows to ``(T, N, rows, n)``."""
+    T, Np, R = rec.shape
+    return np.moveaxis(rec.reshape(T, n_agents, Np // n_agents, R), 3, 2)
+
+
+def unflatten_signals(rec: np.ndarray, n_agents: int) -> dict:
+    """``(T, N n, signals)`` kernel rows to a dict of ``(T, N, n)`` arrays."""
+    T, Np, _ = rec.shape
+    rec = rec.reshape(T, n_agents, Np // n_agents, -1)
+    return {name: rec[:, :, :, j] for j, name in enumerate(closedloop.SIGNALS)}
+
+
+def integrate(
+    cl: closedloop.ClosedLoop, grid: TimeGrid, *, blowup: float, parallel: bool | None = None
+):
+    """Run the RK4 kernel on ``grid``; returns the tuple ``simulate`` turns into a Result.
+
+    ``parallel``: split every stage over the numba threads (default: for networks of at
+    least :data:`PARALLEL_MIN_AGENTS` agent-joints).
+    """
+    x0, net, receivers, Pr, flags, unique = flatten(cl)
     tol = _SNAP * grid.dt
     node_class = np.full(grid.times.size, -1, dtype=np.int64)
     if unique.size:
         nearest = np.argmin(np.abs(grid.times[:, None] - unique[None, :]), axis=1)
         hit = grid.jump & (np.abs(grid.times - unique[nearest]) <= tol)
         node_class[hit] = nearest[hit]
-    N, R, n = cl.x0.shape
-    rec_x = np.empty((grid.record.size, N, R, n))
-    rec_sig = np.empty((grid.record.size, N, N_SIGNALS, n))
-    k_end, bad, n_rhs, n_rec = _run(
-        cl.x0, grid.times, grid.jump, node_class, grid.record.astype(np.int64),
+    N = cl.n_agents
+    rec_x = np.empty((grid.record.size,) + x0.shape)
+    rec_sig = np.empty((grid.record.size, x0.shape[0], N_SIGNALS))
+    k_end, bad, n_rhs, n_rec = _run_rk4(
+        x0, grid.times, node_class, grid.record.astype(np.int64),
         ring_size(grid.times, float(cl.delays.max(initial=0.0))),
-        cl.indptr, cl.senders, cl.receivers, cl.weights, classes.astype(np.int64),
-        unique.astype(float), cl.in_degree, cl.past_jet, cl.plant, cl.model, cl.gains,
-        cl.two_state, cl.velocity_damping, tol, float(blowup), rec_x, rec_sig,
+        net, receivers, Pr, flags, unique, tol, float(blowup), rec_x, rec_sig,
+        n_blocks(x0.shape[0], parallel),
     )  # fmt: skip
-    signals = {name: rec_sig[:n_rec, :, j] for j, name in enumerate(closedloop.SIGNALS)}
     status = "success" if bad < 0 else "diverged"
     failed_time = None if bad < 0 else float(grid.times[k_end])
     return (
         grid.times[grid.record[:n_rec]],
-        rec_x[:n_rec],
-        signals,
+        unflatten_states(rec_x[:n_rec], N),
+        unflatten_signals(rec_sig[:n_rec], N),
         status,
         failed_time,
-        None if bad < 0 else int(bad),
+        None if bad < 0 else _unflatten_index(int(bad), cl),
         n_rhs,
     )
+
+
+def _unflatten_index(flat: int, cl: closedloop.ClosedLoop) -> int:
+    """A flat index into the kernel's ``(N n, rows)`` state as one into ``(N, rows, n)``."""
+    N, R, n = cl.x0.shape
+    p, row = divmod(flat, R)
+    agent, joint = divmod(p, n)
+    return (agent * R + row) * n + joint

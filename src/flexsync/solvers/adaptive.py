@@ -1,0 +1,318 @@
+"""Adaptive embedded Runge-Kutta pairs for the delayed closed loop.
+
+Two FSAL pairs with error control and dense output:
+
+* :data:`BS32` -- Bogacki-Shampine 3(2), 3 new right-hand sides per step, cubic Hermite
+  dense output (the pair jitcdde uses);
+* :data:`DP54` -- Dormand-Prince 5(4), 6 new right-hand sides per step, Hairer's
+  4th-order continuous extension.
+
+The steps land on the propagated discontinuities ``t = T_a + T_b + ...`` (sums of up
+to ``discontinuity_order`` delays, :func:`flexsync.solvers.grid.breakpoints`); at the
+ones equal to a single delay the right-hand side jumps, so the step ending there is
+evaluated from the left, the left rate of the transmitted jet is kept, and the next
+step starts from the right-hand rate. Every accepted step stores the transmitted link
+jets and their rates in the same history ring as the fixed-step kernel; delayed
+values come from the same cubic Hermite interpolation. Steps never exceed the smallest
+positive delay, so delayed values are always in completed steps.
+
+Error control: the RMS over all state entries of the embedded error estimate scaled by
+``atol + rtol * max(|x_n|, |x_n+1|)`` must be <= 1; Hairer's PI step-size controller.
+Outputs at the requested times come from the dense output of the step containing them,
+their signals (torque, errors) from one right-hand side evaluation each.
+
+The compiled driver is :func:`flexsync.solvers.kernel._run_adaptive`; this module holds
+the methods (tableaux as data) and the Python entry point.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from fractions import Fraction as F
+
+import numpy as np
+from numpy.polynomial import polynomial as poly
+
+from flexsync import closedloop
+from flexsync._validation import positive_float
+from flexsync.solvers import kernel
+from flexsync.solvers.grid import breakpoints
+
+__all__ = ["EmbeddedPair", "BS32", "DP54", "METHODS", "integrate", "output_times"]
+
+
+@dataclass(frozen=True, eq=False)
+class EmbeddedPair:
+    """An explicit FSAL embedded Runge-Kutta pair with a dense output.
+
+    Attributes
+    ----------
+    name : str
+    order : int
+        Order of the propagated solution.
+    error_order : int
+        Order of the embedded solution used for the error estimate.
+    c, A, b, e : ndarray
+        Nodes, coefficients, weights (``b = A[-1]``, FSAL) and error weights
+        ``b - b_hat``.
+    dense : ndarray, shape (S, degree)
+        Dense output ``x(t + theta h) = x + h sum_m B_m(theta) K_m`` with
+        ``B_m(theta) = sum_p dense[m, p] theta^(p + 1)``.
+    beta : float
+        PI step-size controller's ``beta`` (0: plain integral control); ``0.4 / k`` with
+        ``k = error_order + 1`` (Hairer's suggestion) damps the step-size oscillation
+        of stability-limited steps: on the paper's experiment it cuts the rejected
+        steps from about 20 % to under 1 % (DP54).
+    """
+
+    name: str
+    order: int
+    error_order: int
+    c: np.ndarray
+    A: np.ndarray
+    b: np.ndarray
+    e: np.ndarray
+    dense: np.ndarray
+    beta: float = 0.0
+    stages: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "stages", self.c.size)
+        for name in ("c", "A", "b", "e", "dense"):
+            getattr(self, name).setflags(write=False)
+
+    @property
+    def rhs_per_step(self) -> int:
+        """New right-hand-side evaluations per step (FSAL)."""
+        return self.stages - 1
+
+    def __repr__(self) -> str:
+        return f"EmbeddedPair({self.name!r}, order={self.order}({self.error_order}))"
+
+
+def _arr(rows) -> np.ndarray:
+    return np.array([[float(v) for v in r] for r in rows])
+
+
+def _square(rows, s) -> np.ndarray:
+    A = np.zeros((s, s))
+    for i, r in enumerate(rows):
+        A[i, : len(r)] = [float(v) for v in r]
+    return A
+
+
+def _bs32() -> EmbeddedPair:
+    c = np.array([0.0, 0.5, 0.75, 1.0])
+    A = _square([[], [F(1, 2)], [0, F(3, 4)], [F(2, 9), F(1, 3), F(4, 9)]], 4)
+    b = A[3].copy()
+    bhat = np.array([7 / 24, 1 / 4, 1 / 3, 1 / 8])
+    # Cubic Hermite on (x_n, f_n, x_n+1, f_n+1): B(th) = h01 b + h10 e_1 + h11 e_4.
+    h01 = np.array([0.0, 3.0, -2.0])  # coefficients of th, th^2, th^3
+    h10 = np.array([1.0, -2.0, 1.0])
+    h11 = np.array([0.0, -1.0, 1.0])
+    dense = b[:, None] * h01[None, :]
+    dense[0] += h10
+    dense[3] += h11
+    return EmbeddedPair("bs32", 3, 2, c, A, b, b - bhat, dense, beta=0.4 / 3)
+
+
+def _dp54() -> EmbeddedPair:
+    c = np.array([0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1, 1])
+    A = _square(
+        [
+            [],
+            [F(1, 5)],
+            [F(3, 40), F(9, 40)],
+            [F(44, 45), F(-56, 15), F(32, 9)],
+            [F(19372, 6561), F(-25360, 2187), F(64448, 6561), F(-212, 729)],
+            [F(9017, 3168), F(-355, 33), F(46732, 5247), F(49, 176), F(-5103, 18656)],
+            [F(35, 384), 0, F(500, 1113), F(125, 192), F(-2187, 6784), F(11, 84)],
+        ],
+        7,
+    )
+    b = A[6].copy()
+    bhat = np.array([5179 / 57600, 0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40])
+    d = np.array(
+        [
+            -12715105075 / 11282082432,
+            0,
+            87487479700 / 32700410799,
+            -10690763975 / 1880347072,
+            701980252875 / 199316789632,
+            -1453857185 / 822651844,
+            69997945 / 29380423,
+        ]
+    )
+    # Hairer's contd5: x + th (yd + (1-th) (bs + th (r4 + (1-th) r5))), per unit h.
+    e1 = np.eye(7)[0]
+    e7 = np.eye(7)[6]
+    yd, bs = b, e1 - b
+    r4 = b - e7 - bs
+    r5 = d
+    th = np.array([0.0, 1.0])
+    one_minus = np.array([1.0, -1.0])
+    dense = np.zeros((7, 4))
+    for m in range(7):
+        inner = poly.polyadd([r4[m]], poly.polymul(one_minus, [r5[m]]))
+        inner = poly.polyadd([bs[m]], poly.polymul(th, inner))
+        inner = poly.polyadd([yd[m]], poly.polymul(one_minus, inner))
+        full = poly.polymul(th, inner)  # degree 4 in theta, no constant term
+        dense[m, : full.size - 1] = full[1:]
+    return EmbeddedPair("dp54", 5, 4, c, A, b, b - bhat, dense, beta=0.4 / 5)
+
+
+BS32 = _bs32()
+DP54 = _dp54()
+#: The adaptive methods by name.
+METHODS = {"bs32": BS32, "dp54": DP54}
+
+
+def check_tolerances(rtol, atol) -> tuple[float, float]:
+    """Validated ``(rtol, atol)``: finite, ``rtol >= 0``, ``atol > 0``."""
+    out = []
+    for name, value in (("rtol", rtol), ("atol", atol)):
+        try:
+            v = float(value)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"{name} must be a number, got {value!r}") from exc
+        if not np.isfinite(v) or v < 0 or (name == "atol" and v == 0):
+            rule = "> 0" if name == "atol" else ">= 0"
+            raise ValueError(f"{name} must be finite and {rule}, got {value!r}")
+        out.append(v)
+    if out[0] < 1e-13:
+        warnings.warn(
+            f"rtol = {out[0]:g} is below what double precision can deliver (about 1e-13)",
+            stacklevel=3,
+        )
+    return out[0], out[1]
+
+
+def output_times(t_end: float, dt: float, save_every: int = 1) -> np.ndarray:
+    """Every ``save_every``-th node of the uniform grid ``k t_end / round(t_end / dt)``
+    and ``t_end`` (the times the RK4 path records)."""
+    t_end = positive_float(t_end, "t_end")
+    dt = positive_float(dt, "dt")
+    if not isinstance(save_every, int | np.integer) or save_every < 1:
+        raise ValueError(f"save_every must be an integer >= 1, got {save_every!r}")
+    if dt > t_end:
+        raise ValueError(f"dt must be <= t_end = {t_end:g} s, got {dt:g} s")
+    n = max(1, int(round(t_end / dt)))
+    k = np.arange(0, n + 1, save_every)
+    if k[-1] != n:
+        k = np.append(k, n)
+    times = k * (t_end / n)
+    times[-1] = t_end
+    return times
+
+
+def integrate(
+    cl: closedloop.ClosedLoop,
+    method: EmbeddedPair,
+    *,
+    t_end: float,
+    times: np.ndarray,
+    rtol: float,
+    atol: float,
+    discontinuity_order: int | None = None,
+    blowup: float = 1e6,
+    first_step: float | None = None,
+    max_step: float | None = None,
+    max_steps: int = 10_000_000,
+    parallel: bool | None = None,
+):
+    """Integrate ``cl`` on ``[0, t_end]`` with ``method``, recording at ``times``.
+
+    Parameters
+    ----------
+    cl : ClosedLoop
+    method : EmbeddedPair
+    t_end : float
+        Final time [s].
+    times : ndarray
+        Output times, increasing, in ``[0, t_end]``.
+    rtol, atol : float
+        Relative and absolute tolerances on every state entry.
+    discontinuity_order : int, optional
+        Land on sums of up to this many delays (default: the method's order).
+    blowup : float
+        An accepted state entry beyond this magnitude stops the run as diverged.
+    first_step, max_step : float, optional
+        Initial step (default: Hairer's estimate) and largest step (default and at
+        most: the smallest positive delay).
+    max_steps : int
+        Give up after this many step attempts.
+    parallel : bool, optional
+        Split every stage over the numba threads (default: large networks).
+
+    Returns
+    -------
+    traj : tuple
+        ``(times, states, signals, status, failed_time, failed_index, n_rhs)`` as the
+        fixed-step kernel returns.
+    info : dict
+        ``n_steps`` (accepted), ``n_rejected``, ``n_rhs``, ``history_nodes`` (ring size),
+        ``message``.
+    """
+    order = method.order if discontinuity_order is None else int(discontinuity_order)
+    x0, net, receivers, Pr, flags, unique = kernel.flatten(cl)
+    positive = unique[unique > 0]
+    tau_min = float(positive.min()) if positive.size else np.inf
+    tau_max = float(positive.max()) if positive.size else 0.0
+    hmax = min(tau_min, t_end)
+    if max_step is not None:
+        hmax = min(hmax, float(max_step))
+    bps = breakpoints(cl.delays, t_end, order) if order > 0 else np.zeros(0)
+    bps = bps[(bps > 0) & (bps < t_end * (1 - 1e-12))]
+    bp_class = np.full(bps.size, -1, dtype=np.int64)
+    if positive.size and bps.size:
+        idx = np.searchsorted(unique, bps)
+        for off in (-1, 0):
+            j = np.clip(idx + off, 0, unique.size - 1)
+            hit = (np.abs(unique[j] - bps) <= 1e-12 * np.maximum(1.0, bps)) & (unique[j] > 0)
+            bp_class[hit] = j[hit]
+    bps = np.append(bps, t_end)
+    bp_class = np.append(bp_class, -1)
+    times = np.asarray(times, dtype=float)
+    N = cl.n_agents
+    rec_x = np.empty((times.size,) + x0.shape)
+    rec_sig = np.empty((times.size, x0.shape[0], kernel.N_SIGNALS))
+    # Ring: about the nodes in one largest delay at a stability-limited step (the
+    # driver doubles it when steps get shorter).
+    B0 = 16
+    if tau_max > 0:
+        B0 = 1 << int(np.ceil(np.log2(max(16.0, 2 * tau_max / min(hmax, 0.02) + 4))))
+    code, t_fail, bad, n_acc, n_rej, n_rhs, n_out, B = kernel._run_adaptive(
+        x0, method.A, method.c, method.e, method.dense,
+        1.0 / (method.error_order + 1) - 0.75 * method.beta, method.beta,
+        float(method.order), float(rtol), float(atol),
+        -1.0 if first_step is None else float(first_step), float(hmax),
+        1e-12 * max(1.0, t_end), int(max_steps),
+        bps, bp_class, times, int(B0), net, receivers, Pr, flags, unique, tau_max,
+        1e-12 * max(1.0, tau_max), float(blowup), rec_x, rec_sig,
+        kernel.n_blocks(x0.shape[0], parallel),
+    )  # fmt: skip
+    messages = {
+        kernel.OK: "completed",
+        kernel.DIVERGED: "diverged",
+        kernel.STEP_TOO_SMALL: "step size fell below its minimum",
+        kernel.TOO_MANY_STEPS: f"more than max_steps = {max_steps} step attempts",
+    }
+    ok = code == kernel.OK
+    traj = (
+        times[:n_out],
+        kernel.unflatten_states(rec_x[:n_out], N),
+        kernel.unflatten_signals(rec_sig[:n_out], N),
+        "success" if ok else "diverged",
+        None if ok else float(t_fail),
+        None if ok else kernel._unflatten_index(int(bad), cl),
+        int(n_rhs),
+    )
+    info = dict(
+        n_steps=int(n_acc),
+        n_rejected=int(n_rej),
+        n_rhs=int(n_rhs),
+        history_nodes=int(B),
+        message=messages[code],
+    )
+    return traj, info

@@ -1,0 +1,151 @@
+"""Adaptive embedded pairs: convergence, order, landing on discontinuities, outputs."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_kernel import FIELDS, assert_close, random_network
+
+import flexsync as fs
+from flexsync.closedloop import ClosedLoop
+from flexsync.solvers import adaptive
+
+REFERENCE = Path(__file__).parents[1] / "benchmarks" / "peers" / "paper_reference_q1.csv"
+
+
+@pytest.fixture(scope="module")
+def paper_reference():
+    """q1 of the paper experiment (T = 0.5 s) every 0.5 s, jitcdde at 1e-11 (error
+    about 4e-12 rad against an independent DOP853 method of steps)."""
+    table = np.loadtxt(REFERENCE, delimiter=",")
+    return table[:, 0], table[:, 7:10]
+
+
+def paper_error(solver, tol, reference, **kw):
+    t_ref, q_ref = reference
+    res = fs.simulate(
+        fs.paper_scenario(0.5), t_end=40.0, dt=0.5, solver=solver, rtol=tol, atol=tol, **kw
+    )
+    np.testing.assert_allclose(res.t, t_ref, atol=1e-12)
+    return np.abs(res.q1[:, :, 0] - q_ref).max(), res
+
+
+@pytest.mark.parametrize("solver", ["bs32", "dp54"])
+def test_paper_experiment_converges_as_the_tolerance_tightens(solver, paper_reference):
+    tols = (1e-5, 1e-7, 1e-9)
+    errors = [paper_error(solver, tol, paper_reference)[0] for tol in tols]
+    assert errors[0] > 10 * errors[1] > 100 * errors[2]
+    assert all(err < 100 * tol for err, tol in zip(errors, tols, strict=True))
+    assert errors[-1] < 1e-8
+
+
+def test_tight_tolerance_reaches_the_reference(paper_reference):
+    err, res = paper_error("dp54", 1e-11, paper_reference)
+    assert err < 2e-11  # the reference itself is accurate to about 5e-12
+    assert res.stats["solver"] == "dp54" and res.stats["n_steps"] > 0
+    assert res.stats["n_rejected"] >= 0 and res.stats["rtol"] == 1e-11
+
+
+@pytest.mark.parametrize("method", [adaptive.BS32, adaptive.DP54], ids=lambda m: m.name)
+def test_fixed_steps_show_the_order(method):
+    """With the error control switched off (huge tolerances) and the step capped, the
+    pair runs at a fixed step: the fitted order is the method's (DP54: 4, the order of
+    the cubic Hermite history of the transmitted jets)."""
+    sc = fs.paper_scenario(0.5)
+    cl = ClosedLoop.from_scenario(sc)
+    t_end = 2.4
+    times = adaptive.output_times(t_end, 0.1)
+    ref = fs.simulate(sc, t_end=t_end, dt=1.25e-4, save_every=800)
+    hs = np.array([0.01, 0.005, 0.0025])
+    errors = []
+    for h in hs:
+        traj, _ = adaptive.integrate(
+            cl, method, t_end=t_end, times=times, rtol=1e3, atol=1e3, max_step=h, first_step=h
+        )
+        errors.append(np.abs(traj[1][:, :, 0] - ref.q1).max())
+    slope = np.polyfit(np.log(hs), np.log(errors), 1)[0]
+    assert min(method.order, 4) - 0.3 <= slope <= method.order + 0.7, slope
+
+
+def test_landing_on_the_discontinuities_matters(paper_reference):
+    """Negative test: without landing on t = k T (discontinuity_order=0) the same
+    tolerance gives a much larger error."""
+    landed, _ = paper_error("dp54", 1e-6, paper_reference)
+    straddled, _ = paper_error("dp54", 1e-6, paper_reference, discontinuity_order=0)
+    assert straddled > 10 * landed
+
+
+def test_adaptive_agrees_with_rk4_on_a_random_heterogeneous_network():
+    """Twelve distinct delays (one channel without), two joints, the two-state
+    controller: both pairs at 1e-11 agree to 1e-10; RK4 converges to them at fourth
+    order (5.8e-5, 3.2e-6, 1.8e-7, 1.1e-8 in q1' for dt = 5, 2.5, 1.25, 0.625 ms)."""
+    sc = random_network(4, n_joints=2, realisation="two_state")
+    kw = dict(t_end=1.5, dt=6.25e-4, save_every=80)
+    rk4 = fs.simulate(sc, **kw)
+    bs, dp = (fs.simulate(sc, **kw, solver=s, rtol=1e-11, atol=1e-11) for s in ("bs32", "dp54"))
+    assert_close(bs, dp, rel=1e-9)
+    assert_close(dp, rk4, rel=2e-7, fields=("q1", "dq1", "q2", "dq2", "u", "e1"))
+
+
+def test_parallel_build_agrees_with_the_serial_one():
+    sc = random_network(5, n_joints=2)
+    cl = ClosedLoop.from_scenario(sc)
+    times = adaptive.output_times(0.4, 0.05)
+    kw = dict(t_end=0.4, times=times, rtol=1e-6, atol=1e-6)
+    serial, info_s = adaptive.integrate(cl, adaptive.DP54, parallel=False, **kw)
+    par, info_p = adaptive.integrate(cl, adaptive.DP54, parallel=True, **kw)
+    assert info_s["n_steps"] == info_p["n_steps"]
+    np.testing.assert_allclose(par[1], serial[1], rtol=0, atol=1e-12)
+
+
+def test_output_times_do_not_change_the_steps():
+    sc = random_network(6, n_joints=1)
+    fine = fs.simulate(sc, t_end=2.0, dt=0.01, solver="dp54")
+    coarse = fs.simulate(sc, t_end=2.0, dt=0.01, save_every=25, solver="dp54")
+    idx = np.searchsorted(fine.t, coarse.t)
+    np.testing.assert_array_equal(fine.t[idx], coarse.t)
+    assert fine.stats["n_steps"] == coarse.stats["n_steps"]
+    for name in FIELDS:
+        np.testing.assert_array_equal(getattr(fine, name)[idx], getattr(coarse, name), name)
+
+
+def test_without_delays_and_with_a_long_delay():
+    for delay, t_end in ((0.0, 5.0), (2.5, 6.0)):
+        sc = fs.paper_scenario(delay)
+        rk4 = fs.simulate(sc, t_end=t_end, dt=1e-3, save_every=100)
+        res = fs.simulate(sc, t_end=t_end, dt=1e-3, save_every=100, solver="dp54", rtol=1e-10,
+                          atol=1e-10)  # fmt: skip
+        assert np.abs(res.q1 - rk4.q1).max() < 1e-9
+
+
+def test_divergence_names_time_and_agent():
+    sc = fs.paper_scenario(0.5)
+    with pytest.raises(fs.SimulationError, match=r"diverged at t = [\d.]+ s: agent \d"):
+        fs.simulate(sc, t_end=5.0, dt=0.1, solver="bs32", blowup=0.3)
+    res = fs.simulate(sc, t_end=5.0, dt=0.1, solver="bs32", blowup=0.3, throw=False)
+    assert res.status == "diverged" and res.t[-1] < 5.0
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(rtol=-1.0), "rtol must be finite and >= 0"),
+        (dict(atol=0.0), "atol must be finite and > 0"),
+        (dict(rtol="x"), "rtol must be a number"),
+        (dict(save_every=0), "save_every"),
+        (dict(dt=-1.0), "dt"),
+    ],
+)
+def test_bad_arguments_are_named(kw, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        fs.simulate(fs.paper_scenario(0.5), t_end=1.0, solver="dp54", **kw)
+
+
+def test_methods_know_their_order_and_tableau_identities():
+    for m in adaptive.METHODS.values():
+        assert m.order > m.error_order
+        np.testing.assert_allclose(m.A.sum(axis=1), m.c, atol=1e-14)  # row sums are nodes
+        np.testing.assert_allclose(m.b.sum(), 1.0, atol=1e-14)
+        np.testing.assert_allclose(m.e.sum(), 0.0, atol=1e-14)
+        np.testing.assert_allclose(m.dense.sum(axis=1), m.b, atol=1e-14)  # theta = 1
+        np.testing.assert_allclose(m.A[-1], m.b)  # FSAL
