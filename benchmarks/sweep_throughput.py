@@ -1,5 +1,5 @@
 """Sweep throughput: runs per minute of the paper scenario (t_end = 20 s) through
-``flexsync.sweep`` on a local Dask cluster, against a plain serial loop over
+``flexsync.sweeps`` on a local Dask cluster, against a plain serial loop over
 ``flexsync.simulate``, and the per-run overhead of the sweep machinery.
 
     python benchmarks/sweep_throughput.py [--runs 200] [--workers N] [--t-end 20]
@@ -8,7 +8,7 @@ Three numbers per setting:
 
 * serial loop: ``files.derive`` + ``simulate`` + ``metrics.summary`` in this process
   (what a user would write by hand), runs per minute;
-* sweep: the same runs through ``flexsync.sweep.run`` into a fresh folder (cluster
+* sweep: the same runs through ``flexsync.sweeps.run`` into a fresh folder (cluster
   start excluded, warm-up, scheduling, transfers and Parquet parts included);
 * overhead per run: worker time not spent inside runs, divided by the runs, and the
   time inside a run outside the compiled integration (scenario, grid, result, metrics).
@@ -25,7 +25,7 @@ from pathlib import Path
 
 from flexsync import files, metrics
 from flexsync.simulate import simulate
-from flexsync.sweep import from_document, read_rows, run
+from flexsync.sweeps import from_document, read_rows, run
 
 EXAMPLES = Path(files.__file__).parent / "examples"
 

@@ -18,7 +18,7 @@ import pandas as pd
 import pytest
 
 from flexsync import cli, files, metrics
-from flexsync.sweep import (
+from flexsync.sweeps import (
     SweepError,
     SweepFileError,
     from_document,

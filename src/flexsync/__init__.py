@@ -1,6 +1,13 @@
 """flexsync: consensus of networked flexible-joint robots over delayed channels."""
 
-from flexsync.controllers import PaperController, proposition1, proposition2
+from flexsync.channels import ConstantDelay, Sampled, SineDelay, SwitchingDelay
+from flexsync.controllers import (
+    MotorPD,
+    PaperController,
+    RigidConsensus,
+    proposition1,
+    proposition2,
+)
 from flexsync.network import Graph
 from flexsync.presets import PAPER_DELAYS, paper_scenario, ring_scenario
 from flexsync.result import Result, SimulationError, load_result
@@ -10,7 +17,24 @@ from flexsync.simulate import simulate
 
 __version__ = "0.1.0"
 
+
+def sweep(*args, **kwargs):
+    """Run a sweep or Monte Carlo study; see :func:`flexsync.sweeps.sweep`.
+
+    (Imported on first use: Dask and pandas are not needed to simulate.)
+    """
+    from flexsync.sweeps import sweep as run_sweep
+
+    return run_sweep(*args, **kwargs)
+
 __all__ = [
+    "ConstantDelay",
+    "MotorPD",
+    "RigidConsensus",
+    "Sampled",
+    "SineDelay",
+    "SwitchingDelay",
+    "sweep",
     "Graph",
     "PAPER_DELAYS",
     "PaperController",

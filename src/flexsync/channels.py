@@ -32,7 +32,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 from flexsync._validation import positive_float
 
@@ -123,6 +122,8 @@ class SineDelay(Channel):
         return t - self.delay_at(t)
 
     def release(self, t_end):
+        from scipy.optimize import brentq
+
         lo, hi = self.mean - self.amplitude, self.mean + self.amplitude
         root = lo if lo > 0 and self.timestamps(lo) >= 0 else brentq(self.timestamps, 0.0, hi)
         return np.array([root]) if 0 < root <= t_end else np.zeros(0)

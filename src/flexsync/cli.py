@@ -476,14 +476,14 @@ def _examples(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from flexsync.sweep import (
+    from flexsync.sweeps import (
         ProgressBar,
         SweepError,
         SweepExecutionError,
         load_sweep,
         read_rows,
     )
-    from flexsync.sweep import run as run_sweep
+    from flexsync.sweeps import run as run_sweep
 
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers: expected a positive integer, got {args.workers}")
@@ -529,8 +529,8 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _sweep_report(args: argparse.Namespace) -> int:
-    from flexsync.sweep import SweepError
     from flexsync.sweep_report import report
+    from flexsync.sweeps import SweepError
 
     formats = [f.strip() for f in args.formats.split(",") if f.strip()]
     bad = [f for f in formats if f not in ("png", "pdf", "svg")]
@@ -541,6 +541,53 @@ def _sweep_report(args: argparse.Namespace) -> int:
     except SweepError as exc:
         raise UsageError(str(exc)) from exc
     print(text)
+    for p in written:
+        print(p)
+    return EXIT_OK
+
+
+def _stability(args: argparse.Namespace) -> int:
+    from flexsync import stability
+
+    run = _load(args)
+    out = Path(args.out or f"results/{Path(args.file).stem}-stability")
+    _check_out_dir(out)
+    try:
+        paths = stability.stability_report(
+            run.scenario, delays=args.delays, out_dir=out, degree=args.degree, gains=None
+        )
+    except ValueError as exc:
+        raise UsageError(str(exc)) from exc
+    if args.json:
+        print(Path(paths["summary_json"]).read_text())
+    else:
+        print(f"stability of {run.scenario.name} written to {out}:")
+        for p in paths.values():
+            print(f"  {p}")
+    return EXIT_OK
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from flexsync import compare
+
+    run = _load(args)
+    known = compare.default_controllers(run.scenario)
+    names = [n.strip() for n in args.controllers.split(",") if n.strip()]
+    unknown = [n for n in names if n not in known]
+    if unknown or not names:
+        raise UsageError(f"--controllers: expected names from {sorted(known)}, got {unknown}")
+    sim = run.simulation
+    runs = compare.compare(
+        run.scenario,
+        {n: known[n] for n in names},
+        t_end=args.t_end or sim["t_end"],
+        dt=sim["dt"],
+        save_every=sim["save_every"],
+    )
+    out = Path(args.out or f"results/{Path(args.file).stem}-compare")
+    _check_out_dir(out)
+    written = compare.write_comparison(runs, out, title=run.scenario.name)
+    print(compare.markdown_table(compare.comparison_table(runs), run.scenario.name))
     for p in written:
         print(p)
     return EXIT_OK
@@ -681,6 +728,33 @@ def build_parser() -> argparse.ArgumentParser:
     rpt.add_argument("--x", help="column on the x axis of the heatmap (default: chosen)")
     rpt.add_argument("--y", help="column on the y axis of the heatmap (default: chosen)")
     rpt.set_defaults(func=_sweep_report)
+
+    stb = sub.add_parser(
+        "stability",
+        help="characteristic roots, rate and delay chart of a scenario's closed loop",
+        parents=[common, overrides],
+    )
+    stb.add_argument("file", help="scenario file (TOML)")
+    stb.add_argument(
+        "--delays", default="0:5:0.1", help="common delays to chart, START:STOP:STEP [s]"
+    )
+    stb.add_argument("--degree", type=int, default=None, help="discretisation degree")
+    stb.add_argument("--out", help="output folder (default: results/<file>-stability)")
+    stb.add_argument("--json", action="store_true", help="print the report as JSON")
+    stb.set_defaults(func=_stability)
+
+    cmp_ = sub.add_parser(
+        "compare",
+        help="run a scenario with the paper's controller and baselines; table and figures",
+        parents=[common, overrides],
+    )
+    cmp_.add_argument("file", help="scenario file (TOML)")
+    cmp_.add_argument(
+        "--controllers", default="paper,rigid,pd", help="comma-separated: paper, rigid, pd"
+    )
+    cmp_.add_argument("--t-end", type=float, default=None, help="horizon [s] (default: file's)")
+    cmp_.add_argument("--out", help="output folder (default: results/<file>-compare)")
+    cmp_.set_defaults(func=_compare)
     return parser
 
 

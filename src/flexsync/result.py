@@ -6,7 +6,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import xarray as xr
 
 __all__ = ["Result", "SimulationError", "load_result"]
 
@@ -103,8 +102,10 @@ class Result:
     def n_agents(self) -> int:
         return self.q1.shape[1]
 
-    def to_xarray(self) -> xr.Dataset:
+    def to_xarray(self):
         """A labelled :class:`xarray.Dataset` with dims time, agent, joint; units in attrs."""
+        import xarray as xr
+
         data = {}
         for name, dims, unit, description in VARIABLES:
             data[name] = xr.Variable(
@@ -151,6 +152,8 @@ class Result:
 
 def load_result(path: str | Path) -> Result:
     """Read a :class:`Result` written by :meth:`Result.to_netcdf` (without its scenario)."""
+    import xarray as xr
+
     with xr.open_dataset(path, engine="netcdf4") as ds:
         ds = ds.load()
     stats = {k[len("stats_") :]: v for k, v in ds.attrs.items() if k.startswith("stats_")}

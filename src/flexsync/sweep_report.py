@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flexsync.sweep import SweepError, read_manifest, read_rows
+from flexsync.sweeps import SweepError, read_manifest, read_rows
 
 __all__ = ["report", "summary_text"]
 
@@ -258,7 +258,7 @@ def report(
     Parameters
     ----------
     folder : path
-        A folder written by :func:`flexsync.sweep.run` (complete or not).
+        A folder written by :func:`flexsync.sweeps.run` (complete or not).
     dest : path, optional
         Where to write (default ``folder/report``).
     formats : sequence of {"png", "pdf", "svg"}

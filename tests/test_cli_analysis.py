@@ -1,0 +1,31 @@
+"""`flexsync stability` and `flexsync compare`, run as a user runs them."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from flexsync import files
+
+PAPER = Path(files.__file__).parent / "examples" / "paper.toml"
+
+
+def run_cli(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "flexsync.cli", *args], capture_output=True, text=True
+    )
+
+
+def test_stability_command_writes_the_report(tmp_path):
+    done = run_cli("stability", str(PAPER), "--delays", "0:1:0.5", "--out", str(tmp_path))
+    assert done.returncode == 0, done.stderr
+    report = json.loads((tmp_path / "stability.json").read_text())
+    assert 1.3 < report["report"]["rate_per_s"] < 1.5  # 1.394 1/s at 0.5 s (docs/stability.md)
+    for stem in ("spectrum", "rate_against_delay", "gain_map"):
+        assert (tmp_path / f"{stem}.png").exists() and (tmp_path / f"{stem}.pdf").exists()
+
+
+def test_stability_command_rejects_bad_delays(tmp_path):
+    done = run_cli("stability", str(PAPER), "--delays", "5:0:x", "--out", str(tmp_path))
+    assert done.returncode == 2
+    assert "delays" in done.stderr and "Traceback" not in done.stderr
