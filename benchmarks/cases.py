@@ -85,11 +85,12 @@ FLOPS = {
     # one delayed channel: 4 jet entries x (4 Hermite terms: 4 mul + 3 add, weight:
     # 1 mul + 1 add), then e = deg * own - sum: 4 x 2
     "channel gather (1 channel)": 4 * 9 + 8,
-    # agent_dynamics: u_r jet 35 (incl. D lam1 + b1), q2d jet 15, motor torque and
-    # eps2 14, eps1 2, plant link and motor accelerations 13, identity residuals 23
-    "closed-loop dynamics": 102,
-    # history node once per step: link_jet_rate 20
-    "history node": 20,
+    # agent_dynamics: u_r and its two derivatives 35 (incl. D lam1 + b1), q2d jet and
+    # sigma' 15, motor torque and eps2 14, eps1 2, plant link and motor accelerations
+    # 13, identity residuals 21
+    "closed-loop dynamics": 100,
+    # history node once per step: link_jet_rate 19
+    "history node": 19,
 }
 
 
@@ -97,14 +98,14 @@ def flops_per_rhs(method: str, rows: int = 7) -> float:
     """Average flops per agent-joint and evaluation for ``method`` (ring: 1 channel)."""
     core = FLOPS["own jet"] + FLOPS["channel gather (1 channel)"] + FLOPS["closed-loop dynamics"]
     if method == "rk4":
-        # 4 evaluations per step: stage states 3 x rows x 2, update rows x 6, 1 node
-        return core + (3 * rows * 2 + rows * 6 + FLOPS["history node"]) / 4
+        # 4 evaluations per step: stage states 3 x rows x 2, update rows x 7, 1 node
+        return core + (3 * rows * 2 + rows * 7 + FLOPS["history node"]) / 4
     stages = {"bs32": 4, "dp54": 7}[method]
     new = stages - 1  # FSAL
     # stage s forms x + sum_{m<s} a_sm K_m (2 s flops per row); the error estimate
-    # sum_m e_m K_m / (atol + rtol max(|x|,|x_new|)) squared and summed: 2 S + 6 per row
+    # sum_m e_m K_m / (atol + rtol max(|x|,|x_new|)) squared and summed: 2 S + 5 per row
     combos = sum(2 * s * rows for s in range(1, stages))
-    per_step = combos + (2 * stages + 6) * rows + FLOPS["history node"]
+    per_step = combos + (2 * stages + 5) * rows + FLOPS["history node"]
     return core + per_step / new
 
 
