@@ -151,3 +151,55 @@ def test_fast_sampling_with_hold_approaches_the_ideal_channel():
         errors.append(np.abs(y - exact).max())
         assert errors[-1] < 1.0 / rate  # the hold lags by at most one period
     assert errors[0] / errors[1] > 8  # first order in the sampling period
+
+
+# --- channels in the closed loop (reference path) ----------------------------------
+
+
+def _paper(channels, t_end=2.0, **kw):
+    import flexsync as fs
+
+    sc = fs.paper_scenario(0.5, channels=channels)
+    return fs.simulate(sc, t_end=t_end, solver="rk4-reference", **kw)
+
+
+def test_closed_loop_with_a_constant_in_fact_switching_delay_is_the_constant_path():
+    import flexsync as fs
+
+    const = fs.simulate(fs.paper_scenario(0.5), t_end=2.0, solver="rk4-reference")
+    switching = _paper(SwitchingDelay((0.0, 1.0), (0.5, 0.5)))
+    assert np.array_equal(const.q1, switching.q1) and np.array_equal(const.u, switching.u)
+
+
+def test_closed_loop_hold_without_loss_approaches_the_ideal_channel():
+    import flexsync as fs
+
+    ideal = fs.simulate(fs.paper_scenario(0.5), t_end=1.2, solver="rk4-reference")
+    errors = []
+    for rate in (250.0, 1000.0):
+        held = _paper(Sampled(rate=rate, delay=0.5), t_end=1.2)
+        errors.append(np.abs(held.q1 - ideal.q1).max())
+    assert errors[1] < 1e-4 and errors[0] / errors[1] > 3  # first order in 1 / rate
+
+
+def test_loss_and_jitter_runs_are_reproducible_per_seed():
+    def lossy(seed):
+        return [Sampled(rate=50.0, delay=0.1, loss=0.3, seed=seed + e) for e in range(3)]
+
+    def jittery(seed):
+        return SwitchingDelay.jitter(minimum=0.2, spread=0.3, period=0.25, t_end=2.0, seed=seed)
+
+    for make in (lossy, jittery):
+        a, b, c = _paper(make(1)), _paper(make(1)), _paper(make(2))
+        assert np.array_equal(a.q1, b.q1)
+        assert np.abs(a.q1 - c.q1).max() > 1e-6
+
+
+def test_compiled_solvers_refuse_channels_they_cannot_run():
+    import flexsync as fs
+
+    sc = fs.paper_scenario(0.5, channels=SineDelay(0.5, 0.1, 0.2))
+    with pytest.raises(ValueError, match="solver='rk4-reference' only"):
+        fs.simulate(sc, t_end=1.0)
+    with pytest.raises(ValueError, match=r"dt must be <= the smallest delay of channels\[0\]"):
+        fs.simulate(sc, t_end=1.0, dt=0.45, solver="rk4-reference")

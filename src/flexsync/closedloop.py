@@ -45,7 +45,7 @@ __all__ = [
 
 Q1, V1, Q2, V2 = 0, 1, 2, 3
 #: Control laws the compiled kernel knows, by code.
-PAPER, RIGID, MOTOR_PD = 0, 1, 2
+PAPER, RIGID, MOTOR_PD, RIGID_MOTOR = 0, 1, 2, 3
 #: Gain slots per agent-joint (the paper's law uses all; baselines the first two).
 N_GAINS = 7
 #: Rows of the state that make up the plant (what channels carry and history keeps).
@@ -67,8 +67,11 @@ class ClosedLoop:
         ``lam1, lam2, kd1, kd2, b1, b2, c_hat`` (paper), ``kp, kd, 0, ...`` (baselines).
     indptr, senders, weights, delays : ndarray
         Channels by receiver (CSR), with their delays [s].
+    channels : tuple or None
+        Per channel, a :class:`~flexsync.channels.Channel` replacing its constant
+        delay (``None`` entries keep it).
     law : int
-        ``PAPER``, ``RIGID`` or ``MOTOR_PD``.
+        ``PAPER``, ``RIGID`` (link-measured), ``MOTOR_PD`` or ``RIGID_MOTOR``.
     two_state, velocity_damping : bool
         Controller realisation and motor-damping reading (paper's law).
     x0 : ndarray, shape (N, rows, n)
@@ -85,6 +88,7 @@ class ClosedLoop:
     receivers: np.ndarray
     weights: np.ndarray
     delays: np.ndarray
+    channels: tuple | None
     law: int
     two_state: bool
     velocity_damping: bool
@@ -95,12 +99,8 @@ class ClosedLoop:
     def from_scenario(cls, scenario: Scenario) -> ClosedLoop:
         """Compile ``scenario`` into flat arrays."""
         sc = scenario
-        if sc.channels is not None:
-            raise NotImplementedError(
-                "channels other than constant delays are not wired into simulate yet"
-            )
         ctrl = sc.controller
-        law = LAWS[type(ctrl).__name__]
+        law = law_code(ctrl)
         n_ctrl = max(ctrl.n_states, 1)
         x0 = np.zeros((sc.n_agents, PLANT_ROWS + n_ctrl + 2, sc.n_joints))
         x0[:, Q1], x0[:, V1], x0[:, Q2], x0[:, V2] = sc.q1_0, sc.dq1_0, sc.q2_0, sc.dq2_0
@@ -116,6 +116,7 @@ class ClosedLoop:
             receivers=g.receivers,
             weights=g.weights,
             delays=np.asarray(sc.delays, dtype=float),
+            channels=sc.channels,
             law=law,
             two_state=getattr(ctrl, "realisation", "sigma") == "two_state",
             velocity_damping=getattr(ctrl, "motor_damping", "tracking") == "velocity",
@@ -154,6 +155,20 @@ class ClosedLoop:
 
 
 LAWS = {"PaperController": PAPER, "RigidConsensus": RIGID, "MotorPD": MOTOR_PD}
+
+
+@register_jitable
+def motor_packets(law):
+    """Whether robots under ``law`` send their motor angle ``(q2, q2', 0, 0)`` rather
+    than their link jet."""
+    return law == MOTOR_PD or law == RIGID_MOTOR
+
+
+def law_code(controller) -> int:
+    """The kernel's code of a controller."""
+    if type(controller).__name__ == "RigidConsensus" and controller.measure == "motor":
+        return RIGID_MOTOR
+    return LAWS[type(controller).__name__]
 
 
 def _gain_slots(gains: dict, shape) -> np.ndarray:
@@ -236,6 +251,8 @@ def closed_loop_dynamics(
         return a1, a2, dc0, dc1, eps1, eps2, eps1, eps2, u, ur, id_link, id_motor, q2d
     if law == RIGID:
         u = rigid_torque(q1, v1, e0, Mgln, g0, g1)
+    elif law == RIGID_MOTOR:
+        u = rigid_torque(q2, v2, e0, Mgln, g0, g1)
     else:
         u = motor_pd_torque(q1, v2, e0, Mgln, g0, g1)
     a1 = link_acceleration(q1, v1, q2, Ip, Bp, Mglp, Kp)
@@ -247,8 +264,8 @@ def closed_loop_dynamics(
 
 def transmitted(cl: ClosedLoop, x: np.ndarray) -> np.ndarray:
     """The packets the agents send, shape (N, 4, n): the link jet, or for
-    ``MOTOR_PD`` the motor angle and velocity (``q2, q2', 0, 0``)."""
-    if cl.law == MOTOR_PD:
+    ``MOTOR_PD``, ``RIGID_MOTOR`` the motor angle and velocity (``q2, q2', 0, 0``)."""
+    if motor_packets(cl.law):
         zero = np.zeros_like(x[:, Q2])
         return np.stack([x[:, Q2], x[:, V2], zero, zero], 1)
     return np.stack(link_jet(x[:, Q1], x[:, V1], x[:, Q2], x[:, V2], *cl.model[[0, 1, 2, 4]]), 1)
@@ -256,7 +273,7 @@ def transmitted(cl: ClosedLoop, x: np.ndarray) -> np.ndarray:
 
 def transmitted_rate(cl: ClosedLoop, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     """Time derivative of :func:`transmitted` along ``x' = dx``, shape (N, 4, n)."""
-    if cl.law == MOTOR_PD:
+    if motor_packets(cl.law):
         zero = np.zeros_like(x[:, Q2])
         return np.stack([x[:, V2], dx[:, V2], zero, zero], 1)
     D, Bn, Mgl, _, K, _ = cl.model

@@ -84,7 +84,7 @@ def simulate(
             rtol, atol,
         )  # fmt: skip
     order = 3 if discontinuity_order is None else discontinuity_order
-    grid = make_grid(t_end, dt, scenario.delays, order=order, save_every=save_every)
+    grid = _grid(scenario, t_end, dt, order, save_every, solver)
     cl = ClosedLoop.from_scenario(scenario)
     start = time.perf_counter()
     if solver == "rk4":
@@ -127,12 +127,40 @@ def _simulate_adaptive(
     return result
 
 
+def _grid(scenario: Scenario, t_end, dt, order, save_every, solver) -> TimeGrid:
+    """The RK4 step grid: constant delays propagate their breakpoints; other channels
+    add the times where what they deliver jumps."""
+    if scenario.channels is None:
+        return make_grid(t_end, dt, scenario.delays, order=order, save_every=save_every)
+    if solver != "rk4-reference":
+        raise ValueError(
+            "time-varying, sampled or lossy channels run on solver='rk4-reference' only "
+            f"(the compiled solvers take constant delays), got solver={solver!r}"
+        )
+    t_end = float(t_end)
+    plain = [c is None for c in scenario.channels]
+    jumps = [np.zeros(0)]
+    for k, ch in enumerate(scenario.channels):
+        if ch is None:
+            continue
+        if not ch.held and ch.min_delay(t_end) < dt:
+            raise ValueError(
+                f"dt must be <= the smallest delay of channels[{k}] "
+                f"({ch.min_delay(t_end):g} s), got {dt:g} s"
+            )
+        jumps += [ch.jumps(t_end), ch.release(t_end)]
+    return make_grid(
+        t_end, dt, scenario.delays[plain], order=order, save_every=save_every,
+        jumps=np.concatenate(jumps),
+    )  # fmt: skip
+
+
 def _integrate_reference(cl: ClosedLoop, grid: TimeGrid, blowup: float):
     shape = cl.x0.shape
     joints = shape[2]
     jet = PLANT_ROWS * joints
     comps = cl.senders[:, None] * jet + np.arange(jet)
-    lags = reference.Lags(delays=cl.delays, components=comps)
+    lags = reference.Lags(delays=cl.delays, components=comps, channels=cl.channels)
     past = cl.past_jet.reshape(-1)
 
     def f(t, x, z):

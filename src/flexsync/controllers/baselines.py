@@ -2,10 +2,13 @@
 
 * :class:`RigidConsensus`: the proportional-plus-damping (P+d) consensus controller of
   Nuño, Ortega, Basañez and Hill (IEEE TAC 2011, the paper's reference [18]) designed
-  as if each joint were rigid (link and motor one body): with the link angle as the
-  robot's configuration, ``u_i = G(q1_i) - Kp sum_r a_ir (q1_i - q1_r(t - T_ir))
-  - Kd q1_i'``. For rigid robots it reaches consensus for any constant delays when the
-  damping dominates the delays; the flexible joint is outside its assumptions.
+  as if each joint were rigid (link and motor one body, one angle ``q``):
+  ``u_i = G(q_i) - Kp sum_r a_ir (q_i - q_r(t - T_ir)) - Kd q_i'``. For rigid robots
+  it reaches consensus for constant delays when the damping dominates them. Applied to
+  the flexible robot, ``q`` is the motor angle (``measure="motor"``, collocated, the
+  default) or the link angle (``measure="link"``): with link velocity feedback and an
+  undamped joint the loop ``I J s^3 + K (I + J) s + K Kd`` lacks its ``s^2`` term, so
+  it is unstable for every ``Kd > 0`` however stiff the joint.
 * :class:`MotorPD`: what a practitioner tries first: PD consensus of the *motor* angles
   with gravity compensation, ``u_i = -Kp sum_r a_ir (q2_i - q2_r(t - T_ir))
   - Kv q2_i' + G(q1_i)``. Each robot then transmits its motor angle.
@@ -62,10 +65,19 @@ class RigidConsensus(_Baseline):
     kp : float or array
         Coupling gain ``K_i`` [N m/rad], > 0.
     kd : float or array
-        Damping ``B_i`` on the link velocity [N m s/rad], >= 0.
+        Damping ``B_i`` [N m s/rad], >= 0.
+    measure : {"motor", "link"}
+        Which angle plays the rigid body's: the motor's (transmitted, damped, and used
+        for gravity compensation) or the link's.
     """
 
+    measure: str = "motor"
+
     name = "rigid"
+
+    def __post_init__(self):
+        if self.measure not in ("motor", "link"):
+            raise ValueError(f"measure must be 'motor' or 'link', got {self.measure!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,9 +96,10 @@ class MotorPD(_Baseline):
 
 
 @register_jitable
-def rigid_torque(q1, v1, e0, Mgln, kp, kd):
-    """``u = G(q1) - kp e - kd q1'`` [N m] (``e``: link consensus error)."""
-    return Mgln * np.sin(q1) - kp * e0 - kd * v1
+def rigid_torque(q, v, e0, Mgln, kp, kd):
+    """``u = G(q) - kp e - kd q'`` [N m] for the rigid body's angle ``q`` (``e``: its
+    consensus error)."""
+    return Mgln * np.sin(q) - kp * e0 - kd * v
 
 
 @register_jitable

@@ -41,7 +41,7 @@ import numpy as np
 from numba.extending import register_jitable
 
 from flexsync import closedloop
-from flexsync.closedloop import MOTOR_PD, PAPER, agent_dynamics, closed_loop_dynamics
+from flexsync.closedloop import PAPER, agent_dynamics, closed_loop_dynamics, motor_packets
 from flexsync.robots import link_acceleration, link_jerk, link_jet_rate
 from flexsync.solvers.grid import TimeGrid
 
@@ -155,7 +155,7 @@ def _stage_block(
     """
     indptr, senders, weights, classes = net
     two_state, velocity_damping, law = flags
-    motor_packets = law == MOTOR_PD
+    motor_packed = motor_packets(law)
     R = X3.shape[2]
     n = X3.shape[1] // (indptr.shape[0] - 1)
     n_err = ecoef.shape[0]
@@ -237,7 +237,7 @@ def _stage_block(
                     rB = Pr[pr, _MODEL + 1]
                     rM = Pr[pr, _MODEL + 2]
                     rK = Pr[pr, _MODEL + 4]
-                    if motor_packets:
+                    if motor_packed:
                         g0 += w * rq2
                         g1 += w * rv2
                     else:
@@ -248,7 +248,7 @@ def _stage_block(
                         g2 += w * ra
                         g3 += w * rj
             deg = Pr[p, _DEGREE]
-            if motor_packets:  # the packet is (q2, q2', 0, 0)
+            if motor_packed:  # the packet is (q2, q2', 0, 0)
                 e0 = deg * q2 - g0
                 e1 = deg * v2 - g1
                 e2 = deg * 0.0 - g2
@@ -305,7 +305,7 @@ def _stage_block(
                 sig[p, 6] = id_motor
                 sig[p, 7] = q2d
             if node_slot >= 0:
-                _store_node(Hh, node_slot, p, motor_packets, q1, v1, q2, v2, a1, a2, a1n, j1n,
+                _store_node(Hh, node_slot, p, motor_packed, q1, v1, q2, v2, a1, a2, a1n, j1n,
                             D, Bn, Mgln, Kn)  # fmt: skip
             if n_err > 0:
                 for a in range(R):
@@ -318,9 +318,9 @@ def _stage_block(
 
 
 @register_jitable(inline="always")
-def _store_node(Hh, slot, p, motor_packets, q1, v1, q2, v2, a1, a2, a1n, j1n, D, Bn, Mgl, K):
+def _store_node(Hh, slot, p, motor_packed, q1, v1, q2, v2, a1, a2, a1n, j1n, D, Bn, Mgl, K):
     """The packet row ``p`` transmits and the rates of its last three entries."""
-    if motor_packets:  # (q2, q2', 0, 0)
+    if motor_packed:  # (q2, q2', 0, 0)
         Hh[slot, p, 0] = q2
         Hh[slot, p, 1] = v2
         Hh[slot, p, 2] = 0.0
@@ -344,11 +344,11 @@ def _node_block(lo, hi, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
     """Store the history node of agent-joint rows ``lo..hi-1`` from state ``X3[ix]``
     and rate ``K[kk]``; returns the number of state entries beyond ``blowup``."""
     R = X3.shape[2]
-    motor_packets = flags[2] == MOTOR_PD
+    motor_packed = motor_packets(flags[2])
     bad = 0
     for p in range(lo, hi):
         _store_node(
-            Hh, node_slot, p, motor_packets, X3[ix, p, 0], X3[ix, p, 1], X3[ix, p, 2],
+            Hh, node_slot, p, motor_packed, X3[ix, p, 0], X3[ix, p, 1], X3[ix, p, 2],
             X3[ix, p, 3], K[kk, p, 1], K[kk, p, 3], jets[p, 0], jets[p, 1],
             Pr[p, _MODEL], Pr[p, _MODEL + 1], Pr[p, _MODEL + 2], Pr[p, _MODEL + 4],
         )  # fmt: skip
@@ -472,7 +472,7 @@ def _left_rates(cls, X3, ix, K, kk, jets, DJm, net, receivers, Pr, flags):
             i = receivers[ch]
             for q in range(n):
                 p = i * n + q
-                if flags[2] == MOTOR_PD:
+                if motor_packets(flags[2]):
                     DJm[ch * n + q, 0] = K[kk, p, 3]
                     DJm[ch * n + q, 1] = 0.0
                     DJm[ch * n + q, 2] = 0.0
