@@ -106,3 +106,17 @@ def test_baseline_validation():
         fs.paper_scenario(0.5).replace(controller=MotorPD(kp=0.0))
     with pytest.raises(ValueError, match="measure must be 'motor' or 'link'"):
         RigidConsensus(measure="both")
+
+
+def test_a_baseline_written_against_the_custom_interface_equals_the_builtin():
+    import runpy
+    from pathlib import Path
+
+    example = runpy.run_path(str(Path(__file__).parents[1] / "examples" / "custom_controller.py"))
+    sc = fs.paper_scenario(0.5)
+    mine = fs.simulate(sc.replace(controller=example["MyMotorPD"]()), t_end=2.0,
+                       solver="rk4-reference")  # fmt: skip
+    builtin = fs.simulate(sc.replace(controller=MotorPD()), t_end=2.0, solver="rk4-reference")
+    assert np.array_equal(mine.q1, builtin.q1) and np.array_equal(mine.u, builtin.u)
+    with pytest.raises(ValueError, match="custom controllers run on solver='rk4-reference'"):
+        fs.simulate(sc.replace(controller=example["MyMotorPD"]()), t_end=1.0)

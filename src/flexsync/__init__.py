@@ -27,6 +27,7 @@ def sweep(*args, **kwargs):
 
     return run_sweep(*args, **kwargs)
 
+
 __all__ = [
     "ConstantDelay",
     "MotorPD",

@@ -23,6 +23,7 @@ from numba.extending import register_jitable
 from scipy.sparse import csr_matrix
 
 from flexsync.controllers.baselines import motor_pd_torque, rigid_torque
+from flexsync.controllers.custom import CustomController
 from flexsync.controllers.paper import (
     GAIN_NAMES,
     desired_motor_sigma,
@@ -46,6 +47,8 @@ __all__ = [
 Q1, V1, Q2, V2 = 0, 1, 2, 3
 #: Control laws the compiled kernel knows, by code.
 PAPER, RIGID, MOTOR_PD, RIGID_MOTOR = 0, 1, 2, 3
+#: A user-written controller (:class:`flexsync.controllers.custom.CustomController`).
+CUSTOM = -1
 #: Gain slots per agent-joint (the paper's law uses all; baselines the first two).
 N_GAINS = 7
 #: Rows of the state that make up the plant (what channels carry and history keeps).
@@ -71,7 +74,9 @@ class ClosedLoop:
         Per channel, a :class:`~flexsync.channels.Channel` replacing its constant
         delay (``None`` entries keep it).
     law : int
-        ``PAPER``, ``RIGID`` (link-measured), ``MOTOR_PD`` or ``RIGID_MOTOR``.
+        ``PAPER``, ``RIGID`` (link-measured), ``MOTOR_PD``, ``RIGID_MOTOR`` or ``CUSTOM``.
+    custom : tuple or None
+        ``(controller, gains, nominal model)`` of a custom controller.
     two_state, velocity_damping : bool
         Controller realisation and motor-damping reading (paper's law).
     x0 : ndarray, shape (N, rows, n)
@@ -90,6 +95,7 @@ class ClosedLoop:
     delays: np.ndarray
     channels: tuple | None
     law: int
+    custom: object
     two_state: bool
     velocity_damping: bool
     x0: np.ndarray
@@ -118,6 +124,7 @@ class ClosedLoop:
             delays=np.asarray(sc.delays, dtype=float),
             channels=sc.channels,
             law=law,
+            custom=(ctrl, sc.gains, sc.nominal) if law == CUSTOM else None,
             two_state=getattr(ctrl, "realisation", "sigma") == "two_state",
             velocity_damping=getattr(ctrl, "motor_damping", "tracking") == "velocity",
             x0=x0,
@@ -159,13 +166,21 @@ LAWS = {"PaperController": PAPER, "RigidConsensus": RIGID, "MotorPD": MOTOR_PD}
 
 @register_jitable
 def motor_packets(law):
-    """Whether robots under ``law`` send their motor angle ``(q2, q2', 0, 0)`` rather
-    than their link jet."""
+    """Whether robots under a built-in ``law`` send their motor angle
+    ``(q2, q2', 0, 0)`` rather than their link jet."""
     return law == MOTOR_PD or law == RIGID_MOTOR
+
+
+def _motor_packets(cl) -> bool:
+    if cl.law == CUSTOM:
+        return cl.custom[0].packet == "motor"
+    return motor_packets(cl.law)
 
 
 def law_code(controller) -> int:
     """The kernel's code of a controller."""
+    if isinstance(controller, CustomController):
+        return CUSTOM
     if type(controller).__name__ == "RigidConsensus" and controller.measure == "motor":
         return RIGID_MOTOR
     return LAWS[type(controller).__name__]
@@ -173,6 +188,8 @@ def law_code(controller) -> int:
 
 def _gain_slots(gains: dict, shape) -> np.ndarray:
     out = np.zeros((N_GAINS,) + shape)
+    if "lam1" not in gains and "kp" not in gains:
+        return out  # a custom controller keeps its own gains
     names = GAIN_NAMES if "lam1" in gains else ("kp", "kd")
     for k, name in enumerate(names):
         out[k] = gains[name]
@@ -265,7 +282,7 @@ def closed_loop_dynamics(
 def transmitted(cl: ClosedLoop, x: np.ndarray) -> np.ndarray:
     """The packets the agents send, shape (N, 4, n): the link jet, or for
     ``MOTOR_PD``, ``RIGID_MOTOR`` the motor angle and velocity (``q2, q2', 0, 0``)."""
-    if motor_packets(cl.law):
+    if _motor_packets(cl):
         zero = np.zeros_like(x[:, Q2])
         return np.stack([x[:, Q2], x[:, V2], zero, zero], 1)
     return np.stack(link_jet(x[:, Q1], x[:, V1], x[:, Q2], x[:, V2], *cl.model[[0, 1, 2, 4]]), 1)
@@ -273,13 +290,33 @@ def transmitted(cl: ClosedLoop, x: np.ndarray) -> np.ndarray:
 
 def transmitted_rate(cl: ClosedLoop, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     """Time derivative of :func:`transmitted` along ``x' = dx``, shape (N, 4, n)."""
-    if motor_packets(cl.law):
+    if _motor_packets(cl):
         zero = np.zeros_like(x[:, Q2])
         return np.stack([x[:, V2], dx[:, V2], zero, zero], 1)
     D, Bn, Mgl, _, K, _ = cl.model
     a1n = link_acceleration(x[:, Q1], x[:, V1], x[:, Q2], D, Bn, Mgl, K)
     rate = link_jet_rate(x[:, Q1], x[:, V1], dx[:, V1], dx[:, V2], a1n, x[:, V2], D, Bn, Mgl, K)
     return np.stack(rate, 1)
+
+
+def _custom_derivatives(cl: ClosedLoop, x: np.ndarray, e: list):
+    """Right-hand side under a :class:`CustomController`."""
+    ctrl, gains, nominal = cl.custom
+    q1, v1, q2, v2 = x[:, Q1], x[:, V1], x[:, Q2], x[:, V2]
+    rows = x[:, PLANT_ROWS : PLANT_ROWS + ctrl.n_states]
+    state = dict(q1=q1, dq1=v1, q2=q2, dq2=v2, controller=rows)
+    u, rates = ctrl.torque(state, tuple(e), nominal, gains)
+    Ip, Bp, Mglp, Jp, Kp, B2p = cl.plant
+    dx = np.zeros_like(x)
+    dx[:, Q1], dx[:, V1] = v1, link_acceleration(q1, v1, q2, Ip, Bp, Mglp, Kp)
+    dx[:, Q2], dx[:, V2] = v2, motor_acceleration(q1, q2, v2, u, Jp, B2p, Kp)
+    if ctrl.n_states:
+        dx[:, PLANT_ROWS : PLANT_ROWS + ctrl.n_states] = rates
+    nan = np.full_like(u, np.nan)
+    signals = dict(
+        u=u, e1=e[0], eps1=nan, eps2=nan, ur=nan, identity_link=nan, identity_motor=nan, q2d=nan
+    )
+    return dx, signals
 
 
 def derivatives(cl: ClosedLoop, x: np.ndarray, received: np.ndarray):
@@ -306,6 +343,8 @@ def derivatives(cl: ClosedLoop, x: np.ndarray, received: np.ndarray):
     gather = cl.reception()
     e = [deg * own[:, k] - gather @ received[:, k] for k in range(4)]
     ctrl = x[:, PLANT_ROWS:-2]
+    if cl.law == CUSTOM:
+        return _custom_derivatives(cl, x, e)
     c1 = ctrl[:, 1] if cl.two_state else 0.0 * ctrl[:, 0]
     out = closed_loop_dynamics(
         cl.law, q1, v1, q2, v2, ctrl[:, 0], c1, x[:, -2], x[:, -1], *e, jet[2], jet[3],

@@ -7,8 +7,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from flexsync._validation import as_agent_joint_array
+from flexsync.arms import PlanarArms
 from flexsync.channels import Channel
 from flexsync.controllers.baselines import MotorPD, RigidConsensus
+from flexsync.controllers.custom import CustomController
 from flexsync.controllers.paper import PaperController
 from flexsync.network import Graph, resolve_delays
 from flexsync.robots import Robots
@@ -16,7 +18,7 @@ from flexsync.robots import Robots
 __all__ = ["Scenario"]
 
 #: Controller types the simulator runs.
-CONTROLLERS = (PaperController, RigidConsensus, MotorPD)
+CONTROLLERS = (PaperController, RigidConsensus, MotorPD, CustomController)
 
 
 @dataclass(frozen=True, eq=False)
@@ -25,8 +27,10 @@ class Scenario:
 
     Parameters
     ----------
-    plant : Robots
-        The true robots that are simulated.
+    plant : Robots or PlanarArms
+        The true robots that are simulated: one-joint-model robots, or n-joint planar
+        flexible arms (:mod:`flexsync.arms`; simulated by the reference solver with
+        the paper's controller only, see :mod:`flexsync.armloop`).
     graph : Graph
         Who hears whom; ``graph.n_agents`` must equal ``plant.n_agents``.
     controller : PaperController, RigidConsensus or MotorPD
@@ -36,8 +40,9 @@ class Scenario:
     delays : float, mapping or array
         Channel delays [s], in any form :func:`~flexsync.network.resolve_delays`
         accepts; stored per channel. Unknown to the controller.
-    model : Robots, optional
-        The controller's nominal model; defaults to the plant (no uncertainty).
+    model : Robots or PlanarArms, optional
+        The controller's nominal model, of the plant's type; defaults to the plant
+        (no uncertainty).
     q2_0 : array, optional
         Initial motor angles [rad]; default: the link angles (springs relaxed).
     dq1_0, dq2_0 : array, optional
@@ -55,12 +60,12 @@ class Scenario:
     the link jet it sent then is ``(q1(0), 0, 0, 0)``.
     """
 
-    plant: Robots
+    plant: Robots | PlanarArms
     graph: Graph
     controller: PaperController | RigidConsensus | MotorPD
     q1_0: np.ndarray
     delays: np.ndarray = 0.0
-    model: Robots | None = None
+    model: Robots | PlanarArms | None = None
     q2_0: np.ndarray | None = None
     dq1_0: np.ndarray | None = None
     dq2_0: np.ndarray | None = None
@@ -69,8 +74,10 @@ class Scenario:
     gains: dict[str, np.ndarray] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.plant, Robots):
-            raise TypeError(f"plant must be a Robots, got {type(self.plant).__name__}")
+        if not isinstance(self.plant, Robots | PlanarArms):
+            raise TypeError(
+                f"plant must be a Robots or a PlanarArms, got {type(self.plant).__name__}"
+            )
         if not isinstance(self.graph, Graph):
             raise TypeError(f"graph must be a Graph, got {type(self.graph).__name__}")
         if not isinstance(self.controller, CONTROLLERS):
@@ -79,8 +86,14 @@ class Scenario:
                 f"controller must be one of {names}, got {type(self.controller).__name__}"
             )
         model = self.nominal
-        if not isinstance(model, Robots):
-            raise TypeError(f"model must be a Robots, got {type(model).__name__}")
+        kind = type(self.plant)
+        if not isinstance(model, kind):
+            raise TypeError(f"model must be a {kind.__name__}, got {type(model).__name__}")
+        if kind is PlanarArms and not isinstance(self.controller, PaperController):
+            raise TypeError(
+                "arm scenarios (PlanarArms plant) run the paper's controller only, got "
+                f"{type(self.controller).__name__}"
+            )
         shape = (self.plant.n_agents, self.plant.n_joints)
         if (model.n_agents, model.n_joints) != shape:
             raise ValueError(
@@ -125,7 +138,7 @@ class Scenario:
         return self.plant.n_joints
 
     @property
-    def nominal(self) -> Robots:
+    def nominal(self) -> Robots | PlanarArms:
         """The controller's model: ``model``, or the plant when none was given."""
         return self.plant if self.model is None else self.model
 

@@ -5,10 +5,19 @@ per joint), ``connectivity`` (what the graph must satisfy) and ``resolve(N, n)``
 as ``(N, n)`` arrays); its dynamics are elementwise functions of the robot's state and
 of the weighted consensus error of the packets it receives
 (:func:`flexsync.closedloop.closed_loop_dynamics`), shared by the NumPy reference and
-the compiled kernel.
+the compiled kernel. User-written controllers subclass
+:class:`~flexsync.controllers.custom.CustomController` (NumPy reference path).
 """
 
 from flexsync.controllers.baselines import MotorPD, RigidConsensus
+from flexsync.controllers.custom import CustomController
 from flexsync.controllers.paper import PaperController, proposition1, proposition2
 
-__all__ = ["MotorPD", "PaperController", "RigidConsensus", "proposition1", "proposition2"]
+__all__ = [
+    "CustomController",
+    "MotorPD",
+    "PaperController",
+    "RigidConsensus",
+    "proposition1",
+    "proposition2",
+]

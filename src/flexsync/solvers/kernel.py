@@ -899,6 +899,11 @@ def ring_size(times: np.ndarray, max_delay: float) -> int:
 def flatten(cl: closedloop.ClosedLoop):
     """The kernels' inputs: ``x0`` as ``(N n, rows)``, the network tuple, receivers,
     parameter rows ``(N n, N_PARAMS)``, flags and the distinct delays."""
+    if cl.law == closedloop.CUSTOM:
+        raise ValueError(
+            "custom controllers run on solver='rk4-reference' only (the compiled solvers "
+            "know the built-in laws)"
+        )
     N, R, n = cl.x0.shape
     unique, classes = np.unique(cl.delays, return_inverse=True)
     net = (
