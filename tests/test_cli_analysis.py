@@ -29,3 +29,25 @@ def test_stability_command_rejects_bad_delays(tmp_path):
     done = run_cli("stability", str(PAPER), "--delays", "5:0:x", "--out", str(tmp_path))
     assert done.returncode == 2
     assert "delays" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_compare_command_writes_table_and_figure(tmp_path):
+    done = run_cli("compare", str(PAPER), "--t-end", "5", "--out", str(tmp_path))
+    assert done.returncode == 0, done.stderr
+    rows = {r["controller"]: r for r in json.loads((tmp_path / "comparison.json").read_text())}
+    assert set(rows) == {"paper", "rigid", "pd"}
+    assert rows["paper"]["status"] == "success"
+    assert (tmp_path / "comparison.png").exists() and (tmp_path / "comparison.md").exists()
+    bad = run_cli("compare", str(PAPER), "--controllers", "paper,magic", "--out", str(tmp_path))
+    assert bad.returncode == 2 and "magic" in bad.stderr
+
+
+def test_bundled_comparison_study_runs(tmp_path):
+    done = subprocess.run(
+        [sys.executable, str(Path(__file__).parents[1] / "examples" / "compare_baselines.py"),
+         str(tmp_path)], capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    text = (tmp_path / "comparison.md").read_text()
+    assert text.count("| rigid (link) | diverged |") == 8  # non-collocated: always unstable
+    assert text.count("| paper | success |") == 8
