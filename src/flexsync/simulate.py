@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 
+from flexsync import armloop
 from flexsync.closedloop import (
     PLANT_ROWS,
     ClosedLoop,
@@ -57,7 +58,9 @@ def simulate(
     solver : {"rk4", "rk4-reference", "bs32", "dp54"}
         The compiled RK4 kernel, the plain NumPy reference (slow, for checking), or an
         adaptive embedded pair (:mod:`flexsync.solvers.adaptive`) that chooses its
-        steps for ``rtol``/``atol``.
+        steps for ``rtol``/``atol``. Arm scenarios (a
+        :class:`~flexsync.arms.PlanarArms` plant, :mod:`flexsync.armloop`) run on
+        ``"rk4-reference"`` only.
     discontinuity_order : int, optional
         How many delays a landed breakpoint may sum; default 3 for RK4 (keeps its
         fourth order), the method's order for the adaptive solvers.
@@ -78,6 +81,12 @@ def simulate(
         raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    arm = armloop.is_arm_scenario(scenario)
+    if arm and solver != "rk4-reference":
+        raise ValueError(
+            f"the compiled solvers simulate the one-joint model only; a scenario of "
+            f"PlanarArms runs on solver='rk4-reference' (got solver={solver!r})"
+        )
     if solver in ("bs32", "dp54"):
         return _simulate_adaptive(
             scenario, solver, t_end, dt, save_every, discontinuity_order, blowup, throw,
@@ -85,9 +94,14 @@ def simulate(
         )  # fmt: skip
     order = 3 if discontinuity_order is None else discontinuity_order
     grid = _grid(scenario, t_end, dt, order, save_every, solver)
-    cl = ClosedLoop.from_scenario(scenario)
+    cl = armloop.ArmLoop.from_scenario(scenario) if arm else ClosedLoop.from_scenario(scenario)
     start = time.perf_counter()
-    if solver == "rk4":
+    if arm:
+        traj = _integrate_reference(
+            cl, grid, blowup, armloop.arm_derivatives, armloop.arm_transmitted,
+            armloop.arm_transmitted_rate,
+        )  # fmt: skip
+    elif solver == "rk4":
         from flexsync.solvers import kernel
 
         traj = kernel.integrate(cl, grid, blowup=blowup)
@@ -155,7 +169,14 @@ def _grid(scenario: Scenario, t_end, dt, order, save_every, solver) -> TimeGrid:
     )  # fmt: skip
 
 
-def _integrate_reference(cl: ClosedLoop, grid: TimeGrid, blowup: float):
+def _integrate_reference(
+    cl: ClosedLoop,
+    grid: TimeGrid,
+    blowup: float,
+    derivatives=derivatives,
+    transmitted=transmitted,
+    transmitted_rate=transmitted_rate,
+):
     shape = cl.x0.shape
     joints = shape[2]
     jet = PLANT_ROWS * joints
