@@ -240,9 +240,7 @@ def arm_derivatives(loop: ArmLoop, x: np.ndarray, received: np.ndarray):
     own = (q1, v1, a1n, j1n)
     deg = loop.in_degree[:, None]
     e0, e1, e2, e3 = (deg * own[k] - loop.gather @ received[:, k] for k in range(4))
-    ur, dur, ddur = arms_reference_torque_jet(
-        q1, v1, a1n, j1n, e0, e1, e2, e3, Pm, lam1, kd1, b1
-    )
+    ur, dur, ddur = arms_reference_torque_jet(q1, v1, a1n, j1n, e0, e1, e2, e3, Pm, lam1, kd1, b1)
     Kn, Jn, B2n = loop.stiffness, loop.motor_inertia, loop._slice(Pm, 4)
     ctrl = x[:, PLANT_ROWS:-2]
     if loop.two_state:
@@ -264,9 +262,7 @@ def arm_derivatives(loop: ArmLoop, x: np.ndarray, received: np.ndarray):
     C = arm_coriolis_matrix(qT, vT, PT)
     spring = Kn * (s1 - s2)
     dqt = v2 - dq2d
-    identity_link = (
-        _matvec(D, a1 + lam1 * e1) + _matvec(C, eps1) + kd1 * eps1 + spring + b1 * e1
-    )
+    identity_link = _matvec(D, a1 + lam1 * e1) + _matvec(C, eps1) + kd1 * eps1 + spring + b1 * e1
     identity_motor = Jn * (a2 - ddq2d + lam2 * dqt) + kd2 * eps2 - spring + b2 * dqt
     dx = np.empty_like(x)
     dx[:, Q1], dx[:, V1], dx[:, Q2], dx[:, V2] = v1, a1, v2, a2

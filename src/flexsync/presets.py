@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from flexsync.arms import PlanarArms, two_link_arm
 from flexsync.controllers.paper import GAIN_NAMES, PaperController
 from flexsync.network import Graph
 from flexsync.robots import Robots, paper_robots
 from flexsync.scenario import Scenario
 
-__all__ = ["paper_scenario", "ring_scenario", "PAPER_DELAYS", "PAPER_Q1_0"]
+__all__ = ["paper_scenario", "ring_scenario", "arm_scenario", "PAPER_DELAYS", "PAPER_Q1_0"]
 
 #: Initial link angles of Section V [rad] (25, 15 and 5 degrees).
 PAPER_Q1_0 = (0.4363, 0.2618, 0.0873)
@@ -98,3 +99,86 @@ _ROBOT_FIELDS = (
     "stiffness",
     "motor_damping",
 )
+
+
+_ARM_MASS_FIELDS = ("mass", "link_inertia")
+
+
+def arm_scenario(
+    n_agents: int = 6,
+    *,
+    p: float = 0.3,
+    seed: int = 0,
+    delay_range=(0.1, 1.0),
+    spread: float = 0.2,
+    model_error: float = 0.0,
+    q1_range=(-0.5, 0.5),
+    lam1=1.0,
+    lam2=(2.0, 4.0),
+    kd1: float = 0.5,
+    kd2: float = 0.5,
+    b1: float = 0.5,
+    b2: float = 0.0,
+    realisation: str = "sigma",
+) -> Scenario:
+    """Heterogeneous two-link flexible arms on a random strongly connected digraph.
+
+    ``n_agents`` copies of :func:`flexsync.arms.two_link_arm`, hanging down
+    (``zero_angle = -pi/2``), each with its masses, lengths, link and motor inertias
+    and stiffnesses scaled by its own factors uniform in ``[1 - spread, 1 + spread]``
+    (centres of mass at mid-link, rods: ``I = m l^2 / 12``), on
+    ``Graph.random_strongly_connected(n_agents, p, seed=seed)`` with per-channel delays
+    uniform in ``delay_range`` [s]. All random draws come from
+    ``numpy.random.default_rng(seed)``.
+
+    The controller is Proposition 2 with per-agent gains: ``lam1`` and ``kd1``,
+    ``kd2``, ``b1``, ``b2`` as given, ``Lambda_2`` per agent and joint uniform in
+    ``lam2`` (a pair ``(low, high)``; a number gives it to all). The nominal model
+    has the plant's masses and link inertias scaled by factors uniform in
+    ``[1 - model_error, 1 + model_error]`` (``0``: the model is the plant). Initial link
+    angles are uniform in ``q1_range`` [rad] per joint, at rest, motors at the links.
+    """
+    rng = np.random.default_rng(seed)
+    graph = Graph.random_strongly_connected(n_agents, p, seed=rng)
+    base = two_link_arm(n_agents)
+    shape = (n_agents, base.n_joints)
+
+    def factor(width):
+        return rng.uniform(1 - width, 1 + width, shape)
+
+    mass = base.mass * factor(spread)
+    length = base.length * factor(spread)
+    plant = PlanarArms.from_values(
+        n_agents=n_agents,
+        n_joints=base.n_joints,
+        mass=mass,
+        length=length,
+        com=length / 2,
+        link_inertia=mass * length**2 / 12,
+        motor_inertia=base.motor_inertia * factor(spread),
+        stiffness=base.stiffness * factor(spread),
+        gravity=9.81,
+        zero_angle=-np.pi / 2,
+    )
+    delays = rng.uniform(*delay_range, graph.n_edges)
+    if np.ndim(lam2) == 1 and len(lam2) == 2:
+        lam2 = rng.uniform(lam2[0], lam2[1], shape)
+    q1_0 = rng.uniform(*q1_range, shape)
+    model = None
+    if model_error:
+        model = plant.replace(
+            **{k: getattr(plant, k) * factor(model_error) for k in _ARM_MASS_FIELDS}
+        )
+    controller = PaperController(
+        proposition=2, lam1=lam1, lam2=lam2, kd1=kd1, kd2=kd2, b1=b1, b2=b2,
+        realisation=realisation,
+    )  # fmt: skip
+    return Scenario(
+        plant=plant,
+        model=model,
+        graph=graph,
+        controller=controller,
+        q1_0=q1_0,
+        delays=delays,
+        name=f"{n_agents} two-link arms, delays in [{delay_range[0]:g}, {delay_range[1]:g}] s",
+    )
