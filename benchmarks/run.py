@@ -137,7 +137,7 @@ def ring_vs_jitcdde(n, repeat):
                         model.compile_s, run_s, steps=out["n_steps"]))  # fmt: skip
     for solver in ("bs32", "dp54"):
         candidates = []
-        for tol in (1e-5, 1e-6, 1e-7, 1e-8):
+        for tol in (1e-5, 3e-6, 1e-6, 3e-7, 1e-7):
             run_s, res = best_of(
                 lambda s=solver, tol=tol: fs.simulate(
                     sc, t_end=RING_T_END, dt=0.25, solver=s, rtol=tol, atol=tol
