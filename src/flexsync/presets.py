@@ -101,7 +101,7 @@ _ROBOT_FIELDS = (
 )
 
 
-_ARM_MASS_FIELDS = ("mass", "link_inertia")
+_ARM_MODEL_FIELDS = ("link_inertia", "motor_inertia")
 
 
 def arm_scenario(
@@ -134,8 +134,10 @@ def arm_scenario(
     The controller is Proposition 2 with per-agent gains: ``lam1`` and ``kd1``,
     ``kd2``, ``b1``, ``b2`` as given, ``Lambda_2`` per agent and joint uniform in
     ``lam2`` (a pair ``(low, high)``; a number gives it to all). The nominal model
-    has the plant's masses and link inertias scaled by factors uniform in
-    ``[1 - model_error, 1 + model_error]`` (``0``: the model is the plant). Initial link
+    has the plant's link inertias (about the centres of mass) and motor inertias
+    scaled by factors uniform in ``[1 - model_error, 1 + model_error]`` (``0``: the
+    model is the plant); masses, hence gravity, are known, as in Table I of the paper
+    where only the inertia is uncertain. Initial link
     angles are uniform in ``q1_range`` [rad] per joint, at rest, motors at the links.
     """
     rng = np.random.default_rng(seed)
@@ -167,7 +169,7 @@ def arm_scenario(
     model = None
     if model_error:
         model = plant.replace(
-            **{k: getattr(plant, k) * factor(model_error) for k in _ARM_MASS_FIELDS}
+            **{k: getattr(plant, k) * factor(model_error) for k in _ARM_MODEL_FIELDS}
         )
     controller = PaperController(
         proposition=2, lam1=lam1, lam2=lam2, kd1=kd1, kd2=kd2, b1=b1, b2=b2,
