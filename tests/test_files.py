@@ -128,7 +128,12 @@ def test_examples_are_bundled_and_linked_from_the_top_level_folder():
     assert sorted(cli.bundled_examples()) == names
     top = Path(__file__).resolve().parents[1] / "examples"
     for name in names:
-        assert (top / f"{name}.toml").resolve() == (EXAMPLES / f"{name}.toml").resolve()
+        # The top-level files link to the package's (the same text also when the
+        # package is installed, not editable).
+        link = top / f"{name}.toml"
+        assert link.is_symlink()
+        assert link.resolve() == (top.parent / "src/flexsync/examples" / link.name).resolve()
+        assert link.read_text() == (EXAMPLES / f"{name}.toml").read_text()
 
 
 def test_paper_example_is_paper_scenario():
