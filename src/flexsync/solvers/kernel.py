@@ -904,6 +904,12 @@ def flatten(cl: closedloop.ClosedLoop):
             "custom controllers run on solver='rk4-reference' only (the compiled solvers "
             "know the built-in laws)"
         )
+    channels = getattr(cl, "channels", None)
+    if channels is not None and any(c is not None for c in channels):
+        raise ValueError(
+            "time-varying, sampled or lossy channels run on solver='rk4-reference' only "
+            "(the compiled solvers take constant delays)"
+        )
     N, R, n = cl.x0.shape
     unique, classes = np.unique(cl.delays, return_inverse=True)
     net = (
