@@ -1,0 +1,67 @@
+"""Six heterogeneous two-link flexible arms reach consensus over delayed channels.
+
+Run: python examples/arms_demo.py [T_END] [OUT]
+The network of ``flexsync.presets.arm_scenario(model_error=0.2, lam1=1.5)``: six
+two-link arms with their own parameters (+-20 %), a nominal model with +-20 % errors
+in the link and motor inertias, per-agent Lambda_2, on a random strongly connected
+digraph with a random delay in [0.1, 1] s on each channel, under Proposition 2. The
+arm loop runs on the NumPy reference solver (the compiled kernels are one-joint
+only): about 100 s for the default T_END = 12 s. Writes OUT (default
+docs/images/arms_consensus.png) and prints the figures.
+"""
+
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+import flexsync as fs  # noqa: E402
+from flexsync import metrics  # noqa: E402
+from flexsync.presets import arm_scenario  # noqa: E402
+
+
+def main(t_end: float = 12.0, out: str = "docs/images/arms_consensus.png") -> dict:
+    sc = arm_scenario(model_error=0.2, lam1=1.5)
+    res = fs.simulate(sc, t_end=t_end, dt=1e-3, solver="rk4-reference", save_every=20)
+    d = metrics.disagreement(res)
+    figures = dict(
+        initial_disagreement_rad=float(d[0]),
+        final_disagreement_rad=float(d[-1]),
+        ratio=float(d[-1] / d[0]),
+        consensus_value_rad=metrics.consensus_value(res).tolist(),
+        max_final_speed_rad_s=float(np.abs(res.dq1[-1]).max()),
+        peak_torque_Nm=float(np.abs(res.u).max()),
+        wall_s=res.stats["wall_s"],
+        n_rhs=res.stats["n_rhs"],
+    )
+    fig, axes = plt.subplots(3, 1, figsize=(7, 7.5), sharex=True)
+    for j, ax in enumerate(axes[:2]):
+        for i in range(sc.n_agents):
+            ax.plot(res.t, res.q1[:, i, j], lw=1, label=f"arm {i + 1}")
+        ax.set_ylabel(f"q1, joint {j + 1} [rad]")
+    axes[0].legend(ncol=3, fontsize=8)
+    axes[0].set_title(
+        "Six two-link flexible arms, delays in [0.1, 1] s (Proposition 2)"
+    )
+    axes[2].semilogy(res.t, d)
+    axes[2].set_ylabel("disagreement [rad]")
+    axes[2].set_xlabel("t [s]")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return figures
+
+
+if __name__ == "__main__":
+    args = sys.argv[1:]
+    t_end = float(args[0]) if args else 12.0
+    figs = main(t_end, *args[1:2])
+    for key, value in figs.items():
+        print(f"{key}: {value}")
