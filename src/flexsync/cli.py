@@ -14,6 +14,8 @@ import os
 import sys
 from pathlib import Path
 
+from flexsync._atomic import atomic_write
+
 __all__ = ["main", "build_parser", "UsageError"]
 
 EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -136,7 +138,7 @@ def _write_each(result, run, out, overrides, progress, output, written) -> None:
     if output.result:
         progress.stage("writing result.nc")
         ds = files.result_dataset(result, run, overrides=overrides)
-        written.append(_atomic(out / "result.nc", lambda tmp: ds.to_netcdf(tmp)))
+        written.append(atomic_write(out / "result.nc", lambda tmp: ds.to_netcdf(tmp)))
         progress.advance()
     if output.scenario:
         progress.stage("writing scenario.toml")
@@ -153,7 +155,7 @@ def _write_each(result, run, out, overrides, progress, output, written) -> None:
         progress.advance()
     if output.csv:
         progress.stage("writing result.csv")
-        written.append(_atomic(out / "result.csv", lambda tmp: _csv(result, tmp)))
+        written.append(atomic_write(out / "result.csv", lambda tmp: _csv(result, tmp)))
         progress.advance()
     if output.figures:
         written += _figures(
@@ -174,17 +176,6 @@ def _header(run, overrides) -> str:
 
 def _csv(result, tmp: Path) -> None:
     result.to_csv(tmp)
-
-
-def _atomic(path: Path, write) -> Path:
-    """Call ``write(tmp)`` on a temporary name beside ``path``, then rename it."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
 
 
 def _figures(result, out: Path, figures, formats, degrees: bool, *, progress=None) -> list[Path]:

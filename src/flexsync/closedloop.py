@@ -31,7 +31,13 @@ from flexsync.controllers.paper import (
     motor_torque,
     reference_torque_jet,
 )
-from flexsync.robots import link_acceleration, link_jerk, link_jet_rate, motor_acceleration
+from flexsync.robots import (
+    PARAMETERS,
+    link_acceleration,
+    link_jerk,
+    link_jet_rate,
+    motor_acceleration,
+)
 from flexsync.scenario import Scenario
 
 __all__ = [
@@ -55,7 +61,7 @@ N_GAINS = 7
 PLANT_ROWS = 4
 #: Signals recorded at output times, each of shape (agent, joint).
 SIGNALS = ("u", "e1", "eps1", "eps2", "ur", "identity_link", "identity_motor", "q2d")
-PARAMS = ("inertia", "link_damping", "gravity", "motor_inertia", "stiffness", "motor_damping")
+PARAMS = PARAMETERS
 
 
 @dataclass(frozen=True, eq=False)

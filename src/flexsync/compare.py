@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from flexsync import metrics, plots
+from flexsync._atomic import write_text
 from flexsync.controllers import MotorPD, RigidConsensus
 from flexsync.result import Result
 from flexsync.scenario import Scenario
@@ -88,8 +89,8 @@ def write_comparison(runs: Mapping[str, Result], out: str | Path, *, title: str 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = comparison_table(runs)
-    files = [_write(out / "comparison.json", json.dumps(rows, indent=2) + "\n")]
-    files.append(_write(out / "comparison.md", markdown_table(rows, title)))
+    files = [write_text(out / "comparison.json", json.dumps(rows, indent=2) + "\n")]
+    files.append(write_text(out / "comparison.md", markdown_table(rows, title)))
     fig = plots.overlay({name: res for name, res in runs.items()})
     files += plots.save(fig, out / "comparison")
     return files
@@ -108,10 +109,3 @@ def markdown_table(rows: list[dict], title: str = "") -> str:
             f"{r['rms_effort_Nm']:.3g} | {r['peak_deflection_rad']:.3g} |"
         )
     return "\n".join(lines) + "\n"
-
-
-def _write(path: Path, text: str) -> Path:
-    tmp = path.with_name(f".{path.name}.part")
-    tmp.write_text(text)
-    tmp.replace(path)
-    return path

@@ -53,7 +53,7 @@ from pydantic import (
 
 from flexsync.controllers.paper import PaperController
 from flexsync.network import Graph, resolve_delays
-from flexsync.robots import Robots, paper_robots
+from flexsync.robots import PARAMETERS, Robots, paper_robots
 from flexsync.scenario import Scenario
 from flexsync.simulate import SOLVERS
 
@@ -95,14 +95,7 @@ SIGNAL_NAMES = ("q1", "q2", "e1", "tracking", "eps1", "eps2", "u")
 FIGURE_FORMATS = ("png", "pdf", "svg")
 FigureName = Literal[("standard",) + SIGNAL_NAMES]
 FigureFormat = Literal[FIGURE_FORMATS]
-ROBOT_FIELDS = (
-    "inertia",
-    "link_damping",
-    "gravity",
-    "motor_inertia",
-    "stiffness",
-    "motor_damping",
-)
+ROBOT_FIELDS = PARAMETERS
 GAINS = ("lam1", "lam2", "kd1", "kd2", "b1", "b2", "c_hat")
 INITIAL_FIELDS = ("q1_0", "q2_0", "dq1_0", "dq2_0")
 SIMULATION_FIELDS = ("t_end", "dt", "save_every", "solver", "discontinuity_order", "blowup")

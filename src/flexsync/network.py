@@ -48,32 +48,44 @@ class Graph:
 
     @classmethod
     def from_edges(cls, n_agents: int, edges: Iterable[tuple[int, int]], weights=None) -> Graph:
-        """Graph from ``(sender, receiver)`` pairs, with optional weights (default 1)."""
+        """Graph from ``(sender, receiver)`` pairs, with optional weights (default 1).
+
+        Built sparse: memory and time grow with the number of edges, not ``N^2``.
+        """
         n = _node_count(n_agents)
-        pairs = np.array(list(edges), dtype=float).reshape(-1, 2)
+        pairs = np.asarray(edges if isinstance(edges, np.ndarray) else list(edges), dtype=float)
+        pairs = pairs.reshape(-1, 2)
         w = np.ones(len(pairs)) if weights is None else np.array(weights, dtype=float)
         if w.shape != (len(pairs),):
             raise ValueError(
                 f"weights must have one entry per edge ({len(pairs)}), got shape {w.shape}"
             )
-        for k, (s, r) in enumerate(pairs):
-            for role, node in (("sender", s), ("receiver", r)):
-                if node != int(node) or not 0 <= node < n:
-                    raise ValueError(
-                        f"edges[{k}]: {role} {node:g} does not exist; agents are 0..{n - 1}"
-                    )
-            if s == r:
-                raise ValueError(f"edges[{k}]: self-loop at node {int(s)} is not allowed")
+        bad = (pairs != np.round(pairs)) | (pairs < 0) | (pairs >= n) | ~np.isfinite(pairs)
+        if np.any(bad):
+            k, side = (int(v) for v in np.argwhere(bad)[0])
+            role = ("sender", "receiver")[side]
+            raise ValueError(
+                f"edges[{k}]: {role} {pairs[k, side]:g} does not exist; agents are 0..{n - 1}"
+            )
+        loops = np.flatnonzero(pairs[:, 0] == pairs[:, 1])
+        if loops.size:
+            k = int(loops[0])
+            raise ValueError(f"edges[{k}]: self-loop at node {int(pairs[k, 0])} is not allowed")
         check_finite(w, "weights")
         if np.any(w <= 0):
             k = int(np.argmax(w <= 0))
             raise ValueError(f"weights[{k}] must be > 0, got {float(w[k])!r}")
-        adjacency = np.zeros((n, n))
-        for (s, r), wk in zip(pairs.astype(int), w, strict=True):
-            if adjacency[r, s]:
-                raise ValueError(f"edge ({s}, {r}) is given twice")
-            adjacency[r, s] = wk
-        return cls.from_adjacency(adjacency)
+        senders, receivers = pairs.astype(np.int64).T
+        key = receivers * n + senders
+        order = np.argsort(key, kind="stable")
+        twice = np.flatnonzero(np.diff(key[order]) == 0)
+        if twice.size:
+            k = int(order[twice[0] + 1])
+            raise ValueError(f"edge ({senders[k]}, {receivers[k]}) is given twice")
+        receivers, senders, w = receivers[order], senders[order], w[order]
+        indptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(receivers, minlength=n), out=indptr[1:])
+        return cls(n_agents=n, receivers=receivers, senders=senders, weights=w, indptr=indptr)
 
     @classmethod
     def from_adjacency(cls, adjacency) -> Graph:

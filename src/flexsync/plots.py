@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from flexsync import metrics  # noqa: E402
+from flexsync._atomic import atomic_write  # noqa: E402
 from flexsync.result import Result  # noqa: E402
 
 __all__ = ["SIGNALS", "signal", "plot_signal", "panels", "standard_figure", "overlay", "save"]
@@ -110,9 +111,6 @@ def save(fig, path_stem: str | Path, formats: Sequence[str] = ("png", "pdf")) ->
     paths = []
     for fmt in formats:
         path = Path(f"{path_stem}.{fmt}")
-        tmp = path.with_name(f".{path.name}.part")
-        fig.savefig(tmp, format=fmt, dpi=150)
-        tmp.replace(path)
-        paths.append(path)
+        paths.append(atomic_write(path, lambda tmp, f=fmt: fig.savefig(tmp, format=f, dpi=150)))
     plt.close(fig)
     return paths

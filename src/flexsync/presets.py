@@ -7,7 +7,7 @@ import numpy as np
 from flexsync.arms import PlanarArms, two_link_arm
 from flexsync.controllers.paper import GAIN_NAMES, PaperController
 from flexsync.network import Graph
-from flexsync.robots import Robots, paper_robots
+from flexsync.robots import PARAMETERS, Robots, paper_robots
 from flexsync.scenario import Scenario
 
 __all__ = ["paper_scenario", "ring_scenario", "arm_scenario", "PAPER_DELAYS", "PAPER_Q1_0"]
@@ -75,7 +75,7 @@ def ring_scenario(
     """
     plant, model = paper_robots()
     plant_n, model_n = (
-        Robots.from_values(n_agents=n_agents, **{k: getattr(r, k)[1, 0] for k in _ROBOT_FIELDS})
+        Robots.from_values(n_agents=n_agents, **{k: getattr(r, k)[1, 0] for k in PARAMETERS})
         for r in (plant, model)
     )
     q1_0 = np.random.default_rng(seed).uniform(*q1_range, n_agents)
@@ -89,16 +89,6 @@ def ring_scenario(
         delays=delay,
         name=f"ring of {n_agents}, delay {delay:g} s",
     )
-
-
-_ROBOT_FIELDS = (
-    "inertia",
-    "link_damping",
-    "gravity",
-    "motor_inertia",
-    "stiffness",
-    "motor_damping",
-)
 
 
 _ARM_MODEL_FIELDS = ("link_inertia", "motor_inertia")

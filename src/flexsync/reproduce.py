@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from flexsync import metrics, plots
+from flexsync._atomic import write_text
 from flexsync.presets import PAPER_DELAYS, paper_scenario
 from flexsync.simulate import simulate
 
@@ -69,8 +70,8 @@ def reproduce_paper(
     for stem, fig in figs.items():
         files += plots.save(fig, out / stem, formats)
     summary = {f"{d:g}": metrics.summary(res) for d, res in results.items()}
-    files.append(_write(out / "summary.json", json.dumps(summary, indent=2) + "\n"))
-    files.append(_write(out / "summary.md", _markdown(summary, t_end, dt)))
+    files.append(write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n"))
+    files.append(write_text(out / "summary.md", _markdown(summary, t_end, dt)))
     return {"summary": summary, "files": files}
 
 
@@ -95,10 +96,3 @@ def _markdown(summary: dict, t_end: float, dt: float) -> str:
             f"{peaks} | {s['final_eps_norm']:.3g} |"
         )
     return "\n".join(lines) + "\n"
-
-
-def _write(path: Path, text: str) -> Path:
-    tmp = path.with_name(f".{path.name}.part")
-    tmp.write_text(text)
-    tmp.replace(path)
-    return path

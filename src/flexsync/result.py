@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from flexsync._atomic import atomic_write
+
 __all__ = ["Result", "SimulationError", "load_result"]
 
 #: (name, dims after time, unit, description) of every array a Result holds.
@@ -129,13 +131,9 @@ class Result:
 
         ``attrs`` are added to the file's global attributes (provenance).
         """
-        path = Path(path)
-        tmp = path.with_name(path.name + ".part")
         ds = self.to_xarray()
         ds.attrs.update(attrs or {})
-        ds.to_netcdf(tmp, engine="netcdf4")
-        tmp.replace(path)
-        return path
+        return atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4"))
 
     def to_csv(self, path: str | Path) -> Path:
         """Write a long-format CSV: time, agent, joint and one column per signal."""
@@ -144,10 +142,7 @@ class Result:
         flat = ds[["q1", "dq1", "q2", "dq2", "q2d", "u", "e1"]].to_dataframe()
         for side in ("link", "motor"):
             flat[f"eps_{side}"] = ds["eps"].sel(side=side).to_dataframe()["eps"]
-        tmp = path.with_name(path.name + ".part")
-        flat.reset_index().to_csv(tmp, index=False)
-        tmp.replace(path)
-        return path
+        return atomic_write(path, lambda tmp: flat.reset_index().to_csv(tmp, index=False))
 
 
 def load_result(path: str | Path) -> Result:

@@ -163,6 +163,10 @@ class Robots:
         return _diag(self.stiffness)
 
 
+#: The parameter fields of :class:`Robots`, in order.
+PARAMETERS = tuple(f.name for f in fields(Robots))
+
+
 def _diag(values: np.ndarray) -> np.ndarray:
     n = values.shape[-1]
     out = np.zeros(values.shape + (n,))
