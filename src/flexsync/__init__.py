@@ -1,5 +1,6 @@
 """flexsync: consensus of networked flexible-joint robots over delayed channels."""
 
+from flexsync.arms import PlanarArms, two_link_arm
 from flexsync.channels import ConstantDelay, Sampled, SineDelay, SwitchingDelay
 from flexsync.controllers import (
     MotorPD,
@@ -9,7 +10,7 @@ from flexsync.controllers import (
     proposition2,
 )
 from flexsync.network import Graph
-from flexsync.presets import PAPER_DELAYS, paper_scenario, ring_scenario
+from flexsync.presets import PAPER_DELAYS, arm_scenario, paper_scenario, ring_scenario
 from flexsync.result import Result, SimulationError, load_result
 from flexsync.robots import Robots, paper_robots
 from flexsync.scenario import Scenario
@@ -37,6 +38,9 @@ __all__ = [
     "SwitchingDelay",
     "sweep",
     "Graph",
+    "PlanarArms",
+    "arm_scenario",
+    "two_link_arm",
     "PAPER_DELAYS",
     "PaperController",
     "Result",
