@@ -190,7 +190,7 @@ def test_loss_and_jitter_runs_are_reproducible_per_seed():
         return SwitchingDelay.jitter(minimum=0.2, spread=0.3, period=0.25, t_end=2.0, seed=seed)
 
     for make in (lossy, jittery):
-        a, b, c = _paper(make(1)), _paper(make(1)), _paper(make(2))
+        a, b, c = (_paper(make(seed), t_end=1.2) for seed in (1, 1, 2))
         assert np.array_equal(a.q1, b.q1)
         assert np.abs(a.q1 - c.q1).max() > 1e-6
 
