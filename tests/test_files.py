@@ -19,6 +19,8 @@ EXAMPLES = Path(files.__file__).parent / "examples"
 def scenario_examples():
     """The bundled scenario files (sweep files, which have a ``base``, left out)."""
     return [p for p in EXAMPLES.glob("*.toml") if "base" not in tomllib.loads(p.read_text())]
+
+
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "scenario-files.md"
 SHORT = {"t_end": 0.6, "dt": 1e-3}
 
@@ -677,3 +679,122 @@ def test_malformed_file_exits_2_names_the_field_and_writes_nothing(
     assert "Traceback" not in err
     assert f": {path}" in err, err
     assert cli.main(["validate", str(src)]) == 2
+
+
+# ---------------------------------------------------------------------------
+# Baseline controllers and [channels]
+
+
+def _three(**kwargs):
+    plant, model = fs.paper_robots()
+    return fs.Scenario(
+        plant=plant, model=model, graph=fs.Graph.cycle(3), q1_0=[0.1, 0.2, -0.3], **kwargs
+    )
+
+
+REF = {"t_end": 0.3, "dt": 1e-3, "solver": "rk4-reference"}
+
+
+@pytest.mark.parametrize(
+    "scenario, sim",
+    [
+        (_three(controller=fs.RigidConsensus(kp=[1.0, 2.0, 1.5], kd=0.3), delays=0.1), SHORT),
+        (_three(controller=fs.RigidConsensus(measure="link")), SHORT),
+        (_three(controller=fs.MotorPD(kp=2.0, kd=[[0.1], [0.2], [0.3]])), SHORT),
+        (_three(controller=fs.proposition2(), channels=fs.SineDelay(0.1, 0.02, 1.0, 0.3)), REF),
+        (
+            _three(
+                controller=fs.proposition2(), channels=fs.SwitchingDelay((0.0, 0.1), (0.05, 0.1))
+            ),
+            REF,
+        ),
+        (
+            _three(
+                controller=fs.proposition2(),
+                channels=[fs.Sampled(50.0, 0.01, 0.3, (0.1, 0.5), seed=k) for k in range(3)],
+            ),
+            REF,
+        ),
+    ],
+)
+def test_round_trip_baselines_and_channels(scenario, sim):
+    text = files.dumps(scenario, simulation=sim)
+    run = files.loads(text)
+    assert run.to_toml() == text
+    a, b = fs.simulate(scenario, **sim), run.simulate()
+    assert np.array_equal(a.t, b.t) and all(
+        np.array_equal(getattr(a, n), getattr(b, n), equal_nan=True) for n, *_ in VARIABLES
+    )
+
+
+@pytest.mark.parametrize(
+    "table",
+    [
+        {"kind": "jitter", "minimum": 0.05, "spread": 0.1, "period": 0.1},
+        {"kind": "random_walk", "start": 0.1, "step": 0.02, "lower": 0.05, "upper": 0.3,
+         "period": 0.1, "seed": 5},
+        {"kind": "sampled", "rate": 20.0, "loss": 0.1, "burst": [0.2, 0.5]},
+    ],
+)  # fmt: skip
+def test_seeded_channels_from_files_round_trip(table):
+    base = files.load_document(EXAMPLES / "paper.toml")
+    changes = {"channels": table, "delays": 0.0, "simulation.solver": "rk4-reference"}
+    run = files.derive(base, changes | {"simulation.t_end": 0.3})
+    seeds = {getattr(c, "seed", None) for c in run.scenario.channels}
+    if table["kind"] == "sampled":
+        assert len(seeds) == 3  # each channel its own seed
+        assert run.scenario.channels[1].seed == files.channel_seed(0, 1)
+    else:
+        assert run.scenario.channels[0] != run.scenario.channels[1]
+        assert run.scenario.channels[0].times[-1] >= 0.3  # t_end from the simulation
+    text = run.to_toml()
+    again = files.loads(text)
+    assert again.to_toml() == text
+    assert np.array_equal(run.simulate().q1, again.simulate().q1)
+
+
+def test_channels_that_differ_are_refused_by_scenario_document():
+    chans = [
+        fs.SwitchingDelay.jitter(minimum=0.05, spread=0.1, period=0.1, t_end=1, seed=k)
+        for k in range(3)
+    ]
+    with pytest.raises(TypeError, match="channels"):
+        files.scenario_document(
+            _three(controller=fs.proposition2(), channels=chans), simulation=REF
+        )
+
+
+@pytest.mark.parametrize(
+    "changes, path, words",
+    [
+        ({"controller": {"type": "pd", "measure": "link"}}, "controller.measure", "unknown key"),
+        ({"controller": {"type": "rigid", "kpp": 1.0}}, "controller.kpp", "did you mean 'kp'"),
+        ({"controller": {"type": "rigd"}}, "controller.type", 'did you mean "rigid"'),
+        ({"controller": {"type": "rigid", "lam1": 1.0}}, "controller.lam1", "unknown key"),
+        ({"controller": {"type": "pd", "kp": 0.0}}, "controller.kp", "> 0"),
+        ({"channels": {"kind": "jiter"}}, "channels.kind", 'did you mean "jitter"'),
+        ({"channels": {"mean": 0.1}}, "channels", "'kind'"),
+        (
+            {"channels": {"kind": "sine", "mean": 0.1, "amplitude": 0.0, "frequency": 1.0}},
+            "simulation.solver",
+            "rk4-reference",
+        ),
+        (
+            {"channels": {"kind": "sine", "mean": 0.1, "amplitude": 0.2, "frequency": 0.1},
+             "simulation.solver": "rk4-reference", "delays": 0.0},
+            "channels.amplitude",
+            "mean",
+        ),
+        (
+            {"channels": {"kind": "sampled", "rate": 10.0, "seeds": [1, 2]},
+             "simulation.solver": "rk4-reference", "delays": 0.0},
+            "channels.seeds",
+            "one per channel",
+        ),
+    ],
+)  # fmt: skip
+def test_controller_and_channel_errors(changes, path, words):
+    base = files.load_document(EXAMPLES / "paper.toml")
+    with pytest.raises(files.ScenarioFileError) as info:
+        files.derive(base, changes)
+    assert any(i.path == path and words in i.message for i in info.value.issues), info.value

@@ -51,6 +51,8 @@ from pydantic import (
     field_validator,
 )
 
+from flexsync.channels import Sampled, SineDelay, SwitchingDelay
+from flexsync.controllers.baselines import MotorPD, RigidConsensus
 from flexsync.controllers.paper import PaperController
 from flexsync.network import Graph, resolve_delays
 from flexsync.robots import PARAMETERS, Robots, paper_robots
@@ -64,6 +66,7 @@ __all__ = [
     "ScenarioRun",
     "ScenarioSpec",
     "apply_overrides",
+    "channel_seed",
     "derive",
     "dump",
     "dumps",
@@ -97,6 +100,10 @@ FigureName = Literal[("standard",) + SIGNAL_NAMES]
 FigureFormat = Literal[FIGURE_FORMATS]
 ROBOT_FIELDS = PARAMETERS
 GAINS = ("lam1", "lam2", "kd1", "kd2", "b1", "b2", "c_hat")
+#: Gains of the baseline controllers (controller.type = "rigid" or "pd").
+BASELINE_GAINS = ("kp", "kd")
+CONTROLLER_TYPES = ("paper", "rigid", "pd")
+CHANNEL_KINDS = ("sine", "switching", "jitter", "random_walk", "sampled")
 INITIAL_FIELDS = ("q1_0", "q2_0", "dq1_0", "dq2_0")
 SIMULATION_FIELDS = ("t_end", "dt", "save_every", "solver", "discontinuity_order", "blowup")
 
@@ -425,7 +432,8 @@ class ControllerSpec(_Section):
     """The paper's controller (Proposition 1 or 2); gains scalar or per agent."""
 
     type: Literal["paper"] = "paper"
-    """The control law: "paper" (Propositions 1 and 2), the only one files describe so far."""
+    """The control law: "paper" (Propositions 1 and 2, the default), "rigid"
+    (flexsync.RigidConsensus) or "pd" (flexsync.MotorPD)."""
     proposition: Literal[1, 2] = _CONTROLLER_DEFAULTS["proposition"]
     """1: law (8), no delays, b1 = b2 = 0, spanning tree; 2: law (19), delays,
     strongly connected graph."""
@@ -454,6 +462,168 @@ class ControllerSpec(_Section):
         if type(value) is not int:
             raise ValueError(f"expected the integer 1 or 2, got {_show(value)}")
         return value
+
+
+_BASELINE_DEFAULTS = {name: f.default for name, f in RigidConsensus.__dataclass_fields__.items()}
+
+
+class RigidSpec(_Section):
+    """Nuno et al.'s P+d consensus designed for rigid joints (flexsync.RigidConsensus)."""
+
+    type: Literal["rigid"]
+    kp: PositiveValues = _BASELINE_DEFAULTS["kp"]
+    """Coupling gain [N m/rad], > 0."""
+    kd: NonNegativeValues = _BASELINE_DEFAULTS["kd"]
+    """Damping [N m s/rad], >= 0."""
+    measure: Literal["motor", "link"] = _BASELINE_DEFAULTS["measure"]
+    """Which angle plays the rigid body's: the motor's (default) or the link's."""
+
+
+class MotorPDSpec(_Section):
+    """PD consensus of the motor angles with gravity compensation (flexsync.MotorPD)."""
+
+    type: Literal["pd"]
+    kp: PositiveValues = _BASELINE_DEFAULTS["kp"]
+    """Coupling gain on the motor-angle differences [N m/rad], > 0."""
+    kd: NonNegativeValues = _BASELINE_DEFAULTS["kd"]
+    """Damping on the motor velocity [N m s/rad], >= 0."""
+
+
+_CONTROLLER_MODELS = {"paper": ControllerSpec, "rigid": RigidSpec, "pd": MotorPDSpec}
+
+
+def _controller_tag(value):
+    if isinstance(value, dict):
+        kind = value.get("type", "paper")
+        if isinstance(kind, str):
+            return f"<controller:{kind}>"
+    return "<controller:paper>"  # the paper model reports the wrong type or table
+
+
+ControllerField = Annotated[
+    Union[  # noqa: UP007
+        tuple(Annotated[cls, Tag(f"<controller:{k}>")] for k, cls in _CONTROLLER_MODELS.items())
+    ],
+    Discriminator(_controller_tag),
+]
+
+
+Probability = Annotated[float, Field(ge=0, le=1)]
+
+
+class SineChannels(_Section):
+    """Every channel's delay T(t) = mean + amplitude sin(2 pi frequency t + phase)
+    (flexsync.SineDelay)."""
+
+    kind: Literal["sine"]
+    mean: Positive
+    """Mean delay [s], > 0."""
+    amplitude: NonNegative
+    """Amplitude [s], <= mean, with 2 pi frequency amplitude < 1."""
+    frequency: NonNegative
+    """Frequency [Hz], >= 0."""
+    phase: Finite = 0.0
+    """Phase [rad]."""
+
+
+class SwitchingChannels(_Section):
+    """A piecewise-constant delay values[k] on [times[k], times[k+1]) on every channel
+    (flexsync.SwitchingDelay)."""
+
+    kind: Literal["switching"]
+    times: Annotated[list[NonNegative], Field(min_length=1)]
+    """Switching times [s]: start at 0, increase strictly."""
+    values: Annotated[list[NonNegative], Field(min_length=1)]
+    """The delay [s] from each switching time on, one per time."""
+    in_order: bool = True
+    """The receiver never goes back to a packet older than the newest it has seen."""
+
+
+class JitterChannels(_Section):
+    """I.i.d. delays minimum + Uniform(0, spread) redrawn every period s, seeded per
+    channel (flexsync.SwitchingDelay.jitter)."""
+
+    kind: Literal["jitter"]
+    minimum: NonNegative
+    """Smallest delay [s], >= 0."""
+    spread: NonNegative
+    """Width of the uniform jitter [s], >= 0."""
+    period: Positive
+    """How often the delay is redrawn [s], > 0."""
+    t_end: Positive | None = None
+    """Draw delays up to this time [s] (default: simulation.t_end)."""
+    seed: Seed | None = None
+    """Seed from which every channel's own seed is derived (default: the top-level seed)."""
+    in_order: bool = True
+    """The receiver never goes back to a packet older than the newest it has seen."""
+
+
+class RandomWalkChannels(_Section):
+    """A random walk of the delay (steps +-step every period s) reflected into
+    [lower, upper], seeded per channel (flexsync.SwitchingDelay.random_walk)."""
+
+    kind: Literal["random_walk"]
+    start: NonNegative
+    """Delay at t = 0 [s], in [lower, upper]."""
+    step: NonNegative
+    """Size of each step [s], >= 0."""
+    lower: NonNegative
+    """Smallest delay [s]."""
+    upper: NonNegative
+    """Largest delay [s]."""
+    period: Positive
+    """Time between steps [s], > 0."""
+    t_end: Positive | None = None
+    """Walk up to this time [s] (default: simulation.t_end)."""
+    seed: Seed | None = None
+    """Seed from which every channel's own seed is derived (default: the top-level seed)."""
+    in_order: bool = True
+    """The receiver never goes back to a packet older than the newest it has seen."""
+
+
+class SampledChannels(_Section):
+    """Packets every 1 / rate s, each delivered delay s later unless lost (seeded per
+    channel); the receiver holds the newest packet (flexsync.Sampled)."""
+
+    kind: Literal["sampled"]
+    rate: Positive
+    """Transmissions per second [Hz], > 0."""
+    delay: NonNegative = 0.0
+    """Transport delay of every packet [s], >= 0."""
+    loss: Probability = 0.0
+    """Loss probability (with burst: in the Gilbert-Elliott bad state), in [0, 1]."""
+    burst: Annotated[list[Probability], Field(min_length=2, max_length=2)] | None = None
+    """Gilbert-Elliott transition probabilities per packet [p_good_to_bad, p_bad_to_good]."""
+    seed: Seed | None = None
+    """Seed from which every channel's own seed is derived (default: the top-level seed)."""
+    seeds: list[Seed] | None = None
+    """The loss seed of each channel, in channel order (instead of seed)."""
+    offset: NonNegative = 0.0
+    """Time of the first transmission [s], in [0, 1 / rate)."""
+
+
+_CHANNEL_MODELS = {
+    "sine": SineChannels,
+    "switching": SwitchingChannels,
+    "jitter": JitterChannels,
+    "random_walk": RandomWalkChannels,
+    "sampled": SampledChannels,
+}
+
+
+def _channel_tag(value):
+    if isinstance(value, dict):
+        kind = value.get("kind")
+        return f"<channels:{kind}>" if isinstance(kind, str) else None
+    return None
+
+
+ChannelsField = Annotated[
+    Union[  # noqa: UP007
+        tuple(Annotated[cls, Tag(f"<channels:{k}>")] for k, cls in _CHANNEL_MODELS.items())
+    ],
+    Discriminator(_channel_tag),
+]
 
 
 class InitialSpec(_Section):
@@ -528,7 +698,10 @@ class ScenarioSpec(_Section):
     network: NetworkSpec
     delays: DelaysField = 0.0
     """Channel delays [s]: one number, or a table."""
-    controller: ControllerSpec = ControllerSpec()
+    controller: ControllerField = ControllerSpec()
+    """The control law: the paper's (default), or a baseline with type = "rigid" or "pd"."""
+    channels: ChannelsField | None = None
+    """Time-varying, sampled or lossy channels (replace delays; solver "rk4-reference")."""
     initial: InitialSpec
     simulation: SimulationSpec
     output: OutputSpec = OutputSpec()
@@ -547,7 +720,12 @@ class ScenarioSpec(_Section):
 
 
 #: Tags of the tagged unions, and the models they select (for "did you mean").
-_TAGGED = {f"<{k}>": cls for k, cls in DISTRIBUTIONS.items()} | {"<delays>": DelaysSpec}
+_TAGGED = (
+    {f"<{k}>": cls for k, cls in DISTRIBUTIONS.items()}
+    | {"<delays>": DelaysSpec}
+    | {f"<controller:{k}>": cls for k, cls in _CONTROLLER_MODELS.items()}
+    | {f"<channels:{k}>": cls for k, cls in _CHANNEL_MODELS.items()}
+)
 _TAGS = set(_TAGGED) | {"<number>", "<per-agent>", "<per-agent-joint>", "<integer>", "<float>"}
 
 
@@ -632,6 +810,7 @@ class ScenarioRun:
             seed=self.seed,
             description=self.description,
             header=header,
+            channels=self._channel_table(),
         )
 
     def to_document(self) -> dict:
@@ -642,7 +821,11 @@ class ScenarioRun:
             output=self.output.model_dump(),
             seed=self.seed,
             description=self.description,
+            channels=self._channel_table(),
         )
+
+    def _channel_table(self) -> dict | None:
+        return None if self.spec.channels is None else _channel_table(self.spec)
 
 
 # ---------------------------------------------------------------------------
@@ -876,14 +1059,30 @@ def _from_pydantic(err: dict) -> Issue:
                 message += f"; did you mean {json.dumps(close[0])}?"
     elif kind == "union_tag_invalid":
         tag_value = str(ctx.get("tag", "")).strip("<>")
-        names = list(DISTRIBUTIONS)
-        message = f"unknown distribution {json.dumps(tag_value)}; expected one of " + ", ".join(
+        what, key, names = "distribution", "distribution", list(DISTRIBUTIONS)
+        for prefix, label, field_key, options in (
+            ("controller:", "controller type", "type", CONTROLLER_TYPES),
+            ("channels:", "channel kind", "kind", CHANNEL_KINDS),
+        ):
+            if tag_value.startswith(prefix):
+                tag_value = tag_value.removeprefix(prefix)
+                what, key, names = label, field_key, list(options)
+        message = f"unknown {what} {json.dumps(tag_value)}; expected one of " + ", ".join(
             json.dumps(n) for n in names
         )
         close = difflib.get_close_matches(tag_value, names, n=1, cutoff=0.6)
         if close:
             message += f"; did you mean {json.dumps(close[0])}?"
-        loc = loc + ["distribution"]
+        loc = loc + [key]
+    elif kind == "union_tag_not_found" and loc and loc[-1] == "channels":
+        names = ", ".join(json.dumps(n) for n in CHANNEL_KINDS)
+        if isinstance(value, dict):
+            message = f"the channels table needs the key 'kind' (one of {names})"
+            if "kind" in value:
+                message += f", got {_show(value['kind'])}"
+                loc = loc + ["kind"]
+        else:
+            message = f"expected a table with the key 'kind' (one of {names}){got}"
     elif kind == "union_tag_not_found":
         names = ", ".join(json.dumps(n) for n in DISTRIBUTIONS)
         if isinstance(value, dict):
@@ -1024,14 +1223,28 @@ def _resolve(spec: ScenarioSpec, document: dict, problems: _Problems, source, de
         graph.require(controller.connectivity)
     except ValueError as exc:
         needs = {"strong": "a strongly connected", "spanning_tree": "a spanning tree in the"}
-        problems.add(
-            "network",
-            f"{exc}; controller.proposition = {controller.proposition} needs "
-            f"{needs[controller.connectivity]} network",
+        law = (
+            f"controller.proposition = {controller.proposition}"
+            if isinstance(controller, PaperController)
+            else f"controller.type = {json.dumps(spec.controller.type)}"
         )
+        problems.add("network", f"{exc}; {law} needs {needs[controller.connectivity]} network")
     delays = _delays(spec.delays, spec.network, graph, spec.seed, problems)
     problems.stop_if_any()
-    if controller.proposition == 1 and np.any(delays > 0):
+    channels = None
+    if spec.channels is not None:
+        channels = _channels(spec, graph, delays, problems)
+        problems.stop_if_any()
+    if getattr(controller, "proposition", None) == 1 and (
+        np.any(delays > 0) or channels is not None
+    ):
+        if channels is not None:
+            problems.add(
+                "controller.proposition",
+                "Proposition 1 assumes no delays (A.1), but [channels] delays every channel; "
+                "use proposition = 2",
+            )
+            raise _Stop
         problems.add(
             "controller.proposition",
             "Proposition 1 assumes no delays (A.1), but the delays go up to "
@@ -1046,6 +1259,7 @@ def _resolve(spec: ScenarioSpec, document: dict, problems: _Problems, source, de
             graph=graph,
             controller=controller,
             delays=delays,
+            channels=channels,
             name=name,
             **initial,
         )
@@ -1099,7 +1313,11 @@ def _sizes(spec: ScenarioSpec, problems: _Problems) -> tuple[int, int]:
         for name in ROBOT_FIELDS
     ]
     candidates += [(f"initial.{k}", getattr(spec.initial, k)) for k in INITIAL_FIELDS]
-    candidates += [(f"controller.{k}", getattr(spec.controller, k)) for k in GAINS]
+    candidates += [
+        (f"controller.{k}", getattr(spec.controller, k))
+        for k in GAINS + BASELINE_GAINS
+        if hasattr(spec.controller, k)
+    ]
     for path, value in candidates:
         n, k = _shape(value)
         if n is not None and n_agents is None:
@@ -1347,7 +1565,30 @@ def _random(spec, shape, seed: int, path: str, problems: _Problems):
     return out
 
 
-def _controller(spec: ControllerSpec, shape, problems: _Problems):
+def _baseline(spec, shape, problems: _Problems):
+    gains = {}
+    for name in BASELINE_GAINS:
+        value = getattr(spec, name)
+        gains[name] = (
+            _array(value, shape, f"controller.{name}", problems)
+            if isinstance(value, list)
+            else float(value)
+        )
+    if any(v is None for v in gains.values()):
+        return None, None
+    controller = resolved = None
+    with problems.at("controller", BASELINE_GAINS + ("measure",)):
+        if spec.type == "rigid":
+            controller = RigidConsensus(measure=spec.measure, **gains)
+        else:
+            controller = MotorPD(**gains)
+        resolved = controller.resolve(*shape)
+    return controller, resolved
+
+
+def _controller(spec, shape, problems: _Problems):
+    if spec.type != "paper":
+        return _baseline(spec, shape, problems)
     gains = {}
     for name in GAINS:
         value = getattr(spec, name)
@@ -1485,6 +1726,87 @@ def _channel_delays(value, graph: Graph, path: str, problems: _Problems):
     return out
 
 
+def channel_seed(seed: int, k: int) -> int:
+    """The seed of channel ``k`` (in channel order) of a ``[channels]`` table whose
+    ``seed`` is ``seed``: ``SeedSequence(seed, spawn_key=(k,))``'s first 63-bit word."""
+    state = np.random.SeedSequence(seed, spawn_key=(k,)).generate_state(1, np.uint64)[0]
+    return int(state >> np.uint64(1))
+
+
+def _channel_table(spec: ScenarioSpec) -> dict:
+    """The ``[channels]`` table with its defaults made explicit (``t_end``, ``seed``)."""
+    table = spec.channels.model_dump(exclude_none=True)
+    if "t_end" in type(spec.channels).model_fields and "t_end" not in table:
+        table["t_end"] = spec.simulation.t_end
+    if "seed" in type(spec.channels).model_fields and "seeds" not in table:
+        table.setdefault("seed", spec.seed)
+    if "burst" in table:
+        table["burst"] = list(table["burst"])
+    return {k: table[k] for k in type(spec.channels).model_fields if k in table}
+
+
+def _build_channels(table: Mapping, n_edges: int) -> tuple:
+    """One channel per edge from a ``[channels]`` table (defaults explicit)."""
+    kind = table["kind"]
+    params = {k: v for k, v in table.items() if k not in ("kind", "seed", "seeds")}
+    if kind == "sine":
+        return (SineDelay(**params),) * n_edges
+    if kind == "switching":
+        return (SwitchingDelay(tuple(params["times"]), tuple(params["values"]),
+                               params.get("in_order", True)),) * n_edges  # fmt: skip
+    if kind == "sampled":
+        if params.get("burst") is not None:
+            params["burst"] = tuple(params["burst"])
+        seeds = table.get("seeds")
+        if seeds is None:
+            seeds = [channel_seed(table.get("seed", 0), k) for k in range(n_edges)]
+        return tuple(Sampled(seed=int(sd), **params) for sd in seeds)
+    make = SwitchingDelay.jitter if kind == "jitter" else SwitchingDelay.random_walk
+    return tuple(make(seed=channel_seed(table["seed"], k), **params) for k in range(n_edges))
+
+
+def _channels(spec: ScenarioSpec, graph: Graph, delays, problems: _Problems):
+    ch = spec.channels
+    if spec.simulation.solver != "rk4-reference":
+        problems.add(
+            "simulation.solver",
+            f'[channels] (kind = "{ch.kind}") runs on solver = "rk4-reference" only (the '
+            f"compiled solvers take constant delays), got {json.dumps(spec.simulation.solver)}",
+        )
+    if np.any(np.asarray(delays) != 0):
+        problems.add("delays", "[channels] replaces the delays of every channel; leave delays out")
+    if ch.kind == "switching" and len(ch.times) != len(ch.values):
+        problems.add(
+            "channels.values", f"{len(ch.values)} values for {len(ch.times)} times; give one each"
+        )
+    if ch.kind == "sampled":
+        if ch.seeds is not None and ch.seed is not None:
+            problems.add("channels.seeds", "give seed or seeds, not both")
+        elif ch.seeds is not None and len(ch.seeds) != graph.n_edges:
+            problems.add(
+                "channels.seeds",
+                f"{len(ch.seeds)} seeds for {graph.n_edges} channels; give one per channel",
+            )
+        if ch.offset * ch.rate >= 1:
+            problems.add(
+                "channels.offset", f"must be < 1 / rate = {1 / ch.rate:g} s, got {ch.offset!r}"
+            )
+    if ch.kind in ("jitter", "random_walk"):
+        t_end = ch.t_end if ch.t_end is not None else spec.simulation.t_end
+        if t_end / ch.period > MAX_STEPS:
+            problems.add(
+                "channels.period",
+                f"t_end / period = {t_end / ch.period:.3g} switches; at most {MAX_STEPS:.0e}",
+            )
+    if problems.issues:
+        return None
+    fields = tuple(type(ch).model_fields)
+    out = None
+    with problems.at("channels", fields):
+        out = _build_channels(_channel_table(spec), graph.n_edges)
+    return out
+
+
 def _check_simulation(sim: dict, scenario: Scenario, problems: _Problems) -> None:
     """The checks of flexsync.solvers.grid.make_grid, and the size of the run, without
     building the grid."""
@@ -1540,6 +1862,13 @@ def _check_simulation(sim: dict, scenario: Scenario, problems: _Problems) -> Non
                 "themselves) or use fewer distinct delays",
             )
     problems.stop_if_any()
+    if scenario.channels is not None:
+        if steps <= 2_000_000:
+            from flexsync.simulate import _grid
+
+            with problems.at("simulation", SIMULATION_FIELDS):
+                _grid(scenario, t_end, dt, order, sim["save_every"], sim["solver"])
+        return
     if steps <= 2_000_000:
         from flexsync.solvers.grid import make_grid
 
@@ -1793,6 +2122,7 @@ def scenario_document(
     output: Mapping | None = None,
     seed: int = 0,
     description: str = "",
+    channels: Mapping | None = None,
 ) -> dict:
     """The resolved document of ``scenario``: every value explicit.
 
@@ -1806,6 +2136,16 @@ def scenario_document(
         The ``[output]`` table (default: the defaults).
     seed : int
         Recorded as the top-level seed.
+    channels : mapping, optional
+        The ``[channels]`` table to write when it rebuilds the scenario's channels
+        exactly (how a file's jitter or random-walk channels are written back); by
+        default the table is written from the channels themselves, which works when
+        they are all alike (or :class:`~flexsync.Sampled` differing only in seed).
+
+    Raises
+    ------
+    TypeError
+        For a controller or channels that files cannot describe.
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
@@ -1818,11 +2158,12 @@ def scenario_document(
     sim = SimulationSpec.model_validate(_plain(sim, "simulation")).model_dump()
     out = OutputSpec.model_validate(_plain(output or {}, "output")).model_dump()
     sc = scenario
-    if not isinstance(sc.controller, PaperController):
+    if not isinstance(sc.controller, PaperController | RigidConsensus | MotorPD):
         raise TypeError(
-            "scenario files describe the paper's controller only so far, got a "
-            f"{type(sc.controller).__name__}"
+            "scenario files describe the paper's controller, RigidConsensus and MotorPD, "
+            f"got a {type(sc.controller).__name__}"
         )
+    channel_table = _channels_document(sc, channels)
     robots: dict[str, Any] = {"n_agents": sc.n_agents, "n_joints": sc.n_joints}
     robots["plant"] = {k: _compact(getattr(sc.plant, k)) for k in ROBOT_FIELDS}
     if sc.model is not None:
@@ -1848,9 +2189,14 @@ def scenario_document(
             ]
         }
     ctrl = sc.controller
-    controller = {"type": "paper", "proposition": int(ctrl.proposition)}
-    controller |= {k: _compact(sc.gains[k]) for k in GAINS}
-    controller |= {"realisation": ctrl.realisation, "motor_damping": ctrl.motor_damping}
+    if isinstance(ctrl, PaperController):
+        controller = {"type": "paper", "proposition": int(ctrl.proposition)}
+        controller |= {k: _compact(sc.gains[k]) for k in GAINS}
+        controller |= {"realisation": ctrl.realisation, "motor_damping": ctrl.motor_damping}
+    else:
+        controller = {"type": ctrl.name} | {k: _compact(sc.gains[k]) for k in BASELINE_GAINS}
+        if isinstance(ctrl, RigidConsensus):
+            controller["measure"] = ctrl.measure
     initial = {k: _compact(getattr(sc, k)) for k in INITIAL_FIELDS} | {"history": "rest"}
     doc = {
         "format_version": FORMAT_VERSION,
@@ -1865,7 +2211,69 @@ def scenario_document(
         "simulation": sim,
         "output": out,
     }
+    if channel_table is not None:
+        doc["channels"] = channel_table
     return doc
+
+
+def _channels_document(sc: Scenario, table: Mapping | None) -> dict | None:
+    """The ``[channels]`` table of ``sc``: ``table`` when it rebuilds the scenario's
+    channels exactly, else one written from the channels themselves (all alike)."""
+    chans = sc.channels
+    if chans is None:
+        return None
+    if table is not None:
+        table = _plain(table, "channels")
+        try:
+            if _build_channels(table, len(chans)) == tuple(chans):
+                return table
+        except (ValueError, TypeError, KeyError):
+            pass
+    first = chans[0]
+    if isinstance(first, Sampled) and all(
+        isinstance(c, Sampled) and _with_seed(c, first.seed) == first for c in chans
+    ):
+        out: dict[str, Any] = {"kind": "sampled", "rate": float(first.rate)}
+        out |= {"delay": float(first.delay), "loss": float(first.loss)}
+        if first.burst is not None:
+            out["burst"] = [float(p) for p in first.burst]
+        out |= {"seeds": [int(c.seed) for c in chans], "offset": float(first.offset)}
+        return out
+    if all(c == first for c in chans):
+        if type(first) is SineDelay:
+            return {
+                "kind": "sine",
+                "mean": float(first.mean),
+                "amplitude": float(first.amplitude),
+                "frequency": float(first.frequency),
+                "phase": float(first.phase),
+            }
+        if type(first) is SwitchingDelay:
+            return {
+                "kind": "switching",
+                "times": [float(t) for t in first.times],
+                "values": [float(v) for v in first.values],
+                "in_order": bool(first.in_order),
+            }
+    kinds = sorted({type(c).__name__ for c in chans})
+    raise TypeError(
+        "scenario files describe channels that are all alike (one SineDelay or "
+        "SwitchingDelay for every channel, or Sampled channels differing only in seed), "
+        "or the [channels] table of a file they were read from; got "
+        f"{', '.join(kinds)} channels that differ"
+    )
+
+
+def _with_seed(channel: Sampled, seed: int) -> Sampled:
+    """``channel`` with another loss seed."""
+    return Sampled(
+        rate=channel.rate,
+        delay=channel.delay,
+        loss=channel.loss,
+        burst=channel.burst,
+        seed=seed,
+        offset=channel.offset,
+    )
 
 
 def dumps(
@@ -1876,6 +2284,7 @@ def dumps(
     seed: int = 0,
     description: str = "",
     header: str | None = None,
+    channels: Mapping | None = None,
 ) -> str:
     """``scenario`` as a resolved TOML scenario file (see :func:`scenario_document`).
 
@@ -1883,7 +2292,12 @@ def dumps(
     it gives bit-identical results (floats are written with ``repr``, exactly).
     """
     doc = scenario_document(
-        scenario, simulation=simulation, output=output, seed=seed, description=description
+        scenario,
+        simulation=simulation,
+        output=output,
+        seed=seed,
+        description=description,
+        channels=channels,
     )
     if header is None:
         from flexsync import __version__
