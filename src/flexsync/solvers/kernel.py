@@ -500,7 +500,7 @@ def _first_bad(x, blowup):
 # Fixed-step RK4 on a grid
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", nogil=True)
 def _run_rk4(
     x0, times, node_class, record, B, net, receivers, Pr, flags, cls_delay, tol, blowup,
     rec_x, rec_sig, nblk,
@@ -607,7 +607,7 @@ def _scaled_rms(a, b, x, rtol, atol, inv_h):
     return np.sqrt(acc / fa.size)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", nogil=True)
 def _run_adaptive(
     x0, A, c, e, P, expo, beta, order, rtol, atol, h_first, hmax, hmin, max_steps,
     bps, bp_class, out_times, B, net, receivers, Pr, flags, cls_delay, tau_max, tol,
