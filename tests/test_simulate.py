@@ -114,6 +114,7 @@ def test_scenario_validation_errors(build, message):
 
 def test_proposition1_accepts_a_graph_with_only_a_spanning_tree():
     sc = fs.paper_scenario(0.0, graph=fs.Graph.path(3))
+    assert sc.controller.b1 == 0 and fs.proposition1(lam1=1.5).connectivity == "spanning_tree"
     res = fs.simulate(sc, t_end=30.0, save_every=100)
     assert metrics.disagreement(res)[-1] < 1e-6
 

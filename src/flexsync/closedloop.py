@@ -150,10 +150,6 @@ class ClosedLoop:
         return self.x0.shape[2]
 
     @property
-    def n_controller_states(self) -> int:
-        return self.n_rows - PLANT_ROWS - 2
-
-    @property
     def in_degree(self) -> np.ndarray:
         """Weighted in-degree per agent, shape (N,)."""
         return np.bincount(self.receivers, weights=self.weights, minlength=self.n_agents)

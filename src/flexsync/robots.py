@@ -124,11 +124,6 @@ class Robots:
         """A copy with some fields replaced (same validation)."""
         return replace(self, **changes)
 
-    def subset(self, agents) -> Robots:
-        """The robots with the given agent indices."""
-        idx = np.asarray(agents)
-        return Robots(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
-
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Robots):
             return NotImplemented
