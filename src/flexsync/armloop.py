@@ -48,6 +48,7 @@ from flexsync.arms import (
     arms_plant_accelerations,
     arms_reference_torque_jet,
 )
+from flexsync.closedloop import PLANT_ROWS, Q1, Q2, V1, V2, LoopShape, shared_arrays
 from flexsync.controllers.paper import (
     GAIN_NAMES,
     PaperController,
@@ -64,9 +65,6 @@ __all__ = [
     "is_arm_scenario",
 ]
 
-Q1, V1, Q2, V2 = 0, 1, 2, 3
-PLANT_ROWS = 4
-
 
 def is_arm_scenario(scenario) -> bool:
     """Whether ``scenario``'s plant is a :class:`~flexsync.arms.PlanarArms`."""
@@ -74,7 +72,7 @@ def is_arm_scenario(scenario) -> bool:
 
 
 @dataclass(frozen=True, eq=False)
-class ArmLoop:
+class ArmLoop(LoopShape):
     """Flat arrays of an arm :class:`~flexsync.scenario.Scenario`.
 
     Attributes
@@ -123,11 +121,6 @@ class ArmLoop:
                 "arm scenarios run the paper's controller (PaperController) only, got "
                 f"{type(ctrl).__name__}"
             )
-        n_ctrl = ctrl.n_states
-        x0 = np.zeros((sc.n_agents, PLANT_ROWS + n_ctrl + 2, sc.n_joints))
-        x0[:, Q1], x0[:, V1], x0[:, Q2], x0[:, V2] = sc.q1_0, sc.dq1_0, sc.q2_0, sc.dq2_0
-        past = np.zeros((sc.n_agents, 4, sc.n_joints))
-        past[:, 0] = sc.q1_0
         g = sc.graph
         n_edges = g.senders.shape[0]
         gather = csr_matrix(
@@ -138,35 +131,12 @@ class ArmLoop:
             plant_p=sc.plant.pack(),
             model_p=sc.nominal.pack(),
             gains={k: np.array(sc.gains[k], dtype=float) for k in GAIN_NAMES},
-            indptr=g.indptr,
-            senders=g.senders,
-            receivers=g.receivers,
-            weights=g.weights,
-            delays=np.asarray(sc.delays, dtype=float),
-            channels=sc.channels,
             two_state=ctrl.realisation == "two_state",
             velocity_damping=ctrl.motor_damping == "velocity",
-            x0=x0,
-            past_jet=past,
             gather=gather,
             in_degree=deg,
+            **shared_arrays(sc, ctrl.n_states),
         )
-
-    @property
-    def n_agents(self) -> int:
-        return self.x0.shape[0]
-
-    @property
-    def n_rows(self) -> int:
-        return self.x0.shape[1]
-
-    @property
-    def n_joints(self) -> int:
-        return self.x0.shape[2]
-
-    @property
-    def n_controller_states(self) -> int:
-        return self.n_rows - PLANT_ROWS - 2
 
     def _slice(self, packed: np.ndarray, k: int) -> np.ndarray:
         n = self.n_joints

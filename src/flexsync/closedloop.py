@@ -64,8 +64,45 @@ SIGNALS = ("u", "e1", "eps1", "eps2", "ur", "identity_link", "identity_motor", "
 PARAMS = PARAMETERS
 
 
+def shared_arrays(sc: Scenario, n_ctrl: int) -> dict:
+    """What every compiled closed loop holds alike: the initial state ``x0`` (rows
+    ``q1, q1', q2, q2'``, ``n_ctrl`` controller states, ``s1, s2``), the constant past
+    jet ``(q1(0), 0, 0, 0)`` and the channels by receiver with their delays."""
+    x0 = np.zeros((sc.n_agents, PLANT_ROWS + n_ctrl + 2, sc.n_joints))
+    x0[:, Q1], x0[:, V1], x0[:, Q2], x0[:, V2] = sc.q1_0, sc.dq1_0, sc.q2_0, sc.dq2_0
+    past = np.zeros((sc.n_agents, 4, sc.n_joints))
+    past[:, 0] = sc.q1_0
+    g = sc.graph
+    return dict(
+        indptr=g.indptr,
+        senders=g.senders,
+        receivers=g.receivers,
+        weights=g.weights,
+        delays=np.asarray(sc.delays, dtype=float),
+        channels=sc.channels,
+        x0=x0,
+        past_jet=past,
+    )
+
+
+class LoopShape:
+    """Sizes read off ``x0`` of shape (agent, row, joint)."""
+
+    @property
+    def n_agents(self) -> int:
+        return self.x0.shape[0]
+
+    @property
+    def n_rows(self) -> int:
+        return self.x0.shape[1]
+
+    @property
+    def n_joints(self) -> int:
+        return self.x0.shape[2]
+
+
 @dataclass(frozen=True, eq=False)
-class ClosedLoop:
+class ClosedLoop(LoopShape):
     """Flat arrays of a :class:`~flexsync.scenario.Scenario`, what solvers consume.
 
     Attributes
@@ -113,41 +150,16 @@ class ClosedLoop:
         sc = scenario
         ctrl = sc.controller
         law = law_code(ctrl)
-        n_ctrl = max(ctrl.n_states, 1)
-        x0 = np.zeros((sc.n_agents, PLANT_ROWS + n_ctrl + 2, sc.n_joints))
-        x0[:, Q1], x0[:, V1], x0[:, Q2], x0[:, V2] = sc.q1_0, sc.dq1_0, sc.q2_0, sc.dq2_0
-        past = np.zeros((sc.n_agents, 4, sc.n_joints))
-        past[:, 0] = sc.q1_0
-        g = sc.graph
         return cls(
             plant=np.stack([getattr(sc.plant, p) for p in PARAMS]),
             model=np.stack([getattr(sc.nominal, p) for p in PARAMS]),
             gains=_gain_slots(sc.gains, sc.q1_0.shape),
-            indptr=g.indptr,
-            senders=g.senders,
-            receivers=g.receivers,
-            weights=g.weights,
-            delays=np.asarray(sc.delays, dtype=float),
-            channels=sc.channels,
             law=law,
             custom=(ctrl, sc.gains, sc.nominal) if law == CUSTOM else None,
             two_state=getattr(ctrl, "realisation", "sigma") == "two_state",
             velocity_damping=getattr(ctrl, "motor_damping", "tracking") == "velocity",
-            x0=x0,
-            past_jet=past,
+            **shared_arrays(sc, max(ctrl.n_states, 1)),
         )
-
-    @property
-    def n_agents(self) -> int:
-        return self.x0.shape[0]
-
-    @property
-    def n_rows(self) -> int:
-        return self.x0.shape[1]
-
-    @property
-    def n_joints(self) -> int:
-        return self.x0.shape[2]
 
     @property
     def in_degree(self) -> np.ndarray:
