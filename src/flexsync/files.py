@@ -165,10 +165,13 @@ class ScenarioFileError(ValueError):
         self.source = source
         super().__init__(self.report())
 
+    #: What the heading calls the invalid input.
+    kind = "scenario"
+
     def report(self) -> str:
         """All issues, one per line, after a heading."""
         n = len(self.issues)
-        head = f"invalid scenario{f' {self.source}' if self.source else ''}"
+        head = f"invalid {self.kind}{f' {self.source}' if self.source else ''}"
         head += f" ({n} problem{'s' if n != 1 else ''}):"
         return "\n".join([head] + [f"  {i.format(self.source)}" for i in self.issues])
 

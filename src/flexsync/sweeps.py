@@ -117,11 +117,7 @@ _EXECUTION_ONLY = ("batch_size",)
 class SweepFileError(files.ScenarioFileError):
     """A sweep definition that cannot be used; ``issues`` lists every problem."""
 
-    def report(self) -> str:
-        n = len(self.issues)
-        head = f"invalid sweep{f' {self.source}' if self.source else ''}"
-        head += f" ({n} problem{'s' if n != 1 else ''}):"
-        return "\n".join([head] + [f"  {i.format(self.source)}" for i in self.issues])
+    kind = "sweep"
 
 
 class SweepError(RuntimeError):
