@@ -208,6 +208,7 @@ def _summary(result, run, written) -> dict:
         "n_joints": run.scenario.n_joints,
         "n_channels": run.scenario.graph.n_edges,
         "max_delay_s": run.scenario.max_delay,
+        "delays": _delays_text(run.scenario),
         "seed": run.seed,
         "flexsync_version": __version__,
         "wall_s": float(result.stats.get("wall_s", float("nan"))),
@@ -239,7 +240,7 @@ def _summary_text(s: dict, result, out: Path, written) -> str:
     consensus = ", ".join(f"{v:.6g}" for v in s["consensus_value_rad"])
     rows = [
         ("robots", f"{s['n_agents']} x {s['n_joints']} joint(s), {s['n_channels']} channels"),
-        ("delays", f"up to {s['max_delay_s']:g} s"),
+        ("delays", s["delays"]),
         (
             "horizon",
             f"t = {s['t_end_s']:g} s, {s['n_steps']} steps in {s['wall_s']:.2f} s",
@@ -258,6 +259,19 @@ def _summary_text(s: dict, result, out: Path, written) -> str:
     lines += [f"  {k:<{width}}  {v}" for k, v in rows]
     lines.append(f"wrote {out}{os.sep}: " + ", ".join(p.name for p in written))
     return "\n".join(lines)
+
+
+def _delays_text(sc) -> str:
+    """How the scenario's channels delay, in a few words."""
+    if sc.channels is None:
+        return f"delays up to {sc.max_delay:g} s"
+    kinds = sorted({type(ch).__name__ for ch in sc.channels if ch is not None})
+    return f"{', '.join(kinds)} channels"
+
+
+def _controller_text(sc) -> str:
+    proposition = getattr(sc.controller, "proposition", None)
+    return f"Proposition {proposition}" if proposition else type(sc.controller).__name__
 
 
 def _validate(args: argparse.Namespace) -> int:
@@ -284,8 +298,8 @@ def _validate(args: argparse.Namespace) -> int:
     else:
         print(
             f"{args.file}: valid. {sc.name!r}: {sc.n_agents} robots x {sc.n_joints} joint(s), "
-            f"{sc.graph.n_edges} channels, delays up to {sc.max_delay:g} s, Proposition "
-            f"{sc.controller.proposition}; t_end = {sim['t_end']:g} s, dt = {sim['dt']:g} s"
+            f"{sc.graph.n_edges} channels, {_delays_text(sc)}, {_controller_text(sc)}; "
+            f"t_end = {sim['t_end']:g} s, dt = {sim['dt']:g} s"
         )
     return EXIT_OK
 
