@@ -44,9 +44,7 @@ def main(t_end: float = 12.0, out: str = "docs/images/arms_consensus.png") -> di
             ax.plot(res.t, res.q1[:, i, j], lw=1, label=f"arm {i + 1}")
         ax.set_ylabel(f"q1, joint {j + 1} [rad]")
     axes[0].legend(ncol=3, fontsize=8)
-    axes[0].set_title(
-        "Six two-link flexible arms, delays in [0.1, 1] s (Proposition 2)"
-    )
+    axes[0].set_title("Six two-link flexible arms, delays in [0.1, 1] s (Proposition 2)")
     axes[2].semilogy(res.t, d)
     axes[2].set_ylabel("disagreement [rad]")
     axes[2].set_xlabel("t [s]")
