@@ -47,7 +47,7 @@ from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal, get_args, get_origin
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, StrictStr, ValidationError
@@ -717,21 +717,10 @@ def _path_problems(path: str) -> list[str]:
                 msg += f"; did you mean {close[0]!r}?"
             where = ".".join(str(p) for p in parts[:depth]) or "the top level"
             return [f"{msg} (allowed at {where}: {', '.join(allowed)})"]
-        models = [m for k in known for m in _models_in(k.model_fields[part].annotation)]
+        models = [m for k in known for m in files._models_in(k.model_fields[part].annotation)]
         if not models:
             return []  # a value, not a table: deeper parts index into it
     return []
-
-
-def _models_in(annotation) -> list[type[BaseModel]]:
-    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-        return [annotation]
-    out: list[type[BaseModel]] = []
-    for arg in get_args(annotation) if get_origin(annotation) is not None else ():
-        for m in _models_in(arg):
-            if m not in out:
-                out.append(m)
-    return out
 
 
 def _issues(exc: ValidationError, prefix: tuple) -> list[files.Issue]:
