@@ -1770,12 +1770,6 @@ def _build_channels(table: Mapping, n_edges: int) -> tuple:
 
 def _channels(spec: ScenarioSpec, graph: Graph, delays, problems: _Problems):
     ch = spec.channels
-    if spec.simulation.solver != "rk4-reference":
-        problems.add(
-            "simulation.solver",
-            f'[channels] (kind = "{ch.kind}") runs on solver = "rk4-reference" only (the '
-            f"compiled solvers take constant delays), got {json.dumps(spec.simulation.solver)}",
-        )
     if np.any(np.asarray(delays) != 0):
         problems.add("delays", "[channels] replaces the delays of every channel; leave delays out")
     if ch.kind == "switching" and len(ch.times) != len(ch.values):
@@ -1816,6 +1810,12 @@ def _check_simulation(sim: dict, scenario: Scenario, problems: _Problems) -> Non
     t_end, dt = sim["t_end"], sim["dt"]
     if dt > t_end:
         problems.add("simulation.dt", f"must be <= simulation.t_end = {t_end:g} s, got {dt:g} s")
+    from flexsync.simulate import solver_problem
+
+    problem = solver_problem(scenario, sim["solver"])
+    if problem is not None:
+        problems.add("simulation.solver", problem)
+        return
     if not sim["solver"].startswith("rk4"):
         return  # the fixed-step checks below are RK4's
     delays = scenario.delays

@@ -14,12 +14,13 @@ from flexsync.closedloop import (
     transmitted,
     transmitted_rate,
 )
+from flexsync.controllers.custom import CustomController
 from flexsync.result import Result, SimulationError
 from flexsync.scenario import Scenario
 from flexsync.solvers import reference
 from flexsync.solvers.grid import TimeGrid, make_grid
 
-__all__ = ["simulate", "SOLVERS"]
+__all__ = ["simulate", "solver_problem", "SOLVERS"]
 
 #: Fixed-step classical RK4: compiled kernel (default) and the NumPy reference;
 #: adaptive embedded pairs with error control (compiled): Bogacki-Shampine 3(2),
@@ -79,14 +80,10 @@ def simulate(
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
-    if solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    problem = solver_problem(scenario, solver)
+    if problem is not None:
+        raise ValueError(problem)
     arm = armloop.is_arm_scenario(scenario)
-    if arm and solver != "rk4-reference":
-        raise ValueError(
-            f"the compiled solvers simulate the one-joint model only; a scenario of "
-            f"PlanarArms runs on solver='rk4-reference' (got solver={solver!r})"
-        )
     if solver in ("bs32", "dp54"):
         return _simulate_adaptive(
             scenario, solver, t_end, dt, save_every, discontinuity_order, blowup, throw,
@@ -112,6 +109,34 @@ def simulate(
     if throw and not result.ok:
         raise SimulationError(result.message, result)
     return result
+
+
+def solver_problem(scenario: Scenario, solver: str) -> str | None:
+    """Why ``solver`` cannot simulate ``scenario``, or ``None`` if it can.
+
+    The one place that says which solver runs what (:func:`simulate` raises it as a
+    ``ValueError``; scenario files report it on ``simulation.solver``).
+    """
+    if solver not in SOLVERS:
+        return f"solver must be one of {SOLVERS}, got {solver!r}"
+    if solver == "rk4-reference":
+        return None
+    if armloop.is_arm_scenario(scenario):
+        return (
+            "the compiled solvers simulate the one-joint model only; a scenario of "
+            f"PlanarArms runs on solver='rk4-reference' (got solver={solver!r})"
+        )
+    if isinstance(scenario.controller, CustomController):
+        return (
+            "custom controllers run on solver='rk4-reference' only (the compiled solvers "
+            f"know the built-in laws), got solver={solver!r}"
+        )
+    if scenario.channels is not None and any(c is not None for c in scenario.channels):
+        return (
+            "time-varying, sampled or lossy channels run on solver='rk4-reference' only "
+            f"(the compiled solvers take constant delays), got solver={solver!r}"
+        )
+    return None
 
 
 def _simulate_adaptive(
@@ -146,11 +171,6 @@ def _grid(scenario: Scenario, t_end, dt, order, save_every, solver) -> TimeGrid:
     add the times where what they deliver jumps."""
     if scenario.channels is None:
         return make_grid(t_end, dt, scenario.delays, order=order, save_every=save_every)
-    if solver != "rk4-reference":
-        raise ValueError(
-            "time-varying, sampled or lossy channels run on solver='rk4-reference' only "
-            f"(the compiled solvers take constant delays), got solver={solver!r}"
-        )
     t_end = float(t_end)
     plain = [c is None for c in scenario.channels]
     jumps = [np.zeros(0)]
