@@ -780,7 +780,8 @@ def test_channels_that_differ_are_refused_by_scenario_document():
         ({"channels": {"kind": "jiter"}}, "channels.kind", 'did you mean "jitter"'),
         ({"channels": {"mean": 0.1}}, "channels", "'kind'"),
         (
-            {"channels": {"kind": "sine", "mean": 0.1, "amplitude": 0.0, "frequency": 1.0}},
+            {"channels": {"kind": "sine", "mean": 0.1, "amplitude": 0.0, "frequency": 1.0},
+             "delays": 0.0},
             "simulation.solver",
             "rk4-reference",
         ),

@@ -9,13 +9,16 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import networkx as nx
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from flexsync._validation import check_finite
+
+if TYPE_CHECKING:  # networkx is imported by the conversions only (0.1 s at import)
+    import networkx as nx
 
 __all__ = ["Graph", "resolve_delays"]
 
@@ -114,6 +117,8 @@ class Graph:
     @classmethod
     def from_networkx(cls, graph: nx.DiGraph, weight: str = "weight") -> Graph:
         """Graph from a :class:`networkx.DiGraph` on nodes ``0..N-1`` (edge ``u -> v``)."""
+        import networkx as nx
+
         if not isinstance(graph, nx.DiGraph):
             raise TypeError(f"graph must be a networkx.DiGraph, got {type(graph).__name__}")
         n = graph.number_of_nodes()
@@ -187,6 +192,8 @@ class Graph:
 
     def to_networkx(self) -> nx.DiGraph:
         """The graph as a :class:`networkx.DiGraph` with ``weight`` attributes."""
+        import networkx as nx
+
         g = nx.DiGraph()
         g.add_nodes_from(range(self.n_agents))
         g.add_weighted_edges_from(zip(self.senders, self.receivers, self.weights, strict=True))
