@@ -1,0 +1,532 @@
+"""Compiled fixed-step RK4 for networks of n-joint planar arms (numba, cached on disk).
+
+The algorithm of :mod:`flexsync.solvers.reference` (what "exact" means here) for the
+closed loop of :mod:`flexsync.armloop`, compiled: classical RK4 on a
+:class:`~flexsync.solvers.grid.TimeGrid`, the transmitted link jets
+``(q1, q1', a1n, j1n)`` kept as nodes with their rates and read back by cubic Hermite
+interpolation, both one-sided rates at the nodes equal to a delay. Arrays keep the
+layout of :class:`~flexsync.armloop.ArmLoop`: agent ``i`` owns ``x[i]`` of shape
+``(rows, n)`` (``q1, q1', q2, q2'``, controller states, ``s1, s2``), because its
+physics couples its joints (``D(q1)`` is full).
+
+* History: a ring of the last ``B`` nodes (:func:`~flexsync.solvers.kernel.ring_size`)
+  of 7 rows per agent and joint, ``q1, q1', a1n, j1n`` and the rates of the last
+  three (``a1``, ``a1n'``, ``j1n'``; the rate of ``q1`` is ``q1'``).
+* Channels are CSR by receiver and grouped by delay: one search pointer and one set of
+  Hermite weights per distinct delay and stage
+  (:func:`~flexsync.solvers.kernel._locate`); at the node equal to a delay the left
+  rates of its receivers' jets are kept per channel of that delay.
+* One evaluation of the right-hand side is two passes over the agents: the stage
+  state ``x + sum_m a_m k_m`` and each arm's own nominal jet (what a channel without
+  delay delivers), then the consensus errors, the controller and the plant. For
+  large networks each pass gives one block of agents to each numba thread.
+
+The per-arm physics is :mod:`flexsync.arms` (closed-form ``D``, ``C``, ``G``, exact
+derivatives in hyper-dual arithmetic, LDL solves) and the elementwise law of
+:mod:`flexsync.controllers.paper`, compiled here, never rewritten. numba's cache does
+not see edits in those modules: after changing them delete
+``src/flexsync/**/__pycache__/*.nbi`` and ``*.nbc``.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+from numba.extending import register_jitable
+
+from flexsync.armloop import ArmLoop
+from flexsync.arms import (
+    arm_coriolis_matrix,
+    arm_inertia_matrix,
+    arm_jet_rate,
+    arm_link_jet,
+    arm_plant_accelerations,
+    arm_reference_torque_jet,
+)
+from flexsync.closedloop import SIGNALS
+from flexsync.controllers.paper import (
+    GAIN_NAMES,
+    desired_motor_sigma,
+    desired_motor_two_state,
+    motor_torque,
+)
+from flexsync.solvers.grid import TimeGrid
+from flexsync.solvers.kernel import (
+    _END,
+    _INNER,
+    _L_JUMP,
+    _L_MODE,
+    _L_S0,
+    _L_S1,
+    _MID,
+    _PAST,
+    _START,
+    _first_bad,
+    _locate,
+    n_blocks,
+    ring_size,
+)
+from flexsync.solvers.reference import _SNAP
+
+__all__ = ["integrate", "PARALLEL_MIN_AGENT_JOINTS"]
+
+#: Agent-joints from which the parallel build runs by default (a stage then takes
+#: about a millisecond). ``NUMBA_NUM_THREADS=1`` keeps every run serial.
+PARALLEL_MIN_AGENT_JOINTS = 1024
+N_SIGNALS = len(SIGNALS)
+#: Rows per agent and joint and node in the history ring.
+H_ROWS = 7
+_LAM1, _LAM2, _KD1, _KD2, _B1, _B2, _C_HAT = range(7)
+# Columns of the packed parameters (flexsync.arms): start of K, J, B2 less n^2.
+_P_K, _P_J, _P_B2 = 2, 3, 4
+
+
+# ---------------------------------------------------------------------------
+# One evaluation: pass 1 (stage state, own jets), pass 2 (the rest)
+
+
+@register_jitable
+def _jets_block(lo, hi, X, S, K, m0, ns, acoef, J, Pm):
+    """Stage state ``S = X + sum_{m0 <= m < ns} acoef[m] K[m]`` and the nominal link
+    acceleration and jerk ``J[i] = (a1n, j1n)`` of agents ``lo..hi-1``."""
+    R, n = X.shape[1], X.shape[2]
+    for i in range(lo, hi):
+        for a in range(R):
+            for q in range(n):
+                v = X[i, a, q]
+                for m in range(m0, ns):
+                    v += acoef[m] * K[m, i, a, q]
+                S[i, a, q] = v
+        a1n, j1n = arm_link_jet(S[i, 0], S[i, 1], S[i, 2], S[i, 3], Pm[i])
+        for q in range(n):
+            J[i, 0, q] = a1n[q]
+            J[i, 1, q] = j1n[q]
+
+
+@register_jitable
+def _received(i, q, S, J, Hh, DJm, Li, Lc, net, past):
+    """Weighted sum of the jets agent ``i`` receives, joint ``q``: ``(g0, g1, g2, g3)``."""
+    indptr, senders, weights, classes = net
+    g0 = 0.0
+    g1 = 0.0
+    g2 = 0.0
+    g3 = 0.0
+    for ch in range(indptr[i], indptr[i + 1]):
+        r = senders[ch]
+        c = classes[ch]
+        w = weights[ch]
+        mode = Li[c, _L_MODE]
+        if mode == _INNER:
+            s0 = Li[c, _L_S0]
+            s1 = Li[c, _L_S1]
+            l4 = Hh[s1, r, 4, q]
+            l5 = Hh[s1, r, 5, q]
+            l6 = Hh[s1, r, 6, q]
+            cj = Li[c, _L_JUMP]
+            if cj >= 0:  # the right node is a jump of this sender's input: left rates
+                for ch2 in range(indptr[r], indptr[r + 1]):
+                    if classes[ch2] == cj:
+                        l4 = DJm[ch2, 0, q]
+                        l5 = DJm[ch2, 1, q]
+                        l6 = DJm[ch2, 2, q]
+                        break
+            h0 = Lc[c, 0]
+            h1 = Lc[c, 1]
+            h2 = Lc[c, 2]
+            h3 = Lc[c, 3]
+            g0 += w * (h0 * Hh[s0, r, 0, q] + h1 * Hh[s0, r, 1, q]
+                       + h2 * Hh[s1, r, 0, q] + h3 * Hh[s1, r, 1, q])  # fmt: skip
+            g1 += w * (h0 * Hh[s0, r, 1, q] + h1 * Hh[s0, r, 4, q]
+                       + h2 * Hh[s1, r, 1, q] + h3 * l4)  # fmt: skip
+            g2 += w * (h0 * Hh[s0, r, 2, q] + h1 * Hh[s0, r, 5, q]
+                       + h2 * Hh[s1, r, 2, q] + h3 * l5)  # fmt: skip
+            g3 += w * (h0 * Hh[s0, r, 3, q] + h1 * Hh[s0, r, 6, q]
+                       + h2 * Hh[s1, r, 3, q] + h3 * l6)  # fmt: skip
+        elif mode == _PAST:
+            g0 += w * past[r, 0, q]
+            g1 += w * past[r, 1, q]
+            g2 += w * past[r, 2, q]
+            g3 += w * past[r, 3, q]
+        else:  # no delay: the sender's jet at its stage state
+            g0 += w * S[r, 0, q]
+            g1 += w * S[r, 1, q]
+            g2 += w * J[r, 0, q]
+            g3 += w * J[r, 1, q]
+    return g0, g1, g2, g3
+
+
+@register_jitable
+def _dynamics_block(
+    lo, hi, S, K, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc, net, Pp, Pm, G, past,
+    deg, flags,
+):  # fmt: skip
+    """Derivative ``K[ko]`` of agents ``lo..hi-1`` at the stage state ``S`` (own jets
+    in ``J``), their signals (if ``want_sig``) and history node (if ``node_slot >= 0``).
+    """
+    two_state, velocity_damping = flags
+    R, n = S.shape[1], S.shape[2]
+    ng = n * n
+    e = np.empty((4, n))
+    # Per joint: motor torque, q2~' and q2d'' (the last two for the identity).
+    tmp = np.empty((3, n))
+    for i in range(lo, hi):
+        for q in range(n):
+            g0, g1, g2, g3 = _received(i, q, S, J, Hh, DJm, Li, Lc, net, past)
+            d = deg[i]
+            e[0, q] = d * S[i, 0, q] - g0
+            e[1, q] = d * S[i, 1, q] - g1
+            e[2, q] = d * J[i, 0, q] - g2
+            e[3, q] = d * J[i, 1, q] - g3
+        q1 = S[i, 0]
+        v1 = S[i, 1]
+        q2 = S[i, 2]
+        v2 = S[i, 3]
+        gi = G[i]
+        p = Pm[i]
+        ur, dur, ddur = arm_reference_torque_jet(
+            q1, v1, J[i, 0], J[i, 1], e[0], e[1], e[2], e[3], p, gi[_LAM1], gi[_KD1], gi[_B1]
+        )
+        for q in range(n):
+            Kn = p[ng + _P_K * n + q]
+            if two_state:
+                q2d, dq2d, ddq2d, dc0, dc1 = desired_motor_two_state(
+                    q2[q], v2[q], S[i, 4, q], S[i, 5, q], ur[q], dur[q], ddur[q], e[0, q],
+                    e[1, q], Kn, gi[_LAM1, q], gi[_LAM2, q], gi[_C_HAT, q],
+                )  # fmt: skip
+                K[ko, i, 5, q] = dc1
+            else:
+                q2d, dq2d, ddq2d, dc0 = desired_motor_sigma(
+                    q2[q], v2[q], S[i, 4, q], ur[q], dur[q], ddur[q], e[0, q], e[1, q], Kn,
+                    gi[_LAM1, q], gi[_LAM2, q], gi[_C_HAT, q],
+                )  # fmt: skip
+            uq, eps2 = motor_torque(
+                q2[q], v2[q], q2d, dq2d, ddq2d, ur[q], p[ng + _P_J * n + q],
+                p[ng + _P_B2 * n + q], gi[_LAM2, q], gi[_KD2, q], gi[_B2, q], velocity_damping,
+            )  # fmt: skip
+            eps1 = v1[q] + gi[_LAM1, q] * e[0, q]
+            tmp[0, q] = uq
+            tmp[1, q] = v2[q] - dq2d
+            tmp[2, q] = ddq2d
+            K[ko, i, 4, q] = dc0
+            K[ko, i, R - 2, q] = eps1
+            K[ko, i, R - 1, q] = eps2
+            if want_sig:
+                sig[i, 0, q] = uq
+                sig[i, 1, q] = e[0, q]
+                sig[i, 2, q] = eps1
+                sig[i, 3, q] = eps2
+                sig[i, 4, q] = ur[q]
+                sig[i, 7, q] = q2d
+        a1, a2 = arm_plant_accelerations(q1, v1, q2, v2, tmp[0], Pp[i])
+        for q in range(n):
+            K[ko, i, 0, q] = v1[q]
+            K[ko, i, 1, q] = a1[q]
+            K[ko, i, 2, q] = v2[q]
+            K[ko, i, 3, q] = a2[q]
+        if want_sig:
+            _identity(S[i], a1, a2, tmp, e, p, gi, sig[i])
+        if node_slot >= 0:
+            da1n, dj1n = arm_jet_rate(q1, v1, q2, v2, a1, a2, p)
+            for q in range(n):
+                Hh[node_slot, i, 0, q] = q1[q]
+                Hh[node_slot, i, 1, q] = v1[q]
+                Hh[node_slot, i, 2, q] = J[i, 0, q]
+                Hh[node_slot, i, 3, q] = J[i, 1, q]
+                Hh[node_slot, i, 4, q] = a1[q]
+                Hh[node_slot, i, 5, q] = da1n[q]
+                Hh[node_slot, i, 6, q] = dj1n[q]
+
+
+@register_jitable
+def _identity(x, a1, a2, tmp, e, p, gi, sig):
+    """Signal rows 5 and 6 of one agent (state ``x``): the closed-loop identity of
+    :func:`flexsync.armloop.arm_derivatives`, with the nominal ``D``, ``C``, ``K``,
+    ``J`` (``tmp`` rows 1, 2: ``q2~'``, ``q2d''``; ``sig`` rows 2, 3: ``eps1, eps2``)."""
+    R, n = x.shape
+    ng = n * n
+    D = arm_inertia_matrix(x[0], p)
+    C = arm_coriolis_matrix(x[0], x[1], p)
+    for a in range(n):
+        dd = 0.0
+        cc = 0.0
+        for b in range(n):
+            dd += D[a, b] * (a1[b] + gi[_LAM1, b] * e[1, b])
+            cc += C[a, b] * sig[2, b]
+        spring = p[ng + _P_K * n + a] * (x[R - 2, a] - x[R - 1, a])
+        eps1 = sig[2, a]
+        sig[5, a] = dd + cc + gi[_KD1, a] * eps1 + spring + gi[_B1, a] * e[1, a]
+        dqt = tmp[1, a]
+        sig[6, a] = (
+            p[ng + _P_J * n + a] * (a2[a] - tmp[2, a] + gi[_LAM2, a] * dqt)
+            + gi[_KD2, a] * sig[3, a]
+            - spring
+            + gi[_B2, a] * dqt
+        )
+
+
+@register_jitable
+def _left_rates(cls, S, K, kk, DJm, net, receivers, Pm):
+    """Left rates ``(a1, a1n', j1n')`` of the receivers' jets at the node equal to delay
+    class ``cls``, kept per channel of that class (state ``S``, left derivative
+    ``K[kk]``)."""
+    classes = net[3]
+    n = S.shape[2]
+    for ch in range(classes.shape[0]):
+        if classes[ch] == cls:
+            i = receivers[ch]
+            da1n, dj1n = arm_jet_rate(
+                S[i, 0], S[i, 1], S[i, 2], S[i, 3], K[kk, i, 1], K[kk, i, 3], Pm[i]
+            )
+            for q in range(n):
+                DJm[ch, 0, q] = K[kk, i, 1, q]
+                DJm[ch, 1, q] = da1n[q]
+                DJm[ch, 2, q] = dj1n[q]
+
+
+@register_jitable
+def _update_block(lo, hi, X, K, h, blowup):
+    """``x += h/6 (k1 + 2 k2 + 2 k3 + k4)`` for agents ``lo..hi-1``; returns the number
+    of entries beyond ``blowup``."""
+    R, n = X.shape[1], X.shape[2]
+    bad = 0
+    for i in range(lo, hi):
+        for a in range(R):
+            for q in range(n):
+                v = X[i, a, q] + h / 6.0 * (
+                    K[0, i, a, q] + 2.0 * K[1, i, a, q] + 2.0 * K[2, i, a, q] + K[3, i, a, q]
+                )
+                X[i, a, q] = v
+                if not (abs(v) <= blowup):
+                    bad += 1
+    return bad
+
+
+# Parallel builds: one block of agents per thread and pass; the prange bodies call
+# compiled (not inlined) copies of the block functions.
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _jets_block_call(lo, hi, X, S, K, m0, ns, acoef, J, Pm):
+    _jets_block(lo, hi, X, S, K, m0, ns, acoef, J, Pm)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _dynamics_block_call(
+    lo, hi, S, K, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc, net, Pp, Pm, G, past,
+    deg, flags,
+):  # fmt: skip
+    _dynamics_block(
+        lo, hi, S, K, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc, net, Pp, Pm, G,
+        past, deg, flags,
+    )  # fmt: skip
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _update_block_call(lo, hi, X, K, h, blowup):
+    return _update_block(lo, hi, X, K, h, blowup)
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _stage_parallel(
+    nblk, X, S, K, m0, ns, acoef, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc, net,
+    Pp, Pm, G, past, deg, flags,
+):  # fmt: skip
+    N = X.shape[0]
+    size = (N + nblk - 1) // nblk
+    for b in nb.prange(nblk):
+        _jets_block_call(b * size, min(N, (b + 1) * size), X, S, K, m0, ns, acoef, J, Pm)
+    for b in nb.prange(nblk):
+        _dynamics_block_call(
+            b * size, min(N, (b + 1) * size), S, K, ko, sig, want_sig, J, node_slot, Hh,
+            DJm, Li, Lc, net, Pp, Pm, G, past, deg, flags,
+        )  # fmt: skip
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _update_parallel(nblk, X, K, h, blowup):
+    N = X.shape[0]
+    size = (N + nblk - 1) // nblk
+    part = np.zeros(nblk, dtype=np.int64)
+    for b in nb.prange(nblk):
+        part[b] = _update_block_call(b * size, min(N, (b + 1) * size), X, K, h, blowup)
+    return part.sum()
+
+
+# ---------------------------------------------------------------------------
+# Fixed-step RK4 on a grid
+
+
+@nb.njit(cache=True, error_model="numpy", nogil=True)
+def _run_rk4(
+    x0, times, node_class, record, B, net, receivers, Pp, Pm, G, past, deg, flags,
+    cls_delay, tol, blowup, rec_x, rec_sig, nblk,
+):  # fmt: skip
+    """Returns ``(k_end, bad, n_rhs, n_rec)``: the last node reached, the flat index of
+    the first entry beyond ``blowup`` (-1: none), evaluations and recorded nodes."""
+    N, R, n = x0.shape
+    E = net[3].shape[0]
+    mask = B - 1
+    X = x0.copy()
+    S = np.empty_like(X)  # the stage state
+    K = np.empty((5, N, R, n))  # k1..k4 and the left-hand derivative at a jump node
+    J = np.empty((N, 2, n))
+    sig = np.empty((N, rec_sig.shape[2], n))
+    Hh = np.zeros((B, N, H_ROWS, n))
+    Th = np.zeros(B)
+    Ch = np.full(B, -1, dtype=np.int64)
+    DJm = np.zeros((max(E, 1), 3, n))
+    n_cls = cls_delay.shape[0]
+    Li = np.zeros((n_cls, 5), dtype=np.int64)
+    Lc = np.zeros((n_cls, 4))
+    acoef = np.zeros(4)
+    n_rhs = 0
+    n_rec = 0
+    n_nodes = times.shape[0]
+    for k in range(n_nodes):
+        first = max(0, k - B + 2)
+        slot = k & mask
+        h = times[k] - times[k - 1] if k > 0 else 0.0
+        want = n_rec < record.shape[0] and record[n_rec] == k
+        # Evaluations at this node: the three remaining stages of the RK4 step from node
+        # k - 1 (jobs 1-3), the left-hand derivative where received jets jump (job 4),
+        # and the node itself (job 5).
+        job = 1 if k > 0 else 4
+        while job <= 5:
+            if job == 4 and node_class[k] < 0:
+                job = 5
+            m0 = 0
+            ns = 0
+            ko = 0
+            node_slot = -1
+            ts = times[k]
+            side = _START
+            if job <= 3:
+                acoef[job - 1] = 0.5 * h if job < 3 else h
+                if job < 3:
+                    ts = times[k - 1] + h / 2
+                    side = _MID
+                else:
+                    side = _END
+                m0 = job - 1
+                ns = job
+                ko = job
+            elif job == 4:
+                side = _END
+                ko = 4
+            else:
+                node_slot = slot
+            _locate(ts, side, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
+            if job == 5:
+                Th[slot] = times[k]
+                Ch[slot] = node_class[k]
+            want_sig = want and job == 5
+            if nblk > 1:
+                _stage_parallel(
+                    nblk, X, S, K, m0, ns, acoef, ko, sig, want_sig, J, node_slot, Hh,
+                    DJm, Li, Lc, net, Pp, Pm, G, past, deg, flags,
+                )  # fmt: skip
+            else:
+                _jets_block(0, N, X, S, K, m0, ns, acoef, J, Pm)
+                _dynamics_block(
+                    0, N, S, K, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc, net, Pp,
+                    Pm, G, past, deg, flags,
+                )  # fmt: skip
+            n_rhs += 1
+            if job == 3:
+                if nblk > 1:
+                    n_bad = _update_parallel(nblk, X, K, h, blowup)
+                else:
+                    n_bad = _update_block(0, N, X, K, h, blowup)
+                if n_bad > 0:
+                    return k, _first_bad(X, blowup), n_rhs, n_rec
+            elif job == 4:
+                # Keep them for the channels of that delay: the receivers whose input jumps.
+                _left_rates(node_class[k], S, K, 4, DJm, net, receivers, Pm)
+            job += 1
+        if want:
+            rec_x[n_rec] = X
+            rec_sig[n_rec] = sig
+            n_rec += 1
+    return n_nodes, -1, n_rhs, n_rec
+
+
+# ---------------------------------------------------------------------------
+# Python side
+
+
+def node_classes(grid: TimeGrid, delays: np.ndarray, tol: float) -> np.ndarray:
+    """Per grid node the index into ``delays`` (distinct, sorted) of the delay it equals
+    where the received jets jump (``grid.jump``), else -1."""
+    out = np.full(grid.times.size, -1, dtype=np.int64)
+    if delays.size:
+        nearest = np.argmin(np.abs(grid.times[:, None] - delays[None, :]), axis=1)
+        hit = grid.jump & (np.abs(grid.times - delays[nearest]) <= tol)
+        out[hit] = nearest[hit]
+    return out
+
+
+def integrate(loop: ArmLoop, grid: TimeGrid, *, blowup: float = 1e6, parallel: bool | None = None):
+    """Run the compiled RK4 of the arm closed loop on ``grid``.
+
+    Parameters
+    ----------
+    loop : ArmLoop
+        The closed loop (constant delays only).
+    grid : TimeGrid
+        Step nodes (:func:`flexsync.solvers.grid.make_grid`).
+    blowup : float
+        A state entry beyond this magnitude stops the run as diverged.
+    parallel : bool, optional
+        Split every pass over the numba threads; default: for networks of at least
+        :data:`PARALLEL_MIN_AGENT_JOINTS` agent-joints.
+
+    Returns
+    -------
+    tuple
+        ``(times, states, signals, status, failed_time, failed_index, n_rhs)`` as
+        :func:`flexsync.solvers.kernel.integrate`: states ``(T, N, rows, n)``, signals
+        a dict of ``(T, N, n)`` arrays (the keys of
+        :func:`flexsync.armloop.arm_derivatives`), ``failed_index`` flat into
+        ``(N, rows, n)``.
+    """
+    if not isinstance(loop, ArmLoop):
+        raise TypeError(f"loop must be an ArmLoop, got {type(loop).__name__}")
+    if loop.channels is not None and any(c is not None for c in loop.channels):
+        raise ValueError(
+            "time-varying, sampled or lossy channels of arm scenarios run on "
+            "solver='rk4-reference' only (the compiled arm kernel takes constant delays)"
+        )
+    N, R, n = loop.x0.shape
+    unique, classes = np.unique(loop.delays, return_inverse=True)
+    net = (
+        loop.indptr.astype(np.int64),
+        loop.senders.astype(np.int64),
+        loop.weights.astype(float),
+        classes.astype(np.int64).reshape(-1),
+    )
+    tol = _SNAP * grid.dt
+    gains = np.ascontiguousarray(np.stack([loop.gains[k] for k in GAIN_NAMES], axis=1))
+    rec_x = np.empty((grid.record.size, N, R, n))
+    rec_sig = np.empty((grid.record.size, N, N_SIGNALS, n))
+    if parallel is None:
+        parallel = N * n >= PARALLEL_MIN_AGENT_JOINTS
+    k_end, bad, n_rhs, n_rec = _run_rk4(
+        np.ascontiguousarray(loop.x0, dtype=float), grid.times,
+        node_classes(grid, unique, tol), grid.record.astype(np.int64),
+        ring_size(grid.times, float(loop.delays.max(initial=0.0))), net,
+        loop.receivers.astype(np.int64), np.ascontiguousarray(loop.plant_p),
+        np.ascontiguousarray(loop.model_p), gains,
+        np.ascontiguousarray(loop.past_jet, dtype=float), loop.in_degree.astype(float),
+        (bool(loop.two_state), bool(loop.velocity_damping)), unique.astype(float), tol,
+        float(blowup), rec_x, rec_sig, n_blocks(N, parallel),
+    )  # fmt: skip
+    status = "success" if bad < 0 else "diverged"
+    return (
+        grid.times[grid.record[:n_rec]],
+        rec_x[:n_rec],
+        {name: rec_sig[:n_rec, :, j] for j, name in enumerate(SIGNALS)},
+        status,
+        None if bad < 0 else float(grid.times[k_end]),
+        None if bad < 0 else int(bad),
+        n_rhs,
+    )
