@@ -106,11 +106,13 @@ def overlay(runs: dict[str, Result]):
     return fig
 
 
-def save(fig, path_stem: str | Path, formats: Sequence[str] = ("png", "pdf")) -> list[Path]:
+def save(
+    fig, path_stem: str | Path, formats: Sequence[str] = ("png", "pdf"), dpi: int = 150
+) -> list[Path]:
     """Save ``fig`` as ``path_stem.<format>`` for each format (atomically); close it."""
     paths = []
     for fmt in formats:
         path = Path(f"{path_stem}.{fmt}")
-        paths.append(atomic_write(path, lambda tmp, f=fmt: fig.savefig(tmp, format=f, dpi=150)))
+        paths.append(atomic_write(path, lambda tmp, f=fmt: fig.savefig(tmp, format=f, dpi=dpi)))
     plt.close(fig)
     return paths

@@ -1298,12 +1298,9 @@ def gain_map(
 
 
 def _pyplot():
-    import matplotlib
+    from flexsync import plots  # matplotlib (Agg) on first use only
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return plots.plt
 
 
 def plot_spectrum(report: StabilityReport, ax=None):
@@ -1510,13 +1507,12 @@ def stability_report(
     margin = _first_crossing(lambda t: at(t).abscissa, grid, abscissae, 1e-8)
     paths: dict[str, Path] = {}
 
+    from flexsync import plots
+
     def save(fig, stem: str, key: str) -> None:
         fig.tight_layout()
-        for ext in ("png", "pdf"):
-            path = out / f"{stem}.{ext}"
-            fig.savefig(path, dpi=150)
-            paths[f"{key}_{ext}"] = path
-        plt.close(fig)
+        for path in plots.save(fig, out / stem):
+            paths[f"{key}_{path.suffix[1:]}"] = path
 
     fig, ax = plt.subplots(figsize=(7, 5))
     plot_spectrum(report, ax)

@@ -271,11 +271,9 @@ def report(
     (paths, text)
         The files written and the summary text.
     """
-    import matplotlib
+    from flexsync import plots
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = plots.plt
     folder = Path(folder)
     manifest = read_manifest(folder)
     rows = read_rows(folder)
@@ -313,9 +311,5 @@ def report(
     if x is not None:
         figures["failures"] = _failure_map(rows, x, y, plt)
     for name, fig in figures.items():
-        for fmt in formats:
-            path = dest / f"{name}.{fmt}"
-            fig.savefig(path, dpi=130)
-            written.append(path)
-        plt.close(fig)
+        written += plots.save(fig, dest / name, formats, dpi=130)
     return written, text
