@@ -108,6 +108,40 @@ def paper_rows(repeat):
     return rows, jit
 
 
+def paper_dense_rows(repeat, tol=1e-6):
+    """The paper experiment recording every 1 ms (the resolution of its figures): jitcdde
+    fills each time from its dense output; flexsync records the states and the
+    controller's signals (u, q2d, identity, ...), one right-hand side per output."""
+    t_ref, q_ref = cases.paper_reference(0.5)
+    every = int(round((t_ref[1] - t_ref[0]) / 1e-3))
+    times = np.linspace(0.0, 40.0, 40_001)
+    case = "paper T=0.5, outputs every 1 ms"
+    rows = []
+    if HAVE_JITCDDE:
+        pb = paper_problem(0.5)
+        model = JitcddeClosedLoop(pb["params"], pb["senders"], pb["delay"], pb["gains"])
+        run_s, out = best_of(
+            lambda: model.run(pb["q0"], 40.0, times=times, rtol=tol, atol=tol), repeat
+        )
+        err = float(np.abs(out["q1"][::every] - q_ref).max())
+        rows.append(row(case, 3, f"jitcdde tol={tol:g}", err, model.compile_s, run_s,
+                        steps=out["n_steps"]))  # fmt: skip
+    sc = fs.paper_scenario(0.5)
+    for solver in ("bs32", "dp54"):
+        run_s, res = best_of(
+            lambda s=solver: fs.simulate(sc, t_end=40.0, dt=1e-3, solver=s, rtol=tol, atol=tol),
+            repeat,
+        )
+        err = float(np.abs(res.q1[::every, :, 0] - q_ref).max())
+        rows.append(row(case, 3, f"{solver} tol={tol:g}", err, 0.0, run_s,
+                        steps=res.stats["n_steps"], n_rhs=res.stats["n_rhs"]))  # fmt: skip
+    run_s, res = best_of(lambda: fs.simulate(sc, t_end=40.0, dt=1e-3), max(1, repeat // 2))
+    err = float(np.abs(res.q1[::every, :, 0] - q_ref).max())
+    rows.append(row(case, 3, "rk4 dt=0.001", err, 0.0, run_s, steps=res.stats["n_steps"],
+                    n_rhs=res.stats["n_rhs"]))  # fmt: skip
+    return rows
+
+
 def fastest_within(rows, prefix, target):
     good = [r for r in rows if r["method"].startswith(prefix) and r["error"] <= target]
     return min(good, key=lambda r: r["run_s"]) if good else None
@@ -302,6 +336,9 @@ def main(argv=None):
                             fastest_within(paper, "rk4", TARGET_ERROR)) if r]  # fmt: skip
     add_ratios(paper, peer)
 
+    dense = paper_dense_rows(repeat)
+    add_ratios(dense, dense[0] if dense[0]["method"].startswith("jitcdde") else None)
+
     print("rings against jitcdde ...", flush=True)
     rings = []
     for n in (10, 100):
@@ -321,7 +358,7 @@ def main(argv=None):
     fresh_rk = fresh_process("rk4", 1e-3)
     cold_rk4, cold_adaptive = cold_compile()
     load_s = fresh_dp[2]  # first call in a fresh process: cache load + run
-    for r in paper + rings:
+    for r in paper + dense + rings:
         if not r["method"].startswith("jitcdde"):
             r["compile_s"] = 0.0
 
@@ -340,12 +377,12 @@ def main(argv=None):
     rate.append(("ring N=10^4", big["method"], cases.flops_per_rhs("dp54"),
                  flops / big["run_s"] / 1e9, threads))  # fmt: skip
 
-    table_rows = selected + [r for r in paper if r not in selected] + rings + scaling
+    table_rows = selected + [r for r in paper if r not in selected] + dense + rings + scaling
     # One table, best candidates of the paper experiment first.
     table = fmt_table(table_rows)
     print()
     print(table)
-    figures = summarize(peer, selected, rings, scaling, slope, fresh_dp, fresh_rk, cold_rk4,
+    figures = summarize(peer, selected, dense, rings, scaling, slope, fresh_dp, fresh_rk, cold_rk4,
                         cold_adaptive, load_s, rate, mach)  # fmt: skip
     print()
     print(figures)
@@ -354,7 +391,7 @@ def main(argv=None):
     print(f"\nwrote {args.out} ({elapsed:.0f} s)")
 
 
-def summarize(peer, selected, rings, scaling, slope, fresh_dp, fresh_rk, cold_rk4,
+def summarize(peer, selected, dense, rings, scaling, slope, fresh_dp, fresh_rk, cold_rk4,
               cold_adaptive, load_s, rate, mach):  # fmt: skip
     out = []
     if peer:
@@ -369,6 +406,13 @@ def summarize(peer, selected, rings, scaling, slope, fresh_dp, fresh_rk, cold_rk
                        f"{r['ratio_total']:.0f}x its compile + integration; "
                        f"{(peer['run_s'] + peer['compile_s']) / (r['run_s'] + load_s):.1f}x "
                        f"counting flexsync's one-off kernel load ({load_s:.2f} s).")  # fmt: skip
+    for r in dense:
+        if r.get("ratio_total"):
+            out.append(f"- Paper experiment, outputs every 1 ms: {r['method']} "
+                       f"{r['run_s'] * 1e3:.1f} ms ({r['n_rhs']} right-hand sides), error "
+                       f"{r['error']:.1e}: {r['ratio_run']:.1f}x jitcdde's integration "
+                       f"({dense[0]['run_s'] * 1e3:.1f} ms, states only), "
+                       f"{r['ratio_total']:.0f}x its compile + integration.")  # fmt: skip
     for r in rings:
         if r.get("ratio_total"):
             out.append(f"- Ring N={r['N']}: {r['method']} {r['run_s'] * 1e3:.1f} ms, error "
