@@ -123,6 +123,7 @@ def test_dump_is_atomic_and_refuses_to_overwrite(tmp_path):
 def test_examples_are_bundled_and_linked_from_the_top_level_folder():
     names = sorted(p.stem for p in EXAMPLES.glob("*.toml"))
     assert sorted(p.stem for p in scenario_examples()) == [
+        "arms",
         "lossy",
         "paper",
         "random_network",

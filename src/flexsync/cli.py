@@ -199,11 +199,13 @@ def _figures(result, out: Path, figures, formats, degrees: bool, *, progress=Non
 
 def _summary(result, run, written) -> dict:
     from flexsync import __version__, metrics
+    from flexsync.files import robot_type
 
     out = {
         "scenario": run.scenario.name,
         "status": result.status,
         "message": result.message,
+        "robot_type": robot_type(run.scenario),
         "n_agents": run.scenario.n_agents,
         "n_joints": run.scenario.n_joints,
         "n_channels": run.scenario.graph.n_edges,
@@ -239,7 +241,7 @@ def _summary_text(s: dict, result, out: Path, written) -> str:
     worst = max(range(len(peaks)), key=peaks.__getitem__)
     consensus = ", ".join(f"{v:.6g}" for v in s["consensus_value_rad"])
     rows = [
-        ("robots", f"{s['n_agents']} x {s['n_joints']} joint(s), {s['n_channels']} channels"),
+        ("robots", f"{_robots_text(s)}, {s['n_channels']} channels"),
         ("delays", s["delays"]),
         (
             "horizon",
@@ -261,6 +263,14 @@ def _summary_text(s: dict, result, out: Path, written) -> str:
     return "\n".join(lines)
 
 
+def _robots_text(info: dict) -> str:
+    """``"3 robots x 1 joint(s)"`` or ``"6 planar 2-link arms"``, from ``robot_type``,
+    ``n_agents`` and ``n_joints``."""
+    if info.get("robot_type") == "arm":
+        return f"{info['n_agents']} planar {info['n_joints']}-link arms"
+    return f"{info['n_agents']} robots x {info['n_joints']} joint(s)"
+
+
 def _delays_text(sc) -> str:
     """How the scenario's channels delay, in a few words."""
     if sc.channels is None:
@@ -275,6 +285,8 @@ def _controller_text(sc) -> str:
 
 
 def _validate(args: argparse.Namespace) -> int:
+    from flexsync.files import robot_type
+
     run = _load(args)
     sc = run.scenario
     if args.resolved:
@@ -285,21 +297,24 @@ def _validate(args: argparse.Namespace) -> int:
         "ok": True,
         "file": args.file,
         "scenario": sc.name,
+        "robot_type": robot_type(sc),
         "n_agents": sc.n_agents,
         "n_joints": sc.n_joints,
         "n_channels": sc.graph.n_edges,
         "max_delay_s": sc.max_delay,
-        "proposition": sc.controller.proposition,
+        "controller": type(sc.controller).__name__,
+        "proposition": getattr(sc.controller, "proposition", None),
         "t_end_s": sim["t_end"],
         "dt_s": sim["dt"],
+        "solver": sim["solver"],
     }
     if args.json:
         print(json.dumps(info, indent=2))
     else:
         print(
-            f"{args.file}: valid. {sc.name!r}: {sc.n_agents} robots x {sc.n_joints} joint(s), "
+            f"{args.file}: valid. {sc.name!r}: {_robots_text(info)}, "
             f"{sc.graph.n_edges} channels, {_delays_text(sc)}, {_controller_text(sc)}; "
-            f"t_end = {sim['t_end']:g} s, dt = {sim['dt']:g} s"
+            f"t_end = {sim['t_end']:g} s, dt = {sim['dt']:g} s, solver {sim['solver']}"
         )
     return EXIT_OK
 
@@ -378,6 +393,7 @@ def _info(args: argparse.Namespace) -> int:
     meta = {
         "file": args.result,
         "scenario": attrs.get("scenario_name"),
+        "robot_type": _robot_type_attr(attrs),
         "status": result.status,
         "message": result.message,
         "flexsync_version": attrs.get("flexsync_version"),
@@ -404,7 +420,8 @@ def _info(args: argparse.Namespace) -> int:
         f"  written by        flexsync {meta['flexsync_version']}, seed {meta['seed']}",
         f"  source            {meta['source_file'] or '-'}"
         + (f" with --set {' '.join(meta['overrides'])}" if meta["overrides"] else ""),
-        f"  shape             {T} times x {N} robots x {n} joint(s)",
+        f"  shape             {T} times x "
+        + _robots_text({"robot_type": meta["robot_type"], "n_agents": N, "n_joints": n}),
         f"  time              {meta['t_start_s']:g} .. {meta['t_end_s']:g} s",
         f"  solver            {meta['stats'].get('solver', '?')}, dt = "
         f"{meta['stats'].get('dt', float('nan')):g} s, {meta['stats'].get('n_steps', '?')} steps",
@@ -415,6 +432,18 @@ def _info(args: argparse.Namespace) -> int:
     ]
     print("\n".join(lines))
     return EXIT_OK
+
+
+def _robot_type_attr(attrs: dict) -> str | None:
+    """``robots.type`` of the resolved scenario a result file keeps, if it keeps one."""
+    import tomllib
+
+    try:
+        robots = tomllib.loads(str(attrs.get("scenario", ""))).get("robots", {})
+    except tomllib.TOMLDecodeError:
+        return None
+    kind = robots.get("type", "decoupled" if robots else None)
+    return kind if isinstance(kind, str) else None
 
 
 def _plain_attr(value):

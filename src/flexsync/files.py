@@ -26,14 +26,16 @@ gives the same scenario and bit-identical results.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import difflib
+import inspect
 import json
 import math
 import os
 import re
 import tomllib
 import zlib
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,14 +50,16 @@ from pydantic import (
     StrictInt,
     Tag,
     ValidationError,
+    create_model,
     field_validator,
 )
 
+from flexsync.arms import PlanarArms, two_link_arm
 from flexsync.channels import Sampled, SineDelay, SwitchingDelay
 from flexsync.controllers.baselines import MotorPD, RigidConsensus
 from flexsync.controllers.paper import PaperController
 from flexsync.network import Graph, resolve_delays
-from flexsync.robots import PARAMETERS, Robots, paper_robots
+from flexsync.robots import Robots, paper_robots
 from flexsync.scenario import Scenario
 from flexsync.simulate import SOLVERS
 
@@ -79,6 +83,7 @@ __all__ = [
     "parse_path",
     "parse_value",
     "result_dataset",
+    "robot_type",
     "scenario_document",
     "set_path",
 ]
@@ -98,7 +103,6 @@ SIGNAL_NAMES = ("q1", "q2", "e1", "tracking", "eps1", "eps2", "u")
 FIGURE_FORMATS = ("png", "pdf", "svg")
 FigureName = Literal[("standard",) + SIGNAL_NAMES]
 FigureFormat = Literal[FIGURE_FORMATS]
-ROBOT_FIELDS = PARAMETERS
 GAINS = ("lam1", "lam2", "kd1", "kd2", "b1", "b2", "c_hat")
 #: Gains of the baseline controllers (controller.type = "rigid" or "pd").
 BASELINE_GAINS = ("kp", "kd")
@@ -223,7 +227,24 @@ Seed = Annotated[StrictInt, Field(ge=0, lt=2**63)]
 PositiveValues = _values(Positive)
 NonNegativeValues = _values(NonNegative)
 Values = _values(Finite)
-RelativeValues = _values(_number(gt=-1))
+Relative = _number(gt=-1)
+RelativeValues = _values(Relative)
+
+
+def _agent_values(number):
+    """A number or one per agent (no per-joint lists: fields of a whole arm)."""
+    return Annotated[
+        Union[  # noqa: UP007
+            Annotated[number, Tag("<number>")],
+            Annotated[list[number], Tag("<per-agent>")],
+        ],
+        Discriminator(lambda v: "<per-agent>" if isinstance(v, list) else "<number>"),
+    ]
+
+
+AgentNonNegative = _agent_values(NonNegative)
+AgentFinite = _agent_values(Finite)
+AgentRelative = _agent_values(Relative)
 
 
 class _Section(BaseModel):
@@ -304,6 +325,32 @@ RandomValues = Annotated[
 # The sections of a file
 
 
+@dataclass(frozen=True)
+class _Preset:
+    """A named set of robots: ``build(n_agents) -> (plant, model or None)``."""
+
+    kind: str
+    """The robot model it belongs to (``robots.type``)."""
+    build: Callable[[int], tuple]
+    fixed_agents: bool
+    """Whether it has a fixed number of robots (else any ``n_agents``)."""
+
+    def sample(self):
+        """Its plant for two robots (the fixed number where it has one)."""
+        return self.build(2)[0]
+
+
+#: The presets of ``robots.preset``.
+PRESETS = {
+    "paper": _Preset("decoupled", lambda n: paper_robots(), fixed_agents=True),
+    "two_link_arm": _Preset("arm", lambda n: (two_link_arm(n), None), fixed_agents=False),
+}
+
+
+def _presets(kind: str) -> tuple[str, ...]:
+    return tuple(k for k, p in PRESETS.items() if p.kind == kind)
+
+
 class RobotTable(_Section):
     """Robot parameters: a number (all agents), a list (one per agent) or a list of
     per-joint lists. Fields left out come from the preset (or default to 0 for the
@@ -323,40 +370,173 @@ class RobotTable(_Section):
     """Viscous motor damping B2 [N m s/rad], >= 0 (default 0)."""
 
 
-class RelativeErrors(_Section):
-    """Nominal model as relative errors against the plant: ``model = plant * (1 + e)``."""
+class ArmTable(_Section):
+    """Planar arm parameters (flexsync.PlanarArms): per link a number (all arms and
+    links), a list (one per arm), a list of per-link lists, or one per-link list for
+    every arm ([[1.2, 0.8]]); gravity and zero_angle per arm. Fields left out come
+    from the preset (or their defaults)."""
 
-    inertia: RelativeValues | None = None
-    link_damping: RelativeValues | None = None
-    gravity: RelativeValues | None = None
-    motor_inertia: RelativeValues | None = None
-    stiffness: RelativeValues | None = None
-    motor_damping: RelativeValues | None = None
+    mass: NonNegativeValues | None = None
+    """Link masses m [kg], >= 0."""
+    length: PositiveValues | None = None
+    """Link lengths l, joint to next joint [m], > 0."""
+    com: NonNegativeValues | None = None
+    """Distance lc from a link's joint to its centre of mass [m], >= 0."""
+    link_inertia: NonNegativeValues | None = None
+    """Link inertia I about the centre of mass [kg m^2], >= 0, with I + m lc^2 > 0."""
+    motor_inertia: PositiveValues | None = None
+    """Motor inertia J [kg m^2], > 0."""
+    stiffness: PositiveValues | None = None
+    """Joint stiffness K [N m/rad], > 0."""
+    link_damping: NonNegativeValues | None = None
+    """Viscous link damping B1 [N m s/rad], >= 0 (default 0)."""
+    motor_damping: NonNegativeValues | None = None
+    """Viscous motor damping B2 [N m s/rad], >= 0 (default 0)."""
+    gravity: AgentNonNegative | None = None
+    """Gravitational acceleration g along -y [m/s^2], >= 0, per arm (default 9.81)."""
+    zero_angle: AgentFinite | None = None
+    """Direction of the stretched arm at q1 = 0 [rad], counter-clockwise from +x, per
+    arm (default 0, horizontal; -pi/2 hangs down)."""
 
 
-class ModelTable(RobotTable):
-    """The controller's nominal model. Fields left out are those of ``base``."""
-
-    base: Literal["preset", "plant"] | None = None
-    """Where unspecified fields come from: the preset's model (default with a preset)
-    or the plant (default without)."""
-    relative_error: RelativeErrors | None = None
-    """Fields given as relative errors against the plant (not also given directly)."""
+#: Fields of :class:`~flexsync.PlanarArms` (and ``ArmTable``) given per arm, not per link.
+ARM_AGENT_FIELDS = tuple(
+    f.name for f in dataclasses.fields(PlanarArms) if getattr(two_link_arm(1), f.name).ndim == 1
+)
 
 
-class RobotsSpec(_Section):
-    """The robots: the true plant and the controller's nominal model."""
+def _nominal_tables(table: type[_Section], names: tuple[str, str], per_agent=()):
+    """The relative-error table and the nominal-model table that go with ``table``."""
+    errors = create_model(
+        names[0],
+        __base__=_Section,
+        __doc__="Nominal model as relative errors against the plant: "
+        "``model = plant * (1 + e)``, e > -1.",
+        **{
+            k: ((AgentRelative if k in per_agent else RelativeValues) | None, None)
+            for k in table.model_fields
+        },
+    )
+    model = create_model(
+        names[1],
+        __base__=table,
+        __doc__="The controller's nominal model. Fields left out are those of ``base``.",
+        base=(
+            Literal["preset", "plant"] | None,
+            Field(
+                None,
+                description="Where unspecified fields come from: the preset's model "
+                "(default with a preset that has one) or the plant (default otherwise).",
+            ),
+        ),
+        relative_error=(
+            errors | None,
+            Field(
+                None,
+                description="Fields given as relative errors against the plant (not "
+                "also given directly).",
+            ),
+        ),
+    )
+    return errors, model
 
-    preset: Literal["paper"] | None = None
-    """'paper': the three robots of Table I (plant and nominal model)."""
+
+RelativeErrors, ModelTable = _nominal_tables(RobotTable, ("RelativeErrors", "ModelTable"))
+ArmRelativeErrors, ArmModelTable = _nominal_tables(
+    ArmTable, ("ArmRelativeErrors", "ArmModelTable"), ARM_AGENT_FIELDS
+)
+
+
+class _RobotsSection(_Section):
     n_agents: Annotated[StrictInt, Field(ge=2, le=MAX_AGENTS)] | None = None
-    """Number of robots; needed when no preset or per-agent list gives it."""
+    """Number of robots; needed when no preset (with a fixed number) or per-agent list
+    gives it."""
     n_joints: Annotated[StrictInt, Field(ge=1, le=MAX_JOINTS)] | None = None
-    """Joints per robot (default 1, or the length of the per-joint lists)."""
+    """Joints per robot (default: the preset's, 1, or the length of the per-joint
+    lists)."""
+
+
+class RobotsSpec(_RobotsSection):
+    """The robots: the true plant and the controller's nominal model (every joint a
+    one-link flexible joint on its own, flexsync.Robots)."""
+
+    type: Literal["decoupled"] = "decoupled"
+    """The robot model: "decoupled" (flexsync.Robots, the default) or "arm"
+    (flexsync.PlanarArms, n-link planar arms)."""
+    preset: Literal[_presets("decoupled")] | None = None
+    """'paper': the three robots of Table I (plant and nominal model)."""
     plant: RobotTable | None = None
     """The true robots that are simulated."""
     model: ModelTable | None = None
     """The controller's nominal model (default: the preset's model, else the plant)."""
+
+
+class ArmsSpec(_RobotsSection):
+    """Planar serial arms with elastic joints (flexsync.PlanarArms): the true plant
+    and the controller's nominal model."""
+
+    type: Literal["arm"]
+    """"arm": n-link planar arms, coupled through D(q1), C(q1, q1') and G(q1)."""
+    preset: Literal[_presets("arm")] | None = None
+    """'two_link_arm': flexsync.two_link_arm, for every robot (no nominal model of
+    its own: the model defaults to the plant)."""
+    plant: ArmTable | None = None
+    """The true arms that are simulated."""
+    model: ArmModelTable | None = None
+    """The controller's nominal model (default: the plant)."""
+
+
+@dataclass(frozen=True)
+class _RobotKind:
+    """One robot model of the format (``robots.type``): its class and its tables."""
+
+    cls: type
+    spec: type[_Section]
+    plant: type[_Section]
+    model: type[_Section]
+    errors: type[_Section]
+    per_agent: tuple[str, ...] = ()
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        """The parameters, in the order of the class."""
+        return tuple(f.name for f in dataclasses.fields(self.cls))
+
+    @property
+    def defaults(self) -> dict[str, float]:
+        """Parameters with a default (those of ``cls.from_values``)."""
+        params = inspect.signature(self.cls.from_values).parameters
+        return {
+            k: p.default for k, p in params.items() if k in self.fields and p.default is not p.empty
+        }
+
+    def array_shape(self, name: str, shape: tuple[int, int]) -> tuple[int, ...]:
+        """``(N, n)``, or ``(N,)`` for a per-agent parameter."""
+        return shape[:1] if name in self.per_agent else shape
+
+
+ROBOT_KINDS = {
+    "decoupled": _RobotKind(Robots, RobotsSpec, RobotTable, ModelTable, RelativeErrors),
+    "arm": _RobotKind(
+        PlanarArms, ArmsSpec, ArmTable, ArmModelTable, ArmRelativeErrors, ARM_AGENT_FIELDS
+    ),
+}
+ROBOT_TYPES = tuple(ROBOT_KINDS)
+_ROBOT_MODELS = {k: kind.spec for k, kind in ROBOT_KINDS.items()}
+
+
+def _robots_tag(value):
+    if isinstance(value, dict):
+        kind = value.get("type", "decoupled")
+        if isinstance(kind, str):
+            return f"<robots:{kind}>"
+    return "<robots:decoupled>"  # its model reports the wrong table
+
+
+RobotsField = Annotated[
+    Union[tuple(Annotated[cls, Tag(f"<robots:{k}>")] for k, cls in _ROBOT_MODELS.items())],  # noqa: UP007
+    Discriminator(_robots_tag),
+]
 
 
 class NetworkSpec(_Section):
@@ -697,7 +877,8 @@ class ScenarioSpec(_Section):
     """Free text."""
     seed: Seed = 0
     """Seed of every random part that does not give its own."""
-    robots: RobotsSpec
+    robots: RobotsField
+    """The robots: the true plant and the controller's nominal model."""
     network: NetworkSpec
     delays: DelaysField = 0.0
     """Channel delays [s]: one number, or a table."""
@@ -727,6 +908,7 @@ _TAGGED = (
     {f"<{k}>": cls for k, cls in DISTRIBUTIONS.items()}
     | {"<delays>": DelaysSpec}
     | {f"<controller:{k}>": cls for k, cls in _CONTROLLER_MODELS.items()}
+    | {f"<robots:{k}>": cls for k, cls in _ROBOT_MODELS.items()}
     | {f"<channels:{k}>": cls for k, cls in _CHANNEL_MODELS.items()}
 )
 _TAGS = set(_TAGGED) | {"<number>", "<per-agent>", "<per-agent-joint>", "<integer>", "<float>"}
@@ -743,7 +925,8 @@ def json_schema() -> dict:
 
 def _drop_null(node):
     """TOML has no null: optional fields are simply left out, so drop the null branches
-    and null defaults pydantic writes for them."""
+    and null defaults pydantic writes for them. An integer is also a number in JSON
+    Schema, so a choice of either is ``anyOf``, not ``oneOf``."""
     if isinstance(node, list):
         return [_drop_null(v) for v in node]
     if not isinstance(node, dict):
@@ -757,6 +940,9 @@ def _drop_null(node):
                 node = {**branches[0], **node}
             else:
                 node[key] = branches
+    types = [b.get("type") for b in node.get("oneOf", ())]
+    if "integer" in types and "number" in types:
+        node["anyOf"] = node.pop("oneOf")
     return node
 
 
@@ -999,6 +1185,14 @@ def _from_pydantic(err: dict) -> Issue:
             message += f"; did you mean {close[0]!r}?"
         if known:
             message += f" (allowed here: {', '.join(known)})"
+        if len(loc) > 2 and loc[:2] in (["robots", "plant"], ["robots", "model"]):
+            others = [
+                k
+                for k, kind_ in ROBOT_KINDS.items()
+                if f"<robots:{k}>" not in raw and key in kind_.fields
+            ]
+            if others:
+                message += f"; {key!r} is a parameter of robots.type = {json.dumps(others[0])}"
         if len(loc) > 1 and key in ScenarioSpec.model_fields:
             message += (
                 f"; {key!r} is a top-level key: in TOML it must come before the first "
@@ -1010,7 +1204,9 @@ def _from_pydantic(err: dict) -> Issue:
     tag = raw[-1] if raw and raw[-1] in _TAGS else None
     got = f", got {_show(value)}"
     if kind in ("float_type", "float_parsing"):
-        if tag == "<number>" and len(raw) >= 2 and raw[-2] not in ("value", "delays"):
+        if "<robots:arm>" in raw and any(p in ARM_AGENT_FIELDS for p in loc[-2:]):
+            what = "a number, or a list with one number per arm (this is per arm, not per link)"
+        elif tag == "<number>" and len(raw) >= 2 and raw[-2] not in ("value", "delays"):
             what = "a number, a list with one number per agent, or a list of per-joint lists"
         else:
             what = "a number"
@@ -1060,11 +1256,15 @@ def _from_pydantic(err: dict) -> Issue:
             close = difflib.get_close_matches(value, options, n=1, cutoff=0.6)
             if close:
                 message += f"; did you mean {json.dumps(close[0])}?"
+        if loc == ["robots", "preset"] and value in PRESETS:
+            robot_type = json.dumps(PRESETS[value].kind)
+            message += f"; {json.dumps(value)} is a preset of robots.type = {robot_type}"
     elif kind == "union_tag_invalid":
         tag_value = str(ctx.get("tag", "")).strip("<>")
         what, key, names = "distribution", "distribution", list(DISTRIBUTIONS)
         for prefix, label, field_key, options in (
             ("controller:", "controller type", "type", CONTROLLER_TYPES),
+            ("robots:", "robot type", "type", ROBOT_TYPES),
             ("channels:", "channel kind", "kind", CHANNEL_KINDS),
         ):
             if tag_value.startswith(prefix):
@@ -1215,6 +1415,12 @@ def _map_message(section: str, message: str, fields: tuple, n_joints: int) -> tu
 
 def _resolve(spec: ScenarioSpec, document: dict, problems: _Problems, source, default_name):
     n_agents, n_joints = _sizes(spec, problems)
+    if spec.robots.type == "arm" and spec.controller.type != "paper":
+        problems.add(
+            "controller.type",
+            'arms (robots.type = "arm") run the paper\'s controller only (flexsync.armloop); '
+            f'got controller.type = {json.dumps(spec.controller.type)}; use type = "paper"',
+        )
     problems.stop_if_any()
     shape = (n_agents, n_joints)
     plant, model = _robots(spec.robots, shape, problems)
@@ -1282,9 +1488,12 @@ def _resolve(spec: ScenarioSpec, document: dict, problems: _Problems, source, de
 
 
 def _shape(value) -> tuple[int | None, int | None]:
+    """``(agents, joints)`` that a value gives (``None`` where it says nothing); a
+    single per-joint list in a list, ``[[a, b]]``, is for every agent."""
     if isinstance(value, list):
         if any(isinstance(x, list) for x in value):
-            return len(value), (len(value[0]) if value else 0)
+            joints = len(value[0]) if isinstance(value[0], list) else 0
+            return (None if len(value) == 1 else len(value)), joints
         return len(value), None
     return None, None
 
@@ -1296,16 +1505,28 @@ def _sizes(spec: ScenarioSpec, problems: _Problems) -> tuple[int, int]:
     agents_from = joints_from = None
     if robots.n_agents is not None:
         n_agents, agents_from = robots.n_agents, "robots.n_agents"
-    if robots.preset == "paper":
-        if n_agents is not None and n_agents != 3:
-            problems.add(
-                "robots.n_agents",
-                f"the 'paper' preset has 3 robots, got n_agents = {n_agents}",
-            )
-            return 3, 1
-        n_agents, agents_from = 3, "robots.preset = 'paper'"
     if robots.n_joints is not None:
         n_joints, joints_from = robots.n_joints, "robots.n_joints"
+    if robots.preset is not None:
+        preset = PRESETS[robots.preset]
+        sample, where = preset.sample(), f"robots.preset = {robots.preset!r}"
+        fixed = {}
+        if preset.fixed_agents:
+            fixed["n_agents"] = (sample.n_agents, "robots")
+        if sample.n_joints > 1:  # a preset of one joint broadcasts to any number
+            fixed["n_joints"] = (sample.n_joints, "joints")
+        for key, (value, what) in fixed.items():
+            given = getattr(robots, key)
+            if given is not None and given != value:
+                problems.add(
+                    f"robots.{key}",
+                    f"the {robots.preset!r} preset has {value} {what}, got {key} = {given}",
+                )
+                return 0, 0
+        if "n_agents" in fixed:
+            n_agents, agents_from = sample.n_agents, where
+        if "n_joints" in fixed:
+            n_joints, joints_from = sample.n_joints, where
     tables = [("robots.plant", robots.plant), ("robots.model", robots.model)]
     if robots.model is not None and robots.model.relative_error is not None:
         tables.append(("robots.model.relative_error", robots.model.relative_error))
@@ -1313,7 +1534,7 @@ def _sizes(spec: ScenarioSpec, problems: _Problems) -> tuple[int, int]:
         (f"{prefix}.{name}", getattr(table, name))
         for prefix, table in tables
         if table is not None
-        for name in ROBOT_FIELDS
+        for name in ROBOT_KINDS[robots.type].fields
     ]
     candidates += [(f"initial.{k}", getattr(spec.initial, k)) for k in INITIAL_FIELDS]
     candidates += [
@@ -1349,17 +1570,24 @@ def _sizes(spec: ScenarioSpec, problems: _Problems) -> tuple[int, int]:
 
 
 def _array(value, shape: tuple[int, int], path: str, problems: _Problems) -> np.ndarray | None:
-    """A number, per-agent list or per-joint lists as an ``(N, n)`` array."""
+    """A number, per-agent list, per-joint lists or one per-joint list for every agent
+    (``[[a, b]]``) as an ``(N, n)`` array."""
     n_agents, n_joints = shape
     if isinstance(value, list):
+        nested = any(isinstance(x, list) for x in value)
+        if nested and len(value) == 1:
+            value = value * n_agents
         if len(value) != n_agents:
+            hint = ""
+            if not nested and n_joints > 1 and len(value) == n_joints:
+                hint = f" (one value per joint for every robot is [{_show(value)}])"
             problems.add(
                 path,
                 f"{len(value)} values, but there are {n_agents} robots (from "
-                f"{problems.agents_from}); give one value per robot or a single number",
+                f"{problems.agents_from}); give one value per robot or a single number" + hint,
             )
             return None
-        if any(isinstance(x, list) for x in value):
+        if nested:
             for i, row in enumerate(value):
                 if not isinstance(row, list) or len(row) != n_joints:
                     got = len(row) if isinstance(row, list) else "not a list"
@@ -1375,42 +1603,60 @@ def _array(value, shape: tuple[int, int], path: str, problems: _Problems) -> np.
     return np.full(shape, float(value))
 
 
-def _robots(spec: RobotsSpec, shape, problems: _Problems):
+def _parameter(kind: _RobotKind, name: str, value, shape, path: str, problems: _Problems):
+    """A parameter as a table gives it, as an ``(N, n)`` array (``(N,)`` per agent)."""
+    if name not in kind.per_agent:
+        return _array(value, shape, path, problems)
+    out = _array(value, (shape[0], 1), path, problems)
+    return None if out is None else out[:, 0]
+
+
+def _robots(spec, shape, problems: _Problems):
+    """The plant and the nominal model (``None``: the plant) of ``[robots]``."""
+    kind = ROBOT_KINDS[spec.type]
     preset_plant = preset_model = None
-    if spec.preset == "paper":
-        preset_plant, preset_model = paper_robots()
-    plant_table = spec.plant or RobotTable()
+    if spec.preset is not None:
+        preset_plant, preset_model = PRESETS[spec.preset].build(shape[0])
+
+    def broadcast(robots, name):
+        return np.array(np.broadcast_to(getattr(robots, name), kind.array_shape(name, shape)))
+
+    plant_table = spec.plant or kind.plant()
     plant_values = {}
-    for name in ROBOT_FIELDS:
+    for name in kind.fields:
         given = getattr(plant_table, name)
         path = f"robots.plant.{name}"
         if given is not None:
-            plant_values[name] = _array(given, shape, path, problems)
+            plant_values[name] = _parameter(kind, name, given, shape, path, problems)
         elif preset_plant is not None:
-            plant_values[name] = np.array(np.broadcast_to(getattr(preset_plant, name), shape))
-        elif name in ("link_damping", "motor_damping"):
-            plant_values[name] = np.zeros(shape)
+            plant_values[name] = broadcast(preset_plant, name)
+        elif name in kind.defaults:
+            plant_values[name] = np.full(kind.array_shape(name, shape), kind.defaults[name])
         else:
             problems.add(path, "required, but missing (no robots.preset gives it)")
-    if any(v is None for v in plant_values.values()) or len(plant_values) < len(ROBOT_FIELDS):
+    if any(v is None for v in plant_values.values()) or len(plant_values) < len(kind.fields):
         return None, None
-    with problems.at("robots.plant", ROBOT_FIELDS, shape[1]):
-        plant = Robots(**plant_values)
+    with problems.at("robots.plant", kind.fields, shape[1]):
+        plant = kind.cls(**plant_values)
     if problems.issues:
         return None, None
     table = spec.model
     if table is None:
         if preset_model is None:
             return plant, None
-        table = ModelTable()
+        table = kind.model()
     base = table.base or ("preset" if preset_model is not None else "plant")
-    if base == "preset" and preset_model is None:
+    if base == "preset" and preset_plant is None:
         problems.add("robots.model.base", "'preset' needs robots.preset; use 'plant'")
         return plant, None
-    base_robots = preset_model if base == "preset" else plant
-    rel = table.relative_error or RelativeErrors()
+    # A preset without a nominal model of its own is its own model.
+    if base == "plant":
+        base_robots = plant
+    else:
+        base_robots = preset_plant if preset_model is None else preset_model
+    rel = table.relative_error or kind.errors()
     model_values = {}
-    for name in ROBOT_FIELDS:
+    for name in kind.fields:
         given, err = getattr(table, name), getattr(rel, name)
         if given is not None and err is not None:
             problems.add(
@@ -1419,18 +1665,19 @@ def _robots(spec: RobotsSpec, shape, problems: _Problems):
             )
             continue
         if given is not None:
-            value = _array(given, shape, f"robots.model.{name}", problems)
+            value = _parameter(kind, name, given, shape, f"robots.model.{name}", problems)
         elif err is not None:
-            e = _array(err, shape, f"robots.model.relative_error.{name}", problems)
+            path = f"robots.model.relative_error.{name}"
+            e = _parameter(kind, name, err, shape, path, problems)
             value = None if e is None else getattr(plant, name) * (1.0 + e)
         else:
-            value = np.array(np.broadcast_to(getattr(base_robots, name), shape))
+            value = broadcast(base_robots, name)
         model_values[name] = value
-    if len(model_values) < len(ROBOT_FIELDS) or any(v is None for v in model_values.values()):
+    if len(model_values) < len(kind.fields) or any(v is None for v in model_values.values()):
         return plant, None
     model = None
-    with problems.at("robots.model", ROBOT_FIELDS, shape[1]):
-        model = Robots(**model_values)
+    with problems.at("robots.model", kind.fields, shape[1]):
+        model = kind.cls(**model_values)
     return plant, model
 
 
@@ -2167,11 +2414,13 @@ def scenario_document(
             f"got a {type(sc.controller).__name__}"
         )
     channel_table = _channels_document(sc, channels)
-    robots: dict[str, Any] = {"n_agents": sc.n_agents, "n_joints": sc.n_joints}
-    robots["plant"] = {k: _compact(getattr(sc.plant, k)) for k in ROBOT_FIELDS}
+    kind = ROBOT_KINDS[robot_type(sc)]
+    robots: dict[str, Any] = {"type": robot_type(sc), "n_agents": sc.n_agents}
+    robots["n_joints"] = sc.n_joints
+    robots["plant"] = {k: _compact(getattr(sc.plant, k)) for k in kind.fields}
     if sc.model is not None:
         robots["model"] = {"base": "plant"} | {
-            k: _compact(getattr(sc.model, k)) for k in ROBOT_FIELDS
+            k: _compact(getattr(sc.model, k)) for k in kind.fields
         }
     g = sc.graph
     network: dict[str, Any] = {
@@ -2217,6 +2466,12 @@ def scenario_document(
     if channel_table is not None:
         doc["channels"] = channel_table
     return doc
+
+
+def robot_type(scenario: Scenario) -> str:
+    """The ``robots.type`` of ``scenario``: ``"decoupled"`` (:class:`~flexsync.Robots`)
+    or ``"arm"`` (:class:`~flexsync.PlanarArms`)."""
+    return next(k for k, kind in ROBOT_KINDS.items() if isinstance(scenario.plant, kind.cls))
 
 
 def _channels_document(sc: Scenario, table: Mapping | None) -> dict | None:
@@ -2360,12 +2615,12 @@ def _uniform(arr: np.ndarray) -> bool:
 
 
 def _compact(arr) -> Any:
-    """An ``(N, n)`` array as a number, a per-agent list or per-joint lists."""
+    """An ``(N, n)`` or ``(N,)`` array as a number, a per-agent list or per-joint lists."""
     a = np.asarray(arr, dtype=float)
     if _uniform(a):
         return float(a.reshape(-1)[0])
-    if a.ndim == 2 and a.shape[1] == 1:
-        return [float(x) for x in a[:, 0]]
+    if a.ndim == 1 or a.shape[1] == 1:
+        return [float(x) for x in a.reshape(-1)]
     return [[float(x) for x in row] for row in a]
 
 
