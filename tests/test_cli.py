@@ -244,3 +244,37 @@ def test_a_diverging_run_is_written_and_exits_1(tmp_path, capsys):
     with xr.open_dataset(tmp_path / "result.nc") as ds:
         assert ds.attrs["status"] == "diverged"
     assert json.loads((tmp_path / "summary.json").read_text())["status"] == "diverged"
+
+
+def test_arm_scenario_validates_runs_and_is_described(tmp_path, capsys):
+    arms = EXAMPLES / "arms.toml"
+    assert cli.main(["validate", str(arms)]) == 0
+    assert "6 planar 2-link arms, 10 channels" in capsys.readouterr().out
+    assert cli.main(["validate", str(arms), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["robot_type"] == "arm" and info["n_joints"] == 2
+    assert info["solver"] == "rk4-reference" and info["proposition"] == 2
+    out = tmp_path / "run"
+    args = ["run", str(arms), "--out", str(out), "--set", "simulation.t_end=0.1"]
+    assert cli.main(args + ["--set", "output.figures=[]"]) == 0
+    text = capsys.readouterr().out
+    assert "6 two-link arms, delays in [0.1, 1] s: success" in text
+    assert "6 planar 2-link arms, 10 channels" in text
+    assert json.loads((out / "summary.json").read_text())["robot_type"] == "arm"
+    assert files.loads((out / "scenario.toml").read_text()).scenario.plant == (
+        files.load(arms).scenario.plant
+    )
+    assert cli.main(["info", str(out / "result.nc")]) == 0
+    assert "x 6 planar 2-link arms" in capsys.readouterr().out
+    assert cli.main(["info", str(out / "result.nc"), "--json"]) == 0
+    meta = json.loads(capsys.readouterr().out)
+    assert meta["robot_type"] == "arm" and (meta["n_agents"], meta["n_joints"]) == (6, 2)
+    assert cli.main(["plot", str(out / "result.nc"), "--signals", "q1,u"]) == 0
+    assert {p.name for p in out.glob("fig_*")} == {"fig_q1.png", "fig_u.png"}
+
+
+def test_validate_describes_baseline_controllers(capsys):
+    assert cli.main(["validate", str(PAPER), "--json", "--set", 'controller={type="pd"}']) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["controller"] == "MotorPD" and info["proposition"] is None
+    assert info["robot_type"] == "decoupled"
