@@ -1256,7 +1256,7 @@ def _from_pydantic(err: dict) -> Issue:
             close = difflib.get_close_matches(value, options, n=1, cutoff=0.6)
             if close:
                 message += f"; did you mean {json.dumps(close[0])}?"
-        if loc == ["robots", "preset"] and value in PRESETS:
+        if loc == ["robots", "preset"] and isinstance(value, str) and value in PRESETS:
             robot_type = json.dumps(PRESETS[value].kind)
             message += f"; {json.dumps(value)} is a preset of robots.type = {robot_type}"
     elif kind == "union_tag_invalid":

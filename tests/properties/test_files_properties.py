@@ -1,6 +1,7 @@
-"""Property tests of the scenario-file loader: random valid scenarios load, and random
-mutations of them either load or raise the loader's own ScenarioFileError, never
-anything else."""
+"""Property tests of the scenario-file loader: random valid scenarios (one-joint robots
+and planar arms, the paper's controller and the baselines, constant delays and
+[channels]) load and round-trip, and random mutations of them either load or raise
+the loader's own ScenarioFileError, never anything else."""
 
 from __future__ import annotations
 
@@ -18,12 +19,22 @@ SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[Heal
 @st.composite
 def per_agent(draw, n, joints, lo, hi):
     value = st.floats(lo, hi, allow_nan=False, allow_infinity=False)
-    kind = draw(st.sampled_from(["number", "list", "joints"]))
+    kind = draw(st.sampled_from(["number", "list", "joints", "row"]))
     if kind == "number":
         return draw(value)
     if kind == "list" or joints == 1 and draw(st.booleans()):
         return draw(st.lists(value, min_size=n, max_size=n))
-    return draw(st.lists(st.lists(value, min_size=joints, max_size=joints), min_size=n, max_size=n))
+    rows = 1 if kind == "row" else n  # [[a, b]]: the same joints for every agent
+    return draw(
+        st.lists(st.lists(value, min_size=joints, max_size=joints), min_size=rows, max_size=rows)
+    )
+
+
+@st.composite
+def per_arm(draw, n, lo, hi):
+    """A value of a whole arm: a number or one per agent."""
+    value = st.floats(lo, hi, allow_nan=False, allow_infinity=False)
+    return draw(st.one_of(value, st.lists(value, min_size=n, max_size=n)))
 
 
 @st.composite
@@ -47,15 +58,108 @@ def distributions(draw, lo, hi):
 
 
 @st.composite
+def arm_robots(draw):
+    """``(n_agents, [robots] table)`` of planar arms: the preset or full tables."""
+    n = draw(st.integers(2, 5))
+    robots = {"type": "arm", "n_agents": n}
+    if draw(st.booleans()):
+        robots["preset"] = "two_link_arm"
+        joints, plant = 2, {}
+        if draw(st.booleans()):
+            plant["mass"] = draw(per_agent(n, joints, 0.5, 1.5))
+    else:
+        joints = draw(st.sampled_from([1, 2, 3]))
+        robots["n_joints"] = joints
+        plant = {
+            "mass": draw(per_agent(n, joints, 0.0, 1.5)),
+            "length": draw(per_agent(n, joints, 0.1, 0.5)),
+            "com": draw(per_agent(n, joints, 0.0, 0.3)),
+            "link_inertia": draw(per_agent(n, joints, 0.001, 0.02)),
+            "motor_inertia": draw(per_agent(n, joints, 0.003, 0.01)),
+            "stiffness": draw(per_agent(n, joints, 20.0, 120.0)),
+        }
+        if draw(st.booleans()):
+            plant["link_damping"] = draw(per_agent(n, joints, 0.0, 0.02))
+        if draw(st.booleans()):
+            plant["gravity"] = draw(per_arm(n, 0.0, 10.0))
+    if draw(st.booleans()):
+        plant["zero_angle"] = draw(per_arm(n, -2.0, 2.0))
+    if plant:
+        robots["plant"] = plant
+    model = draw(st.sampled_from(["none", "errors", "table"]))
+    if model == "errors":
+        robots["model"] = {
+            "relative_error": {
+                "link_inertia": draw(per_agent(n, joints, -0.2, 0.2)),
+                "gravity": draw(per_arm(n, -0.1, 0.1)),
+            }
+        }
+    elif model == "table":
+        robots["model"] = {"motor_inertia": draw(per_agent(n, joints, 0.003, 0.01))}
+    return n, robots
+
+
+_EDGES = {"cycle": lambda n: n, "complete": lambda n: n * (n - 1), "star": lambda n: 2 * (n - 1)}
+
+
+@st.composite
+def channel_tables(draw, n, network_form):
+    """A valid ``[channels]`` table (every delay at least dt = 1 ms)."""
+    kind = draw(st.sampled_from(["sine", "switching", "jitter", "random_walk", "sampled"]))
+    table = {"kind": kind}
+    if kind == "sine":
+        mean = draw(st.floats(0.01, 0.5))
+        amplitude = mean * draw(st.floats(0.0, 0.9))
+        top = 5.0 if amplitude == 0 else min(5.0, 0.9 / (2 * np.pi * amplitude))
+        table |= {"mean": mean, "amplitude": amplitude, "frequency": draw(st.floats(0.0, top))}
+        if draw(st.booleans()):
+            table["phase"] = draw(st.floats(-3.0, 3.0))
+    elif kind == "switching":
+        gaps = draw(st.lists(st.floats(0.05, 2.0), max_size=3))
+        times = [0.0] + np.cumsum(gaps).tolist()
+        values = draw(st.lists(st.floats(0.001, 0.5), min_size=len(times), max_size=len(times)))
+        table |= {"times": times, "values": values, "in_order": draw(st.booleans())}
+    elif kind in ("jitter", "random_walk"):
+        if kind == "jitter":
+            table |= {"minimum": draw(st.floats(0.001, 0.2)), "spread": draw(st.floats(0.0, 0.2))}
+        else:
+            lower, upper = sorted(draw(st.lists(st.floats(0.001, 0.4), min_size=2, max_size=2)))
+            start = draw(st.floats(lower, upper))
+            # step <= upper - lower: SwitchingDelay.random_walk reflects once per step
+            step = draw(st.floats(0.0, min(0.05, upper - lower)))
+            table |= {"start": start, "step": step, "lower": lower, "upper": upper}
+        table["period"] = draw(st.floats(0.05, 1.0))
+        if draw(st.booleans()):
+            table["seed"] = draw(st.integers(0, 2**32))
+        if draw(st.booleans()):
+            table["t_end"] = draw(st.floats(0.1, 20.0))
+    else:
+        rate = draw(st.floats(1.0, 100.0))
+        table |= {"rate": rate, "delay": draw(st.floats(0.0, 0.2)), "loss": draw(st.floats(0, 1))}
+        if draw(st.booleans()):
+            table["burst"] = draw(st.lists(st.floats(0.0, 1.0), min_size=2, max_size=2))
+        if network_form in _EDGES and draw(st.booleans()):
+            count = _EDGES[network_form](n)
+            table["seeds"] = draw(st.lists(st.integers(0, 2**32), min_size=count, max_size=count))
+        elif draw(st.booleans()):
+            table["seed"] = draw(st.integers(0, 2**32))
+        table["offset"] = draw(st.floats(0.0, 0.99)) / rate
+    return table
+
+
+@st.composite
 def documents(draw):
     """A valid scenario document (a plain dict, as tomllib gives)."""
     doc = {"seed": draw(st.integers(0, 1000))}
     if draw(st.booleans()):
         doc["name"] = draw(st.text(max_size=10))
-    preset = draw(st.booleans())
-    if preset:
+    robot_form = draw(st.sampled_from(["preset", "tables", "arm"]))
+    if robot_form == "preset":
         n, joints = 3, 1
         robots = {"preset": "paper"}
+    elif robot_form == "arm":
+        n, robots = draw(arm_robots())
+        joints = robots.get("n_joints", 2)
     else:
         n, joints = draw(st.integers(2, 5)), draw(st.sampled_from([1, 1, 2]))
         plant = {
@@ -98,7 +202,9 @@ def documents(draw):
     else:
         network = {"generator": form}
     doc["network"] = network
-    delay_form = draw(st.sampled_from(["none", "number", "value", "random", "matrix"]))
+    channels = draw(st.one_of(st.none(), channel_tables(n, form)))
+    delay_forms = ["none"] if channels else ["none", "number", "value", "random", "matrix"]
+    delay_form = draw(st.sampled_from(delay_forms))  # [channels] replace the delays
     if delay_form == "number":
         doc["delays"] = draw(st.floats(0.01, 1.0))
     elif delay_form == "value":
@@ -113,23 +219,38 @@ def documents(draw):
                 )
             )
         }
-    controller = {
-        "lam1": draw(per_agent(n, joints, 0.5, 2.0)),
-        "lam2": draw(per_agent(n, joints, 0.5, 4.0)),
-        "kd1": draw(per_agent(n, joints, 0.0, 1.0)),
-    }
-    if delay_form != "none":
-        controller |= {"proposition": 2, "b1": draw(per_agent(n, joints, 0.0, 1.0))}
-    elif form in ("cycle", "complete", "star") and draw(st.booleans()):
-        controller["proposition"] = 1
-    if draw(st.booleans()):
-        controller["realisation"] = "two_state"
+    laws = ["paper"] if robot_form == "arm" else ["paper", "paper", "rigid", "pd"]
+    law = draw(st.sampled_from(laws))  # arms run the paper's controller only
+    if law == "paper":
+        controller = {
+            "lam1": draw(per_agent(n, joints, 0.5, 2.0)),
+            "lam2": draw(per_agent(n, joints, 0.5, 4.0)),
+            "kd1": draw(per_agent(n, joints, 0.0, 1.0)),
+        }
+        if delay_form != "none" or channels:
+            controller |= {"proposition": 2, "b1": draw(per_agent(n, joints, 0.0, 1.0))}
+        elif form in ("cycle", "complete", "star") and draw(st.booleans()):
+            controller["proposition"] = 1
+        if draw(st.booleans()):
+            controller["realisation"] = "two_state"
+    else:
+        controller = {
+            "type": law,
+            "kp": draw(per_agent(n, joints, 0.1, 3.0)),
+            "kd": draw(per_agent(n, joints, 0.0, 1.0)),
+        }
+        if law == "rigid" and draw(st.booleans()):
+            controller["measure"] = draw(st.sampled_from(["motor", "link"]))
     doc["controller"] = controller
+    if channels:
+        doc["channels"] = channels
     initial = {"q1_0": draw(st.one_of(per_agent(n, joints, -1.0, 1.0), distributions(-1.0, 1.0)))}
     if draw(st.booleans()):
         initial["dq1_0"] = draw(per_agent(n, joints, -0.5, 0.5))
     doc["initial"] = initial
-    doc["simulation"] = {"t_end": draw(st.floats(0.01, 30.0)), "dt": 0.001}
+    doc["simulation"] = {"t_end": draw(st.floats(0.01, 10.0 if channels else 30.0)), "dt": 0.001}
+    if channels or robot_form == "arm":
+        doc["simulation"]["solver"] = "rk4-reference"
     if draw(st.booleans()):
         doc["output"] = {"figures": ["q1"], "formats": ["png", "pdf"]}
     return doc
@@ -238,6 +359,10 @@ def test_text_mutations_raise_only_the_loaders_error(doc, data):
                     "network.edges[0]",
                     "initial.q1_0[1]",
                     "robots.plant.inertia",
+                    "robots.plant.mass",
+                    "robots.type",
+                    "controller.type",
+                    "channels.kind",
                     "seed",
                     "a.b[2].c",
                 ]
