@@ -278,3 +278,12 @@ def test_validate_describes_baseline_controllers(capsys):
     info = json.loads(capsys.readouterr().out)
     assert info["controller"] == "MotorPD" and info["proposition"] is None
     assert info["robot_type"] == "decoupled"
+
+
+@pytest.mark.parametrize("command", ["stability", "compare"])
+def test_one_joint_commands_refuse_arms_with_exit_2(command, tmp_path, capsys):
+    args = [command, str(EXAMPLES / "arms.toml"), "--out", str(tmp_path / "out")]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert f"flexsync {command}: " in err and 'robots.type = "arm"' in err
+    assert "Traceback" not in err and not (tmp_path / "out").exists()

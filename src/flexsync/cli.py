@@ -580,10 +580,20 @@ def _sweep_report(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _one_joint_only(run, command: str, reason: str) -> None:
+    """Refuse a scenario of planar arms for a command that knows one-joint robots only."""
+    from flexsync.files import robot_type
+
+    kind = robot_type(run.scenario)
+    if kind != "decoupled":
+        raise UsageError(f'flexsync {command}: {reason}; {run.source} has robots.type = "{kind}"')
+
+
 def _stability(args: argparse.Namespace) -> int:
     from flexsync import stability
 
     run = _load(args)
+    _one_joint_only(run, "stability", "flexsync.stability linearises one-joint robots only")
     out = Path(args.out or f"results/{Path(args.file).stem}-stability")
     _check_out_dir(out)
     try:
@@ -605,6 +615,7 @@ def _compare(args: argparse.Namespace) -> int:
     from flexsync import compare
 
     run = _load(args)
+    _one_joint_only(run, "compare", "the baseline controllers do not run planar arms")
     known = compare.default_controllers(run.scenario)
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
     unknown = [n for n in names if n not in known]
