@@ -31,6 +31,12 @@ def per_agent(draw, n, joints, lo, hi):
 
 
 @st.composite
+def tables(draw, n, joints, **ranges):
+    """A parameter table: each key per agent and joint in its ``(low, high)``."""
+    return {k: draw(per_agent(n, joints, lo, hi)) for k, (lo, hi) in ranges.items()}
+
+
+@st.composite
 def per_arm(draw, n, lo, hi):
     """A value of a whole arm: a number or one per agent."""
     value = st.floats(lo, hi, allow_nan=False, allow_infinity=False)
@@ -70,14 +76,18 @@ def arm_robots(draw):
     else:
         joints = draw(st.sampled_from([1, 2, 3]))
         robots["n_joints"] = joints
-        plant = {
-            "mass": draw(per_agent(n, joints, 0.0, 1.5)),
-            "length": draw(per_agent(n, joints, 0.1, 0.5)),
-            "com": draw(per_agent(n, joints, 0.0, 0.3)),
-            "link_inertia": draw(per_agent(n, joints, 0.001, 0.02)),
-            "motor_inertia": draw(per_agent(n, joints, 0.003, 0.01)),
-            "stiffness": draw(per_agent(n, joints, 20.0, 120.0)),
-        }
+        plant = draw(
+            tables(
+                n,
+                joints,
+                mass=(0.0, 1.5),
+                length=(0.1, 0.5),
+                com=(0.0, 0.3),
+                link_inertia=(0.001, 0.02),
+                motor_inertia=(0.003, 0.01),
+                stiffness=(20.0, 120.0),
+            )
+        )
         if draw(st.booleans()):
             plant["link_damping"] = draw(per_agent(n, joints, 0.0, 0.02))
         if draw(st.booleans()):
@@ -162,12 +172,16 @@ def documents(draw):
         joints = robots.get("n_joints", 2)
     else:
         n, joints = draw(st.integers(2, 5)), draw(st.sampled_from([1, 1, 2]))
-        plant = {
-            "inertia": draw(per_agent(n, joints, 0.02, 0.1)),
-            "gravity": draw(per_agent(n, joints, 0.0, 2.0)),
-            "motor_inertia": draw(per_agent(n, joints, 0.003, 0.01)),
-            "stiffness": draw(per_agent(n, joints, 20.0, 70.0)),
-        }
+        plant = draw(
+            tables(
+                n,
+                joints,
+                inertia=(0.02, 0.1),
+                gravity=(0.0, 2.0),
+                motor_inertia=(0.003, 0.01),
+                stiffness=(20.0, 70.0),
+            )
+        )
         if draw(st.booleans()):
             plant["link_damping"] = draw(per_agent(n, joints, 0.0, 0.02))
         robots = {"n_agents": n, "n_joints": joints, "plant": plant}
