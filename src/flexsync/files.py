@@ -1188,8 +1188,8 @@ def _from_pydantic(err: dict) -> Issue:
         if len(loc) > 2 and loc[:2] in (["robots", "plant"], ["robots", "model"]):
             others = [
                 k
-                for k, kind_ in ROBOT_KINDS.items()
-                if f"<robots:{k}>" not in raw and key in kind_.fields
+                for k, other in ROBOT_KINDS.items()
+                if f"<robots:{k}>" not in raw and key in other.fields
             ]
             if others:
                 message += f"; {key!r} is a parameter of robots.type = {json.dumps(others[0])}"
@@ -1257,8 +1257,8 @@ def _from_pydantic(err: dict) -> Issue:
             if close:
                 message += f"; did you mean {json.dumps(close[0])}?"
         if loc == ["robots", "preset"] and isinstance(value, str) and value in PRESETS:
-            robot_type = json.dumps(PRESETS[value].kind)
-            message += f"; {json.dumps(value)} is a preset of robots.type = {robot_type}"
+            owner = json.dumps(PRESETS[value].kind)
+            message += f"; {json.dumps(value)} is a preset of robots.type = {owner}"
     elif kind == "union_tag_invalid":
         tag_value = str(ctx.get("tag", "")).strip("<>")
         what, key, names = "distribution", "distribution", list(DISTRIBUTIONS)
@@ -2414,9 +2414,9 @@ def scenario_document(
             f"got a {type(sc.controller).__name__}"
         )
     channel_table = _channels_document(sc, channels)
-    kind = ROBOT_KINDS[robot_type(sc)]
-    robots: dict[str, Any] = {"type": robot_type(sc), "n_agents": sc.n_agents}
-    robots["n_joints"] = sc.n_joints
+    kind_name = robot_type(sc)
+    kind = ROBOT_KINDS[kind_name]
+    robots: dict[str, Any] = {"type": kind_name, "n_agents": sc.n_agents, "n_joints": sc.n_joints}
     robots["plant"] = {k: _compact(getattr(sc.plant, k)) for k in kind.fields}
     if sc.model is not None:
         robots["model"] = {"base": "plant"} | {
