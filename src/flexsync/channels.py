@@ -112,9 +112,14 @@ class SineDelay(Channel):
             )
         object.__setattr__(self, "phase", float(self.phase))
 
+    @property
+    def angular_frequency(self) -> float:
+        """``2 pi frequency`` [rad/s]."""
+        return 2 * np.pi * self.frequency
+
     def delay_at(self, t):
         """``T(t)`` [s]."""
-        w = 2 * np.pi * self.frequency
+        w = self.angular_frequency
         return self.mean + self.amplitude * np.sin(w * np.asarray(t, dtype=float) + self.phase)
 
     def timestamps(self, t, left=False):
@@ -192,19 +197,23 @@ class SwitchingDelay(Channel):
             )
         return cls(tuple(np.arange(n) * period), tuple(values), in_order)
 
+    def pieces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(times, values, newest)``: on piece ``k`` the sender time is
+        ``max(t - values[k], newest[k])``, where ``newest[k]`` [s] is the newest sender
+        time received before ``times[k]`` (in order) or ``-inf``."""
+        times, values = np.asarray(self.times), np.asarray(self.values)
+        if not self.in_order:
+            return times, values, np.full(times.shape, -np.inf)
+        # The raw map t - values[k] is increasing on each piece, so its running maximum
+        # is the max of its value now and its left limits at the switches before t.
+        before = times[1:] - values[:-1]  # s just before each switch
+        return times, values, np.maximum.accumulate(np.concatenate([[-np.inf], before]))
+
     def timestamps(self, t, left=False):
         t = np.asarray(t, dtype=float)
-        times, values = np.asarray(self.times), np.asarray(self.values)
+        times, values, newest = self.pieces()
         k = np.maximum(np.searchsorted(times, t, side="left" if left else "right") - 1, 0)
-        raw = t - values[k]
-        if not self.in_order:
-            return raw
-        # Newest sender time seen so far: the raw map is increasing between switches, so
-        # its running maximum is the max of its value now and its left limits at the
-        # switches before t.
-        before = times[1:] - values[:-1]  # s just before each switch
-        best = np.maximum.accumulate(np.concatenate([[-np.inf], before]))
-        return np.maximum(raw, best[k])
+        return np.maximum(t - values[k], newest[k])
 
     def release(self, t_end):
         times, values = np.asarray(self.times), np.asarray(self.values)
@@ -292,9 +301,9 @@ class Sampled(Channel):
             bad[k] = state
         return bad & (draws < self.loss)
 
-    def _packets(self, t_end):
-        """Send and arrival times of the delivered packets, covering at least
-        ``t_end`` (cached: later packets may be included)."""
+    def packets(self, t_end: float) -> tuple[np.ndarray, np.ndarray]:
+        """Send and arrival times [s] of the delivered packets, increasing, covering
+        at least ``t_end`` (cached: later packets may be included)."""
         n = max(int(np.floor((t_end - self.offset - self.delay) * self.rate)) + 1, 0)
         cache = self.__dict__.get("_cache")
         if cache is None or cache[0] < n:
@@ -307,7 +316,7 @@ class Sampled(Channel):
 
     def timestamps(self, t, left=False):
         t = np.asarray(t, dtype=float)
-        sent, arrived = self._packets(float(np.max(t, initial=0.0)))
+        sent, arrived = self.packets(float(np.max(t, initial=0.0)))
         k = np.searchsorted(arrived, t, side="left" if left else "right") - 1
         # Before the first packet arrives the receiver holds the sender's past: its
         # jet at rest, i.e. any time before 0.
@@ -316,7 +325,7 @@ class Sampled(Channel):
         return np.where(k >= 0, sent[np.maximum(k, 0)], -np.inf)
 
     def jumps(self, t_end):
-        _, arrived = self._packets(t_end)
+        _, arrived = self.packets(t_end)
         return arrived[(arrived > 0) & (arrived <= t_end)]
 
     def max_delay(self, t_end):

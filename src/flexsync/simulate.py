@@ -59,9 +59,11 @@ def simulate(
     solver : {"rk4", "rk4-reference", "bs32", "dp54"}
         The compiled RK4 kernel, the plain NumPy reference (slow, for checking), or an
         adaptive embedded pair (:mod:`flexsync.solvers.adaptive`) that chooses its
-        steps for ``rtol``/``atol``. Arm scenarios (a
-        :class:`~flexsync.arms.PlanarArms` plant, :mod:`flexsync.armloop`) run on
-        ``"rk4-reference"`` only.
+        steps for ``rtol``/``atol``. Both RK4 solvers run every channel of
+        :mod:`flexsync.channels` and agree to rounding; the adaptive ones take constant
+        delays. Arm scenarios (a :class:`~flexsync.arms.PlanarArms` plant,
+        :mod:`flexsync.armloop`) and custom controllers run on ``"rk4-reference"`` only
+        (:func:`solver_problem` says what runs where).
     discontinuity_order : int, optional
         How many delays a landed breakpoint may sum; default 3 for RK4 (keeps its
         fourth order), the method's order for the adaptive solvers.
@@ -115,7 +117,14 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
     """Why ``solver`` cannot simulate ``scenario``, or ``None`` if it can.
 
     The one place that says which solver runs what (:func:`simulate` raises it as a
-    ``ValueError``; scenario files report it on ``simulation.solver``).
+    ``ValueError``; scenario files report it on ``simulation.solver``):
+
+    * ``"rk4-reference"`` runs every scenario;
+    * ``"rk4"`` (compiled) runs the one-joint model with the built-in laws, over
+      constant delays and the channels of :mod:`flexsync.channels` (sine, switching,
+      jitter, random walk, sampled with loss), mixed freely;
+    * ``"bs32"`` and ``"dp54"`` (compiled) run what ``"rk4"`` runs with constant
+      delays only.
     """
     if solver not in SOLVERS:
         return f"solver must be one of {SOLVERS}, got {solver!r}"
@@ -131,11 +140,23 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
             "custom controllers run on solver='rk4-reference' only (the compiled solvers "
             f"know the built-in laws), got solver={solver!r}"
         )
-    if scenario.channels is not None and any(c is not None for c in scenario.channels):
+    channels = [c for c in scenario.channels or () if c is not None]
+    if channels and solver != "rk4":
         return (
-            "time-varying, sampled or lossy channels run on solver='rk4-reference' only "
-            f"(the compiled solvers take constant delays), got solver={solver!r}"
+            "time-varying, sampled or lossy channels run on solver='rk4' or "
+            "solver='rk4-reference' (the adaptive solvers take constant delays), got "
+            f"solver={solver!r}"
         )
+    if channels:
+        from flexsync.solvers.kernel import CHANNEL_TYPES
+
+        unknown = sorted({type(c).__name__ for c in channels if not isinstance(c, CHANNEL_TYPES)})
+        if unknown:
+            known = ", ".join(t.__name__ for t in CHANNEL_TYPES)
+            return (
+                f"channels of type {', '.join(unknown)} run on solver='rk4-reference' only "
+                f"(the compiled RK4 kernel knows {known}), got solver={solver!r}"
+            )
     return None
 
 

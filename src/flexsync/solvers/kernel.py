@@ -41,6 +41,7 @@ import numpy as np
 from numba.extending import register_jitable
 
 from flexsync import closedloop
+from flexsync.channels import ConstantDelay, Sampled, SineDelay, SwitchingDelay
 from flexsync.closedloop import PAPER, agent_dynamics, closed_loop_dynamics, motor_packets
 from flexsync.robots import link_acceleration, link_jerk, link_jet_rate
 from flexsync.solvers.grid import TimeGrid
@@ -50,12 +51,19 @@ __all__ = [
     "ring_size",
     "n_blocks",
     "flatten",
+    "channel_tables",
+    "CHANNEL_TYPES",
     "PARALLEL_MIN_AGENTS",
     "N_PARAMS",
 ]
 
 _SNAP = 1e-9
 _PAST, _INNER, _NOW = 0, 1, 2
+#: Lookup mode of a held packet, kept per channel (:func:`_locate_channel`).
+_HELD = 3
+#: Kinds of non-constant channels: sine delay (formula), piecewise-constant delay
+#: (table of switches), held packets (table of arrivals).
+_CH_SINE, _CH_SWITCH, _CH_HOLD = 0, 1, 2
 _START, _MID, _END = 0, 1, 2
 N_SIGNALS = len(closedloop.SIGNALS)
 #: Floats per agent-joint and node in the history ring.
@@ -93,8 +101,9 @@ def _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc):
     """Per delay class: is ``ts - tau`` in the past, now, or between stored nodes.
 
     Nodes ``first``..``last`` (absolute indices) may be read. Fills the class's row of
-    ``Li`` (mode, ring slots of the bracketing nodes, delay class of the right node or
-    -1, search pointer kept between calls) and of ``Lc`` (Hermite weights).
+    ``Li`` (mode, ring slots of the bracketing nodes, the right node's tag ``Ch`` (here:
+    its jump index) or -1, search pointer kept between calls) and of ``Lc`` (Hermite
+    weights).
     """
     for c in range(cls_delay.shape[0]):
         tau = cls_delay[c]
@@ -104,35 +113,158 @@ def _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc):
         elif s < -tol or (s <= tol and side == _END):
             Li[c, _L_MODE] = _PAST
         else:
-            Li[c, _L_MODE] = _INNER
-            if last < first + 1:  # one node stored: its value
-                Li[c, _L_S0] = first & mask
-                Li[c, _L_S1] = first & mask
-                Li[c, _L_JUMP] = -1
-                Lc[c, 0] = 1.0
-                Lc[c, 1] = 0.0
-                Lc[c, 2] = 0.0
-                Lc[c, 3] = 0.0
-                continue
-            j = min(max(Li[c, _L_PTR], first), last - 1)
-            while j + 1 < last and Th[(j + 1) & mask] <= s:
-                j += 1
-            while j > first and Th[j & mask] > s:
-                j -= 1
-            Li[c, _L_PTR] = j
-            s0 = j & mask
-            s1 = (j + 1) & mask
-            h = Th[s1] - Th[s0]
-            th = min(max((s - Th[s0]) / h, 0.0), 1.0)
-            t2 = th * th
-            t3 = t2 * th
-            Lc[c, 0] = 2 * t3 - 3 * t2 + 1
-            Lc[c, 1] = (t3 - 2 * t2 + th) * h
-            Lc[c, 2] = -2 * t3 + 3 * t2
-            Lc[c, 3] = (t3 - t2) * h
-            Li[c, _L_S0] = s0
-            Li[c, _L_S1] = s1
-            Li[c, _L_JUMP] = Ch[s1]
+            _bracket(s, first, last, mask, Th, Ch, Li, Lc, c)
+
+
+@register_jitable(inline="always")
+def _bracket(s, first, last, mask, Th, Ch, Li, Lc, c):
+    """Lookup row ``c`` for sender time ``s`` between the stored nodes ``first..last``:
+    mode ``_INNER``, the bracketing ring slots, the right node's tag and the Hermite
+    weights. The search starts from the row's pointer, so a lookup that moves by a few
+    nodes between calls costs O(1)."""
+    Li[c, _L_MODE] = _INNER
+    if last < first + 1:  # one node stored: its value
+        Li[c, _L_S0] = first & mask
+        Li[c, _L_S1] = first & mask
+        Li[c, _L_JUMP] = -1
+        Lc[c, 0] = 1.0
+        Lc[c, 1] = 0.0
+        Lc[c, 2] = 0.0
+        Lc[c, 3] = 0.0
+        return
+    j = min(max(Li[c, _L_PTR], first), last - 1)
+    while j + 1 < last and Th[(j + 1) & mask] <= s:
+        j += 1
+    while j > first and Th[j & mask] > s:
+        j -= 1
+    Li[c, _L_PTR] = j
+    s0 = j & mask
+    s1 = (j + 1) & mask
+    h = Th[s1] - Th[s0]
+    th = min(max((s - Th[s0]) / h, 0.0), 1.0)
+    t2 = th * th
+    t3 = t2 * th
+    Lc[c, 0] = 2 * t3 - 3 * t2 + 1
+    Lc[c, 1] = (t3 - 2 * t2 + th) * h
+    Lc[c, 2] = -2 * t3 + 3 * t2
+    Lc[c, 3] = (t3 - t2) * h
+    Li[c, _L_S0] = s0
+    Li[c, _L_S1] = s1
+    Li[c, _L_JUMP] = Ch[s1]
+
+
+@register_jitable(inline="always")
+def _received(Hh, Hm, Li, Lc, c, pr):
+    """The jet of agent-joint row ``pr`` that lookup row ``c`` (mode ``_INNER``)
+    delivers: Hermite interpolation between the bracketing nodes, with the right node's
+    left rates where it is a jump node (its tag indexes the left-rate ring ``Hm``)."""
+    s0 = Li[c, _L_S0]
+    s1 = Li[c, _L_S1]
+    l4 = Hh[s1, pr, 4]
+    l5 = Hh[s1, pr, 5]
+    l6 = Hh[s1, pr, 6]
+    cj = Li[c, _L_JUMP]
+    if cj >= 0:  # the right node is a jump of this sender's input
+        js = cj & (Hm.shape[0] - 1)
+        l4 = Hm[js, pr, 0]
+        l5 = Hm[js, pr, 1]
+        l6 = Hm[js, pr, 2]
+    h0 = Lc[c, 0]
+    h1 = Lc[c, 1]
+    h2 = Lc[c, 2]
+    h3 = Lc[c, 3]
+    z0 = h0 * Hh[s0, pr, 0] + h1 * Hh[s0, pr, 1] + h2 * Hh[s1, pr, 0] + h3 * Hh[s1, pr, 1]
+    z1 = h0 * Hh[s0, pr, 1] + h1 * Hh[s0, pr, 4] + h2 * Hh[s1, pr, 1] + h3 * l4
+    z2 = h0 * Hh[s0, pr, 2] + h1 * Hh[s0, pr, 5] + h2 * Hh[s1, pr, 2] + h3 * l5
+    z3 = h0 * Hh[s0, pr, 3] + h1 * Hh[s0, pr, 6] + h2 * Hh[s1, pr, 3] + h3 * l6
+    return z0, z1, z2, z3
+
+
+@register_jitable(inline="always")
+def _locate_channel(v, c, r, n, at, Th, Ch, var, Li, Lc, Hh, Hm):
+    """Lookup row ``c`` of non-constant channel ``v`` (sender ``r``, ``n`` joints) at
+    ``at = (ts, side, first, last, tol)``.
+
+    The sender time comes from the sine formula, or from the channel's table (switch
+    times or packet arrivals) through its pointer ``pos[v, 0]``, moved by as many
+    entries as the time passed (one or none per call in a run). A held packet is
+    interpolated once, when its bracket is complete, and kept in ``latch`` (mode
+    ``_HELD``): the ring then only needs to reach back the transport delay.
+    """
+    ts, side, first, last, tol = at
+    # Indexed, not unpacked: numba 0.68 loses some writes to arrays unpacked from a
+    # tuple in an inlined overload.
+    kind = var[2]
+    par = var[3]
+    off = var[4]
+    tt = var[5]
+    ta = var[6]
+    tb = var[7]
+    pos = var[8]
+    latch = var[9]
+    left = side == _END
+    held = kind[v] == _CH_HOLD
+    k = 0
+    if kind[v] == _CH_SINE:
+        s = ts - (par[v, 0] + par[v, 1] * np.sin(par[v, 2] * ts + par[v, 3]))
+    else:
+        base = off[v]
+        k = pos[v, 0]  # entries of the table at or before ts (before, from the left), - 1
+        if left:
+            while tt[base + k + 1] < ts:
+                k += 1
+            while k >= 0 and tt[base + k] >= ts:
+                k -= 1
+        else:
+            while tt[base + k + 1] <= ts:
+                k += 1
+            while k >= 0 and tt[base + k] > ts:
+                k -= 1
+        pos[v, 0] = k
+        if held:  # the newest packet received, or the past before the first
+            s = ta[base + k] if k >= 0 else -np.inf
+        else:  # the piece's delay, or the newest sender time seen (in order)
+            kk = max(k, 0)
+            s = max(ts - ta[base + kk], tb[base + kk])
+    # At s = 0 a streaming channel's left limit is the past; a held packet sent at 0
+    # carries the state at 0.
+    if s < -tol or (s <= tol and left and not held):
+        Li[c, _L_MODE] = _PAST
+        return
+    if held and pos[v, 1] == k:
+        Li[c, _L_MODE] = _HELD
+        Li[c, _L_S0] = v
+        return
+    mask = Hh.shape[0] - 1
+    _bracket(s, first, last, mask, Th, Ch, Li, Lc, c)
+    if held and s <= Th[last & mask]:  # the bracket is final: keep the packet's jet
+        for q in range(n):
+            z0, z1, z2, z3 = _received(Hh, Hm, Li, Lc, c, r * n + q)
+            latch[v * n + q, 0] = z0
+            latch[v * n + q, 1] = z1
+            latch[v * n + q, 2] = z2
+            latch[v * n + q, 3] = z3
+        pos[v, 1] = k
+        Li[c, _L_MODE] = _HELD
+        Li[c, _L_S0] = v
+
+
+@register_jitable
+def _no_channels(n_agents):
+    """The non-constant channel tables of a network without any (see
+    :func:`channel_tables`)."""
+    return (
+        np.zeros(n_agents + 1, dtype=np.int64),
+        np.zeros(0, dtype=np.int64),
+        np.zeros(0, dtype=np.int64),
+        np.zeros((0, 4)),
+        np.zeros(1, dtype=np.int64),
+        np.zeros(0),
+        np.zeros(0),
+        np.zeros(0),
+        np.zeros((0, 2), dtype=np.int64),
+        np.zeros((0, 4)),
+    )
 
 
 # ---------------------------------------------------------------------------
@@ -142,7 +274,7 @@ def _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc):
 @register_jitable(inline="always")
 def _stage_block(
     lo, hi, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-    Hh, DJm, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+    Hh, Hm, Li, Lc, net, Pr, flags, ecoef, rtol, atol, at, Th, Ch, var,
 ):  # fmt: skip
     """Right-hand side of agents ``lo..hi-1`` at the stage state.
 
@@ -154,6 +286,8 @@ def _stage_block(
     ``(sum_m ecoef[m] K[m] / (atol + rtol max(|X3[ib]|, |X3[it]|)))^2``, else 0.
     """
     indptr, senders, weights, classes = net
+    vptr, vch = var[0], var[1]
+    latch = var[9]
     two_state, velocity_damping, law = flags
     motor_packed = motor_packets(law)
     R = X3.shape[2]
@@ -163,6 +297,9 @@ def _stage_block(
     for i in range(lo, hi):
         c_lo = indptr[i]
         c_hi = indptr[i + 1]
+        for vc in range(vptr[i], vptr[i + 1]):  # this receiver's non-constant channels
+            e = vch[vc]
+            _locate_channel(vc, classes[e], senders[e], n, at, Th, Ch, var, Li, Lc, Hh, Hm)
         for q in range(n):
             p = i * n + q
             for a in range(R):
@@ -192,37 +329,22 @@ def _stage_block(
                 pr = r * n + q
                 mode = Li[c, _L_MODE]
                 if mode == _INNER:
-                    s0 = Li[c, _L_S0]
-                    s1 = Li[c, _L_S1]
-                    l4 = Hh[s1, pr, 4]
-                    l5 = Hh[s1, pr, 5]
-                    l6 = Hh[s1, pr, 6]
-                    cj = Li[c, _L_JUMP]
-                    if cj >= 0:  # the right node is a jump of this sender's input
-                        for ch2 in range(indptr[r], indptr[r + 1]):
-                            if classes[ch2] == cj:
-                                jm = ch2 * n + q
-                                l4 = DJm[jm, 0]
-                                l5 = DJm[jm, 1]
-                                l6 = DJm[jm, 2]
-                                break
-                    h0 = Lc[c, 0]
-                    h1 = Lc[c, 1]
-                    h2 = Lc[c, 2]
-                    h3 = Lc[c, 3]
-                    g0 += w * (h0 * Hh[s0, pr, 0] + h1 * Hh[s0, pr, 1]
-                               + h2 * Hh[s1, pr, 0] + h3 * Hh[s1, pr, 1])  # fmt: skip
-                    g1 += w * (h0 * Hh[s0, pr, 1] + h1 * Hh[s0, pr, 4]
-                               + h2 * Hh[s1, pr, 1] + h3 * l4)  # fmt: skip
-                    g2 += w * (h0 * Hh[s0, pr, 2] + h1 * Hh[s0, pr, 5]
-                               + h2 * Hh[s1, pr, 2] + h3 * l5)  # fmt: skip
-                    g3 += w * (h0 * Hh[s0, pr, 3] + h1 * Hh[s0, pr, 6]
-                               + h2 * Hh[s1, pr, 3] + h3 * l6)  # fmt: skip
+                    z0, z1, z2, z3 = _received(Hh, Hm, Li, Lc, c, pr)
+                    g0 += w * z0
+                    g1 += w * z1
+                    g2 += w * z2
+                    g3 += w * z3
                 elif mode == _PAST:
                     g0 += w * Pr[pr, _PAST_JET]
                     g1 += w * Pr[pr, _PAST_JET + 1]
                     g2 += w * Pr[pr, _PAST_JET + 2]
                     g3 += w * Pr[pr, _PAST_JET + 3]
+                elif mode == _HELD:  # a held packet of a non-constant channel
+                    lr = Li[c, _L_S0] * n + q
+                    g0 += w * latch[lr, 0]
+                    g1 += w * latch[lr, 1]
+                    g2 += w * latch[lr, 2]
+                    g3 += w * latch[lr, 3]
                 else:  # no delay: the sender's jet at its own stage state
                     rq1 = X3[ib, pr, 0]
                     rv1 = X3[ib, pr, 1]
@@ -381,11 +503,11 @@ def _rk4_update_block(lo, hi, X3, K, h, blowup):
 @nb.njit(cache=True, error_model="numpy")
 def _stage_block_call(
     lo, hi, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-    Hh, DJm, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+    Hh, Hm, Li, Lc, net, Pr, flags, ecoef, rtol, atol, at, Th, Ch, var,
 ):  # fmt: skip
     return _stage_block(
         lo, hi, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-        Hh, DJm, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+        Hh, Hm, Li, Lc, net, Pr, flags, ecoef, rtol, atol, at, Th, Ch, var,
     )  # fmt: skip
 
 
@@ -402,7 +524,7 @@ def _rk4_update_block_call(lo, hi, X3, K, h, blowup):
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _stage_parallel(
     nblk, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-    Hh, DJm, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+    Hh, Hm, Li, Lc, net, Pr, flags, ecoef, rtol, atol, at, Th, Ch, var,
 ):  # fmt: skip
     N = net[0].shape[0] - 1
     size = (N + nblk - 1) // nblk
@@ -410,7 +532,8 @@ def _stage_parallel(
     for b in nb.prange(nblk):
         part[b] = _stage_block_call(
             b * size, min(N, (b + 1) * size), X3, ib, it, K, m0, ns, acoef, ko, sig,
-            want_sig, jets, node_slot, Hh, DJm, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+            want_sig, jets, node_slot, Hh, Hm, Li, Lc, net, Pr, flags, ecoef, rtol, atol, at,
+            Th, Ch, var,
         )  # fmt: skip
     return part.sum()
 
@@ -441,16 +564,16 @@ def _rk4_update_parallel(nblk, X3, K, h, blowup):
 @register_jitable(inline="always")
 def _stage(
     nblk, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-    Hh, DJm, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+    Hh, Hm, Li, Lc, net, Pr, flags, ecoef, rtol, atol, at, Th, Ch, var,
 ):  # fmt: skip
     if nblk > 1:
         return _stage_parallel(
             nblk, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-            Hh, DJm, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+            Hh, Hm, Li, Lc, net, Pr, flags, ecoef, rtol, atol, at, Th, Ch, var,
         )  # fmt: skip
     return _stage_block(
         0, net[0].shape[0] - 1, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets,
-        node_slot, Hh, DJm, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+        node_slot, Hh, Hm, Li, Lc, net, Pr, flags, ecoef, rtol, atol, at, Th, Ch, var,
     )  # fmt: skip
 
 
@@ -462,29 +585,23 @@ def _node(nblk, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
 
 
 @register_jitable
-def _left_rates(cls, X3, ix, K, kk, jets, DJm, net, receivers, Pr, flags):
-    """Left rates of the receivers' packets at a node equal to delay class ``cls``, kept
-    per channel of that class (from state ``X3[ix]`` and left derivative ``K[kk]``)."""
-    indptr, _, _, classes = net
-    n = X3.shape[1] // (indptr.shape[0] - 1)
-    for ch in range(classes.shape[0]):
-        if classes[ch] == cls:
-            i = receivers[ch]
-            for q in range(n):
-                p = i * n + q
-                if motor_packets(flags[2]):
-                    DJm[ch * n + q, 0] = K[kk, p, 3]
-                    DJm[ch * n + q, 1] = 0.0
-                    DJm[ch * n + q, 2] = 0.0
-                    continue
-                rate = link_jet_rate(
-                    X3[ix, p, 0], X3[ix, p, 1], K[kk, p, 1], K[kk, p, 3], jets[p, 0],
-                    X3[ix, p, 3],
-                    Pr[p, _MODEL], Pr[p, _MODEL + 1], Pr[p, _MODEL + 2], Pr[p, _MODEL + 4],
-                )  # fmt: skip
-                DJm[ch * n + q, 0] = rate[1]
-                DJm[ch * n + q, 1] = rate[2]
-                DJm[ch * n + q, 2] = rate[3]
+def _left_rates(slot, X3, ix, K, kk, jets, Hm, Pr, flags):
+    """Left rates of every agent-joint's packet at a jump node (from state ``X3[ix]``
+    and left derivative ``K[kk]``), into slot ``slot`` of the left-rate ring ``Hm``."""
+    motor_packed = motor_packets(flags[2])
+    for p in range(X3.shape[1]):
+        if motor_packed:
+            Hm[slot, p, 0] = K[kk, p, 3]
+            Hm[slot, p, 1] = 0.0
+            Hm[slot, p, 2] = 0.0
+            continue
+        rate = link_jet_rate(
+            X3[ix, p, 0], X3[ix, p, 1], K[kk, p, 1], K[kk, p, 3], jets[p, 0], X3[ix, p, 3],
+            Pr[p, _MODEL], Pr[p, _MODEL + 1], Pr[p, _MODEL + 2], Pr[p, _MODEL + 4],
+        )  # fmt: skip
+        Hm[slot, p, 0] = rate[1]
+        Hm[slot, p, 1] = rate[2]
+        Hm[slot, p, 2] = rate[3]
 
 
 @register_jitable
@@ -502,12 +619,12 @@ def _first_bad(x, blowup):
 
 @nb.njit(cache=True, error_model="numpy", nogil=True)
 def _run_rk4(
-    x0, times, node_class, record, B, net, receivers, Pr, flags, cls_delay, tol, blowup,
+    x0, times, jump, record, B, BJ, net, Pr, flags, cls_delay, var, tol, blowup,
     rec_x, rec_sig, nblk,
 ):  # fmt: skip
+    """RK4 on the nodes ``times``; at nodes with ``jump`` the left rates of every packet
+    are kept (in a ring of ``BJ`` jump nodes). Returns ``(k, bad, n_rhs, n_rec)``."""
     Np, R = x0.shape
-    E = net[3].shape[0]
-    n = Np // (net[0].shape[0] - 1)
     mask = B - 1
     X3 = np.empty((2, Np, R))
     X3[0] = x0
@@ -517,14 +634,16 @@ def _run_rk4(
     Hh = np.zeros((B, Np, H_ROWS))
     Th = np.zeros(B)
     Ch = np.full(B, -1, dtype=np.int64)
-    DJm = np.zeros((E * n, 3))
+    Hm = np.zeros((BJ, Np, 3))
     n_cls = cls_delay.shape[0]
-    Li = np.zeros((n_cls, 5), dtype=np.int64)
-    Lc = np.zeros((n_cls, 4))
+    n_look = n_cls + var[1].shape[0]  # a lookup row per delay class and other channel
+    Li = np.zeros((n_look, 5), dtype=np.int64)
+    Lc = np.zeros((n_look, 4))
     acoef = np.zeros(4)
     no_err = np.zeros(0)
     n_rhs = 0
     n_rec = 0
+    n_jump = 0
     n_nodes = times.shape[0]
     for k in range(n_nodes):
         first = max(0, k - B + 2)
@@ -536,7 +655,7 @@ def _run_rk4(
         # and the node itself (job 5). One call site keeps the inlined stage single.
         job = 1 if k > 0 else 4
         while job <= 5:
-            if job == 4 and node_class[k] < 0:
+            if job == 4 and not jump[k]:
                 job = 5
             m0 = 0
             ns = 0
@@ -562,10 +681,11 @@ def _run_rk4(
             _locate(ts, side, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
             if job == 5:
                 Th[slot] = times[k]
-                Ch[slot] = node_class[k]
+                Ch[slot] = n_jump if jump[k] else -1
             _stage(
                 nblk, X3, 0, 1, K, m0, ns, acoef, ko, sig, want and job == 5, jets,
-                node_slot, Hh, DJm, Li, Lc, net, Pr, flags, no_err, 0.0, 0.0,
+                node_slot, Hh, Hm, Li, Lc, net, Pr, flags, no_err, 0.0, 0.0,
+                (ts, side, first, k - 1, tol), Th, Ch, var,
             )  # fmt: skip
             n_rhs += 1
             if job == 3:
@@ -576,9 +696,11 @@ def _run_rk4(
                 if n_bad > 0:
                     return k, _first_bad(X3[0], blowup), n_rhs, n_rec
             elif job == 4:
-                # Keep them for the channels of that delay: the receivers whose input jumps.
-                _left_rates(node_class[k], X3, 1, K, 4, jets, DJm, net, receivers, Pr, flags)
+                # Kept for the lookups whose right node this is.
+                _left_rates(n_jump & (BJ - 1), X3, 1, K, 4, jets, Hm, Pr, flags)
             job += 1
+        if jump[k]:
+            n_jump += 1
         if want:
             rec_x[n_rec] = X3[0]
             rec_sig[n_rec] = sig
@@ -622,12 +744,11 @@ def _run_adaptive(
     ``out_times`` use the dense output ``x + h sum_m (sum_p P[m, p] theta^(p+1)) K[m]``
     and one evaluation each for their signals.
 
-    Returns ``(code, t_fail, bad_index, n_acc, n_rej, n_rhs, n_out, B)``.
+    Constant delays only (``receivers`` is not used). Returns
+    ``(code, t_fail, bad_index, n_acc, n_rej, n_rhs, n_out, B)``.
     """
     Np, R = x0.shape
     S = c.shape[0]
-    E = net[3].shape[0]
-    n = Np // (net[0].shape[0] - 1)
     M = Np * R
     KR = S  # right-hand derivative at a jump node
     KO = S + 1  # derivative at an output time (unused)
@@ -641,8 +762,12 @@ def _run_adaptive(
     Hh = np.zeros((B, Np, H_ROWS))
     Th = np.zeros(B)
     Ch = np.full(B, -1, dtype=np.int64)
-    DJm = np.zeros((E * n, 3))
     n_cls = cls_delay.shape[0]
+    BJ = 1  # left rates at the node equal to each delay class, at slot = class
+    while BJ < n_cls:
+        BJ *= 2
+    Hm = np.zeros((BJ, Np, 3))
+    var = _no_channels(net[0].shape[0] - 1)
     Li = np.zeros((n_cls, 5), dtype=np.int64)
     Lc = np.zeros((n_cls, 4))
     acoef = np.zeros(S)
@@ -728,7 +853,8 @@ def _run_adaptive(
         _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc)
         acc = _stage(
             nblk, X3, base, target, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
-            Hh, DJm, Li, Lc, net, Pr, flags, ecoef if use_err else no_err, rtol, atol,
+            Hh, Hm, Li, Lc, net, Pr, flags, ecoef if use_err else no_err, rtol, atol,
+            (ts, side, first, last, tol), Th, Ch, var,
         )  # fmt: skip
         n_rhs += 1
         # ---- what follows
@@ -800,7 +926,7 @@ def _run_adaptive(
                 xn = 1 - ix
                 if cls >= 0:
                     # A delay: the last stage (from the left) gives the left rates.
-                    _left_rates(cls, X3, xn, K, S - 1, jets, DJm, net, receivers, Pr, flags)
+                    _left_rates(cls, X3, xn, K, S - 1, jets, Hm, Pr, flags)
                     n_bad = 0
                     for p in range(Np):
                         for a in range(R):
@@ -891,32 +1017,44 @@ def ring_size(times: np.ndarray, max_delay: float) -> int:
     if max_delay <= 0:
         need = 2
     else:
+        # A stage of the step into node k reads back to the interval that holds
+        # t_{k-1} - max_delay while node k is written: one more than the nodes spanned.
         start = np.searchsorted(times, times - max_delay, side="right") - 1
-        need = int(np.max(np.arange(times.size) - np.maximum(start, 0))) + 2
+        need = int(np.max(np.arange(times.size) - np.maximum(start, 0))) + 3
     return 1 << int(np.ceil(np.log2(max(need, 2))))
 
 
-def flatten(cl: closedloop.ClosedLoop):
+def flatten(cl: closedloop.ClosedLoop, *, channels: bool = False):
     """The kernels' inputs: ``x0`` as ``(N n, rows)``, the network tuple, receivers,
-    parameter rows ``(N n, N_PARAMS)``, flags and the distinct delays."""
+    parameter rows ``(N n, N_PARAMS)``, flags and the distinct constant delays.
+
+    The network tuple's ``classes`` give each constant-delay channel its delay class
+    and the ``v``-th other channel (in CSR order) the lookup row ``n_classes + v``;
+    such channels need ``channels=True`` (the RK4 kernel, with
+    :func:`channel_tables`), else this raises.
+    """
     if cl.law == closedloop.CUSTOM:
         raise ValueError(
             "custom controllers run on solver='rk4-reference' only (the compiled solvers "
             "know the built-in laws)"
         )
-    channels = getattr(cl, "channels", None)
-    if channels is not None and any(c is not None for c in channels):
+    plain = _constant_channels(cl)
+    if not channels and not plain.all():
         raise ValueError(
-            "time-varying, sampled or lossy channels run on solver='rk4-reference' only "
-            "(the compiled solvers take constant delays)"
+            "time-varying, sampled or lossy channels run on the fixed-step RK4 kernel "
+            "(solver='rk4') or the NumPy reference; the adaptive solvers take constant "
+            "delays"
         )
     N, R, n = cl.x0.shape
-    unique, classes = np.unique(cl.delays, return_inverse=True)
+    unique, classes = np.unique(cl.delays[plain], return_inverse=True)
+    rows = np.empty(plain.size, dtype=np.int64)
+    rows[plain] = classes.reshape(-1)
+    rows[~plain] = unique.size + np.arange(np.count_nonzero(~plain))
     net = (
         cl.indptr.astype(np.int64),
         cl.senders.astype(np.int64),
         cl.weights.astype(float),
-        classes.astype(np.int64).reshape(-1),
+        rows,
     )
     Pr = np.empty((N, n, N_PARAMS))
     Pr[:, :, _PLANT : _PLANT + 6] = np.moveaxis(cl.plant, 0, -1)
@@ -934,6 +1072,89 @@ def flatten(cl: closedloop.ClosedLoop):
         flags,
         unique.astype(float),
     )
+
+
+def _constant_channels(cl: closedloop.ClosedLoop) -> np.ndarray:
+    """Per channel (CSR order): is it a plain constant delay (no Channel object)?"""
+    if cl.channels is None:
+        return np.ones(cl.senders.shape, dtype=bool)
+    return np.array([c is None for c in cl.channels], dtype=bool)
+
+
+#: The channel models the RK4 kernel runs (others run on the NumPy reference).
+CHANNEL_TYPES = (ConstantDelay, SineDelay, SwitchingDelay, Sampled)
+
+
+def channel_tables(cl: closedloop.ClosedLoop, t_end: float, dt: float):
+    """The channels of ``cl`` other than plain constant delays, as the flat arrays the
+    RK4 kernel reads, and how far back [s] their lookups reach into the senders' past.
+
+    Returns ``(tables, lookback)`` with ``tables`` the tuple ``(vptr, vch, kind, par,
+    off, tt, ta, tb, pos, latch)``: per receiver the range ``vptr[i]..vptr[i+1]`` of its
+    such channels, each one's CSR index ``vch``, ``kind`` (sine, switching, held), sine
+    parameters ``par`` (mean, amplitude, angular frequency, phase), its slice
+    ``off[v]..off[v+1]`` of the tables ``tt`` (switch or arrival times, closed by
+    ``inf``), ``ta`` (delays or send times) and ``tb`` (newest sender time before each
+    switch, in order, else ``-inf``), and the run's state: table pointers and latched
+    packet indices ``pos`` and the latched packets ``latch`` (``(V n, 4)``).
+
+    A held packet is latched on arrival, so a sampled channel's lookback is its
+    transport delay and a step, however long it holds a packet.
+    """
+    plain = _constant_channels(cl)
+    var = np.flatnonzero(~plain)
+    n_agents, n = cl.n_agents, cl.n_joints
+    kind = np.empty(var.size, dtype=np.int64)
+    par = np.zeros((var.size, 4))
+    tt, ta, tb = [], [], []
+    lookback = 0.0
+    for v, e in enumerate(var):
+        ch = cl.channels[e]
+        if isinstance(ch, SineDelay):
+            kind[v] = _CH_SINE
+            par[v] = ch.mean, ch.amplitude, ch.angular_frequency, ch.phase
+            times = values = newest = np.zeros(0)
+            lookback = max(lookback, ch.max_delay(t_end))
+        elif isinstance(ch, ConstantDelay | SwitchingDelay):
+            kind[v] = _CH_SWITCH
+            if isinstance(ch, ConstantDelay):
+                times, values, newest = np.zeros(1), np.array([ch.delay]), np.array([-np.inf])
+            else:
+                times, values, newest = ch.pieces()
+            lookback = max(lookback, ch.max_delay(t_end))
+        elif isinstance(ch, Sampled):
+            kind[v] = _CH_HOLD
+            values, times = ch.packets(t_end)  # send and arrival times
+            newest = np.zeros(values.shape)
+            lookback = max(lookback, ch.delay + dt)
+        else:
+            raise ValueError(
+                f"channels[{e}] of type {type(ch).__name__} runs on solver='rk4-reference' "
+                "only (the RK4 kernel knows ConstantDelay, SineDelay, SwitchingDelay and "
+                "Sampled)"
+            )
+        tt.append(np.append(times, np.inf))
+        ta.append(np.append(values, 0.0))
+        tb.append(np.append(newest, -np.inf))
+    sizes = np.array([a.size for a in tt], dtype=np.int64)
+    off = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    counts = np.bincount(cl.receivers[var], minlength=n_agents)
+    pos = np.empty((var.size, 2), dtype=np.int64)
+    pos[:, 0] = -1  # no table entry passed yet
+    pos[:, 1] = -2  # no packet latched
+    tables = (
+        np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+        var.astype(np.int64),
+        kind,
+        par,
+        off,
+        np.concatenate(tt) if tt else np.zeros(0),
+        np.concatenate(ta) if ta else np.zeros(0),
+        np.concatenate(tb) if tb else np.zeros(0),
+        pos,
+        np.zeros((var.size * n, 4)),
+    )
+    return tables, lookback
 
 
 def unflatten_states(rec: np.ndarray, n_agents: int) -> np.ndarray:
@@ -954,24 +1175,24 @@ def integrate(
 ):
     """Run the RK4 kernel on ``grid``; returns the tuple ``simulate`` turns into a Result.
 
-    ``parallel``: split every stage over the numba threads (default: for networks of at
-    least :data:`PARALLEL_MIN_AGENTS` agent-joints).
+    ``grid`` must land on the jumps and releases of ``cl``'s channels
+    (``simulate._grid``). ``parallel``: split every stage over the numba threads
+    (default: for networks of at least :data:`PARALLEL_MIN_AGENTS` agent-joints).
     """
-    x0, net, receivers, Pr, flags, unique = flatten(cl)
-    tol = _SNAP * grid.dt
-    node_class = np.full(grid.times.size, -1, dtype=np.int64)
-    if unique.size:
-        nearest = np.argmin(np.abs(grid.times[:, None] - unique[None, :]), axis=1)
-        hit = grid.jump & (np.abs(grid.times - unique[nearest]) <= tol)
-        node_class[hit] = nearest[hit]
+    x0, net, _, Pr, flags, unique = flatten(cl, channels=True)
+    t_end = float(grid.times[-1])
+    tables, lookback = channel_tables(cl, t_end, grid.dt)
+    lookback = max(lookback, float(unique.max(initial=0.0)))
+    # Left rates are kept at every jump node a lookup may still read.
+    jump_times = grid.times[grid.jump]
+    BJ = ring_size(jump_times, lookback + grid.dt) if jump_times.size else 1
     N = cl.n_agents
     rec_x = np.empty((grid.record.size,) + x0.shape)
     rec_sig = np.empty((grid.record.size, x0.shape[0], N_SIGNALS))
     k_end, bad, n_rhs, n_rec = _run_rk4(
-        x0, grid.times, node_class, grid.record.astype(np.int64),
-        ring_size(grid.times, float(cl.delays.max(initial=0.0))),
-        net, receivers, Pr, flags, unique, tol, float(blowup), rec_x, rec_sig,
-        n_blocks(x0.shape[0], parallel),
+        x0, grid.times, grid.jump, grid.record.astype(np.int64),
+        ring_size(grid.times, lookback), BJ, net, Pr, flags, unique, tables,
+        _SNAP * grid.dt, float(blowup), rec_x, rec_sig, n_blocks(x0.shape[0], parallel),
     )  # fmt: skip
     status = "success" if bad < 0 else "diverged"
     failed_time = None if bad < 0 else float(grid.times[k_end])
