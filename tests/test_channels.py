@@ -153,36 +153,45 @@ def test_fast_sampling_with_hold_approaches_the_ideal_channel():
     assert errors[0] / errors[1] > 8  # first order in the sampling period
 
 
-# --- channels in the closed loop (reference path) ----------------------------------
+# --- channels in the closed loop (both RK4 solvers) ---------------------------------
+
+SOLVERS = ("rk4-reference", "rk4")
 
 
-def _paper(channels, t_end=2.0, **kw):
+def _paper(channels, t_end=2.0, solver="rk4-reference", **kw):
     import flexsync as fs
 
     sc = fs.paper_scenario(0.5, channels=channels)
-    return fs.simulate(sc, t_end=t_end, solver="rk4-reference", **kw)
+    return fs.simulate(sc, t_end=t_end, solver=solver, **kw)
 
 
-def test_closed_loop_with_a_constant_in_fact_switching_delay_is_the_constant_path():
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_closed_loop_with_a_constant_in_fact_channel_is_the_constant_path(solver):
     import flexsync as fs
 
-    const = fs.simulate(fs.paper_scenario(0.5), t_end=2.0, solver="rk4-reference")
-    switching = _paper(SwitchingDelay((0.0, 1.0), (0.5, 0.5)))
-    assert np.array_equal(const.q1, switching.q1) and np.array_equal(const.u, switching.u)
+    const = fs.simulate(fs.paper_scenario(0.5), t_end=2.0, solver=solver)
+    channels = [SwitchingDelay((0.0, 1.0), (0.5, 0.5))]
+    if solver == "rk4":  # the compiled lookups of every kind, against the class path
+        channels += [SineDelay(0.5, 0.0, 1.0), ConstantDelay(0.5)]
+    for channel in channels:
+        run = _paper(channel, solver=solver)
+        assert np.array_equal(const.q1, run.q1) and np.array_equal(const.u, run.u)
 
 
-def test_closed_loop_hold_without_loss_approaches_the_ideal_channel():
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_closed_loop_hold_without_loss_approaches_the_ideal_channel(solver):
     import flexsync as fs
 
-    ideal = fs.simulate(fs.paper_scenario(0.5), t_end=1.2, solver="rk4-reference")
+    ideal = fs.simulate(fs.paper_scenario(0.5), t_end=1.2, solver=solver)
     errors = []
     for rate in (250.0, 1000.0):
-        held = _paper(Sampled(rate=rate, delay=0.5), t_end=1.2)
+        held = _paper(Sampled(rate=rate, delay=0.5), t_end=1.2, solver=solver)
         errors.append(np.abs(held.q1 - ideal.q1).max())
     assert errors[1] < 1e-4 and errors[0] / errors[1] > 3  # first order in 1 / rate
 
 
-def test_loss_and_jitter_runs_are_reproducible_per_seed():
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_loss_and_jitter_runs_are_reproducible_per_seed(solver):
     def lossy(seed):
         return [Sampled(rate=50.0, delay=0.1, loss=0.3, seed=seed + e) for e in range(3)]
 
@@ -190,16 +199,140 @@ def test_loss_and_jitter_runs_are_reproducible_per_seed():
         return SwitchingDelay.jitter(minimum=0.2, spread=0.3, period=0.25, t_end=2.0, seed=seed)
 
     for make in (lossy, jittery):
-        a, b, c = (_paper(make(seed), t_end=1.2) for seed in (1, 1, 2))
+        a, b, c = (_paper(make(seed), t_end=1.2, solver=solver) for seed in (1, 1, 2))
         assert np.array_equal(a.q1, b.q1)
         assert np.abs(a.q1 - c.q1).max() > 1e-6
 
 
-def test_compiled_solvers_refuse_channels_they_cannot_run():
+def test_in_order_receiver_holds_the_newest_packet_in_the_closed_loop():
+    """Robot 0 -> 1 switches from 0.2 s to 1 s at t = 2: in order, robot 1 keeps the jet
+    sent at 1.8 s until t - 1 catches up (t = 2.8); out of order it goes back to older
+    ones. What robot 1 receives is ``deg q1 - e1`` (its weighted in-degree is 1)."""
     import flexsync as fs
 
+    switch = ((0.0, 2.0, 4.0), (0.2, 1.0, 0.1))
+    received = {}
+    for in_order in (True, False):
+        channels = {(0, 1): SwitchingDelay(*switch, in_order=in_order)}
+        res = fs.simulate(fs.paper_scenario(0.5, channels=channels), t_end=3.0, dt=2e-3)
+        received[in_order] = res.q1[:, 1, 0] - res.e1[:, 1, 0]
+    t = res.t
+    hold = (t >= 2.0) & (t < 2.8 - 1e-9)
+    sent_at_1_8 = res.q1[np.argmin(np.abs(t - 1.8)), 0, 0]
+    assert np.abs(received[True][hold] - sent_at_1_8).max() < 1e-14
+    assert np.abs(received[False][hold] - sent_at_1_8).max() > 1e-3
+
+
+def test_solvers_refuse_channels_they_cannot_run():
+    import flexsync as fs
+    from flexsync.channels import Channel
+
     sc = fs.paper_scenario(0.5, channels=SineDelay(0.5, 0.1, 0.2))
-    with pytest.raises(ValueError, match="solver='rk4-reference' only"):
-        fs.simulate(sc, t_end=1.0)
+    for solver in ("bs32", "dp54"):
+        with pytest.raises(ValueError, match="the adaptive solvers take constant delays"):
+            fs.simulate(sc, t_end=1.0, solver=solver)
     with pytest.raises(ValueError, match=r"dt must be <= the smallest delay of channels\[0\]"):
         fs.simulate(sc, t_end=1.0, dt=0.45, solver="rk4-reference")
+
+    class Halved(Channel):  # a channel model the compiled kernel does not know
+        def timestamps(self, t, left=False):
+            return np.asarray(t, dtype=float) / 2
+
+        def max_delay(self, t_end):
+            return t_end / 2
+
+        def min_delay(self, t_end):
+            return 0.0
+
+    custom = fs.paper_scenario(0.5, channels=[Halved(), None, None])
+    with pytest.raises(ValueError, match="channels of type Halved run on solver='rk4-reference'"):
+        fs.simulate(custom, t_end=1.0)
+
+
+# --- the compiled RK4 kernel against the NumPy reference ----------------------------
+
+T_END = 1.5
+#: One of each kind, with switches, releases and arrivals inside [0, T_END].
+KINDS = {
+    "sine": SineDelay(0.3, 0.12, 1.0, 0.4),
+    "switching": SwitchingDelay((0.0, 0.5, 0.9), (0.25, 0.6, 0.15)),
+    "jitter": SwitchingDelay.jitter(minimum=0.1, spread=0.3, period=0.2, t_end=T_END, seed=1),
+    "jitter-out-of-order": SwitchingDelay.jitter(
+        minimum=0.1, spread=0.3, period=0.2, t_end=T_END, seed=1, in_order=False
+    ),
+    "random-walk": SwitchingDelay.random_walk(
+        start=0.3, step=0.05, lower=0.1, upper=0.5, period=0.15, t_end=T_END, seed=3
+    ),
+    "bernoulli": Sampled(rate=50.0, delay=0.1, loss=0.3, seed=4),
+    "gilbert-elliott": Sampled(rate=40.0, delay=0.05, loss=1.0, burst=(0.1, 0.3), seed=5),
+}
+
+
+def _assert_same(res, ref):
+    """The compiled kernel gives the reference's numbers bit for bit (measured for
+    every kind here). With a sine delay it only has to agree to 1e-12 relative: both
+    evaluate ``sin``, NumPy with its own SIMD loops on some CPUs, numba with libm."""
+    from test_kernel import FIELDS, assert_close
+
+    exact = not any(isinstance(c, SineDelay) for c in res.scenario.channels)
+    assert_close(res, ref, rel=1e-12)
+    for name in FIELDS if exact else ():
+        assert np.array_equal(getattr(res, name), getattr(ref, name)), name
+
+
+@pytest.mark.parametrize("kind", [*KINDS, "mix-with-constant"])
+def test_compiled_rk4_runs_every_channel_kind_like_the_reference(kind):
+    import flexsync as fs
+
+    if kind == "mix-with-constant":
+        channels = [KINDS["sine"], None, KINDS["bernoulli"]]
+    else:
+        channels = KINDS[kind]
+    sc = fs.paper_scenario(0.5, channels=channels)
+    ref = fs.simulate(sc, t_end=T_END, dt=2e-3, solver="rk4-reference")
+    res = fs.simulate(sc, t_end=T_END, dt=2e-3)
+    assert res.stats["solver"] == "rk4"
+    _assert_same(res, ref)
+
+
+def test_compiled_rk4_with_channels_on_a_random_heterogeneous_network():
+    """Every kind and constant delays on one random digraph of two-joint robots, serial
+    and parallel build."""
+    from test_kernel import random_network
+
+    import flexsync as fs
+    from flexsync.closedloop import ClosedLoop
+    from flexsync.simulate import _grid
+    from flexsync.solvers import kernel
+
+    base = random_network(4)
+    kinds = [None, *KINDS.values()]
+    channels = [kinds[e % len(kinds)] for e in range(base.graph.n_edges)]
+    sc = base.replace(channels=channels)
+    ref = fs.simulate(sc, t_end=T_END, dt=0.01, solver="rk4-reference")
+    res = fs.simulate(sc, t_end=T_END, dt=0.01)
+    _assert_same(res, ref)
+    cl = ClosedLoop.from_scenario(sc)
+    grid = _grid(sc, T_END, 0.01, 3, 1, "rk4")
+    serial = kernel.integrate(cl, grid, blowup=1e6, parallel=False)
+    par = kernel.integrate(cl, grid, blowup=1e6, parallel=True)
+    np.testing.assert_array_equal(par[1], serial[1])
+    for name in serial[2]:
+        np.testing.assert_array_equal(par[2][name], serial[2][name])
+
+
+def test_history_of_lossy_and_jittery_channels_is_bounded_by_their_delays():
+    """A held packet is latched on arrival: the lookback of a sampled channel is its
+    transport delay and one step however long losses hold a packet; a switching
+    channel's is its largest delay. Neither grows with t_end."""
+    import flexsync as fs
+    from flexsync.closedloop import ClosedLoop
+    from flexsync.solvers import kernel
+
+    lossy = Sampled(rate=50.0, delay=0.1, loss=1.0, burst=(0.3, 0.01), seed=2)
+    for t_end in (5.0, 500.0):
+        jitter = SwitchingDelay.jitter(minimum=0.1, spread=0.3, period=0.2, t_end=t_end, seed=1)
+        cl = ClosedLoop.from_scenario(fs.paper_scenario(0.5, channels=[lossy, jitter, None]))
+        _, lookback = kernel.channel_tables(cl, t_end, 1e-3)
+        assert lookback == max(0.1 + 1e-3, max(jitter.values))
+    assert lossy.max_delay(500.0) == 500.0  # what the reference's history would need

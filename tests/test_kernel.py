@@ -129,6 +129,17 @@ def test_history_ring_is_sized_by_the_delay_not_the_horizon():
     assert kernel.ring_size(grid.times, 0.0) == 2
 
 
+def test_ring_holds_what_the_midpoint_stages_read():
+    """A delay of 62 steps of 1/1024 s: the midpoint stages into node k read back to
+    node k - 63 while node k is written, 64 nodes; a ring of 64 gave 2e-5 rad errors."""
+    dt = 1.0 / 1024
+    sc = fs.paper_scenario(62 * dt)
+    assert kernel.ring_size(make_grid(0.2, dt, 62 * dt).times, 62 * dt) == 128
+    a = fs.simulate(sc, t_end=0.2, dt=dt)
+    b = fs.simulate(sc, t_end=0.2, dt=dt, solver="rk4-reference")
+    np.testing.assert_array_equal(a.q1, b.q1)
+
+
 def test_divergence_is_located_in_agent_row_and_joint():
     sc = random_network(2, n_joints=2)
     res = fs.simulate(sc, t_end=2.0, dt=0.01, blowup=0.6, throw=False)

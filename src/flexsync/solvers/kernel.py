@@ -1,21 +1,34 @@
 """Compiled kernels of the delayed closed loop (numba, cached on disk).
 
 The same algorithm as :mod:`flexsync.solvers.reference`, specialised to the closed loop
-of :mod:`flexsync.closedloop` and written over flat arrays. Inside the kernels every
-agent-joint ``p = i n + q`` owns one contiguous row of each array: its state
-``(q1, q1', q2, q2', controller states, s1, s2)``, its stage derivatives, its parameters
-(true plant, nominal model, gains, past jet, in-degree: :data:`N_PARAMS` floats) and
-its history.
+of :mod:`flexsync.closedloop` and written over flat arrays; the fixed-step driver gives
+the reference's numbers bit for bit, for constant delays and every channel kind.
+Inside the kernels every agent-joint ``p = i n + q`` owns one contiguous row of each
+array: its state ``(q1, q1', q2, q2', controller states, s1, s2)``, its stage
+derivatives, its parameters (true plant, nominal model, gains, past jet, in-degree:
+:data:`N_PARAMS` floats) and its history.
 
 * The transmitted link jets and their rates live in a ring buffer of the last ``B``
-  nodes (a power of two set by the largest delay and the steps): 7 floats per
+  nodes (a power of two set by the longest lookback and the steps): 7 floats per
   agent-joint and node, ``q1, q1', q1'', q1'''`` and the rates of the last three (the
   rate of ``q1`` is ``q1'``). Memory does not grow with ``t_end``.
-* The graph is CSR by receiver. Channels are grouped by delay: one search pointer and
-  one set of Hermite weights per distinct delay and stage, so a lookup costs O(1) per
-  channel.
-* At a node equal to a delay the received jets jump, so the rates of the receivers'
-  jets jump: the left rates are kept per channel of that delay.
+* The graph is CSR by receiver. Constant-delay channels are grouped by delay: one
+  lookup (search pointer, ring slots, Hermite weights) per distinct delay and stage.
+  Every other channel of :mod:`flexsync.channels` has its own lookup row, filled by
+  :func:`_locate_channel` for the receiver's block inside the stage: the sender time
+  from the sine formula, or from the channel's table (switch times, packet arrivals;
+  :func:`channel_tables`) through a pointer that moves with the time, then the ring
+  search from where it was. In a run both pointers move by O(1) per step; only an
+  out-of-order switch to a longer delay moves the ring pointer back, by the jump in
+  delay over the step (at most ``spread / dt`` nodes for jitter), once per switch.
+  A held packet (sampled channels) is interpolated once, when its bracket is
+  complete, and latched per channel: the ring reaches back the transport delay, not
+  the longest hold.
+* At a jump node (a delay, a switch, a release, a packet arrival: ``grid.jump``) the
+  received jets of some agents jump, and with them the rates of those agents' jets:
+  the left rates of every agent are kept in a second ring ``Hm`` over the jump nodes
+  a lookup can still reach, and a lookup whose right node is a jump node reads them
+  (the reference's one-sided rates).
 
 One stage function, :func:`_stage_block`, evaluates the right-hand side of a block of
 agents at the stage state ``x + sum_m a_m K[m]`` (formed on the fly), optionally
@@ -23,10 +36,10 @@ stores the history node and accumulates the embedded error estimate. The fixed-s
 RK4 driver :func:`_run_rk4` and the adaptive embedded-pair driver
 :func:`_run_adaptive` (tableaux in :mod:`flexsync.solvers.adaptive`) call it once per
 stage on all agents or, for large networks, through :func:`_stage_parallel`, which
-gives each thread one block of agents for the whole stage. Every compiled function is
-a distinct module-level function, so serial and parallel builds have separate cache
-entries. ``error_model="numpy"`` (no division checks) lets numba prune reference
-counting from the inner loops.
+gives each thread one block of agents for the whole stage. The adaptive driver takes
+constant delays only. Every compiled function is a distinct module-level function, so
+serial and parallel builds have separate cache entries. ``error_model="numpy"`` (no
+division checks) lets numba prune reference counting from the inner loops.
 
 The physics is the elementwise code of :mod:`flexsync.robots`,
 :mod:`flexsync.controllers.paper` and :func:`flexsync.closedloop.agent_dynamics`,
