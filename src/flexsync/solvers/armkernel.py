@@ -23,9 +23,14 @@ physics couples its joints (``D(q1)`` is full).
 
 The per-arm physics is :mod:`flexsync.arms` (closed-form ``D``, ``C``, ``G``, exact
 derivatives in hyper-dual arithmetic, LDL solves) and the elementwise law of
-:mod:`flexsync.controllers.paper`, compiled here, never rewritten. numba's cache does
-not see edits in those modules: after changing them delete
-``src/flexsync/**/__pycache__/*.nbi`` and ``*.nbc``.
+:mod:`flexsync.controllers.paper`, compiled here, never rewritten: the result is the
+reference's to the last bit. Those functions take and return small arrays, and
+numba counts references to every array it passes (an atomic add per call and
+argument): that is about half of the run time. So each block copies an agent's inputs
+into arrays of its own and passes those, never a view of the shared state, whose
+reference count all threads would otherwise fight over; the loops over agents call
+no helper with the shared arrays. numba's cache does not see edits in those modules:
+after changing them delete ``src/flexsync/**/__pycache__/*.nbi`` and ``*.nbc``.
 """
 
 from __future__ import annotations
@@ -68,15 +73,16 @@ from flexsync.solvers.kernel import (
 )
 from flexsync.solvers.reference import _SNAP
 
-__all__ = ["integrate", "PARALLEL_MIN_AGENT_JOINTS"]
+__all__ = ["integrate", "node_classes", "PARALLEL_MIN_AGENTS"]
 
-#: Agent-joints from which the parallel build runs by default (a stage then takes
-#: about a millisecond). ``NUMBA_NUM_THREADS=1`` keeps every run serial.
-PARALLEL_MIN_AGENT_JOINTS = 1024
+#: Arms from which the parallel build runs by default (a stage then takes about half a
+#: millisecond). ``NUMBA_NUM_THREADS=1`` keeps every run serial.
+PARALLEL_MIN_AGENTS = 512
 N_SIGNALS = len(SIGNALS)
 #: Rows per agent and joint and node in the history ring.
 H_ROWS = 7
-_LAM1, _LAM2, _KD1, _KD2, _B1, _B2, _C_HAT = range(7)
+# Rows of the gains (the order of GAIN_NAMES).
+_LAM1, _LAM2, _KD1, _KD2, _B1, _B2, _C_HAT = range(len(GAIN_NAMES))
 # Columns of the packed parameters (flexsync.arms): start of K, J, B2 less n^2.
 _P_K, _P_J, _P_B2 = 2, 3, 4
 
@@ -90,6 +96,8 @@ def _jets_block(lo, hi, X, S, K, m0, ns, acoef, J, Pm):
     """Stage state ``S = X + sum_{m0 <= m < ns} acoef[m] K[m]`` and the nominal link
     acceleration and jerk ``J[i] = (a1n, j1n)`` of agents ``lo..hi-1``."""
     R, n = X.shape[1], X.shape[2]
+    q1, v1, q2, v2 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    pm = np.empty(Pm.shape[1])
     for i in range(lo, hi):
         for a in range(R):
             for q in range(n):
@@ -97,62 +105,17 @@ def _jets_block(lo, hi, X, S, K, m0, ns, acoef, J, Pm):
                 for m in range(m0, ns):
                     v += acoef[m] * K[m, i, a, q]
                 S[i, a, q] = v
-        a1n, j1n = arm_link_jet(S[i, 0], S[i, 1], S[i, 2], S[i, 3], Pm[i])
+        for q in range(n):
+            q1[q] = S[i, 0, q]
+            v1[q] = S[i, 1, q]
+            q2[q] = S[i, 2, q]
+            v2[q] = S[i, 3, q]
+        for c in range(pm.shape[0]):
+            pm[c] = Pm[i, c]
+        a1n, j1n = arm_link_jet(q1, v1, q2, v2, pm)
         for q in range(n):
             J[i, 0, q] = a1n[q]
             J[i, 1, q] = j1n[q]
-
-
-@register_jitable
-def _received(i, q, S, J, Hh, DJm, Li, Lc, net, past):
-    """Weighted sum of the jets agent ``i`` receives, joint ``q``: ``(g0, g1, g2, g3)``."""
-    indptr, senders, weights, classes = net
-    g0 = 0.0
-    g1 = 0.0
-    g2 = 0.0
-    g3 = 0.0
-    for ch in range(indptr[i], indptr[i + 1]):
-        r = senders[ch]
-        c = classes[ch]
-        w = weights[ch]
-        mode = Li[c, _L_MODE]
-        if mode == _INNER:
-            s0 = Li[c, _L_S0]
-            s1 = Li[c, _L_S1]
-            l4 = Hh[s1, r, 4, q]
-            l5 = Hh[s1, r, 5, q]
-            l6 = Hh[s1, r, 6, q]
-            cj = Li[c, _L_JUMP]
-            if cj >= 0:  # the right node is a jump of this sender's input: left rates
-                for ch2 in range(indptr[r], indptr[r + 1]):
-                    if classes[ch2] == cj:
-                        l4 = DJm[ch2, 0, q]
-                        l5 = DJm[ch2, 1, q]
-                        l6 = DJm[ch2, 2, q]
-                        break
-            h0 = Lc[c, 0]
-            h1 = Lc[c, 1]
-            h2 = Lc[c, 2]
-            h3 = Lc[c, 3]
-            g0 += w * (h0 * Hh[s0, r, 0, q] + h1 * Hh[s0, r, 1, q]
-                       + h2 * Hh[s1, r, 0, q] + h3 * Hh[s1, r, 1, q])  # fmt: skip
-            g1 += w * (h0 * Hh[s0, r, 1, q] + h1 * Hh[s0, r, 4, q]
-                       + h2 * Hh[s1, r, 1, q] + h3 * l4)  # fmt: skip
-            g2 += w * (h0 * Hh[s0, r, 2, q] + h1 * Hh[s0, r, 5, q]
-                       + h2 * Hh[s1, r, 2, q] + h3 * l5)  # fmt: skip
-            g3 += w * (h0 * Hh[s0, r, 3, q] + h1 * Hh[s0, r, 6, q]
-                       + h2 * Hh[s1, r, 3, q] + h3 * l6)  # fmt: skip
-        elif mode == _PAST:
-            g0 += w * past[r, 0, q]
-            g1 += w * past[r, 1, q]
-            g2 += w * past[r, 2, q]
-            g3 += w * past[r, 3, q]
-        else:  # no delay: the sender's jet at its stage state
-            g0 += w * S[r, 0, q]
-            g1 += w * S[r, 1, q]
-            g2 += w * J[r, 0, q]
-            g3 += w * J[r, 1, q]
-    return g0, g1, g2, g3
 
 
 @register_jitable
@@ -163,104 +126,157 @@ def _dynamics_block(
     """Derivative ``K[ko]`` of agents ``lo..hi-1`` at the stage state ``S`` (own jets
     in ``J``), their signals (if ``want_sig``) and history node (if ``node_slot >= 0``).
     """
+    indptr, senders, weights, classes = net
     two_state, velocity_damping = flags
     R, n = S.shape[1], S.shape[2]
     ng = n * n
-    e = np.empty((4, n))
-    # Per joint: motor torque, q2~' and q2d'' (the last two for the identity).
-    tmp = np.empty((3, n))
+    q1, v1, q2, v2 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    a1n, j1n = np.empty(n), np.empty(n)
+    e0, e1, e2, e3 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    lam1, kd1, b1 = np.empty(n), np.empty(n), np.empty(n)
+    u, dqt, ddq2d = np.empty(n), np.empty(n), np.empty(n)
+    pm, pp = np.empty(Pm.shape[1]), np.empty(Pp.shape[1])
     for i in range(lo, hi):
+        for c in range(pm.shape[0]):
+            pm[c] = Pm[i, c]
+            pp[c] = Pp[i, c]
+        d = deg[i]
         for q in range(n):
-            g0, g1, g2, g3 = _received(i, q, S, J, Hh, DJm, Li, Lc, net, past)
-            d = deg[i]
-            e[0, q] = d * S[i, 0, q] - g0
-            e[1, q] = d * S[i, 1, q] - g1
-            e[2, q] = d * J[i, 0, q] - g2
-            e[3, q] = d * J[i, 1, q] - g3
-        q1 = S[i, 0]
-        v1 = S[i, 1]
-        q2 = S[i, 2]
-        v2 = S[i, 3]
-        gi = G[i]
-        p = Pm[i]
+            q1[q] = S[i, 0, q]
+            v1[q] = S[i, 1, q]
+            q2[q] = S[i, 2, q]
+            v2[q] = S[i, 3, q]
+            a1n[q] = J[i, 0, q]
+            j1n[q] = J[i, 1, q]
+            lam1[q] = G[i, _LAM1, q]
+            kd1[q] = G[i, _KD1, q]
+            b1[q] = G[i, _B1, q]
+            # The consensus error and its first three derivatives.
+            g0 = 0.0
+            g1 = 0.0
+            g2 = 0.0
+            g3 = 0.0
+            for ch in range(indptr[i], indptr[i + 1]):
+                r = senders[ch]
+                c = classes[ch]
+                w = weights[ch]
+                mode = Li[c, _L_MODE]
+                if mode == _INNER:
+                    s0 = Li[c, _L_S0]
+                    s1 = Li[c, _L_S1]
+                    l4 = Hh[s1, r, 4, q]
+                    l5 = Hh[s1, r, 5, q]
+                    l6 = Hh[s1, r, 6, q]
+                    cj = Li[c, _L_JUMP]
+                    if cj >= 0:  # the right node is a jump of this sender's input: left rates
+                        for ch2 in range(indptr[r], indptr[r + 1]):
+                            if classes[ch2] == cj:
+                                l4 = DJm[ch2, 0, q]
+                                l5 = DJm[ch2, 1, q]
+                                l6 = DJm[ch2, 2, q]
+                                break
+                    h0 = Lc[c, 0]
+                    h1 = Lc[c, 1]
+                    h2 = Lc[c, 2]
+                    h3 = Lc[c, 3]
+                    g0 += w * (h0 * Hh[s0, r, 0, q] + h1 * Hh[s0, r, 1, q]
+                               + h2 * Hh[s1, r, 0, q] + h3 * Hh[s1, r, 1, q])  # fmt: skip
+                    g1 += w * (h0 * Hh[s0, r, 1, q] + h1 * Hh[s0, r, 4, q]
+                               + h2 * Hh[s1, r, 1, q] + h3 * l4)  # fmt: skip
+                    g2 += w * (h0 * Hh[s0, r, 2, q] + h1 * Hh[s0, r, 5, q]
+                               + h2 * Hh[s1, r, 2, q] + h3 * l5)  # fmt: skip
+                    g3 += w * (h0 * Hh[s0, r, 3, q] + h1 * Hh[s0, r, 6, q]
+                               + h2 * Hh[s1, r, 3, q] + h3 * l6)  # fmt: skip
+                elif mode == _PAST:
+                    g0 += w * past[r, 0, q]
+                    g1 += w * past[r, 1, q]
+                    g2 += w * past[r, 2, q]
+                    g3 += w * past[r, 3, q]
+                else:  # no delay: the sender's jet at its stage state
+                    g0 += w * S[r, 0, q]
+                    g1 += w * S[r, 1, q]
+                    g2 += w * J[r, 0, q]
+                    g3 += w * J[r, 1, q]
+            e0[q] = d * q1[q] - g0
+            e1[q] = d * v1[q] - g1
+            e2[q] = d * a1n[q] - g2
+            e3[q] = d * j1n[q] - g3
         ur, dur, ddur = arm_reference_torque_jet(
-            q1, v1, J[i, 0], J[i, 1], e[0], e[1], e[2], e[3], p, gi[_LAM1], gi[_KD1], gi[_B1]
+            q1, v1, a1n, j1n, e0, e1, e2, e3, pm, lam1, kd1, b1
         )
         for q in range(n):
-            Kn = p[ng + _P_K * n + q]
+            Kn = pm[ng + _P_K * n + q]
+            lam2 = G[i, _LAM2, q]
             if two_state:
-                q2d, dq2d, ddq2d, dc0, dc1 = desired_motor_two_state(
-                    q2[q], v2[q], S[i, 4, q], S[i, 5, q], ur[q], dur[q], ddur[q], e[0, q],
-                    e[1, q], Kn, gi[_LAM1, q], gi[_LAM2, q], gi[_C_HAT, q],
+                q2d, dq2d, ddq2d[q], dc0, dc1 = desired_motor_two_state(
+                    q2[q], v2[q], S[i, 4, q], S[i, 5, q], ur[q], dur[q], ddur[q], e0[q], e1[q],
+                    Kn, lam1[q], lam2, G[i, _C_HAT, q],
                 )  # fmt: skip
                 K[ko, i, 5, q] = dc1
             else:
-                q2d, dq2d, ddq2d, dc0 = desired_motor_sigma(
-                    q2[q], v2[q], S[i, 4, q], ur[q], dur[q], ddur[q], e[0, q], e[1, q], Kn,
-                    gi[_LAM1, q], gi[_LAM2, q], gi[_C_HAT, q],
+                q2d, dq2d, ddq2d[q], dc0 = desired_motor_sigma(
+                    q2[q], v2[q], S[i, 4, q], ur[q], dur[q], ddur[q], e0[q], e1[q], Kn,
+                    lam1[q], lam2, G[i, _C_HAT, q],
                 )  # fmt: skip
-            uq, eps2 = motor_torque(
-                q2[q], v2[q], q2d, dq2d, ddq2d, ur[q], p[ng + _P_J * n + q],
-                p[ng + _P_B2 * n + q], gi[_LAM2, q], gi[_KD2, q], gi[_B2, q], velocity_damping,
+            u[q], eps2 = motor_torque(
+                q2[q], v2[q], q2d, dq2d, ddq2d[q], ur[q], pm[ng + _P_J * n + q],
+                pm[ng + _P_B2 * n + q], lam2, G[i, _KD2, q], G[i, _B2, q], velocity_damping,
             )  # fmt: skip
-            eps1 = v1[q] + gi[_LAM1, q] * e[0, q]
-            tmp[0, q] = uq
-            tmp[1, q] = v2[q] - dq2d
-            tmp[2, q] = ddq2d
+            dqt[q] = v2[q] - dq2d
+            eps1 = v1[q] + lam1[q] * e0[q]
             K[ko, i, 4, q] = dc0
             K[ko, i, R - 2, q] = eps1
             K[ko, i, R - 1, q] = eps2
             if want_sig:
-                sig[i, 0, q] = uq
-                sig[i, 1, q] = e[0, q]
+                sig[i, 0, q] = u[q]
+                sig[i, 1, q] = e0[q]
                 sig[i, 2, q] = eps1
                 sig[i, 3, q] = eps2
                 sig[i, 4, q] = ur[q]
                 sig[i, 7, q] = q2d
-        a1, a2 = arm_plant_accelerations(q1, v1, q2, v2, tmp[0], Pp[i])
+        a1, a2 = arm_plant_accelerations(q1, v1, q2, v2, u, pp)
         for q in range(n):
             K[ko, i, 0, q] = v1[q]
             K[ko, i, 1, q] = a1[q]
             K[ko, i, 2, q] = v2[q]
             K[ko, i, 3, q] = a2[q]
         if want_sig:
-            _identity(S[i], a1, a2, tmp, e, p, gi, sig[i])
+            _identity(i, S, q1, v1, a1, a2, dqt, ddq2d, e1, pm, G, sig)
         if node_slot >= 0:
-            da1n, dj1n = arm_jet_rate(q1, v1, q2, v2, a1, a2, p)
+            da1n, dj1n = arm_jet_rate(q1, v1, q2, v2, a1, a2, pm)
             for q in range(n):
                 Hh[node_slot, i, 0, q] = q1[q]
                 Hh[node_slot, i, 1, q] = v1[q]
-                Hh[node_slot, i, 2, q] = J[i, 0, q]
-                Hh[node_slot, i, 3, q] = J[i, 1, q]
+                Hh[node_slot, i, 2, q] = a1n[q]
+                Hh[node_slot, i, 3, q] = j1n[q]
                 Hh[node_slot, i, 4, q] = a1[q]
                 Hh[node_slot, i, 5, q] = da1n[q]
                 Hh[node_slot, i, 6, q] = dj1n[q]
 
 
 @register_jitable
-def _identity(x, a1, a2, tmp, e, p, gi, sig):
-    """Signal rows 5 and 6 of one agent (state ``x``): the closed-loop identity of
-    :func:`flexsync.armloop.arm_derivatives`, with the nominal ``D``, ``C``, ``K``,
-    ``J`` (``tmp`` rows 1, 2: ``q2~'``, ``q2d''``; ``sig`` rows 2, 3: ``eps1, eps2``)."""
-    R, n = x.shape
+def _identity(i, S, q1, v1, a1, a2, dqt, ddq2d, e1, p, G, sig):
+    """Signal rows 5 and 6 of agent ``i``: the closed-loop identity of
+    :func:`flexsync.armloop.arm_derivatives` with the nominal ``D``, ``C``, ``K``,
+    ``J`` (``sig[i]`` rows 2, 3 hold ``eps1``, ``eps2``)."""
+    R, n = S.shape[1], S.shape[2]
     ng = n * n
-    D = arm_inertia_matrix(x[0], p)
-    C = arm_coriolis_matrix(x[0], x[1], p)
+    D = arm_inertia_matrix(q1, p)
+    C = arm_coriolis_matrix(q1, v1, p)
     for a in range(n):
         dd = 0.0
         cc = 0.0
         for b in range(n):
-            dd += D[a, b] * (a1[b] + gi[_LAM1, b] * e[1, b])
-            cc += C[a, b] * sig[2, b]
-        spring = p[ng + _P_K * n + a] * (x[R - 2, a] - x[R - 1, a])
-        eps1 = sig[2, a]
-        sig[5, a] = dd + cc + gi[_KD1, a] * eps1 + spring + gi[_B1, a] * e[1, a]
-        dqt = tmp[1, a]
-        sig[6, a] = (
-            p[ng + _P_J * n + a] * (a2[a] - tmp[2, a] + gi[_LAM2, a] * dqt)
-            + gi[_KD2, a] * sig[3, a]
+            dd += D[a, b] * (a1[b] + G[i, _LAM1, b] * e1[b])
+            cc += C[a, b] * sig[i, 2, b]
+        spring = p[ng + _P_K * n + a] * (S[i, R - 2, a] - S[i, R - 1, a])
+        eps1 = sig[i, 2, a]
+        sig[i, 5, a] = dd + cc + G[i, _KD1, a] * eps1 + spring + G[i, _B1, a] * e1[a]
+        sig[i, 6, a] = (
+            p[ng + _P_J * n + a] * (a2[a] - ddq2d[a] + G[i, _LAM2, a] * dqt[a])
+            + G[i, _KD2, a] * sig[i, 3, a]
             - spring
-            + gi[_B2, a] * dqt
+            + G[i, _B2, a] * dqt[a]
         )
 
 
@@ -478,7 +494,7 @@ def integrate(loop: ArmLoop, grid: TimeGrid, *, blowup: float = 1e6, parallel: b
         A state entry beyond this magnitude stops the run as diverged.
     parallel : bool, optional
         Split every pass over the numba threads; default: for networks of at least
-        :data:`PARALLEL_MIN_AGENT_JOINTS` agent-joints.
+        :data:`PARALLEL_MIN_AGENTS` arms.
 
     Returns
     -------
@@ -509,7 +525,7 @@ def integrate(loop: ArmLoop, grid: TimeGrid, *, blowup: float = 1e6, parallel: b
     rec_x = np.empty((grid.record.size, N, R, n))
     rec_sig = np.empty((grid.record.size, N, N_SIGNALS, n))
     if parallel is None:
-        parallel = N * n >= PARALLEL_MIN_AGENT_JOINTS
+        parallel = N >= PARALLEL_MIN_AGENTS
     k_end, bad, n_rhs, n_rec = _run_rk4(
         np.ascontiguousarray(loop.x0, dtype=float), grid.times,
         node_classes(grid, unique, tol), grid.record.astype(np.int64),

@@ -1,0 +1,181 @@
+"""Benchmark cases of the compiled arm kernel (:mod:`flexsync.solvers.armkernel`).
+
+:func:`rows` times fixed-step RK4 (dt = 1 ms) on rings of ``n``-joint arms against the
+one-joint compiled kernel on the ring of :func:`flexsync.ring_scenario`, per step and
+agent-joint, and the six-arm demonstration network of :func:`flexsync.presets.arm_scenario`
+compiled and on the NumPy reference; :func:`cold_compile` the first call with an empty
+numba cache. Run ``python benchmarks/arms_cases.py`` for a table (a few minutes with the
+reference rows).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import flexsync as fs  # noqa: E402
+from flexsync.armloop import ArmLoop  # noqa: E402
+from flexsync.arms import PlanarArms  # noqa: E402
+from flexsync.presets import arm_scenario  # noqa: E402
+from flexsync.scenario import Scenario  # noqa: E402
+from flexsync.solvers import armkernel  # noqa: E402
+from flexsync.solvers.grid import make_grid  # noqa: E402
+
+DT = 1e-3
+DEMO = dict(model_error=0.2, lam1=1.5)
+
+
+def chain_arms(n_agents: int, n_joints: int) -> PlanarArms:
+    """``n_agents`` copies of an ``n_joints``-link hanging chain: link ``k`` (from 0) a
+    uniform rod of mass ``1.2 (2/3)^k`` kg and length ``0.4 (3/4)^k`` m, motor inertia
+    ``0.01 / 2^k`` kg m^2, stiffness ``100 (0.6)^k`` N m/rad (two links: the arm of
+    :func:`flexsync.arms.two_link_arm`)."""
+    k = np.arange(n_joints)[None, :]
+    mass, length = 1.2 * (2 / 3) ** k, 0.4 * 0.75**k
+    return PlanarArms.from_values(
+        n_agents=n_agents,
+        n_joints=n_joints,
+        mass=mass,
+        length=length,
+        com=length / 2,
+        link_inertia=mass * length**2 / 12,
+        motor_inertia=0.01 * 0.5**k,
+        stiffness=100.0 * 0.6**k,
+        gravity=9.81,
+        zero_angle=-np.pi / 2,
+    )
+
+
+def arm_ring(n_agents: int, n_joints: int, delay: float = 0.5, seed: int = 0) -> Scenario:
+    """A directed ring of :func:`chain_arms` under Proposition 2 (``lam1 = 1``,
+    ``Lambda_2 = 3``, ``K_d1 = K_d2 = b1 = 0.5``), the same ``delay`` [s] on every
+    channel, link angles uniform in [-0.5, 0.5) rad from ``default_rng(seed)``."""
+    return Scenario(
+        plant=chain_arms(n_agents, n_joints),
+        graph=fs.Graph.cycle(n_agents),
+        controller=fs.PaperController(
+            proposition=2, lam1=1.0, lam2=3.0, kd1=0.5, kd2=0.5, b1=0.5
+        ),  # fmt: skip
+        q1_0=np.random.default_rng(seed).uniform(-0.5, 0.5, (n_agents, n_joints)),
+        delays=delay,
+        name=f"ring of {n_agents} {n_joints}-joint arms, delay {delay:g} s",
+    )
+
+
+def compiled(scenario: Scenario, t_end: float, save_every: int = 100) -> tuple:
+    """The arm kernel on the RK4 grid of ``simulate`` (constant delays)."""
+    grid = make_grid(t_end, DT, scenario.delays, save_every=save_every)
+    return armkernel.integrate(ArmLoop.from_scenario(scenario), grid), grid.n_steps
+
+
+def reference(scenario: Scenario, t_end: float, save_every: int = 100) -> tuple:
+    """The NumPy reference solver."""
+    res = fs.simulate(scenario, t_end=t_end, dt=DT, solver="rk4-reference",
+                      save_every=save_every)  # fmt: skip
+    return res, res.stats["n_steps"]
+
+
+def one_joint(scenario: Scenario, t_end: float, save_every: int = 100) -> tuple:
+    """The one-joint compiled kernel."""
+    res = fs.simulate(scenario, t_end=t_end, dt=DT, save_every=save_every)
+    return res, res.stats["n_steps"]
+
+
+def _timed(fn, repeat: int) -> tuple[float, float, int]:
+    """Best wall and process (CPU) time of ``repeat`` calls of ``fn`` and its steps."""
+    wall, cpu = np.inf, np.inf
+    for _ in range(repeat):
+        w0, c0 = time.perf_counter(), time.process_time()
+        _, steps = fn()
+        wall = min(wall, time.perf_counter() - w0)
+        cpu = min(cpu, time.process_time() - c0)
+    return wall, cpu, steps
+
+
+def rows(
+    *,
+    n_agents: int = 100,
+    t_end: float = 20.0,
+    joints=(1, 2, 3),
+    repeat: int = 3,
+    reference_t_end: float | None = 1.0,
+    demo_t_end: float = 12.0,
+    demo_reference: bool = True,
+) -> list[dict]:
+    """Timing rows: ``case, N, n, method, run_s, cpu_s, us_per_agent_joint`` (wall time
+    per RK4 step and agent-joint [us]) and ``x_one_joint`` (that cost over the one-joint
+    kernel's on the ring of ``n_agents``).
+
+    ``reference_t_end``: horizon of the reference rows on the rings (their cost per step
+    does not depend on it; ``None`` skips them). ``demo_reference``: time the demo
+    network on the reference too (about a minute).
+    """
+    ring = f"ring T=0.5 {t_end:g}s"
+    out = []
+
+    def add(case, sc, method, fn, horizon, n_rep):
+        fn(sc, min(horizon, 0.1))  # compile or load the cache
+        wall, cpu, steps = _timed(lambda: fn(sc, horizon), n_rep)
+        per = wall / (steps * sc.n_agents * sc.n_joints) * 1e6
+        out.append(dict(case=case, N=sc.n_agents, n=sc.n_joints, method=method, run_s=wall,
+                        cpu_s=cpu, us_per_agent_joint=per))  # fmt: skip
+
+    add(ring, fs.ring_scenario(n_agents), "rk4 one-joint kernel", one_joint, t_end, repeat)
+    base = out[0]["us_per_agent_joint"]
+    for n in joints:
+        sc = arm_ring(n_agents, n)
+        add(ring, sc, "rk4 arm kernel", compiled, t_end, repeat)
+        if reference_t_end:
+            add(f"ring T=0.5 {reference_t_end:g}s", sc, "rk4-reference", reference,
+                reference_t_end, 1)  # fmt: skip
+    demo = arm_scenario(**DEMO)
+    add(f"arm demo {demo_t_end:g}s", demo, "rk4 arm kernel", compiled, demo_t_end, repeat)
+    if demo_reference:
+        add(f"arm demo {demo_t_end:g}s", demo, "rk4-reference", reference, demo_t_end, 1)
+    for r in out:
+        r["x_one_joint"] = r["us_per_agent_joint"] / base
+    return out
+
+
+def cold_compile() -> float:
+    """Seconds of the first arm-kernel call with an empty numba cache (a new process with
+    ``NUMBA_CACHE_DIR`` in a new directory), less the same call warm."""
+    code = (
+        "import time, sys\n"
+        f"sys.path.insert(0, {str(ROOT)!r})\n"
+        "from benchmarks.arms_cases import arm_ring, compiled\n"
+        "sc = arm_ring(3, 2)\n"
+        "t0 = time.perf_counter(); compiled(sc, 0.1)\n"
+        "t1 = time.perf_counter(); compiled(sc, 0.1)\n"
+        "print(2 * t1 - t0 - time.perf_counter())\n"
+    )
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                              check=True, env=env)  # fmt: skip
+    return float(done.stdout.split()[-1])
+
+
+def main() -> None:
+    table = rows()
+    print("| case | N | n | method | run s | cpu s | us / step / agent-joint | x one-joint |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in table:
+        cells = [r["case"], r["N"], r["n"], r["method"]]
+        cells += [f"{r[k]:.3g}" for k in ("run_s", "cpu_s", "us_per_agent_joint", "x_one_joint")]
+        print("| " + " | ".join(str(c) for c in cells) + " |")
+    print(f"cold compile of the arm kernel: {cold_compile():.1f} s")
+
+
+if __name__ == "__main__":
+    main()
