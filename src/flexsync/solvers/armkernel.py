@@ -68,6 +68,8 @@ from flexsync.solvers.kernel import (
     _START,
     _first_bad,
     _locate,
+    _rk4_update_block,
+    _rk4_update_parallel,
     n_blocks,
     ring_size,
 )
@@ -299,24 +301,6 @@ def _left_rates(cls, S, K, kk, DJm, net, receivers, Pm):
                 DJm[ch, 2, q] = dj1n[q]
 
 
-@register_jitable
-def _update_block(lo, hi, X, K, h, blowup):
-    """``x += h/6 (k1 + 2 k2 + 2 k3 + k4)`` for agents ``lo..hi-1``; returns the number
-    of entries beyond ``blowup``."""
-    R, n = X.shape[1], X.shape[2]
-    bad = 0
-    for i in range(lo, hi):
-        for a in range(R):
-            for q in range(n):
-                v = X[i, a, q] + h / 6.0 * (
-                    K[0, i, a, q] + 2.0 * K[1, i, a, q] + 2.0 * K[2, i, a, q] + K[3, i, a, q]
-                )
-                X[i, a, q] = v
-                if not (abs(v) <= blowup):
-                    bad += 1
-    return bad
-
-
 # Parallel builds: one block of agents per thread and pass; the prange bodies call
 # compiled (not inlined) copies of the block functions.
 
@@ -337,11 +321,6 @@ def _dynamics_block_call(
     )  # fmt: skip
 
 
-@nb.njit(cache=True, error_model="numpy")
-def _update_block_call(lo, hi, X, K, h, blowup):
-    return _update_block(lo, hi, X, K, h, blowup)
-
-
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _stage_parallel(
     nblk, X, S, K, m0, ns, acoef, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc, net,
@@ -356,16 +335,6 @@ def _stage_parallel(
             b * size, min(N, (b + 1) * size), S, K, ko, sig, want_sig, J, node_slot, Hh,
             DJm, Li, Lc, net, Pp, Pm, G, past, deg, flags,
         )  # fmt: skip
-
-
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def _update_parallel(nblk, X, K, h, blowup):
-    N = X.shape[0]
-    size = (N + nblk - 1) // nblk
-    part = np.zeros(nblk, dtype=np.int64)
-    for b in nb.prange(nblk):
-        part[b] = _update_block_call(b * size, min(N, (b + 1) * size), X, K, h, blowup)
-    return part.sum()
 
 
 # ---------------------------------------------------------------------------
@@ -385,6 +354,9 @@ def _run_rk4(
     X = x0.copy()
     S = np.empty_like(X)  # the stage state
     K = np.empty((5, N, R, n))  # k1..k4 and the left-hand derivative at a jump node
+    # The same memory as one row per agent, for the update of the one-joint kernel.
+    X_rows = X.reshape((1, N, R * n))
+    K_rows = K.reshape((5, N, R * n))
     J = np.empty((N, 2, n))
     sig = np.empty((N, rec_sig.shape[2], n))
     Hh = np.zeros((B, N, H_ROWS, n))
@@ -450,9 +422,9 @@ def _run_rk4(
             n_rhs += 1
             if job == 3:
                 if nblk > 1:
-                    n_bad = _update_parallel(nblk, X, K, h, blowup)
+                    n_bad = _rk4_update_parallel(nblk, X_rows, K_rows, h, blowup)
                 else:
-                    n_bad = _update_block(0, N, X, K, h, blowup)
+                    n_bad = _rk4_update_block(0, N, X_rows, K_rows, h, blowup)
                 if n_bad > 0:
                     return k, _first_bad(X, blowup), n_rhs, n_rec
             elif job == 4:
