@@ -341,6 +341,26 @@ def _stage_parallel(
 # Fixed-step RK4 on a grid
 
 
+@register_jitable
+def _evaluate(
+    nblk, X, S, K, m0, ns, acoef, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc, net,
+    Pp, Pm, G, past, deg, flags,
+):  # fmt: skip
+    """One right-hand side of all agents: both passes, in blocks if ``nblk > 1``."""
+    if nblk > 1:
+        _stage_parallel(
+            nblk, X, S, K, m0, ns, acoef, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc,
+            net, Pp, Pm, G, past, deg, flags,
+        )  # fmt: skip
+    else:
+        N = X.shape[0]
+        _jets_block(0, N, X, S, K, m0, ns, acoef, J, Pm)
+        _dynamics_block(
+            0, N, S, K, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc, net, Pp, Pm, G,
+            past, deg, flags,
+        )  # fmt: skip
+
+
 @nb.njit(cache=True, error_model="numpy", nogil=True)
 def _run_rk4(
     x0, times, node_class, record, B, net, receivers, Pp, Pm, G, past, deg, flags,
@@ -366,71 +386,57 @@ def _run_rk4(
     n_cls = cls_delay.shape[0]
     Li = np.zeros((n_cls, 5), dtype=np.int64)
     Lc = np.zeros((n_cls, 4))
-    acoef = np.zeros(4)
+    acoef = np.zeros(3)
     n_rhs = 0
     n_rec = 0
     n_nodes = times.shape[0]
     for k in range(n_nodes):
         first = max(0, k - B + 2)
         slot = k & mask
-        h = times[k] - times[k - 1] if k > 0 else 0.0
-        want = n_rec < record.shape[0] and record[n_rec] == k
-        # Evaluations at this node: the three remaining stages of the RK4 step from node
-        # k - 1 (jobs 1-3), the left-hand derivative where received jets jump (job 4),
-        # and the node itself (job 5).
-        job = 1 if k > 0 else 4
-        while job <= 5:
-            if job == 4 and node_class[k] < 0:
-                job = 5
-            m0 = 0
-            ns = 0
-            ko = 0
-            node_slot = -1
-            ts = times[k]
-            side = _START
-            if job <= 3:
-                acoef[job - 1] = 0.5 * h if job < 3 else h
-                if job < 3:
-                    ts = times[k - 1] + h / 2
-                    side = _MID
+        if k > 0:
+            # Stages 2-4 of the step from node k - 1 (stage 1 is that node's derivative).
+            h = times[k] - times[k - 1]
+            acoef[0] = 0.5 * h
+            acoef[1] = 0.5 * h
+            acoef[2] = h
+            for m in range(1, 4):
+                if m < 3:
+                    _locate(times[k - 1] + h / 2, _MID, first, k - 1, mask, Th, Ch,
+                            cls_delay, tol, Li, Lc)  # fmt: skip
                 else:
-                    side = _END
-                m0 = job - 1
-                ns = job
-                ko = job
-            elif job == 4:
-                side = _END
-                ko = 4
-            else:
-                node_slot = slot
-            _locate(ts, side, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
-            if job == 5:
-                Th[slot] = times[k]
-                Ch[slot] = node_class[k]
-            want_sig = want and job == 5
+                    _locate(times[k], _END, first, k - 1, mask, Th, Ch, cls_delay, tol, Li,
+                            Lc)  # fmt: skip
+                _evaluate(
+                    nblk, X, S, K, m - 1, m, acoef, m, sig, False, J, -1, Hh, DJm, Li, Lc,
+                    net, Pp, Pm, G, past, deg, flags,
+                )  # fmt: skip
+            n_rhs += 3
             if nblk > 1:
-                _stage_parallel(
-                    nblk, X, S, K, m0, ns, acoef, ko, sig, want_sig, J, node_slot, Hh,
-                    DJm, Li, Lc, net, Pp, Pm, G, past, deg, flags,
-                )  # fmt: skip
+                n_bad = _rk4_update_parallel(nblk, X_rows, K_rows, h, blowup)
             else:
-                _jets_block(0, N, X, S, K, m0, ns, acoef, J, Pm)
-                _dynamics_block(
-                    0, N, S, K, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc, net, Pp,
-                    Pm, G, past, deg, flags,
+                n_bad = _rk4_update_block(0, N, X_rows, K_rows, h, blowup)
+            if n_bad > 0:
+                return k, _first_bad(X, blowup), n_rhs, n_rec
+            if node_class[k] >= 0:
+                # Received jets jump here: the left-hand derivative, and from it the left
+                # rates of the receivers' jets, kept for the channels of that delay.
+                _locate(times[k], _END, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
+                _evaluate(
+                    nblk, X, S, K, 0, 0, acoef, 4, sig, False, J, -1, Hh, DJm, Li, Lc, net,
+                    Pp, Pm, G, past, deg, flags,
                 )  # fmt: skip
-            n_rhs += 1
-            if job == 3:
-                if nblk > 1:
-                    n_bad = _rk4_update_parallel(nblk, X_rows, K_rows, h, blowup)
-                else:
-                    n_bad = _rk4_update_block(0, N, X_rows, K_rows, h, blowup)
-                if n_bad > 0:
-                    return k, _first_bad(X, blowup), n_rhs, n_rec
-            elif job == 4:
-                # Keep them for the channels of that delay: the receivers whose input jumps.
+                n_rhs += 1
                 _left_rates(node_class[k], S, K, 4, DJm, net, receivers, Pm)
-            job += 1
+        # The node: its derivative (stage 1 of the next step), signals, history.
+        want = n_rec < record.shape[0] and record[n_rec] == k
+        _locate(times[k], _START, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
+        Th[slot] = times[k]
+        Ch[slot] = node_class[k]
+        _evaluate(
+            nblk, X, S, K, 0, 0, acoef, 0, sig, want, J, slot, Hh, DJm, Li, Lc, net, Pp, Pm,
+            G, past, deg, flags,
+        )  # fmt: skip
+        n_rhs += 1
         if want:
             rec_x[n_rec] = X
             rec_sig[n_rec] = sig
