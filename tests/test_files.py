@@ -782,7 +782,7 @@ def test_channels_that_differ_are_refused_by_scenario_document():
         ({"channels": {"mean": 0.1}}, "channels", "'kind'"),
         (
             {"channels": {"kind": "sine", "mean": 0.1, "amplitude": 0.0, "frequency": 1.0},
-             "delays": 0.0},
+             "delays": 0.0, "simulation.solver": "dp54"},
             "simulation.solver",
             "rk4-reference",
         ),

@@ -885,7 +885,8 @@ class ScenarioSpec(_Section):
     controller: ControllerField = ControllerSpec()
     """The control law: the paper's (default), or a baseline with type = "rigid" or "pd"."""
     channels: ChannelsField | None = None
-    """Time-varying, sampled or lossy channels (replace delays; solver "rk4-reference")."""
+    """Time-varying, sampled or lossy channels (replace delays; solvers "rk4" and
+    "rk4-reference")."""
     initial: InitialSpec
     simulation: SimulationSpec
     output: OutputSpec = OutputSpec()
