@@ -170,7 +170,8 @@ def _bracket(s, first, last, mask, Th, Ch, Li, Lc, c):
 def _received(Hh, Hm, Li, Lc, c, pr):
     """The jet of agent-joint row ``pr`` that lookup row ``c`` (mode ``_INNER``)
     delivers: Hermite interpolation between the bracketing nodes, with the right node's
-    left rates where it is a jump node (its tag indexes the left-rate ring ``Hm``)."""
+    left rates where it is a jump node (its tag indexes the left-rate ring ``Hm``).
+    :func:`_stage_block` has the same lines written out."""
     s0 = Li[c, _L_S0]
     s1 = Li[c, _L_S1]
     l4 = Hh[s1, pr, 4]
@@ -193,7 +194,7 @@ def _received(Hh, Hm, Li, Lc, c, pr):
     return z0, z1, z2, z3
 
 
-@register_jitable(inline="always")
+@register_jitable
 def _locate_channel(v, c, r, n, at, Th, Ch, var, Li, Lc, Hh, Hm):
     """Lookup row ``c`` of non-constant channel ``v`` (sender ``r``, ``n`` joints) at
     ``at = (ts, side, first, last, tol)``.
@@ -207,14 +208,14 @@ def _locate_channel(v, c, r, n, at, Th, Ch, var, Li, Lc, Hh, Hm):
     ts, side, first, last, tol = at
     # Indexed, not unpacked: numba 0.68 loses some writes to arrays unpacked from a
     # tuple in an inlined overload.
-    kind = var[2]
-    par = var[3]
-    off = var[4]
-    tt = var[5]
-    ta = var[6]
-    tb = var[7]
-    pos = var[8]
-    latch = var[9]
+    kind = var[1]
+    par = var[2]
+    off = var[3]
+    tt = var[4]
+    ta = var[5]
+    tb = var[6]
+    pos = var[7]
+    latch = var[8]
     left = side == _END
     held = kind[v] == _CH_HOLD
     k = 0
@@ -262,22 +263,15 @@ def _locate_channel(v, c, r, n, at, Th, Ch, var, Li, Lc, Hh, Hm):
         Li[c, _L_S0] = v
 
 
-@register_jitable
-def _no_channels(n_agents):
-    """The non-constant channel tables of a network without any (see
-    :func:`channel_tables`)."""
-    return (
-        np.zeros(n_agents + 1, dtype=np.int64),
-        np.zeros(0, dtype=np.int64),
-        np.zeros(0, dtype=np.int64),
-        np.zeros((0, 4)),
-        np.zeros(1, dtype=np.int64),
-        np.zeros(0),
-        np.zeros(0),
-        np.zeros(0),
-        np.zeros((0, 2), dtype=np.int64),
-        np.zeros((0, 4)),
-    )
+@register_jitable(inline="always")
+def _locate_channels_block(lo, hi, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
+    """:func:`_locate_channel` for the non-constant channels ``lo..hi-1``."""
+    senders = net[1]
+    classes = net[3]
+    vch = var[0]
+    for v in range(lo, hi):
+        e = vch[v]
+        _locate_channel(v, classes[e], senders[e], n, at, Th, Ch, var, Li, Lc, Hh, Hm)
 
 
 # ---------------------------------------------------------------------------
@@ -287,7 +281,7 @@ def _no_channels(n_agents):
 @register_jitable(inline="always")
 def _stage_block(
     lo, hi, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-    Hh, Hm, Li, Lc, net, Pr, flags, ecoef, rtol, atol, at, Th, Ch, var,
+    Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
 ):  # fmt: skip
     """Right-hand side of agents ``lo..hi-1`` at the stage state.
 
@@ -299,8 +293,6 @@ def _stage_block(
     ``(sum_m ecoef[m] K[m] / (atol + rtol max(|X3[ib]|, |X3[it]|)))^2``, else 0.
     """
     indptr, senders, weights, classes = net
-    vptr, vch = var[0], var[1]
-    latch = var[9]
     two_state, velocity_damping, law = flags
     motor_packed = motor_packets(law)
     R = X3.shape[2]
@@ -310,9 +302,6 @@ def _stage_block(
     for i in range(lo, hi):
         c_lo = indptr[i]
         c_hi = indptr[i + 1]
-        for vc in range(vptr[i], vptr[i + 1]):  # this receiver's non-constant channels
-            e = vch[vc]
-            _locate_channel(vc, classes[e], senders[e], n, at, Th, Ch, var, Li, Lc, Hh, Hm)
         for q in range(n):
             p = i * n + q
             for a in range(R):
@@ -341,12 +330,30 @@ def _stage_block(
                 w = weights[ch]
                 pr = r * n + q
                 mode = Li[c, _L_MODE]
-                if mode == _INNER:
-                    z0, z1, z2, z3 = _received(Hh, Hm, Li, Lc, c, pr)
-                    g0 += w * z0
-                    g1 += w * z1
-                    g2 += w * z2
-                    g3 += w * z3
+                if mode == _INNER:  # _received, written out (a call here costs 10%)
+                    s0 = Li[c, _L_S0]
+                    s1 = Li[c, _L_S1]
+                    l4 = Hh[s1, pr, 4]
+                    l5 = Hh[s1, pr, 5]
+                    l6 = Hh[s1, pr, 6]
+                    cj = Li[c, _L_JUMP]
+                    if cj >= 0:  # the right node is a jump of this sender's input
+                        js = cj & (Hm.shape[0] - 1)
+                        l4 = Hm[js, pr, 0]
+                        l5 = Hm[js, pr, 1]
+                        l6 = Hm[js, pr, 2]
+                    h0 = Lc[c, 0]
+                    h1 = Lc[c, 1]
+                    h2 = Lc[c, 2]
+                    h3 = Lc[c, 3]
+                    g0 += w * (h0 * Hh[s0, pr, 0] + h1 * Hh[s0, pr, 1]
+                               + h2 * Hh[s1, pr, 0] + h3 * Hh[s1, pr, 1])  # fmt: skip
+                    g1 += w * (h0 * Hh[s0, pr, 1] + h1 * Hh[s0, pr, 4]
+                               + h2 * Hh[s1, pr, 1] + h3 * l4)  # fmt: skip
+                    g2 += w * (h0 * Hh[s0, pr, 2] + h1 * Hh[s0, pr, 5]
+                               + h2 * Hh[s1, pr, 2] + h3 * l5)  # fmt: skip
+                    g3 += w * (h0 * Hh[s0, pr, 3] + h1 * Hh[s0, pr, 6]
+                               + h2 * Hh[s1, pr, 3] + h3 * l6)  # fmt: skip
                 elif mode == _PAST:
                     g0 += w * Pr[pr, _PAST_JET]
                     g1 += w * Pr[pr, _PAST_JET + 1]
@@ -516,11 +523,11 @@ def _rk4_update_block(lo, hi, X3, K, h, blowup):
 @nb.njit(cache=True, error_model="numpy")
 def _stage_block_call(
     lo, hi, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-    Hh, Hm, Li, Lc, net, Pr, flags, ecoef, rtol, atol, at, Th, Ch, var,
+    Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
 ):  # fmt: skip
     return _stage_block(
         lo, hi, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-        Hh, Hm, Li, Lc, net, Pr, flags, ecoef, rtol, atol, at, Th, Ch, var,
+        Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
     )  # fmt: skip
 
 
@@ -534,10 +541,25 @@ def _rk4_update_block_call(lo, hi, X3, K, h, blowup):
     return _rk4_update_block(lo, hi, X3, K, h, blowup)
 
 
+@nb.njit(cache=True, error_model="numpy")
+def _locate_channels_block_call(lo, hi, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
+    _locate_channels_block(lo, hi, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _locate_channels_parallel(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
+    V = var[0].shape[0]
+    size = (V + nblk - 1) // nblk
+    for b in nb.prange(nblk):
+        _locate_channels_block_call(
+            b * size, min(V, (b + 1) * size), n, at, Th, Ch, var, Li, Lc, Hh, Hm, net
+        )
+
+
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _stage_parallel(
     nblk, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-    Hh, Hm, Li, Lc, net, Pr, flags, ecoef, rtol, atol, at, Th, Ch, var,
+    Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
 ):  # fmt: skip
     N = net[0].shape[0] - 1
     size = (N + nblk - 1) // nblk
@@ -545,8 +567,8 @@ def _stage_parallel(
     for b in nb.prange(nblk):
         part[b] = _stage_block_call(
             b * size, min(N, (b + 1) * size), X3, ib, it, K, m0, ns, acoef, ko, sig,
-            want_sig, jets, node_slot, Hh, Hm, Li, Lc, net, Pr, flags, ecoef, rtol, atol, at,
-            Th, Ch, var,
+            want_sig, jets, node_slot, Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, rtol,
+            atol,
         )  # fmt: skip
     return part.sum()
 
@@ -577,17 +599,30 @@ def _rk4_update_parallel(nblk, X3, K, h, blowup):
 @register_jitable(inline="always")
 def _stage(
     nblk, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-    Hh, Hm, Li, Lc, net, Pr, flags, ecoef, rtol, atol, at, Th, Ch, var,
+    Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
 ):  # fmt: skip
     if nblk > 1:
         return _stage_parallel(
             nblk, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-            Hh, Hm, Li, Lc, net, Pr, flags, ecoef, rtol, atol, at, Th, Ch, var,
+            Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
         )  # fmt: skip
     return _stage_block(
         0, net[0].shape[0] - 1, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets,
-        node_slot, Hh, Hm, Li, Lc, net, Pr, flags, ecoef, rtol, atol, at, Th, Ch, var,
+        node_slot, Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
     )  # fmt: skip
+
+
+@register_jitable(inline="always")
+def _locate_channels(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
+    """The lookups of every non-constant channel at ``at = (ts, side, first, last,
+    tol)``, in ``nblk`` blocks of channels."""
+    V = var[0].shape[0]
+    if V == 0:
+        return
+    if nblk > 1:
+        _locate_channels_parallel(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
+    else:
+        _locate_channels_block(0, V, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
 
 
 @register_jitable(inline="always")
@@ -649,7 +684,10 @@ def _run_rk4(
     Ch = np.full(B, -1, dtype=np.int64)
     Hm = np.zeros((BJ, Np, 3))
     n_cls = cls_delay.shape[0]
-    n_look = n_cls + var[1].shape[0]  # a lookup row per delay class and other channel
+    n_var = var[0].shape[0]
+    latch = var[8]
+    n_look = n_cls + n_var  # a lookup row per delay class and other channel
+    n = Np // (net[0].shape[0] - 1)
     Li = np.zeros((n_look, 5), dtype=np.int64)
     Lc = np.zeros((n_look, 4))
     acoef = np.zeros(4)
@@ -692,13 +730,16 @@ def _run_rk4(
             else:
                 node_slot = slot
             _locate(ts, side, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
+            if n_var > 0:
+                _locate_channels(
+                    nblk, n, (ts, side, first, k - 1, tol), Th, Ch, var, Li, Lc, Hh, Hm, net
+                )
             if job == 5:
                 Th[slot] = times[k]
                 Ch[slot] = n_jump if jump[k] else -1
             _stage(
                 nblk, X3, 0, 1, K, m0, ns, acoef, ko, sig, want and job == 5, jets,
-                node_slot, Hh, Hm, Li, Lc, net, Pr, flags, no_err, 0.0, 0.0,
-                (ts, side, first, k - 1, tol), Th, Ch, var,
+                node_slot, Hh, Hm, latch, Li, Lc, net, Pr, flags, no_err, 0.0, 0.0,
             )  # fmt: skip
             n_rhs += 1
             if job == 3:
@@ -780,7 +821,7 @@ def _run_adaptive(
     while BJ < n_cls:
         BJ *= 2
     Hm = np.zeros((BJ, Np, 3))
-    var = _no_channels(net[0].shape[0] - 1)
+    no_latch = np.zeros((0, 4))  # no held packets: constant delays only
     Li = np.zeros((n_cls, 5), dtype=np.int64)
     Lc = np.zeros((n_cls, 4))
     acoef = np.zeros(S)
@@ -866,8 +907,8 @@ def _run_adaptive(
         _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc)
         acc = _stage(
             nblk, X3, base, target, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
-            Hh, Hm, Li, Lc, net, Pr, flags, ecoef if use_err else no_err, rtol, atol,
-            (ts, side, first, last, tol), Th, Ch, var,
+            Hh, Hm, no_latch, Li, Lc, net, Pr, flags, ecoef if use_err else no_err, rtol,
+            atol,
         )  # fmt: skip
         n_rhs += 1
         # ---- what follows
@@ -1102,21 +1143,21 @@ def channel_tables(cl: closedloop.ClosedLoop, t_end: float, dt: float):
     """The channels of ``cl`` other than plain constant delays, as the flat arrays the
     RK4 kernel reads, and how far back [s] their lookups reach into the senders' past.
 
-    Returns ``(tables, lookback)`` with ``tables`` the tuple ``(vptr, vch, kind, par,
-    off, tt, ta, tb, pos, latch)``: per receiver the range ``vptr[i]..vptr[i+1]`` of its
-    such channels, each one's CSR index ``vch``, ``kind`` (sine, switching, held), sine
-    parameters ``par`` (mean, amplitude, angular frequency, phase), its slice
-    ``off[v]..off[v+1]`` of the tables ``tt`` (switch or arrival times, closed by
-    ``inf``), ``ta`` (delays or send times) and ``tb`` (newest sender time before each
-    switch, in order, else ``-inf``), and the run's state: table pointers and latched
-    packet indices ``pos`` and the latched packets ``latch`` (``(V n, 4)``).
+    Returns ``(tables, lookback)`` with ``tables`` the tuple ``(vch, kind, par, off,
+    tt, ta, tb, pos, latch)``: per such channel ``v`` (lookup row ``n_classes + v``) its
+    CSR index ``vch``, ``kind`` (sine, switching, held), sine parameters ``par`` (mean,
+    amplitude, angular frequency, phase), its slice ``off[v]..off[v+1]`` of the tables
+    ``tt`` (switch or arrival times, closed by ``inf``), ``ta`` (delays or send times)
+    and ``tb`` (newest sender time before each switch, in order, else ``-inf``); and
+    the run's state: table pointers and latched packet indices ``pos`` and the latched
+    packets ``latch`` (``(V n, 4)``).
 
     A held packet is latched on arrival, so a sampled channel's lookback is its
     transport delay and a step, however long it holds a packet.
     """
     plain = _constant_channels(cl)
     var = np.flatnonzero(~plain)
-    n_agents, n = cl.n_agents, cl.n_joints
+    n = cl.n_joints
     kind = np.empty(var.size, dtype=np.int64)
     par = np.zeros((var.size, 4))
     tt, ta, tb = [], [], []
@@ -1151,12 +1192,10 @@ def channel_tables(cl: closedloop.ClosedLoop, t_end: float, dt: float):
         tb.append(np.append(newest, -np.inf))
     sizes = np.array([a.size for a in tt], dtype=np.int64)
     off = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    counts = np.bincount(cl.receivers[var], minlength=n_agents)
     pos = np.empty((var.size, 2), dtype=np.int64)
     pos[:, 0] = -1  # no table entry passed yet
     pos[:, 1] = -2  # no packet latched
     tables = (
-        np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
         var.astype(np.int64),
         kind,
         par,
