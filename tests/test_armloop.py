@@ -156,10 +156,18 @@ def test_identity_fails_with_an_uncertain_model():
 # --- the API --------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("solver", ["rk4", "bs32", "dp54"])
-def test_compiled_solvers_refuse_arms(solver):
-    with pytest.raises(ValueError, match="rk4-reference"):
+@pytest.mark.parametrize("solver", ["bs32", "dp54"])
+def test_adaptive_solvers_refuse_arms(solver):
+    with pytest.raises(ValueError, match="solver='rk4' or 'rk4-reference'"):
         fs.simulate(exact_arm_scenario(2, 0.0), t_end=0.1, solver=solver)
+
+
+def test_compiled_arm_kernel_is_the_default_and_equals_the_reference():
+    sc = exact_arm_scenario(2, 0.3)
+    fast, ref = fs.simulate(sc, t_end=0.4), run(sc, 0.4)
+    assert fast.stats["solver"] == "rk4"
+    for name in ("q1", "dq1", "q2", "dq2", "u", "q2d", "identity"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name))
 
 
 def test_arm_scenarios_are_checked():

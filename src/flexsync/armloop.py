@@ -28,8 +28,10 @@ Both are constant along every trajectory when the nominal model equals the plant
 q2(0)) + u_r(0))`` on the link row and its negative on the motor row, is removed by
 :func:`flexsync.simulate` exactly as for the one-joint loop.
 
-The compiled kernels do not know arms: :func:`flexsync.simulate` runs arm scenarios
-with ``solver="rk4-reference"`` only.
+This module is the NumPy reference path of arms (``solver="rk4-reference"``); the
+compiled RK4 kernel of arms, :mod:`flexsync.solvers.armkernel` (``solver="rk4"``),
+compiles the same functions and agrees with it to the last bit. Arms take constant
+delays; the adaptive solvers and time-varying channels are one-joint only.
 """
 
 from __future__ import annotations

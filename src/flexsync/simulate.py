@@ -62,8 +62,9 @@ def simulate(
         steps for ``rtol``/``atol``. Both RK4 solvers run every channel of
         :mod:`flexsync.channels` and agree to rounding; the adaptive ones take constant
         delays. Arm scenarios (a :class:`~flexsync.arms.PlanarArms` plant,
-        :mod:`flexsync.armloop`) and custom controllers run on ``"rk4-reference"`` only
-        (:func:`solver_problem` says what runs where).
+        :mod:`flexsync.armloop`) run on both RK4 solvers (compiled: constant delays),
+        custom controllers on ``"rk4-reference"`` only (:func:`solver_problem` says
+        what runs where).
     discontinuity_order : int, optional
         How many delays a landed breakpoint may sum; default 3 for RK4 (keeps its
         fourth order), the method's order for the adaptive solvers.
@@ -95,7 +96,11 @@ def simulate(
     grid = _grid(scenario, t_end, dt, order, save_every, solver)
     cl = armloop.ArmLoop.from_scenario(scenario) if arm else ClosedLoop.from_scenario(scenario)
     start = time.perf_counter()
-    if arm:
+    if arm and solver == "rk4":
+        from flexsync.solvers import armkernel
+
+        traj = armkernel.integrate(cl, grid, blowup=blowup)
+    elif arm:
         traj = _integrate_reference(
             cl, grid, blowup, armloop.arm_derivatives, armloop.arm_transmitted,
             armloop.arm_transmitted_rate,
@@ -124,17 +129,27 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
       constant delays and the channels of :mod:`flexsync.channels` (sine, switching,
       jitter, random walk, sampled with loss), mixed freely;
     * ``"bs32"`` and ``"dp54"`` (compiled) run what ``"rk4"`` runs with constant
-      delays only.
+      delays only;
+    * arms (:class:`~flexsync.arms.PlanarArms`) run on ``"rk4"`` (the compiled arm
+      kernel, :mod:`flexsync.solvers.armkernel`) with constant delays, and on
+      ``"rk4-reference"`` with any channels.
     """
     if solver not in SOLVERS:
         return f"solver must be one of {SOLVERS}, got {solver!r}"
     if solver == "rk4-reference":
         return None
     if armloop.is_arm_scenario(scenario):
-        return (
-            "the compiled solvers simulate the one-joint model only; a scenario of "
-            f"PlanarArms runs on solver='rk4-reference' (got solver={solver!r})"
-        )
+        if solver != "rk4":
+            return (
+                "the adaptive solvers simulate the one-joint model only; a scenario of "
+                f"PlanarArms runs on solver='rk4' or 'rk4-reference' (got solver={solver!r})"
+            )
+        if any(c is not None for c in scenario.channels or ()):
+            return (
+                "the compiled arm kernel takes constant delays; arms with time-varying, "
+                "sampled or lossy channels run on solver='rk4-reference'"
+            )
+        return None
     if isinstance(scenario.controller, CustomController):
         return (
             "custom controllers run on solver='rk4-reference' only (the compiled solvers "
