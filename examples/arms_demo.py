@@ -1,13 +1,13 @@
 """Six heterogeneous two-link flexible arms reach consensus over delayed channels.
 
-Run: python examples/arms_demo.py [T_END] [OUT]
-The network of ``flexsync.presets.arm_scenario(model_error=0.2, lam1=1.5)``: six
-two-link arms with their own parameters (+-20 %), a nominal model with +-20 % errors
-in the link and motor inertias, per-agent Lambda_2, on a random strongly connected
-digraph with a random delay in [0.1, 1] s on each channel, under Proposition 2. The
-arm loop runs on the NumPy reference solver (the compiled kernels are one-joint
-only): about 100 s for the default T_END = 12 s. Writes OUT (default
-docs/images/arms_consensus.png) and prints the figures.
+Run: python examples/arms_demo.py [T_END] [OUT] [GIF]
+The network of ``flexsync.presets.arm_scenario(model_error=0.2, lam1=1.5)`` (the same
+as ``examples/arms.toml``): six two-link arms with their own parameters (+-20 %), a
+nominal model with +-20 % errors in the link and motor inertias, per-agent Lambda_2,
+on a random strongly connected digraph with a random delay in [0.1, 1] s on each
+channel, under Proposition 2. The compiled arm kernel runs the default T_END = 12 s in
+under a second. Writes OUT (default docs/images/arms_consensus.png), an animation GIF
+(default docs/images/arms_consensus.gif) and prints the figures.
 """
 
 import sys
@@ -21,12 +21,17 @@ import numpy as np  # noqa: E402
 
 import flexsync as fs  # noqa: E402
 from flexsync import metrics  # noqa: E402
+from flexsync.animation import animate  # noqa: E402
 from flexsync.presets import arm_scenario  # noqa: E402
 
 
-def main(t_end: float = 12.0, out: str = "docs/images/arms_consensus.png") -> dict:
+def main(
+    t_end: float = 12.0,
+    out: str = "docs/images/arms_consensus.png",
+    gif: str = "docs/images/arms_consensus.gif",
+) -> dict:
     sc = arm_scenario(model_error=0.2, lam1=1.5)
-    res = fs.simulate(sc, t_end=t_end, dt=1e-3, solver="rk4-reference", save_every=20)
+    res = fs.simulate(sc, t_end=t_end, dt=1e-3, save_every=20)
     d = metrics.disagreement(res)
     figures = dict(
         initial_disagreement_rad=float(d[0]),
@@ -54,12 +59,13 @@ def main(t_end: float = 12.0, out: str = "docs/images/arms_consensus.png") -> di
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=120)
     plt.close(fig)
+    animate(res, gif, fps=10, speed=2.0, dpi=60)
     return figures
 
 
 if __name__ == "__main__":
     args = sys.argv[1:]
     t_end = float(args[0]) if args else 12.0
-    figs = main(t_end, *args[1:2])
+    figs = main(t_end, *args[1:3])
     for key, value in figs.items():
         print(f"{key}: {value}")
