@@ -253,7 +253,7 @@ def test_arm_scenario_validates_runs_and_is_described(tmp_path, capsys):
     assert cli.main(["validate", str(arms), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["robot_type"] == "arm" and info["n_joints"] == 2
-    assert info["solver"] == "rk4-reference" and info["proposition"] == 2
+    assert info["solver"] == "rk4" and info["proposition"] == 2
     out = tmp_path / "run"
     args = ["run", str(arms), "--out", str(out), "--set", "simulation.t_end=0.1"]
     assert cli.main(args + ["--set", "output.figures=[]"]) == 0

@@ -70,12 +70,12 @@ def test_arms_example_is_the_demo_scenario_bit_for_bit():
         "t_end": 12.0,
         "dt": 1e-3,
         "save_every": 20,
-        "solver": "rk4-reference",
+        "solver": "rk4",
         "discontinuity_order": 3,
         "blowup": 1e6,
     }
     a = run.simulate(t_end=0.2)
-    b = fs.simulate(ref, t_end=0.2, dt=1e-3, save_every=20, solver="rk4-reference")
+    b = fs.simulate(ref, t_end=0.2, dt=1e-3, save_every=20)  # as the demo runs it
     assert same_arrays(a, b)
 
 
