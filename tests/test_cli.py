@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import xarray as xr
+from PIL import Image
 
 from flexsync import cli, files
 
@@ -271,6 +272,17 @@ def test_arm_scenario_validates_runs_and_is_described(tmp_path, capsys):
     assert meta["robot_type"] == "arm" and (meta["n_agents"], meta["n_joints"]) == (6, 2)
     assert cli.main(["plot", str(out / "result.nc"), "--signals", "q1,u"]) == 0
     assert {p.name for p in out.glob("fig_*")} == {"fig_q1.png", "fig_u.png"}
+    capsys.readouterr()
+    # the animation takes the arms' geometry from the scenario stored in result.nc
+    gif = out / "arms.gif"
+    assert cli.main(["animate", str(out / "result.nc"), "--out", str(gif), "--fps", "50"]) == 0
+    assert capsys.readouterr().out.strip() == str(gif)
+    with Image.open(gif) as im:
+        assert im.n_frames == 6  # t = 0, 0.02, ..., 0.1 s
+    assert cli.main(["animate", str(out / "result.nc"), "--out", str(gif)]) == 2
+    assert "refusing to overwrite" in capsys.readouterr().err
+    assert cli.main(["animate", str(out / "result.nc"), "--out", str(out / "a.avi")]) == 2
+    assert ".gif or .mp4" in capsys.readouterr().err
 
 
 def test_validate_describes_baseline_controllers(capsys):

@@ -377,6 +377,27 @@ def _plot(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _animate(args: argparse.Namespace) -> int:
+    from flexsync import animation, files
+
+    result, attrs = _open_result(args.result)
+    out = Path(args.out) if args.out else Path(args.result).with_name("animation.gif")
+    if out.suffix not in (".gif", ".mp4"):
+        raise UsageError(f"--out: expected a .gif or .mp4 file, got {str(out)!r}")
+    _check_out_dir(out.parent)
+    _refuse_overwrite([out], args.force)
+    for name, value in (("--fps", args.fps), ("--speed", args.speed)):
+        if not value > 0:
+            raise UsageError(f"{name}: expected a number > 0, got {value:g}")
+    plant = None
+    text = attrs.get("scenario")
+    if text and str(text).lstrip().startswith("#"):
+        plant = files.loads(str(text)).scenario.plant  # the geometry of arms
+    out.parent.mkdir(parents=True, exist_ok=True)
+    print(animation.animate(result, out, plant=plant, fps=args.fps, speed=args.speed))
+    return EXIT_OK
+
+
 def _info(args: argparse.Namespace) -> int:
     from flexsync import metrics
 
@@ -718,6 +739,18 @@ def build_parser() -> argparse.ArgumentParser:
     plo.add_argument("--radians", action="store_true", help="angles in radians (default: degrees)")
     plo.add_argument("--force", action="store_true", help="overwrite existing figures")
     plo.set_defaults(func=_plot)
+
+    ani = sub.add_parser(
+        "animate", help="animate the robots of a result.nc (GIF or MP4)", parents=[common]
+    )
+    ani.add_argument("result", help="a result.nc written by flexsync run")
+    ani.add_argument("--out", help="output .gif or .mp4 (default: animation.gif beside it)")
+    ani.add_argument("--fps", type=float, default=20.0, help="frames per second (default: 20)")
+    ani.add_argument(
+        "--speed", type=float, default=1.0, help="simulated seconds per second (default: 1)"
+    )
+    ani.add_argument("--force", action="store_true", help="overwrite an existing file")
+    ani.set_defaults(func=_animate)
 
     inf = sub.add_parser("info", help="describe a result.nc", parents=[common])
     inf.add_argument("result", help="a result.nc written by flexsync run")
