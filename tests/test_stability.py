@@ -447,3 +447,8 @@ def test_no_equilibrium_is_explained():
     assert hanging.abscissa < 0
     run = flexsync.simulate(scenario, t_end=200.0, save_every=1000)
     np.testing.assert_allclose(run.q1[-1], np.pi, atol=1e-3)
+
+
+def test_arms_are_refused_with_a_clear_error():
+    with pytest.raises(ValueError, match="one-joint model"):
+        stability.analyse(flexsync.arm_scenario())

@@ -48,6 +48,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from flexsync.closedloop import ClosedLoop, derivatives, transmitted
+from flexsync.robots import Robots
 from flexsync.scenario import Scenario
 from flexsync.spectrum import (
     LinearDelaySystem,
@@ -410,6 +411,11 @@ def _blocks(data: np.ndarray, brow: np.ndarray, bcol: np.ndarray, nb: int):
 def _check_scenario(scenario) -> None:
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    if not isinstance(scenario.plant, Robots):
+        raise ValueError(
+            "the stability analysis linearises the one-joint model (flexsync.Robots); "
+            f"a plant of {type(scenario.plant).__name__} is not covered"
+        )
 
 
 def _linearisation(scenario: Scenario, q_c=None) -> _Linearisation:
