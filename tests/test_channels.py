@@ -223,6 +223,19 @@ def test_in_order_receiver_holds_the_newest_packet_in_the_closed_loop():
     assert np.abs(received[False][hold] - sent_at_1_8).max() > 1e-3
 
 
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_a_packet_without_transport_delay_carries_the_current_jet(solver):
+    """Sampled at 50 Hz, no transport delay: at every arrival (t = 0, 0.02, ...) robot 1
+    receives robot 0's jet of that instant (``deg q1 - e1``, in-degree 1)."""
+
+    res = _paper(Sampled(rate=50.0), t_end=0.1, solver=solver, dt=1e-3)
+    received = res.q1[:, 1, 0] - res.e1[:, 1, 0]
+    arrivals = np.flatnonzero(np.isclose(res.t * 50, np.round(res.t * 50), atol=1e-9))
+    np.testing.assert_allclose(received[arrivals], res.q1[arrivals, 0, 0], rtol=0, atol=1e-15)
+    # Between arrivals it holds: one sample later it still is the packet's value.
+    np.testing.assert_allclose(received[arrivals[:-1] + 1], res.q1[arrivals[:-1], 0, 0], atol=1e-15)
+
+
 def test_solvers_refuse_channels_they_cannot_run():
     import flexsync as fs
     from flexsync.channels import Channel
@@ -265,6 +278,7 @@ KINDS = {
     ),
     "bernoulli": Sampled(rate=50.0, delay=0.1, loss=0.3, seed=4),
     "gilbert-elliott": Sampled(rate=40.0, delay=0.05, loss=1.0, burst=(0.1, 0.3), seed=5),
+    "sampled-without-delay": Sampled(rate=50.0, loss=0.2, seed=6),
 }
 
 

@@ -11,19 +11,22 @@ derivatives, its parameters (true plant, nominal model, gains, past jet, in-degr
 * The transmitted link jets and their rates live in a ring buffer of the last ``B``
   nodes (a power of two set by the longest lookback and the steps): 7 floats per
   agent-joint and node, ``q1, q1', q1'', q1'''`` and the rates of the last three (the
-  rate of ``q1`` is ``q1'``). Memory does not grow with ``t_end``.
+  rate of ``q1`` is ``q1'``). Memory does not grow with ``t_end``; it grows with the
+  nodes inside the longest lookback, so channels that add many distinct grid nodes
+  (one jitter sequence per channel, each with its own release) make it larger.
 * The graph is CSR by receiver. Constant-delay channels are grouped by delay: one
   lookup (search pointer, ring slots, Hermite weights) per distinct delay and stage.
-  Every other channel of :mod:`flexsync.channels` has its own lookup row, filled by
-  :func:`_locate_channel` for the receiver's block inside the stage: the sender time
-  from the sine formula, or from the channel's table (switch times, packet arrivals;
-  :func:`channel_tables`) through a pointer that moves with the time, then the ring
-  search from where it was. In a run both pointers move by O(1) per step; only an
-  out-of-order switch to a longer delay moves the ring pointer back, by the jump in
-  delay over the step (at most ``spread / dt`` nodes for jitter), once per switch.
-  A held packet (sampled channels) is interpolated once, when its bracket is
-  complete, and latched per channel: the ring reaches back the transport delay, not
-  the longest hold.
+  Every other channel of :mod:`flexsync.channels` has its own lookup row, filled
+  before each stage by :func:`_locate_channels` (in blocks of channels, one per thread
+  in the parallel build): the sender time from the sine formula, or from the
+  channel's table (switch times, packet arrivals; :func:`channel_tables`) through a
+  pointer that moves with the time, then the ring search from where it was. In a run
+  both pointers move by O(1) per step; only an out-of-order switch to a longer delay
+  moves the ring pointer back, by the jump in delay over the step (at most
+  ``spread / dt`` nodes for jitter), once per switch. A lookup costs O(1) amortized
+  per channel and stage (about 10 ns). A held packet (sampled channels) is
+  interpolated once, when its bracket is complete, and latched per channel: the ring
+  reaches back the transport delay, not the longest hold.
 * At a jump node (a delay, a switch, a release, a packet arrival: ``grid.jump``) the
   received jets of some agents jump, and with them the rates of those agents' jets:
   the left rates of every agent are kept in a second ring ``Hm`` over the jump nodes
@@ -72,7 +75,7 @@ __all__ = [
 
 _SNAP = 1e-9
 _PAST, _INNER, _NOW = 0, 1, 2
-#: Lookup mode of a held packet, kept per channel (:func:`_locate_channel`).
+#: Lookup mode of a held packet, kept per channel (:func:`_locate_channels_block`).
 _HELD = 3
 #: Kinds of non-constant channels: sine delay (formula), piecewise-constant delay
 #: (table of switches), held packets (table of arrivals).
@@ -131,39 +134,42 @@ def _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc):
 
 @register_jitable(inline="always")
 def _bracket(s, first, last, mask, Th, Ch, Li, Lc, c):
-    """Lookup row ``c`` for sender time ``s`` between the stored nodes ``first..last``:
-    mode ``_INNER``, the bracketing ring slots, the right node's tag and the Hermite
-    weights. The search starts from the row's pointer, so a lookup that moves by a few
-    nodes between calls costs O(1)."""
+    """Lookup row ``c`` for sender time ``s`` between the stored nodes ``first..last``
+    (:func:`_search`): mode ``_INNER``, the bracketing ring slots, the right node's tag
+    and the Hermite weights."""
+    j, s0, s1, h0, h1, h2, h3 = _search(s, first, last, mask, Th, Li[c, _L_PTR])
     Li[c, _L_MODE] = _INNER
+    Li[c, _L_PTR] = j
+    Li[c, _L_S0] = s0
+    Li[c, _L_S1] = s1
+    Li[c, _L_JUMP] = Ch[s1] if s1 != s0 else -1
+    Lc[c, 0] = h0
+    Lc[c, 1] = h1
+    Lc[c, 2] = h2
+    Lc[c, 3] = h3
+
+
+@register_jitable(inline="always")
+def _search(s, first, last, mask, Th, j):
+    """The stored interval that holds sender time ``s``, searched from node ``j``:
+    ``(j, slot_j, slot_j+1, Hermite weights)``. With one node stored, its slot twice
+    and the weights of its value. From where the last lookup ended, a lookup that moves
+    by a few nodes costs O(1). (Scalars in and out: an inlined helper that takes
+    arrays costs reference counting in a loop over channels.)"""
     if last < first + 1:  # one node stored: its value
-        Li[c, _L_S0] = first & mask
-        Li[c, _L_S1] = first & mask
-        Li[c, _L_JUMP] = -1
-        Lc[c, 0] = 1.0
-        Lc[c, 1] = 0.0
-        Lc[c, 2] = 0.0
-        Lc[c, 3] = 0.0
-        return
-    j = min(max(Li[c, _L_PTR], first), last - 1)
+        return j, first & mask, first & mask, 1.0, 0.0, 0.0, 0.0
+    j = min(max(j, first), last - 1)
     while j + 1 < last and Th[(j + 1) & mask] <= s:
         j += 1
     while j > first and Th[j & mask] > s:
         j -= 1
-    Li[c, _L_PTR] = j
     s0 = j & mask
     s1 = (j + 1) & mask
     h = Th[s1] - Th[s0]
     th = min(max((s - Th[s0]) / h, 0.0), 1.0)
     t2 = th * th
     t3 = t2 * th
-    Lc[c, 0] = 2 * t3 - 3 * t2 + 1
-    Lc[c, 1] = (t3 - 2 * t2 + th) * h
-    Lc[c, 2] = -2 * t3 + 3 * t2
-    Lc[c, 3] = (t3 - t2) * h
-    Li[c, _L_S0] = s0
-    Li[c, _L_S1] = s1
-    Li[c, _L_JUMP] = Ch[s1]
+    return j, s0, s1, 2 * t3 - 3 * t2 + 1, (t3 - 2 * t2 + th) * h, -2 * t3 + 3 * t2, (t3 - t2) * h
 
 
 @register_jitable(inline="always")
@@ -171,7 +177,7 @@ def _received(Hh, Hm, Li, Lc, c, pr):
     """The jet of agent-joint row ``pr`` that lookup row ``c`` (mode ``_INNER``)
     delivers: Hermite interpolation between the bracketing nodes, with the right node's
     left rates where it is a jump node (its tag indexes the left-rate ring ``Hm``).
-    :func:`_stage_block` has the same lines written out."""
+    :func:`_stage_block` has the same lines written out (a call there costs 10%)."""
     s0 = Li[c, _L_S0]
     s1 = Li[c, _L_S1]
     l4 = Hh[s1, pr, 4]
@@ -194,10 +200,11 @@ def _received(Hh, Hm, Li, Lc, c, pr):
     return z0, z1, z2, z3
 
 
-@register_jitable
-def _locate_channel(v, c, r, n, at, Th, Ch, var, Li, Lc, Hh, Hm):
-    """Lookup row ``c`` of non-constant channel ``v`` (sender ``r``, ``n`` joints) at
-    ``at = (ts, side, first, last, tol)``.
+@register_jitable(inline="always")
+def _locate_channels_block(lo, hi, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
+    """Lookup rows of the non-constant channels ``lo..hi-1`` (channel ``v`` has row
+    ``n_classes + v``) at ``at = (ts, side, first, last, tol)``, from the tables of
+    :func:`channel_tables`.
 
     The sender time comes from the sine formula, or from the channel's table (switch
     times or packet arrivals) through its pointer ``pos[v, 0]``, moved by as many
@@ -206,8 +213,11 @@ def _locate_channel(v, c, r, n, at, Th, Ch, var, Li, Lc, Hh, Hm):
     ``_HELD``): the ring then only needs to reach back the transport delay.
     """
     ts, side, first, last, tol = at
-    # Indexed, not unpacked: numba 0.68 loses some writes to arrays unpacked from a
-    # tuple in an inlined overload.
+    senders = net[1]
+    classes = net[3]
+    # Taken from the tuple once, and indexed, not unpacked: numba 0.68 lost writes to
+    # an array unpacked from it.
+    vch = var[0]
     kind = var[1]
     par = var[2]
     off = var[3]
@@ -217,61 +227,63 @@ def _locate_channel(v, c, r, n, at, Th, Ch, var, Li, Lc, Hh, Hm):
     pos = var[7]
     latch = var[8]
     left = side == _END
-    held = kind[v] == _CH_HOLD
-    k = 0
-    if kind[v] == _CH_SINE:
-        s = ts - (par[v, 0] + par[v, 1] * np.sin(par[v, 2] * ts + par[v, 3]))
-    else:
-        base = off[v]
-        k = pos[v, 0]  # entries of the table at or before ts (before, from the left), - 1
-        if left:
-            while tt[base + k + 1] < ts:
-                k += 1
-            while k >= 0 and tt[base + k] >= ts:
-                k -= 1
-        else:
-            while tt[base + k + 1] <= ts:
-                k += 1
-            while k >= 0 and tt[base + k] > ts:
-                k -= 1
-        pos[v, 0] = k
-        if held:  # the newest packet received, or the past before the first
-            s = ta[base + k] if k >= 0 else -np.inf
-        else:  # the piece's delay, or the newest sender time seen (in order)
-            kk = max(k, 0)
-            s = max(ts - ta[base + kk], tb[base + kk])
-    # At s = 0 a streaming channel's left limit is the past; a held packet sent at 0
-    # carries the state at 0.
-    if s < -tol or (s <= tol and left and not held):
-        Li[c, _L_MODE] = _PAST
-        return
-    if held and pos[v, 1] == k:
-        Li[c, _L_MODE] = _HELD
-        Li[c, _L_S0] = v
-        return
     mask = Hh.shape[0] - 1
-    _bracket(s, first, last, mask, Th, Ch, Li, Lc, c)
-    if held and s <= Th[last & mask]:  # the bracket is final: keep the packet's jet
-        for q in range(n):
-            z0, z1, z2, z3 = _received(Hh, Hm, Li, Lc, c, r * n + q)
-            latch[v * n + q, 0] = z0
-            latch[v * n + q, 1] = z1
-            latch[v * n + q, 2] = z2
-            latch[v * n + q, 3] = z3
-        pos[v, 1] = k
-        Li[c, _L_MODE] = _HELD
-        Li[c, _L_S0] = v
-
-
-@register_jitable(inline="always")
-def _locate_channels_block(lo, hi, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
-    """:func:`_locate_channel` for the non-constant channels ``lo..hi-1``."""
-    senders = net[1]
-    classes = net[3]
-    vch = var[0]
     for v in range(lo, hi):
-        e = vch[v]
-        _locate_channel(v, classes[e], senders[e], n, at, Th, Ch, var, Li, Lc, Hh, Hm)
+        c = classes[vch[v]]
+        held = kind[v] == _CH_HOLD
+        k = 0
+        if kind[v] == _CH_SINE:
+            s = ts - (par[v, 0] + par[v, 1] * np.sin(par[v, 2] * ts + par[v, 3]))
+        else:
+            base = off[v]
+            k = pos[v, 0]  # table entries at or before ts (before, from the left), - 1
+            if left:
+                while tt[base + k + 1] < ts:
+                    k += 1
+                while k >= 0 and tt[base + k] >= ts:
+                    k -= 1
+            else:
+                while tt[base + k + 1] <= ts:
+                    k += 1
+                while k >= 0 and tt[base + k] > ts:
+                    k -= 1
+            pos[v, 0] = k
+            if held:  # the newest packet received, or the past before the first
+                s = ta[base + k] if k >= 0 else -np.inf
+            else:  # the piece's delay, or the newest sender time seen (in order)
+                kk = max(k, 0)
+                s = max(ts - ta[base + kk], tb[base + kk])
+        # At s = 0 a streaming channel's left limit is the past; a held packet sent at
+        # 0 carries the state at 0.
+        if s < -tol or (s <= tol and left and not held):
+            Li[c, _L_MODE] = _PAST
+        elif held and s >= ts - tol:  # sent now (no transport delay): the current jet
+            Li[c, _L_MODE] = _NOW
+        elif held and pos[v, 1] == k:
+            Li[c, _L_MODE] = _HELD
+            Li[c, _L_S0] = v
+        else:  # _bracket, written out (a call here costs reference counting)
+            j, s0, s1, h0, h1, h2, h3 = _search(s, first, last, mask, Th, Li[c, _L_PTR])
+            Li[c, _L_MODE] = _INNER
+            Li[c, _L_PTR] = j
+            Li[c, _L_S0] = s0
+            Li[c, _L_S1] = s1
+            Li[c, _L_JUMP] = Ch[s1] if s1 != s0 else -1
+            Lc[c, 0] = h0
+            Lc[c, 1] = h1
+            Lc[c, 2] = h2
+            Lc[c, 3] = h3
+            if held and last >= first and s <= Th[last & mask]:  # final: keep the jet
+                r = senders[vch[v]]
+                for q in range(n):
+                    z0, z1, z2, z3 = _received(Hh, Hm, Li, Lc, c, r * n + q)
+                    latch[v * n + q, 0] = z0
+                    latch[v * n + q, 1] = z1
+                    latch[v * n + q, 2] = z2
+                    latch[v * n + q, 3] = z3
+                pos[v, 1] = k
+                Li[c, _L_MODE] = _HELD
+                Li[c, _L_S0] = v
 
 
 # ---------------------------------------------------------------------------

@@ -6,7 +6,8 @@ plain delay equation ``y = x``). The nodes of ``y`` and of its rate ``y'`` are s
 and delayed values come from cubic Hermite interpolation between them; at nodes where
 the rate jumps (``grid.jump``) both one-sided rates are kept, so every interval is
 interpolated with its own end slopes. Delayed times before ``t = 0`` are served by a
-history function; a delay of zero gives the current value.
+history function; a delay of zero, or a held packet sent at the current time, gives
+the current value.
 """
 
 from __future__ import annotations
@@ -128,10 +129,12 @@ def integrate(
         s = ts - delays
         for ch, idx in channels:
             s[idx] = ch.timestamps(ts, left=side == _END)
+        # A held packet sent now (no transport delay) carries the current jet.
+        current = now | (held & (s >= ts - tol))
         # At s = 0 a streaming channel's left limit is the past; a held packet sent
         # at 0 carries the state at 0.
-        past = ~now & ((s < -tol) | ((s <= tol) & (side == _END) & ~held))
-        inner = ~now & ~past
+        past = ~current & ((s < -tol) | ((s <= tol) & (side == _END) & ~held))
+        inner = ~current & ~past
         z = np.empty(comps.shape)
         if np.any(past):
             z[past] = history(s[past], comps[past])
@@ -145,8 +148,8 @@ def integrate(
             z[inner] = hermite(
                 theta, h[:, None], Y[rows, ci], DYp[rows, ci], Y[rows + 1, ci], DYm[rows + 1, ci]
             )
-        if np.any(now):
-            z[now] = transmit(xs)[comps[now]]
+        if np.any(current):
+            z[current] = transmit(xs)[comps[current]]
         return z
 
     def rhs(kb, ts, xs, side):
