@@ -24,12 +24,9 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import flexsync as fs  # noqa: E402
-from flexsync.armloop import ArmLoop  # noqa: E402
 from flexsync.arms import PlanarArms  # noqa: E402
 from flexsync.presets import arm_scenario  # noqa: E402
 from flexsync.scenario import Scenario  # noqa: E402
-from flexsync.solvers import armkernel  # noqa: E402
-from flexsync.solvers.grid import make_grid  # noqa: E402
 
 DT = 1e-3
 DEMO = dict(model_error=0.2, lam1=1.5)
@@ -73,21 +70,16 @@ def arm_ring(n_agents: int, n_joints: int, delay: float = 0.5, seed: int = 0) ->
 
 
 def compiled(scenario: Scenario, t_end: float, save_every: int = 100) -> tuple:
-    """The arm kernel on the RK4 grid of ``simulate`` (constant delays)."""
-    grid = make_grid(t_end, DT, scenario.delays, save_every=save_every)
-    return armkernel.integrate(ArmLoop.from_scenario(scenario), grid), grid.n_steps
+    """``simulate`` with the default compiled RK4: the arm kernel for arms, the one-joint
+    kernel otherwise."""
+    res = fs.simulate(scenario, t_end=t_end, dt=DT, save_every=save_every)
+    return res, res.stats["n_steps"]
 
 
 def reference(scenario: Scenario, t_end: float, save_every: int = 100) -> tuple:
     """The NumPy reference solver."""
     res = fs.simulate(scenario, t_end=t_end, dt=DT, solver="rk4-reference",
                       save_every=save_every)  # fmt: skip
-    return res, res.stats["n_steps"]
-
-
-def one_joint(scenario: Scenario, t_end: float, save_every: int = 100) -> tuple:
-    """The one-joint compiled kernel."""
-    res = fs.simulate(scenario, t_end=t_end, dt=DT, save_every=save_every)
     return res, res.stats["n_steps"]
 
 
@@ -130,7 +122,7 @@ def rows(
         out.append(dict(case=case, N=sc.n_agents, n=sc.n_joints, method=method, run_s=wall,
                         cpu_s=cpu, us_per_agent_joint=per))  # fmt: skip
 
-    add(ring, fs.ring_scenario(n_agents), "rk4 one-joint kernel", one_joint, t_end, repeat)
+    add(ring, fs.ring_scenario(n_agents), "rk4 one-joint kernel", compiled, t_end, repeat)
     base = out[0]["us_per_agent_joint"]
     for n in joints:
         sc = arm_ring(n_agents, n)

@@ -30,7 +30,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import flexsync as fs  # noqa: E402
-from benchmarks import cases  # noqa: E402
+from benchmarks import arms_cases, cases  # noqa: E402
 from flexsync.solvers import kernel  # noqa: E402
 
 TOLERANCES = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)
@@ -139,6 +139,40 @@ def paper_dense_rows(repeat, tol=1e-6):
     err = float(np.abs(res.q1[::every, :, 0] - q_ref).max())
     rows.append(row(case, 3, "rk4 dt=0.001", err, 0.0, run_s, steps=res.stats["n_steps"],
                     n_rhs=res.stats["n_rhs"]))  # fmt: skip
+    return rows
+
+
+def channel_rows(repeat):
+    """Non-constant channels on the compiled RK4 kernel against the NumPy reference
+    (``examples/lossy.toml``) and against constant delays (a ring of 100 with i.i.d.
+    jitter in [0.4, 0.6] s redrawn every 50 ms on each channel, in order)."""
+    from flexsync import files
+
+    rows = []
+    lossy = files.load(ROOT / "examples" / "lossy.toml")
+    sc, sim = lossy.scenario, lossy.simulation
+    kw = dict(t_end=sim["t_end"], dt=sim["dt"], save_every=sim["save_every"])
+    fast_s, fast = best_of(lambda: fs.simulate(sc, **kw, solver="rk4"), repeat)
+    ref_s, ref = best_of(lambda: fs.simulate(sc, **kw, solver="rk4-reference"), 1)
+    same = float(np.abs(fast.q1 - ref.q1).max())
+    for method, run_s in (("rk4", fast_s), ("rk4-reference", ref_s)):
+        rows.append(row("lossy.toml 10s (sampled 50 Hz, bursty loss)", 3, method, same, 0.0,
+                        run_s, steps=fast.stats["n_steps"]))  # fmt: skip
+    ring = cases.ring_scenario(100)
+    jitter = tuple(
+        fs.SwitchingDelay.jitter(minimum=0.4, spread=0.2, period=0.05, t_end=RING_T_END, seed=k)
+        for k in range(ring.graph.n_edges)
+    )
+    for label, sc in (
+        ("constant 0.5 s", ring),
+        ("jitter [0.4, 0.6] s", ring.replace(channels=jitter)),
+    ):
+        run_s, res = best_of(
+            lambda sc=sc: fs.simulate(sc, t_end=RING_T_END, dt=1e-3, save_every=1000), repeat
+        )
+        per = run_s / (res.stats["n_steps"] * sc.n_agents) * 1e9
+        rows.append(row(f"ring {label} {RING_T_END:g}s", 100, "rk4 dt=0.001", float("nan"), 0.0,
+                        run_s, steps=res.stats["n_steps"], ns_per_agent_step=per))  # fmt: skip
     return rows
 
 
@@ -346,6 +380,11 @@ def main(argv=None):
         add_ratios(part, part[0] if part[0]["method"].startswith("jitcdde") else None)
         rings += part
 
+    print("channels and arms ...", flush=True)
+    channels = channel_rows(repeat)
+    arm_rows = arms_cases.rows(repeat=max(1, repeat // 2))
+    cold_arm = arms_cases.cold_compile()
+
     sizes = [100, 1000, 10_000] + ([] if (args.skip_100k or args.quick) else [100_000])
     print("ring scaling ...", flush=True)
     scaling = scaling_rows(sizes)
@@ -377,13 +416,15 @@ def main(argv=None):
     rate.append(("ring N=10^4", big["method"], cases.flops_per_rhs("dp54"),
                  flops / big["run_s"] / 1e9, threads))  # fmt: skip
 
-    table_rows = selected + [r for r in paper if r not in selected] + dense + rings + scaling
+    table_rows = (selected + [r for r in paper if r not in selected] + dense + rings + scaling
+                  + channels)  # fmt: skip
     # One table, best candidates of the paper experiment first.
     table = fmt_table(table_rows)
     print()
     print(table)
     figures = summarize(peer, selected, dense, rings, scaling, slope, fresh_dp, fresh_rk, cold_rk4,
                         cold_adaptive, load_s, rate, mach)  # fmt: skip
+    figures += "\n" + summarize_extensions(channels, arm_rows, cold_arm)
     print()
     print(figures)
     elapsed = time.perf_counter() - started
@@ -439,6 +480,25 @@ def summarize(peer, selected, dense, rings, scaling, slope, fresh_dp, fresh_rk, 
                    f"(+2 sincos), {gflops:.2f} GFLOP/s on {threads} thread(s) = "
                    f"{gflops / threads / peak * 100:.1f} % of one core's peak "
                    f"({gflops / threads / scalar * 100:.0f} % of its scalar peak).")  # fmt: skip
+    return "\n".join(out)
+
+
+def summarize_extensions(channels, arm_rows, cold_arm):
+    out = []
+    fast, ref = channels[0], channels[1]
+    out.append(f"- lossy.toml (10 s, sampled channels with bursty loss): rk4 "
+               f"{fast['run_s']:.2f} s, "
+               f"rk4-reference {ref['run_s']:.1f} s ({ref['run_s'] / fast['run_s']:.0f}x), "
+               f"max |q1| difference {fast['error']:.1e} rad.")  # fmt: skip
+    const, jit = channels[2], channels[3]
+    out.append(f"- Ring N=100, 20 s, rk4 dt = 1 ms: {const['ns_per_agent_step']:.0f} ns per agent "
+               f"and step with constant delays, {jit['ns_per_agent_step']:.0f} ns with jitter "
+               f"channels ({jit['run_s'] / const['run_s']:.2f}x).")  # fmt: skip
+    out.append("- Arms (rk4 dt = 1 ms; us per step and agent-joint; x one-joint kernel):")
+    for r in arm_rows:
+        out.append(f"  - {r['case']}, N={r['N']}, n={r['n']}, {r['method']}: {r['run_s']:.3g} s, "
+                   f"{r['us_per_agent_joint']:.3g} us ({r['x_one_joint']:.1f}x)")  # fmt: skip
+    out.append(f"- Cold compile of the arm kernel: {cold_arm:.0f} s.")
     return "\n".join(out)
 
 
