@@ -633,8 +633,8 @@ def _locate_channels(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
         return
     if nblk > 1:
         _locate_channels_parallel(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
-    else:
-        _locate_channels_block(0, V, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
+    else:  # compiled once, called once per stage
+        _locate_channels_block_call(0, V, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
 
 
 @register_jitable(inline="always")
