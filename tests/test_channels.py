@@ -350,3 +350,13 @@ def test_history_of_lossy_and_jittery_channels_is_bounded_by_their_delays():
         _, lookback = kernel.channel_tables(cl, t_end, 1e-3)
         assert lookback == max(0.1 + 1e-3, max(jitter.values))
     assert lossy.max_delay(500.0) == 500.0  # what the reference's history would need
+
+
+@pytest.mark.parametrize(
+    "lower, upper, step", [(0.2, 0.3, 0.25), (0.1, 0.1, 0.05), (0.0, 0.05, 0.5)]
+)
+def test_random_walk_stays_in_its_bounds_for_any_step(lower, upper, step):
+    walk = SwitchingDelay.random_walk(start=lower, step=step, lower=lower, upper=upper,
+                                      period=0.1, t_end=20.0, seed=3)  # fmt: skip
+    values = np.array(walk.values)
+    assert values.min() >= lower and values.max() <= upper

@@ -198,9 +198,9 @@ class SwitchingDelay(Channel):
         values[0] = start
         for k in range(1, n):
             v = values[k - 1] + step * rng.choice((-1.0, 1.0))
-            values[k] = (
-                upper - (v - upper) if v > upper else (lower + (lower - v) if v < lower else v)
-            )
+            while (v > upper or v < lower) and upper > lower:  # a step may cross both walls
+                v = upper - (v - upper) if v > upper else lower + (lower - v)
+            values[k] = v if upper > lower else lower
         return cls(tuple(np.arange(n) * period), tuple(values), in_order)
 
     def pieces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
