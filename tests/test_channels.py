@@ -360,3 +360,12 @@ def test_random_walk_stays_in_its_bounds_for_any_step(lower, upper, step):
                                       period=0.1, t_end=20.0, seed=3)  # fmt: skip
     values = np.array(walk.values)
     assert values.min() >= lower and values.max() <= upper
+
+
+def test_held_packets_arriving_within_a_step_are_refused():
+    import flexsync as fs
+
+    sc = fs.paper_scenario(0.0).replace(channels=(Sampled(rate=50.0, delay=5e-4),) * 3)
+    with pytest.raises(ValueError, match=r"dt must be <= the smallest delay of channels\[0\]"):
+        fs.simulate(sc, t_end=0.1, dt=1e-3)
+    fs.simulate(sc, t_end=0.1, dt=5e-4)  # a step no longer than the transport delay: exact

@@ -213,10 +213,14 @@ def _grid(scenario: Scenario, t_end, dt, order, save_every, solver) -> TimeGrid:
     for k, ch in enumerate(scenario.channels):
         if ch is None:
             continue
-        if not ch.held and ch.min_delay(t_end) < dt:
+        least = ch.min_delay(t_end)
+        if least < dt and not (ch.held and least == 0):
+            # a held packet without transport delay is exact at any dt; one that
+            # arrives less than a step after it was sent is not (its jet is not stored)
             raise ValueError(
-                f"dt must be <= the smallest delay of channels[{k}] "
-                f"({ch.min_delay(t_end):g} s), got {dt:g} s"
+                f"dt must be <= the smallest delay of channels[{k}] ({least:g} s)"
+                + (" or the transport delay 0" if ch.held else "")
+                + f", got {dt:g} s"
             )
         jumps += [ch.jumps(t_end), ch.release(t_end)]
     return make_grid(

@@ -145,7 +145,8 @@ def channel_tables(draw, n, network_form):
             table["t_end"] = draw(st.floats(0.1, 20.0))
     else:
         rate = draw(st.floats(1.0, 100.0))
-        table |= {"rate": rate, "delay": draw(st.floats(0.0, 0.2)), "loss": draw(st.floats(0, 1))}
+        delay = draw(st.one_of(st.just(0.0), st.floats(1e-3, 0.2)))  # 0 or >= dt
+        table |= {"rate": rate, "delay": delay, "loss": draw(st.floats(0, 1))}
         if draw(st.booleans()):
             table["burst"] = draw(st.lists(st.floats(0.0, 1.0), min_size=2, max_size=2))
         if network_form in _EDGES and draw(st.booleans()):
