@@ -255,7 +255,7 @@ def integrate(
         ``message``.
     """
     order = method.order if discontinuity_order is None else int(discontinuity_order)
-    x0, net, receivers, Pr, flags, unique = kernel.flatten(cl)
+    x0, net, Pr, flags, unique = kernel.flatten(cl)
     positive = unique[unique > 0]
     tau_min = float(positive.min()) if positive.size else np.inf
     tau_max = float(positive.max()) if positive.size else 0.0
@@ -288,7 +288,7 @@ def integrate(
         float(method.order), float(rtol), float(atol),
         -1.0 if first_step is None else float(first_step), float(hmax),
         1e-12 * max(1.0, t_end), int(max_steps),
-        bps, bp_class, times, int(B0), net, receivers, Pr, flags, unique, tau_max,
+        bps, bp_class, times, int(B0), net, Pr, flags, unique, tau_max,
         1e-12 * max(1.0, tau_max), float(blowup), rec_x, rec_sig,
         kernel.n_blocks(x0.shape[0], parallel),
     )  # fmt: skip

@@ -798,7 +798,7 @@ def _scaled_rms(a, b, x, rtol, atol, inv_h):
 @nb.njit(cache=True, error_model="numpy", nogil=True)
 def _run_adaptive(
     x0, A, c, e, P, expo, beta, order, rtol, atol, h_first, hmax, hmin, max_steps,
-    bps, bp_class, out_times, B, net, receivers, Pr, flags, cls_delay, tau_max, tol,
+    bps, bp_class, out_times, B, net, Pr, flags, cls_delay, tau_max, tol,
     blowup, rec_x, rec_sig, nblk,
 ):  # fmt: skip
     """Integrate with the FSAL embedded pair ``(A, c, b = A[-1], e = b - bhat)``.
@@ -810,7 +810,7 @@ def _run_adaptive(
     ``out_times`` use the dense output ``x + h sum_m (sum_p P[m, p] theta^(p+1)) K[m]``
     and one evaluation each for their signals.
 
-    Constant delays only (``receivers`` is not used). Returns
+    Constant delays only. Returns
     ``(code, t_fail, bad_index, n_acc, n_rej, n_rhs, n_out, B)``.
     """
     Np, R = x0.shape
@@ -1091,7 +1091,7 @@ def ring_size(times: np.ndarray, max_delay: float) -> int:
 
 
 def flatten(cl: closedloop.ClosedLoop, *, channels: bool = False):
-    """The kernels' inputs: ``x0`` as ``(N n, rows)``, the network tuple, receivers,
+    """The kernels' inputs: ``x0`` as ``(N n, rows)``, the network tuple,
     parameter rows ``(N n, N_PARAMS)``, flags and the distinct constant delays.
 
     The network tuple's ``classes`` give each constant-delay channel its delay class
@@ -1133,7 +1133,6 @@ def flatten(cl: closedloop.ClosedLoop, *, channels: bool = False):
     return (
         x0,
         net,
-        cl.receivers.astype(np.int64),
         Pr.reshape(N * n, N_PARAMS),
         flags,
         unique.astype(float),
@@ -1243,7 +1242,7 @@ def integrate(
     (``simulate._grid``). ``parallel``: split every stage over the numba threads
     (default: for networks of at least :data:`PARALLEL_MIN_AGENTS` agent-joints).
     """
-    x0, net, _, Pr, flags, unique = flatten(cl, channels=True)
+    x0, net, Pr, flags, unique = flatten(cl, channels=True)
     t_end = float(grid.times[-1])
     tables, lookback = channel_tables(cl, t_end, grid.dt)
     lookback = max(lookback, float(unique.max(initial=0.0)))
