@@ -316,16 +316,35 @@ def _stage_block(
         c_hi = indptr[i + 1]
         for q in range(n):
             p = i * n + q
-            for a in range(R):
-                v = X3[ib, p, a]
-                for m in range(m0, ns):
-                    v += acoef[m] * K[m, p, a]
-                X3[it, p, a] = v
-            q1 = X3[it, p, 0]
-            v1 = X3[it, p, 1]
-            q2 = X3[it, p, 2]
-            v2 = X3[it, p, 3]
-            c1 = X3[it, p, 5] if two_state else 0.0
+            # The stage state in registers (rows: q1, v1, q2, v2, c0, [c1], s1, s2).
+            q1 = X3[ib, p, 0]
+            v1 = X3[ib, p, 1]
+            q2 = X3[ib, p, 2]
+            v2 = X3[ib, p, 3]
+            c0 = X3[ib, p, 4]
+            c1 = X3[ib, p, 5] if two_state else 0.0
+            s1 = X3[ib, p, R - 2]
+            s2 = X3[ib, p, R - 1]
+            for m in range(m0, ns):
+                w = acoef[m]
+                q1 += w * K[m, p, 0]
+                v1 += w * K[m, p, 1]
+                q2 += w * K[m, p, 2]
+                v2 += w * K[m, p, 3]
+                c0 += w * K[m, p, 4]
+                if two_state:
+                    c1 += w * K[m, p, 5]
+                s1 += w * K[m, p, R - 2]
+                s2 += w * K[m, p, R - 1]
+            X3[it, p, 0] = q1
+            X3[it, p, 1] = v1
+            X3[it, p, 2] = q2
+            X3[it, p, 3] = v2
+            X3[it, p, 4] = c0
+            if two_state:
+                X3[it, p, 5] = c1
+            X3[it, p, R - 2] = s1
+            X3[it, p, R - 1] = s2
             D = Pr[p, _MODEL]
             Bn = Pr[p, _MODEL + 1]
             Mgln = Pr[p, _MODEL + 2]
@@ -343,11 +362,11 @@ def _stage_block(
                 pr = r * n + q
                 mode = Li[c, _L_MODE]
                 if mode == _INNER:  # _received, written out (a call here costs 10%)
-                    s0 = Li[c, _L_S0]
-                    s1 = Li[c, _L_S1]
-                    l4 = Hh[s1, pr, 4]
-                    l5 = Hh[s1, pr, 5]
-                    l6 = Hh[s1, pr, 6]
+                    n0 = Li[c, _L_S0]
+                    n1 = Li[c, _L_S1]
+                    l4 = Hh[n1, pr, 4]
+                    l5 = Hh[n1, pr, 5]
+                    l6 = Hh[n1, pr, 6]
                     cj = Li[c, _L_JUMP]
                     if cj >= 0:  # the right node is a jump of this sender's input
                         js = cj & (Hm.shape[0] - 1)
@@ -358,14 +377,14 @@ def _stage_block(
                     h1 = Lc[c, 1]
                     h2 = Lc[c, 2]
                     h3 = Lc[c, 3]
-                    g0 += w * (h0 * Hh[s0, pr, 0] + h1 * Hh[s0, pr, 1]
-                               + h2 * Hh[s1, pr, 0] + h3 * Hh[s1, pr, 1])  # fmt: skip
-                    g1 += w * (h0 * Hh[s0, pr, 1] + h1 * Hh[s0, pr, 4]
-                               + h2 * Hh[s1, pr, 1] + h3 * l4)  # fmt: skip
-                    g2 += w * (h0 * Hh[s0, pr, 2] + h1 * Hh[s0, pr, 5]
-                               + h2 * Hh[s1, pr, 2] + h3 * l5)  # fmt: skip
-                    g3 += w * (h0 * Hh[s0, pr, 3] + h1 * Hh[s0, pr, 6]
-                               + h2 * Hh[s1, pr, 3] + h3 * l6)  # fmt: skip
+                    g0 += w * (h0 * Hh[n0, pr, 0] + h1 * Hh[n0, pr, 1]
+                               + h2 * Hh[n1, pr, 0] + h3 * Hh[n1, pr, 1])  # fmt: skip
+                    g1 += w * (h0 * Hh[n0, pr, 1] + h1 * Hh[n0, pr, 4]
+                               + h2 * Hh[n1, pr, 1] + h3 * l4)  # fmt: skip
+                    g2 += w * (h0 * Hh[n0, pr, 2] + h1 * Hh[n0, pr, 5]
+                               + h2 * Hh[n1, pr, 2] + h3 * l5)  # fmt: skip
+                    g3 += w * (h0 * Hh[n0, pr, 3] + h1 * Hh[n0, pr, 6]
+                               + h2 * Hh[n1, pr, 3] + h3 * l6)  # fmt: skip
                 elif mode == _PAST:
                     g0 += w * Pr[pr, _PAST_JET]
                     g1 += w * Pr[pr, _PAST_JET + 1]
@@ -414,7 +433,7 @@ def _stage_block(
                 e3 = deg * j1n - g3
             if law == PAPER:
                 out = agent_dynamics(
-                    q1, v1, q2, v2, X3[it, p, 4], c1, X3[it, p, R - 2], X3[it, p, R - 1],
+                    q1, v1, q2, v2, c0, c1, s1, s2,
                     e0, e1, e2, e3, a1n, j1n,
                     Pr[p, _PLANT], Pr[p, _PLANT + 1], Pr[p, _PLANT + 2],
                     Pr[p, _PLANT + 3], Pr[p, _PLANT + 4], Pr[p, _PLANT + 5],
@@ -428,7 +447,7 @@ def _stage_block(
                 ds2 = eps2
             else:  # a baseline law (flexsync.controllers.baselines)
                 out2 = closed_loop_dynamics(
-                    law, q1, v1, q2, v2, X3[it, p, 4], c1, X3[it, p, R - 2], X3[it, p, R - 1],
+                    law, q1, v1, q2, v2, c0, c1, s1, s2,
                     e0, e1, e2, e3, a1n, j1n,
                     Pr[p, _PLANT], Pr[p, _PLANT + 1], Pr[p, _PLANT + 2],
                     Pr[p, _PLANT + 3], Pr[p, _PLANT + 4], Pr[p, _PLANT + 5],
@@ -461,14 +480,36 @@ def _stage_block(
             if node_slot >= 0:
                 _store_node(Hh, node_slot, p, motor_packed, q1, v1, q2, v2, a1, a2, a1n, j1n,
                             D, Bn, Mgln, Kn)  # fmt: skip
-            if n_err > 0:
-                for a in range(R):
-                    err = 0.0
-                    for m in range(n_err):
-                        err += ecoef[m] * K[m, p, a]
-                    err /= atol + rtol * max(abs(X3[ib, p, a]), abs(X3[it, p, a]))
-                    acc += err * err
+            if n_err > 0:  # the error estimate, row by row in registers as above
+                d0 = d1 = d2 = d3 = d4 = d5 = d6 = d7 = 0.0
+                for m in range(n_err):
+                    w = ecoef[m]
+                    d0 += w * K[m, p, 0]
+                    d1 += w * K[m, p, 1]
+                    d2 += w * K[m, p, 2]
+                    d3 += w * K[m, p, 3]
+                    d4 += w * K[m, p, 4]
+                    if two_state:
+                        d5 += w * K[m, p, 5]
+                    d6 += w * K[m, p, R - 2]
+                    d7 += w * K[m, p, R - 1]
+                acc += _scaled_square(d0, X3[ib, p, 0], q1, rtol, atol)
+                acc += _scaled_square(d1, X3[ib, p, 1], v1, rtol, atol)
+                acc += _scaled_square(d2, X3[ib, p, 2], q2, rtol, atol)
+                acc += _scaled_square(d3, X3[ib, p, 3], v2, rtol, atol)
+                acc += _scaled_square(d4, X3[ib, p, 4], c0, rtol, atol)
+                if two_state:
+                    acc += _scaled_square(d5, X3[ib, p, 5], c1, rtol, atol)
+                acc += _scaled_square(d6, X3[ib, p, R - 2], s1, rtol, atol)
+                acc += _scaled_square(d7, X3[ib, p, R - 1], s2, rtol, atol)
     return acc
+
+
+@register_jitable(inline="always")
+def _scaled_square(err, x_old, x_new, rtol, atol):
+    """``(err / (atol + rtol max(|x_old|, |x_new|)))^2``: one entry of the error norm."""
+    err /= atol + rtol * max(abs(x_old), abs(x_new))
+    return err * err
 
 
 @register_jitable(inline="always")
