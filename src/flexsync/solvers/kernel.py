@@ -481,6 +481,8 @@ def _stage_block(
                 _store_node(Hh, node_slot, p, motor_packed, q1, v1, q2, v2, a1, a2, a1n, j1n,
                             D, Bn, Mgln, Kn)  # fmt: skip
             if n_err > 0:  # the error estimate, row by row in registers as above
+                # (written out: an inlined helper taking K costs reference counting
+                # per agent, and numba warns when it is inlined twice here)
                 d0 = d1 = d2 = d3 = d4 = d5 = d6 = d7 = 0.0
                 for m in range(n_err):
                     w = ecoef[m]
