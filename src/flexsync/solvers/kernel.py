@@ -481,8 +481,9 @@ def _stage_block(
                 _store_node(Hh, node_slot, p, motor_packed, q1, v1, q2, v2, a1, a2, a1n, j1n,
                             D, Bn, Mgln, Kn)  # fmt: skip
             if n_err > 0:  # the error estimate, row by row in registers as above
-                # (written out: an inlined helper taking K costs reference counting
-                # per agent, and numba warns when it is inlined twice here)
+                # (written out: a shared inlined helper for both sums made numba 0.68
+                # emit NumbaIRAssumptionWarning, and helpers taking arrays add
+                # reference counting, see _search)
                 d0 = d1 = d2 = d3 = d4 = d5 = d6 = d7 = 0.0
                 for m in range(n_err):
                     w = ecoef[m]
