@@ -78,7 +78,12 @@ def simulate_scipy(
     *,
     method: str = "DOP853",
 ) -> dict:
-    """Method of steps (one common delay, or T = 0). Returns ``t, q1, v1, q2, v2, sigma``."""
+    """Method of steps (one common delay, or T = 0) with SciPy's ``method``.
+
+    Returns ``t, q1, v1, q2, v2, sigma``, ``integrate_s`` and the work summed over the
+    intervals: ``n_steps``, ``nfev`` (finite-difference Jacobians included), ``njev``
+    and ``nlu`` (implicit methods).
+    """
     start = perf_counter()
     n = len(senders)
     p = check_params(params, n)
@@ -96,7 +101,12 @@ def simulate_scipy(
     x0 = np.zeros(NV * n)
     x0[0::NV] = x0[2::NV] = q0
     out = np.empty((len(times), NV * n))
-    nfev = 0
+    work = dict.fromkeys(("n_steps", "nfev", "njev", "nlu"), 0)
+
+    def count(sol):
+        work["n_steps"] += len(sol.t) - 1
+        for key in ("nfev", "njev", "nlu"):
+            work[key] += int(getattr(sol, key))
 
     if T == 0.0:
         sol = solve_ivp(
@@ -106,12 +116,12 @@ def simulate_scipy(
             method=method,
             rtol=rtol,
             atol=atol,
-            t_eval=times,
+            dense_output=True,
         )
         if not sol.success:
             raise RuntimeError(sol.message)
-        out[:] = sol.y.T
-        nfev = sol.nfev
+        out[:] = sol.sol(times).T
+        count(sol)
     else:
         prev = None  # dense output on the previous interval
         n_int = int(np.ceil(t_end / T - 1e-12))
@@ -132,7 +142,7 @@ def simulate_scipy(
             )
             if not sol.success:
                 raise RuntimeError(sol.message)
-            nfev += sol.nfev
+            count(sol)
             mask = (times >= t0) & (times <= t1)
             out[mask] = sol.sol(times[mask]).T
             prev, x = sol.sol, sol.y[:, -1]
@@ -140,5 +150,5 @@ def simulate_scipy(
     res = {"t": times}
     for k, name in enumerate(("q1", "v1", "q2", "v2", "sigma")):
         res[name] = out[:, k::NV].copy()
-    res.update(integrate_s=perf_counter() - start, nfev=nfev)
+    res.update(integrate_s=perf_counter() - start, **work)
     return res
