@@ -216,15 +216,18 @@ def link_jet(q1, v1, q2, v2, D, Bn, Mgl, K):
     return q1, v1, a1, link_jerk(q1, v1, a1, v2, D, Bn, Mgl, K)
 
 
-@register_jitable
+@register_jitable(inline="always")
 def agent_dynamics(
-    q1, v1, q2, v2, c0, c1, s1, s2, e0, e1, e2, e3, a1n, j1n,
-    Ip, Bp, Mglp, Jp, Kp, B2p,
-    Dn, Bn, Mgln, Jn, Kn, B2n,
-    lam1, lam2, kd1, kd2, b1, b2, c_hat,
+    q1, v1, q2, v2, c0, c1, s1, s2, e0, e1, e2, e3, a1n, j1n, plant, model, gains,
     two_state, velocity_damping,
 ):  # fmt: skip
     """Closed-loop dynamics of one agent-joint given its consensus-error jet.
+
+    ``plant`` is ``(I, B, Mgl, J, K, B2)`` of the true robot, ``model`` the same of the
+    nominal model, ``gains`` ``(lam1, lam2, kd1, kd2, b1, b2, c_hat)`` (tuples, or
+    arrays with these along the first axis). Grouped so that a call has fewer than 30
+    arguments: numba inlines such calls into the kernels, which keeps reference
+    counting out of the stage loop.
 
     Returns
     -------
@@ -236,6 +239,9 @@ def agent_dynamics(
         (20) less its constant [N m]; ``s1, s2`` are the integrals of ``eps1, eps2``
     q2d : desired motor angle [rad]
     """
+    Ip, Bp, Mglp, Jp, Kp, B2p = plant
+    Dn, Bn, Mgln, Jn, Kn, B2n = model
+    lam1, lam2, kd1, kd2, b1, b2, c_hat = gains
     ur, dur, ddur = reference_torque_jet(
         q1, v1, a1n, j1n, e0, e1, e2, e3, Dn, Bn, Mgln, lam1, kd1, b1
     )
@@ -258,15 +264,13 @@ def agent_dynamics(
     return a1, a2, dc0, dc1, eps1, eps2, u, ur, identity_link, identity_motor, q2d
 
 
-@register_jitable
+@register_jitable(inline="always")
 def closed_loop_dynamics(
-    law, q1, v1, q2, v2, c0, c1, s1, s2, e0, e1, e2, e3, a1n, j1n,
-    Ip, Bp, Mglp, Jp, Kp, B2p,
-    Dn, Bn, Mgln, Jn, Kn, B2n,
-    g0, g1, g2, g3, g4, g5, g6,
+    law, q1, v1, q2, v2, c0, c1, s1, s2, e0, e1, e2, e3, a1n, j1n, plant, model, gains,
     two_state, velocity_damping,
 ):  # fmt: skip
-    """Dynamics of one agent-joint under control law ``law``.
+    """Dynamics of one agent-joint under control law ``law`` (parameters grouped as in
+    :func:`agent_dynamics`; a baseline law reads ``kp, kd`` from the first two gains).
 
     Returns ``a1, a2, dc0, dc1, ds1, ds2`` (state rates) and the signals
     ``eps1, eps2, u, ur, identity_link, identity_motor, q2d`` (NaN where the law does
@@ -274,12 +278,15 @@ def closed_loop_dynamics(
     """
     if law == PAPER:
         out = agent_dynamics(
-            q1, v1, q2, v2, c0, c1, s1, s2, e0, e1, e2, e3, a1n, j1n,
-            Ip, Bp, Mglp, Jp, Kp, B2p, Dn, Bn, Mgln, Jn, Kn, B2n,
-            g0, g1, g2, g3, g4, g5, g6, two_state, velocity_damping,
+            q1, v1, q2, v2, c0, c1, s1, s2, e0, e1, e2, e3, a1n, j1n, plant, model, gains,
+            two_state, velocity_damping,
         )  # fmt: skip
         a1, a2, dc0, dc1, eps1, eps2, u, ur, id_link, id_motor, q2d = out
         return a1, a2, dc0, dc1, eps1, eps2, eps1, eps2, u, ur, id_link, id_motor, q2d
+    Ip, Bp, Mglp, Jp, Kp, B2p = plant
+    Mgln = model[2]
+    g0 = gains[0]
+    g1 = gains[1]
     if law == RIGID:
         u = rigid_torque(q1, v1, e0, Mgln, g0, g1)
     elif law == RIGID_MOTOR:
@@ -349,7 +356,7 @@ def derivatives(cl: ClosedLoop, x: np.ndarray, received: np.ndarray):
     dx : ndarray, shape (N, rows, n)
     signals : dict of ndarray (N, n), the entries of ``SIGNALS``
     """
-    D, Bn, Mgln, Jn, Kn, B2n = cl.model
+    D, Bn, Mgln, _, Kn, _ = cl.model
     q1, v1, q2, v2 = x[:, Q1], x[:, V1], x[:, Q2], x[:, V2]
     own = transmitted(cl, x)
     jet = link_jet(q1, v1, q2, v2, D, Bn, Mgln, Kn)
@@ -362,8 +369,7 @@ def derivatives(cl: ClosedLoop, x: np.ndarray, received: np.ndarray):
     c1 = ctrl[:, 1] if cl.two_state else 0.0 * ctrl[:, 0]
     out = closed_loop_dynamics(
         cl.law, q1, v1, q2, v2, ctrl[:, 0], c1, x[:, -2], x[:, -1], *e, jet[2], jet[3],
-        *cl.plant, D, Bn, Mgln, Jn, Kn, B2n, *cl.gains,
-        cl.two_state, cl.velocity_damping,
+        cl.plant, cl.model, cl.gains, cl.two_state, cl.velocity_damping,
     )  # fmt: skip
     a1, a2, dc0, dc1, ds1, ds2, eps1, eps2, u, ur, id_link, id_motor, q2d = out
     dx = np.empty_like(x)

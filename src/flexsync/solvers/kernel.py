@@ -17,7 +17,7 @@ derivatives, its parameters (true plant, nominal model, gains, past jet, in-degr
 * The graph is CSR by receiver. Constant-delay channels are grouped by delay: one
   lookup (search pointer, ring slots, Hermite weights) per distinct delay and stage.
   Every other channel of :mod:`flexsync.channels` has its own lookup row, filled
-  before each stage by :func:`_locate_channels` (in blocks of channels, one per thread
+  before each stage by :func:`_locate_channels_block` (in blocks of channels, one per thread
   in the parallel build): the sender time from the sine formula, or from the
   channel's table (switch times, packet arrivals; :func:`channel_tables`) through a
   pointer that moves with the time, then the ring search from where it was. In a run
@@ -58,7 +58,7 @@ from numba.extending import register_jitable
 
 from flexsync import closedloop
 from flexsync.channels import ConstantDelay, Sampled, SineDelay, SwitchingDelay
-from flexsync.closedloop import PAPER, agent_dynamics, closed_loop_dynamics, motor_packets
+from flexsync.closedloop import PAPER, closed_loop_dynamics, motor_packets
 from flexsync.robots import link_acceleration, link_jerk, link_jet_rate
 from flexsync.solvers.grid import TimeGrid
 
@@ -293,23 +293,23 @@ def _locate_channels_block(lo, hi, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
 @register_jitable(inline="always")
 def _stage_block(
     lo, hi, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-    Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+    Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol, atol,
 ):  # fmt: skip
     """Right-hand side of agents ``lo..hi-1`` at the stage state.
 
     The stage state ``X3[ib] + sum_{m0 <= m < ns} acoef[m] K[m]`` is written to
     ``X3[it]``, its derivative to ``K[ko]``, the own nominal link acceleration and jerk
     to ``jets``, the signals to ``sig`` (if ``want_sig``) and the history node to ring
-    slot ``node_slot`` (if >= 0). With ``ecoef`` non-empty (``ko`` must then be
-    ``ecoef.size - 1``) returns the block's sum of squared scaled errors
-    ``(sum_m ecoef[m] K[m] / (atol + rtol max(|X3[ib]|, |X3[it]|)))^2``, else 0.
+    slot ``node_slot`` (if >= 0). With ``n_err > 0`` (``ko`` must then be
+    ``n_err - 1``) returns the block's sum of squared scaled errors
+    ``(sum_{m < n_err} ecoef[m] K[m] / (atol + rtol max(|X3[ib]|, |X3[it]|)))^2``,
+    else 0.
     """
     indptr, senders, weights, classes = net
     two_state, velocity_damping, law = flags
     motor_packed = motor_packets(law)
     R = X3.shape[2]
     n = X3.shape[1] // (indptr.shape[0] - 1)
-    n_err = ecoef.shape[0]
     acc = 0.0
     for i in range(lo, hi):
         c_lo = indptr[i]
@@ -431,32 +431,16 @@ def _stage_block(
                 e1 = deg * v1 - g1
                 e2 = deg * a1n - g2
                 e3 = deg * j1n - g3
-            if law == PAPER:
-                out = agent_dynamics(
-                    q1, v1, q2, v2, c0, c1, s1, s2,
-                    e0, e1, e2, e3, a1n, j1n,
-                    Pr[p, _PLANT], Pr[p, _PLANT + 1], Pr[p, _PLANT + 2],
-                    Pr[p, _PLANT + 3], Pr[p, _PLANT + 4], Pr[p, _PLANT + 5],
-                    D, Bn, Mgln, Pr[p, _MODEL + 3], Kn, Pr[p, _MODEL + 5],
-                    Pr[p, _GAINS], Pr[p, _GAINS + 1], Pr[p, _GAINS + 2], Pr[p, _GAINS + 3],
-                    Pr[p, _GAINS + 4], Pr[p, _GAINS + 5], Pr[p, _GAINS + 6],
-                    two_state, velocity_damping,
-                )  # fmt: skip
-                a1, a2, dc0, dc1, eps1, eps2, u_, ur, id_link, id_motor, q2d = out
-                ds1 = eps1
-                ds2 = eps2
-            else:  # a baseline law (flexsync.controllers.baselines)
-                out2 = closed_loop_dynamics(
-                    law, q1, v1, q2, v2, c0, c1, s1, s2,
-                    e0, e1, e2, e3, a1n, j1n,
-                    Pr[p, _PLANT], Pr[p, _PLANT + 1], Pr[p, _PLANT + 2],
-                    Pr[p, _PLANT + 3], Pr[p, _PLANT + 4], Pr[p, _PLANT + 5],
-                    D, Bn, Mgln, Pr[p, _MODEL + 3], Kn, Pr[p, _MODEL + 5],
-                    Pr[p, _GAINS], Pr[p, _GAINS + 1], Pr[p, _GAINS + 2], Pr[p, _GAINS + 3],
-                    Pr[p, _GAINS + 4], Pr[p, _GAINS + 5], Pr[p, _GAINS + 6],
-                    two_state, velocity_damping,
-                )  # fmt: skip
-                a1, a2, dc0, dc1, ds1, ds2, eps1, eps2, u_, ur, id_link, id_motor, q2d = out2
+            plant = (Pr[p, _PLANT], Pr[p, _PLANT + 1], Pr[p, _PLANT + 2], Pr[p, _PLANT + 3],
+                     Pr[p, _PLANT + 4], Pr[p, _PLANT + 5])  # fmt: skip
+            model = (D, Bn, Mgln, Pr[p, _MODEL + 3], Kn, Pr[p, _MODEL + 5])
+            gains = (Pr[p, _GAINS], Pr[p, _GAINS + 1], Pr[p, _GAINS + 2], Pr[p, _GAINS + 3],
+                     Pr[p, _GAINS + 4], Pr[p, _GAINS + 5], Pr[p, _GAINS + 6])  # fmt: skip
+            out = closed_loop_dynamics(
+                law, q1, v1, q2, v2, c0, c1, s1, s2, e0, e1, e2, e3, a1n, j1n, plant, model,
+                gains, two_state, velocity_damping,
+            )  # fmt: skip
+            a1, a2, dc0, dc1, ds1, ds2, eps1, eps2, u_, ur, id_link, id_motor, q2d = out
             K[ko, p, 0] = v1
             K[ko, p, 1] = a1
             K[ko, p, 2] = v2
@@ -579,11 +563,11 @@ def _rk4_update_block(lo, hi, X3, K, h, blowup):
 @nb.njit(cache=True, error_model="numpy")
 def _stage_block_call(
     lo, hi, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-    Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+    Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol, atol,
 ):  # fmt: skip
     return _stage_block(
         lo, hi, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-        Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+        Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol, atol,
     )  # fmt: skip
 
 
@@ -615,7 +599,7 @@ def _locate_channels_parallel(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _stage_parallel(
     nblk, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-    Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
+    Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol, atol,
 ):  # fmt: skip
     N = net[0].shape[0] - 1
     size = (N + nblk - 1) // nblk
@@ -623,7 +607,7 @@ def _stage_parallel(
     for b in nb.prange(nblk):
         part[b] = _stage_block_call(
             b * size, min(N, (b + 1) * size), X3, ib, it, K, m0, ns, acoef, ko, sig,
-            want_sig, jets, node_slot, Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, rtol,
+            want_sig, jets, node_slot, Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol,
             atol,
         )  # fmt: skip
     return part.sum()
@@ -650,42 +634,6 @@ def _rk4_update_parallel(nblk, X3, K, h, blowup):
     for b in nb.prange(nblk):
         part[b] = _rk4_update_block_call(b * size, min(Np, (b + 1) * size), X3, K, h, blowup)
     return part.sum()
-
-
-@register_jitable(inline="always")
-def _stage(
-    nblk, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-    Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
-):  # fmt: skip
-    if nblk > 1:
-        return _stage_parallel(
-            nblk, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-            Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
-        )  # fmt: skip
-    return _stage_block(
-        0, net[0].shape[0] - 1, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets,
-        node_slot, Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, rtol, atol,
-    )  # fmt: skip
-
-
-@register_jitable(inline="always")
-def _locate_channels(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
-    """The lookups of every non-constant channel at ``at = (ts, side, first, last,
-    tol)``, in ``nblk`` blocks of channels."""
-    V = var[0].shape[0]
-    if V == 0:
-        return
-    if nblk > 1:
-        _locate_channels_parallel(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
-    else:  # compiled once, called once per stage
-        _locate_channels_block_call(0, V, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
-
-
-@register_jitable(inline="always")
-def _node(nblk, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
-    if nblk > 1:
-        return _node_parallel(nblk, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup)
-    return _node_block(0, X3.shape[1], node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup)
 
 
 @register_jitable
@@ -729,6 +677,7 @@ def _run_rk4(
     """RK4 on the nodes ``times``; at nodes with ``jump`` the left rates of every packet
     are kept (in a ring of ``BJ`` jump nodes). Returns ``(k, bad, n_rhs, n_rec)``."""
     Np, R = x0.shape
+    n_agents = net[0].shape[0] - 1  # a stage block runs over agents, Np over rows
     mask = B - 1
     X3 = np.empty((2, Np, R))
     X3[0] = x0
@@ -786,17 +735,27 @@ def _run_rk4(
             else:
                 node_slot = slot
             _locate(ts, side, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
-            if n_var > 0:
-                _locate_channels(
-                    nblk, n, (ts, side, first, k - 1, tol), Th, Ch, var, Li, Lc, Hh, Hm, net
-                )
+            if n_var > 0:  # the other channels' lookups, in blocks of channels
+                at = (ts, side, first, k - 1, tol)
+                if nblk > 1:
+                    _locate_channels_parallel(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
+                else:  # compiled once, called once per stage
+                    _locate_channels_block_call(0, n_var, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
             if job == 5:
                 Th[slot] = times[k]
                 Ch[slot] = n_jump if jump[k] else -1
-            _stage(
-                nblk, X3, 0, 1, K, m0, ns, acoef, ko, sig, want and job == 5, jets,
-                node_slot, Hh, Hm, latch, Li, Lc, net, Pr, flags, no_err, 0.0, 0.0,
-            )  # fmt: skip
+            want_sig = want and job == 5
+            if nblk > 1:  # (dispatched here: a call inside an inlined helper that takes
+                # arrays would keep their reference counting in the loop)
+                _stage_parallel(
+                    nblk, X3, 0, 1, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
+                    Hh, Hm, latch, Li, Lc, net, Pr, flags, no_err, 0, 0.0, 0.0,
+                )  # fmt: skip
+            else:
+                _stage_block(
+                    0, n_agents, X3, 0, 1, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
+                    Hh, Hm, latch, Li, Lc, net, Pr, flags, no_err, 0, 0.0, 0.0,
+                )  # fmt: skip
             n_rhs += 1
             if job == 3:
                 if nblk > 1:
@@ -858,6 +817,7 @@ def _run_adaptive(
     ``(code, t_fail, bad_index, n_acc, n_rej, n_rhs, n_out, B)``.
     """
     Np, R = x0.shape
+    n_agents = net[0].shape[0] - 1  # a stage block runs over agents, Np over rows
     S = c.shape[0]
     M = Np * R
     KR = S  # right-hand derivative at a jump node
@@ -882,7 +842,6 @@ def _run_adaptive(
     Lc = np.zeros((n_cls, 4))
     acoef = np.zeros(S)
     ecoef = np.zeros(S)
-    no_err = np.zeros(0)
     n_out = out_times.shape[0]
     io = 0
     t = 0.0
@@ -961,11 +920,17 @@ def _run_adaptive(
             ko = KO
             want = True
         _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc)
-        acc = _stage(
-            nblk, X3, base, target, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
-            Hh, Hm, no_latch, Li, Lc, net, Pr, flags, ecoef if use_err else no_err, rtol,
-            atol,
-        )  # fmt: skip
+        n_err = S if use_err else 0
+        if nblk > 1:  # (dispatched here, as in _run_rk4)
+            acc = _stage_parallel(
+                nblk, X3, base, target, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
+                Hh, Hm, no_latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol, atol,
+            )  # fmt: skip
+        else:
+            acc = _stage_block(
+                0, n_agents, X3, base, target, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
+                Hh, Hm, no_latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol, atol,
+            )  # fmt: skip
         n_rhs += 1
         # ---- what follows
         start_trial = False
@@ -1042,8 +1007,14 @@ def _run_adaptive(
                         for a in range(R):
                             if not (abs(X3[xn, p, a]) <= blowup):
                                 n_bad += 1
+                elif nblk > 1:
+                    n_bad = _node_parallel(
+                        nblk, new_slot, X3, xn, K, S - 1, jets, Hh, Pr, flags, blowup
+                    )
                 else:
-                    n_bad = _node(nblk, new_slot, X3, xn, K, S - 1, jets, Hh, Pr, flags, blowup)
+                    n_bad = _node_block(
+                        0, Np, new_slot, X3, xn, K, S - 1, jets, Hh, Pr, flags, blowup
+                    )
                 if n_bad > 0:
                     bad = _first_bad(X3[xn], blowup)
                     return DIVERGED, t_new, bad, n_acc, n_rej, n_rhs, io, B
