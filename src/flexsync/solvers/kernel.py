@@ -42,7 +42,12 @@ stage on all agents or, for large networks, through :func:`_stage_parallel`, whi
 gives each thread one block of agents for the whole stage. The adaptive driver takes
 constant delays only. Every compiled function is a distinct module-level function, so
 serial and parallel builds have separate cache entries. ``error_model="numpy"`` (no
-division checks) lets numba prune reference counting from the inner loops.
+division checks) lets numba prune reference counting from the inner loops. numba also
+prunes the counting of the arrays an inlined stage function is handed only if every
+call in its body is inlined too: so the drivers, not inline wrappers, dispatch to the
+parallel builds, and the physics is inlined (calls with fewer than 30 arguments; more
+would be passed as ``*args``, which numba does not inline). A stray call there costs
+32 atomic operations per stage (39 % of the paper experiment's time, measured).
 
 The physics is the elementwise code of :mod:`flexsync.robots`,
 :mod:`flexsync.controllers.paper` and :func:`flexsync.closedloop.agent_dynamics`,
