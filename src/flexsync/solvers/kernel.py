@@ -182,7 +182,7 @@ def _received(Hh, Hm, Li, Lc, c, pr):
     """The jet of agent-joint row ``pr`` that lookup row ``c`` (mode ``_INNER``)
     delivers: Hermite interpolation between the bracketing nodes, with the right node's
     left rates where it is a jump node (its tag indexes the left-rate ring ``Hm``).
-    :func:`_stage_block` has the same lines written out (a call there costs 10%)."""
+    :func:`_stage_block` has the same lines written out (a call there doubles its cost)."""
     s0 = Li[c, _L_S0]
     s1 = Li[c, _L_S1]
     l4 = Hh[s1, pr, 4]
@@ -366,7 +366,9 @@ def _stage_block(
                 w = weights[ch]
                 pr = r * n + q
                 mode = Li[c, _L_MODE]
-                if mode == _INNER:  # _received, written out (a call here costs 10%)
+                if mode == _INNER:  # _received, written out: an inlined helper taking
+                    # arrays adds reference counting per channel (measured: the paper
+                    # experiment 1.45 -> 2.8 ms, the ring of 100 22.5 -> 31.7 ms)
                     n0 = Li[c, _L_S0]
                     n1 = Li[c, _L_S1]
                     l4 = Hh[n1, pr, 4]
