@@ -17,7 +17,6 @@ Three numbers per setting:
 from __future__ import annotations
 
 import argparse
-import logging
 import os
 import tempfile
 import time
@@ -25,7 +24,7 @@ from pathlib import Path
 
 from flexsync import files, metrics
 from flexsync.simulate import simulate
-from flexsync.sweeps import from_document, read_rows, run
+from flexsync.sweeps import from_document, local_cluster, read_rows, run
 
 EXAMPLES = Path(files.__file__).parent / "examples"
 
@@ -65,7 +64,7 @@ def main() -> None:
     parser.add_argument("--t-end", type=float, default=20.0)
     parser.add_argument("--batch-size", type=int, default=None)
     args = parser.parse_args()
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     plan = _plan(args.runs, args.t_end)
     n_serial = min(args.runs, 100)
@@ -80,14 +79,7 @@ def main() -> None:
         f"simulate alone   : {60 * n_serial / t_bare:8.0f} runs/min "
         f"({1e3 * t_bare / n_serial:.1f} ms/run)"
     )
-    cluster = LocalCluster(
-        n_workers=args.workers,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        dashboard_address=None,
-        silence_logs=logging.ERROR,
-    )
+    cluster = local_cluster(args.workers)
     try:
         with Client(cluster) as client, tempfile.TemporaryDirectory() as tmp:
             stats = run(plan, Path(tmp) / "s", client=client, batch_size=args.batch_size)

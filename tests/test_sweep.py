@@ -23,6 +23,7 @@ from flexsync.sweeps import (
     SweepFileError,
     from_document,
     load_sweep,
+    local_cluster,
     read_manifest,
     read_rows,
     read_trajectories,
@@ -91,18 +92,9 @@ def no_temporaries(out: Path) -> None:
 @pytest.fixture(scope="module")
 def client():
     """A real two-worker LocalCluster on loopback (processes, one thread each)."""
-    import logging
+    from distributed import Client
 
-    from distributed import Client, LocalCluster
-
-    cluster = LocalCluster(
-        n_workers=2,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        dashboard_address=None,
-        silence_logs=logging.ERROR,
-    )
+    cluster = local_cluster(2)
     c = Client(cluster)
     yield c
     c.close()
@@ -281,6 +273,14 @@ def test_rows_equal_a_serial_loop_and_failures_are_isolated(failing):
     manifest = read_manifest(out)
     assert manifest["hash"] == ds.attrs["hash"] and manifest["n_runs"] == 6
     assert manifest["definition"]["axes"][0]["values"] == [[0.001, 0.03, 0.05]]
+
+
+def test_local_cluster_workers_keep_the_adaptive_malloc(client):
+    # Dask's default MALLOC_TRIM_THRESHOLD_ makes every run's arrays page-fault anew.
+    env = client.run(lambda: os.environ.get("MALLOC_TRIM_THRESHOLD_"))
+    assert len(env) == 2 and set(env.values()) == {None}
+    env = client.run(lambda: os.environ.get("OMP_NUM_THREADS"))
+    assert set(env.values()) == {"1"}  # Dask's other settings stay
 
 
 def test_same_sweep_twice_and_one_worker_against_two_give_identical_results(client, tmp_path):

@@ -66,6 +66,7 @@ __all__ = [
     "SweepStats",
     "from_document",
     "load_sweep",
+    "local_cluster",
     "read_manifest",
     "read_rows",
     "read_trajectories",
@@ -1287,14 +1288,37 @@ def _batch_size(plan: Sweep, n_pending: int, n_workers: int) -> int:
     return max(1, min(by_time, by_balance, 1000))
 
 
+def local_cluster(n_workers: int | None = None):
+    """A Dask ``LocalCluster`` for sweeps: ``n_workers`` single-threaded processes
+    (default: one per core) on loopback, no dashboard.
+
+    Unlike Dask's default, the workers keep glibc's adaptive ``malloc``: Dask sets
+    ``MALLOC_TRIM_THRESHOLD_``, which freezes the threshold above which ``malloc`` maps
+    fresh pages, so every run's output arrays page-fault anew (20 % fewer runs per
+    minute on the paper scenario, ``benchmarks/sweep_throughput.py``).
+    """
+    import logging
+
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+        return LocalCluster(
+            n_workers=n_workers or len(os.sched_getaffinity(0)),
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+        )
+
+
 @contextlib.contextmanager
 def _connect(client=None, scheduler=None, workers=None):
     if client is not None:
         yield client
         return
-    import logging
-
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if scheduler is not None:
         try:
@@ -1306,17 +1330,9 @@ def _connect(client=None, scheduler=None, workers=None):
         finally:
             c.close()
         return
-    n = workers or len(os.sched_getaffinity(0))
     with warnings.catch_warnings():  # its HTTP server moves off a busy port 8787: fine
         warnings.filterwarnings("ignore", message="Port .* is already in use")
-        cluster = LocalCluster(
-            n_workers=n,
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            dashboard_address=None,
-            silence_logs=logging.ERROR,
-        )
+        cluster = local_cluster(workers)
     c = Client(cluster)
     try:
         yield c
