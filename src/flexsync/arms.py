@@ -382,9 +382,11 @@ def two_link_arm(n_agents: int = 1) -> PlanarArms:
 # Hyper-dual scalars as 4-tuples (x0, x1, x2, x3) = x0 + x1 e1 + x2 e2 + x3 e1 e2.
 # Components are floats in compiled code, arrays (agents last) in NumPy.
 #
-# Each public function allocates one work array of shape (rows, n, ...) and keeps its
-# temporaries and results in its rows; internal functions take the work array and row
-# numbers (no views: in compiled code every view costs a reference-count round trip).
+# Each public function allocates one work array of shape (rows, n, ...), copies its
+# inputs into the input rows and calls its ``*_in`` form, which keeps temporaries and
+# results in rows of that array; internal functions take the work array and row numbers
+# (no views: in compiled code every view and array argument costs a reference-count
+# round trip). The compiled kernel calls the ``*_in`` forms with a work array of its own.
 
 
 @register_jitable
@@ -486,18 +488,45 @@ def _hd_terms(w, h, gam, p):
             w[c, a] = w[c, a] + w[c, a + 1]
 
 
+#: Rows of the input block of a work array (from row ``_inputs(n)``): what a caller
+#: hands in (states, rates, torque, nominal jet, the consensus error and its first three
+#: derivatives, gain diagonals).
+_IQ1, _IV1, _IQ2, _IV2, _IA1, _IA2, _IU, _IA1N, _IJ1N, _IE0 = range(10)
+_ILAM1, _IKD1, _IB1 = 13, 14, 15
+_N_INPUTS = 16
+
+
+@register_jitable
+def _inputs(n):
+    """First row of the input block, after the largest scratch (``n + 27`` rows)."""
+    return n + 7 + _HD_ROWS
+
+
+@register_jitable
+def work_rows(n):
+    """Rows of the work array of the ``*_in`` functions (scratch, then inputs)."""
+    return _inputs(n) + _N_INPUTS
+
+
 @register_jitable
 def _work(rows, q1):
     return np.empty((rows,) + q1.shape, q1.dtype)
 
 
 @register_jitable
-def _absolute(q, p, w, th):
-    """Row ``th`` of ``w`` <- ``zero_angle + cumsum(q)``: absolute link angles."""
-    n = q.shape[0]
-    w[th, 0] = q[0] + p[n * n + 5 * n]
+def _load(w, row, x):
+    """Row ``row`` of ``w`` <- ``x``."""
+    for a in range(w.shape[1]):
+        w[row, a] = x[a]
+
+
+@register_jitable
+def _absolute(w, src, p, th):
+    """Row ``th`` of ``w`` <- ``zero_angle + cumsum(w[src])``: absolute link angles."""
+    n = w.shape[1]
+    w[th, 0] = w[src, 0] + p[n * n + 5 * n]
     for a in range(1, n):
-        w[th, a] = w[th, a - 1] + q[a]
+        w[th, a] = w[th, a - 1] + w[src, a]
 
 
 @register_jitable
@@ -539,8 +568,9 @@ def _symmetrise(m):
 def arm_inertia_matrix(q1, p):
     """Link inertia matrix ``D(q1)``, shape ``(n, n)`` [kg m^2]."""
     n = q1.shape[0]
-    work = _work(n + 1, q1)
-    _absolute(q1, p, work, n)
+    work = _work(n + 2, q1)
+    _load(work, n + 1, q1)
+    _absolute(work, n + 1, p, n)
     _inertia(p, work, n)
     return work[:n]
 
@@ -549,9 +579,10 @@ def arm_inertia_matrix(q1, p):
 def arm_coriolis_matrix(q1, v1, p):
     """Coriolis matrix ``C(q1, q1')`` in Christoffel form, shape ``(n, n)`` [N m s]."""
     n = q1.shape[0]
-    work = _work(n + 2, q1)
+    work = _work(n + 3, q1)
     th, om = n, n + 1
-    _absolute(q1, p, work, th)
+    _load(work, n + 2, q1)
+    _absolute(work, n + 2, p, th)
     work[om, 0] = v1[0]
     for a in range(1, n):
         work[om, a] = work[om, a - 1] + v1[a]
@@ -569,8 +600,9 @@ def arm_coriolis_matrix(q1, v1, p):
 def arm_gravity_torque(q1, p):
     """Gravity torques ``G(q1) = dP/dq1``, shape ``(n,)`` [N m]."""
     n = q1.shape[0]
-    work = _work(2, q1)
-    _absolute(q1, p, work, 0)
+    work = _work(3, q1)
+    _load(work, 2, q1)
+    _absolute(work, 2, p, 0)
     work[1, n - 1] = p[n * n + n - 1] * np.cos(work[0, n - 1])
     for a in range(n - 2, -1, -1):
         work[1, a] = work[1, a + 1] + p[n * n + a] * np.cos(work[0, a])
@@ -586,8 +618,9 @@ def arm_energy(q1, v1, q2, v2, p):
     """
     n = q1.shape[0]
     ng = n * n
-    work = _work(n + 1, q1)
-    _absolute(q1, p, work, n)
+    work = _work(n + 2, q1)
+    _load(work, n + 1, q1)
+    _absolute(work, n + 1, p, n)
     _inertia(p, work, n)
     e = 0.0 * work[n, 0]
     for a in range(n):
@@ -638,19 +671,22 @@ def _ldl_solve(f, x):
 
 
 @register_jitable
-def _accelerate(q1, v1, q2, p, w):
+def _accelerate(w, p):
     """Factor ``D`` in rows ``0..n-1`` of ``w`` and solve the link side, ``a1`` in row ``n+2``.
 
-    ``a1 = D^-1 (-C(q1, q1') q1' - G(q1) - B1 q1' - K (q1 - q2))``. Row ``n`` keeps the
-    absolute angles, row ``n + 1`` the absolute velocities.
+    ``a1 = D^-1 (-C(q1, q1') q1' - G(q1) - B1 q1' - K (q1 - q2))`` at the input rows
+    ``q1, q1', q2``. Row ``n`` keeps the absolute angles, row ``n + 1`` the absolute
+    velocities.
     """
-    n = q1.shape[0]
+    n = w.shape[1]
     ng = n * n
+    i0 = _inputs(n)
+    q1, v1, q2 = i0 + _IQ1, i0 + _IV1, i0 + _IQ2
     th, om, y = n, n + 1, n + 2
-    _absolute(q1, p, w, th)
-    w[om, 0] = v1[0]
+    _absolute(w, q1, p, th)
+    w[om, 0] = w[v1, 0]
     for a in range(1, n):
-        w[om, a] = w[om, a - 1] + v1[a]
+        w[om, a] = w[om, a - 1] + w[v1, a]
     # D and y = -(Ct w) w - Gt in absolute coordinates, one pass over the pairs.
     for a in range(n):
         w[a, a] = p[a * n + a] + 0.0 * w[th, a]
@@ -670,44 +706,58 @@ def _accelerate(q1, v1, q2, p, w):
     for a in range(n - 2, -1, -1):
         w[y, a] = w[y, a] + w[y, a + 1]
     for a in range(n):
-        w[y, a] = w[y, a] - p[ng + n + a] * v1[a] - p[ng + 2 * n + a] * (q1[a] - q2[a])
+        w[y, a] = w[y, a] - p[ng + n + a] * w[v1, a] - p[ng + 2 * n + a] * (w[q1, a] - w[q2, a])
     _ldl(w)
     _ldl_solve(w, y)
 
 
 @register_jitable
-def arm_link_acceleration(q1, v1, q2, p):
-    """Link acceleration ``q1''`` [rad/s^2] of the link equation (of the model ``p``)."""
+def _loaded(q1, v1, q2, v2):
+    """A work array of ``work_rows(n)`` rows with the states in its input rows."""
     n = q1.shape[0]
-    work = _work(n + 3, q1)
-    _accelerate(q1, v1, q2, p, work)
-    return work[n + 2]
+    w = _work(work_rows(n), q1)
+    i0 = _inputs(n)
+    _load(w, i0 + _IQ1, q1)
+    _load(w, i0 + _IV1, v1)
+    _load(w, i0 + _IQ2, q2)
+    _load(w, i0 + _IV2, v2)
+    return w
 
 
 @register_jitable
-def _nominal_rate(q1, v1, v2, p, w, acc, a1n, h, r):
+def arm_link_acceleration(q1, v1, q2, p):
+    """Link acceleration ``q1''`` [rad/s^2] of the link equation (of the model ``p``)."""
+    w = _loaded(q1, v1, q2, q2)
+    _accelerate(w, p)
+    return w[q1.shape[0] + 2]
+
+
+@register_jitable
+def _nominal_rate(w, p, acc, a1n, h, r):
     """Row ``r`` of ``w`` <- rate of ``a1n`` when ``q1' = v1, q1'' = acc, q2' = v2``.
 
     ``D (d/dt a1n) = d/dt(rhs) - D' a1n``, with one dual direction (``e1``): ``acc`` and
     ``a1n`` are rows of ``w``, ``D`` is factored in rows ``0..n-1``, ``h`` is the first
     row of a hyper-dual block.
     """
-    n = q1.shape[0]
+    n = w.shape[1]
     ng = n * n
+    i0 = _inputs(n)
+    q1, v1, v2 = i0 + _IQ1, i0 + _IV1, i0 + _IV2
     for a in range(n):
-        w[h, a] = q1[a]
-        w[h + 1, a] = v1[a]
-        w[h + 4, a] = v1[a]
+        w[h, a] = w[q1, a]
+        w[h + 1, a] = w[v1, a]
+        w[h + 4, a] = w[v1, a]
         w[h + 5, a] = w[acc, a]
         w[h + 8, a] = -w[a1n, a]
-        w[h + 12, a] = -v1[a]
+        w[h + 12, a] = -w[v1, a]
         w[h + 13, a] = -w[acc, a]
         for c in (2, 3, 6, 7, 9, 10, 11, 14, 15):
-            w[h + c, a] = 0.0 * q1[a]
+            w[h + c, a] = 0.0 * w[q1, a]
     _hd_terms(w, h, -1.0, p)
     for a in range(n):
         bn, k = p[ng + n + a], p[ng + 2 * n + a]
-        w[r, a] = w[h + 17, a] - bn * w[acc, a] - k * (v1[a] - v2[a])
+        w[r, a] = w[h + 17, a] - bn * w[acc, a] - k * (w[v1, a] - w[v2, a])
     _ldl_solve(w, r)
 
 
@@ -718,11 +768,19 @@ def arm_link_jet(q1, v1, q2, v2, p):
     ``a1n = D^-1 (-C q1' - G - B1 q1' - K (q1 - q2))`` and ``j1n = d/dt a1n`` along the
     model's own motion (``q1'' = a1n``, ``q2' = v2``).
     """
+    work = _loaded(q1, v1, q2, v2)
+    link_jet_in(work, p)
     n = q1.shape[0]
-    work = _work(n + 4 + _HD_ROWS, q1)
-    _accelerate(q1, v1, q2, p, work)
-    _nominal_rate(q1, v1, v2, p, work, n + 2, n + 2, n + 4, n + 3)
     return work[n + 2], work[n + 3]
+
+
+@register_jitable
+def link_jet_in(work, p):
+    """:func:`arm_link_jet` in a work array of ``work_rows(n)`` rows: the states in its
+    input rows, ``a1n`` and ``j1n`` to rows ``n + 2`` and ``n + 3``."""
+    n = work.shape[1]
+    _accelerate(work, p)
+    _nominal_rate(work, p, n + 2, n + 2, n + 4, n + 3)
 
 
 @register_jitable
@@ -733,51 +791,64 @@ def arm_jet_rate(q1, v1, q2, v2, a1, a2, p):
     motor accelerations. The full rate of the jet ``(q1, q1', a1n, j1n)`` is
     ``(v1, a1, da1n, dj1n)``.
     """
+    work = _loaded(q1, v1, q2, v2)
     n = q1.shape[0]
+    i0 = _inputs(n)
+    _load(work, i0 + _IA1, a1)
+    _load(work, i0 + _IA2, a2)
+    jet_rate_in(work, p)
+    return work[n + 3], work[n + 5]
+
+
+@register_jitable
+def jet_rate_in(work, p):
+    """:func:`arm_jet_rate` in a work array: states and accelerations in its input rows,
+    ``d/dt a1n`` and ``d/dt j1n`` to rows ``n + 3`` and ``n + 5``."""
+    n = work.shape[1]
     ng = n * n
-    work = _work(n + 7 + _HD_ROWS, q1)
+    i0 = _inputs(n)
+    q1, v1, v2, a1, a2 = i0 + _IQ1, i0 + _IV1, i0 + _IV2, i0 + _IA1, i0 + _IA2
     a1n, da1n, j1n, dj1n, acc, h = n + 2, n + 3, n + 4, n + 5, n + 6, n + 7
-    _accelerate(q1, v1, q2, p, work)
+    _accelerate(work, p)
     for a in range(n):
-        work[acc, a] = a1[a]
-    _nominal_rate(q1, v1, v2, p, work, acc, a1n, h, da1n)
+        work[acc, a] = work[a1, a]
+    _nominal_rate(work, p, acc, a1n, h, da1n)
     # e1: true time, e2: the nominal flow that defines j1n. The e2 part of
     # D(Q) (-A) + C(Q, V)(-V) - G(Q) with Q = q1 + v1 e2, V = v1 + A e2 (all moving in e1
     # with the true motion, A = a1n moving with da1n) is j1n's right-hand side (less the
     # linear terms); its e1 e2 part is that right-hand side's time derivative.
     for a in range(n):
-        work[h, a] = q1[a]
-        work[h + 1, a] = v1[a]
-        work[h + 2, a] = v1[a]
-        work[h + 3, a] = a1[a]
-        work[h + 4, a] = v1[a]
-        work[h + 5, a] = a1[a]
+        work[h, a] = work[q1, a]
+        work[h + 1, a] = work[v1, a]
+        work[h + 2, a] = work[v1, a]
+        work[h + 3, a] = work[a1, a]
+        work[h + 4, a] = work[v1, a]
+        work[h + 5, a] = work[a1, a]
         work[h + 6, a] = work[a1n, a]
         work[h + 7, a] = work[da1n, a]
         work[h + 8, a] = -work[a1n, a]
         work[h + 9, a] = -work[da1n, a]
-        work[h + 10, a] = 0.0 * q1[a]
-        work[h + 11, a] = 0.0 * q1[a]
+        work[h + 10, a] = 0.0 * work[q1, a]
+        work[h + 11, a] = 0.0 * work[q1, a]
         for c in range(4):
             work[h + 12 + c, a] = -work[h + 4 + c, a]
     _hd_terms(work, h, -1.0, p)
     for a in range(n):
         bn, k = p[ng + n + a], p[ng + 2 * n + a]
-        work[j1n, a] = work[h + 18, a] - bn * work[a1n, a] - k * (v1[a] - v2[a])
-        work[dj1n, a] = work[h + 19, a] - bn * work[da1n, a] - k * (a1[a] - a2[a])
+        work[j1n, a] = work[h + 18, a] - bn * work[a1n, a] - k * (work[v1, a] - work[v2, a])
+        work[dj1n, a] = work[h + 19, a] - bn * work[da1n, a] - k * (work[a1, a] - work[a2, a])
     _ldl_solve(work, j1n)
     # dj1n = D^-1 (d/dt rhs - D' j1n), D' along q1' = v1.
     for a in range(n):
-        work[h, a] = q1[a]
-        work[h + 1, a] = v1[a]
+        work[h, a] = work[q1, a]
+        work[h + 1, a] = work[v1, a]
         work[h + 8, a] = work[j1n, a]
         for c in (2, 3, 4, 5, 6, 7, 9, 10, 11, 12, 13, 14, 15):
-            work[h + c, a] = 0.0 * q1[a]
+            work[h + c, a] = 0.0 * work[q1, a]
     _hd_terms(work, h, 0.0, p)
     for a in range(n):
         work[dj1n, a] = work[dj1n, a] - work[h + 17, a]
     _ldl_solve(work, dj1n)
-    return work[da1n], work[dj1n]
 
 
 @register_jitable
@@ -790,48 +861,82 @@ def arm_reference_torque_jet(q1, v1, a1n, j1n, e0, e1, e2, e3, p, lam1, kd1, b1)
     ``Bn``). The trajectory has ``q1'' = a1n``, ``q1''' = j1n``; ``e0..e3`` are
     ``e, e', e'', e'''``.
     """
-    n = q1.shape[0]
+    work = _loaded(q1, v1, q1, v1)
+    i0 = _inputs(q1.shape[0])
+    _load(work, i0 + _IA1N, a1n)
+    _load(work, i0 + _IJ1N, j1n)
+    _load(work, i0 + _IE0, e0)
+    _load(work, i0 + _IE0 + 1, e1)
+    _load(work, i0 + _IE0 + 2, e2)
+    _load(work, i0 + _IE0 + 3, e3)
+    _load(work, i0 + _ILAM1, lam1)
+    _load(work, i0 + _IKD1, kd1)
+    _load(work, i0 + _IB1, b1)
+    reference_torque_jet_in(work, p)
+    return work[0], work[1], work[2]
+
+
+@register_jitable
+def reference_torque_jet_in(work, p):
+    """:func:`arm_reference_torque_jet` in a work array: ``q1, q1'``, the nominal jet,
+    the errors and the gains in its input rows; ``u_r`` and its two derivatives to rows
+    0, 1, 2."""
+    n = work.shape[1]
     ng = n * n
-    work = _work(3 + _HD_ROWS, q1)
+    i0 = _inputs(n)
+    q1, v1, a1n, j1n, e0 = i0 + _IQ1, i0 + _IV1, i0 + _IA1N, i0 + _IJ1N, i0 + _IE0
+    e1, e2, e3 = e0 + 1, e0 + 2, e0 + 3
     for a in range(n):
-        la = lam1[a]
+        la = work[i0 + _ILAM1, a]
         # e1 and e2 both carry d/dt: the e1 e2 part is the second derivative.
-        work[3, a] = q1[a]
-        work[4, a] = v1[a]
-        work[5, a] = v1[a]
-        work[6, a] = a1n[a]
-        work[7, a] = v1[a]
-        work[8, a] = a1n[a]
-        work[9, a] = a1n[a]
-        work[10, a] = j1n[a]
-        work[11, a] = -la * e1[a]
-        work[12, a] = -la * e2[a]
-        work[13, a] = -la * e2[a]
-        work[14, a] = -la * e3[a]
-        work[15, a] = -la * e0[a]
-        work[16, a] = -la * e1[a]
-        work[17, a] = -la * e1[a]
-        work[18, a] = -la * e2[a]
+        work[3, a] = work[q1, a]
+        work[4, a] = work[v1, a]
+        work[5, a] = work[v1, a]
+        work[6, a] = work[a1n, a]
+        work[7, a] = work[v1, a]
+        work[8, a] = work[a1n, a]
+        work[9, a] = work[a1n, a]
+        work[10, a] = work[j1n, a]
+        work[11, a] = -la * work[e1, a]
+        work[12, a] = -la * work[e2, a]
+        work[13, a] = -la * work[e2, a]
+        work[14, a] = -la * work[e3, a]
+        work[15, a] = -la * work[e0, a]
+        work[16, a] = -la * work[e1, a]
+        work[17, a] = -la * work[e1, a]
+        work[18, a] = -la * work[e2, a]
     _hd_terms(work, 3, 1.0, p)
     for a in range(n):
-        bn, la, kd, bb = p[ng + n + a], lam1[a], kd1[a], b1[a]
-        work[0, a] = work[19, a] + bn * v1[a] - kd * (v1[a] + la * e0[a]) - bb * e1[a]
-        work[1, a] = work[20, a] + bn * a1n[a] - kd * (a1n[a] + la * e1[a]) - bb * e2[a]
-        work[2, a] = work[22, a] + bn * j1n[a] - kd * (j1n[a] + la * e2[a]) - bb * e3[a]
-    return work[0], work[1], work[2]
+        bn, la = p[ng + n + a], work[i0 + _ILAM1, a]
+        kd, bb = work[i0 + _IKD1, a], work[i0 + _IB1, a]
+        v, acc, jerk = work[v1, a], work[a1n, a], work[j1n, a]
+        work[0, a] = work[19, a] + bn * v - kd * (v + la * work[e0, a]) - bb * work[e1, a]
+        work[1, a] = work[20, a] + bn * acc - kd * (acc + la * work[e1, a]) - bb * work[e2, a]
+        work[2, a] = work[22, a] + bn * jerk - kd * (jerk + la * work[e2, a]) - bb * work[e3, a]
 
 
 @register_jitable
 def arm_plant_accelerations(q1, v1, q2, v2, u, p):
     """Link and motor accelerations ``(a1, a2)`` [rad/s^2] of the arm ``p`` under ``u``."""
+    work = _loaded(q1, v1, q2, v2)
     n = q1.shape[0]
-    ng = n * n
-    work = _work(n + 4, q1)
-    _accelerate(q1, v1, q2, p, work)
-    for a in range(n):
-        spring = p[ng + 2 * n + a] * (q1[a] - q2[a])
-        work[n + 3, a] = (u[a] - p[ng + 4 * n + a] * v2[a] + spring) / p[ng + 3 * n + a]
+    _load(work, _inputs(n) + _IU, u)
+    plant_accelerations_in(work, p)
     return work[n + 2], work[n + 3]
+
+
+@register_jitable
+def plant_accelerations_in(work, p):
+    """:func:`arm_plant_accelerations` in a work array: states and torque in its input
+    rows, ``a1`` and ``a2`` to rows ``n + 2`` and ``n + 3``."""
+    n = work.shape[1]
+    ng = n * n
+    i0 = _inputs(n)
+    _accelerate(work, p)
+    for a in range(n):
+        spring = p[ng + 2 * n + a] * (work[i0 + _IQ1, a] - work[i0 + _IQ2, a])
+        torque = work[i0 + _IU, a] - p[ng + 4 * n + a] * work[i0 + _IV2, a] + spring
+        work[n + 3, a] = torque / p[ng + 3 * n + a]
 
 
 # ---------------------------------------------------------------------------

@@ -24,12 +24,14 @@ physics couples its joints (``D(q1)`` is full).
 The per-arm physics is :mod:`flexsync.arms` (closed-form ``D``, ``C``, ``G``, exact
 derivatives in hyper-dual arithmetic, LDL solves) and the elementwise law of
 :mod:`flexsync.controllers.paper`, compiled here, never rewritten: the result is the
-reference's to the last bit. Those functions take and return small arrays, and
-numba counts references to every array it passes (an atomic add per call and
-argument): that is about half of the run time. So each block copies an agent's inputs
-into arrays of its own and passes those, never a view of the shared state, whose
-reference count all threads would otherwise fight over; the loops over agents call
-no helper with the shared arrays. numba's cache does not see edits in those modules:
+reference's to the last bit. numba counts references to every array handed to a
+compiled call (an atomic add per call and argument), so the kernel calls the ``*_in``
+forms of those functions: each block keeps one work array of its own
+(:func:`flexsync.arms.work_rows` rows), copies an agent's inputs into its input rows
+and reads the results from its rows, with no allocation and two array arguments per
+call; the loops over agents hand no helper the shared arrays, whose reference counts
+all threads would otherwise fight over. (With the array-taking forms a step was
+1.4-1.6x slower.) numba's cache does not see edits in those modules:
 after changing them delete ``src/flexsync/**/__pycache__/*.nbi`` and ``*.nbc``.
 """
 
@@ -41,12 +43,23 @@ from numba.extending import register_jitable
 
 from flexsync.armloop import ArmLoop
 from flexsync.arms import (
+    _IA1,
+    _IA1N,
+    _IA2,
+    _IB1,
+    _IE0,
+    _IKD1,
+    _ILAM1,
+    _IU,
+    _inputs,
     arm_coriolis_matrix,
     arm_inertia_matrix,
     arm_jet_rate,
-    arm_link_jet,
-    arm_plant_accelerations,
-    arm_reference_torque_jet,
+    jet_rate_in,
+    link_jet_in,
+    plant_accelerations_in,
+    reference_torque_jet_in,
+    work_rows,
 )
 from flexsync.closedloop import SIGNALS
 from flexsync.controllers.paper import (
@@ -98,7 +111,8 @@ def _jets_block(lo, hi, X, S, K, m0, ns, acoef, J, Pm):
     """Stage state ``S = X + sum_{m0 <= m < ns} acoef[m] K[m]`` and the nominal link
     acceleration and jerk ``J[i] = (a1n, j1n)`` of agents ``lo..hi-1``."""
     R, n = X.shape[1], X.shape[2]
-    q1, v1, q2, v2 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    wk = np.empty((work_rows(n), n))
+    i0 = _inputs(n)
     pm = np.empty(Pm.shape[1])
     for i in range(lo, hi):
         for a in range(R):
@@ -107,17 +121,15 @@ def _jets_block(lo, hi, X, S, K, m0, ns, acoef, J, Pm):
                 for m in range(m0, ns):
                     v += acoef[m] * K[m, i, a, q]
                 S[i, a, q] = v
-        for q in range(n):
-            q1[q] = S[i, 0, q]
-            v1[q] = S[i, 1, q]
-            q2[q] = S[i, 2, q]
-            v2[q] = S[i, 3, q]
+        for a in range(4):  # input rows q1, q1', q2, q2' are the state's first four
+            for q in range(n):
+                wk[i0 + a, q] = S[i, a, q]
         for c in range(pm.shape[0]):
             pm[c] = Pm[i, c]
-        a1n, j1n = arm_link_jet(q1, v1, q2, v2, pm)
+        link_jet_in(wk, pm)
         for q in range(n):
-            J[i, 0, q] = a1n[q]
-            J[i, 1, q] = j1n[q]
+            J[i, 0, q] = wk[n + 2, q]
+            J[i, 1, q] = wk[n + 3, q]
 
 
 @register_jitable
@@ -132,11 +144,10 @@ def _dynamics_block(
     two_state, velocity_damping = flags
     R, n = S.shape[1], S.shape[2]
     ng = n * n
-    q1, v1, q2, v2 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    a1n, j1n = np.empty(n), np.empty(n)
-    e0, e1, e2, e3 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    lam1, kd1, b1 = np.empty(n), np.empty(n), np.empty(n)
-    u, dqt, ddq2d = np.empty(n), np.empty(n), np.empty(n)
+    wk = np.empty((work_rows(n), n))  # the arm functions' scratch and inputs
+    i0 = _inputs(n)
+    q1, v1, a1, a2 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    e1, dqt, ddq2d = np.empty(n), np.empty(n), np.empty(n)
     pm, pp = np.empty(Pm.shape[1]), np.empty(Pp.shape[1])
     for i in range(lo, hi):
         for c in range(pm.shape[0]):
@@ -144,15 +155,13 @@ def _dynamics_block(
             pp[c] = Pp[i, c]
         d = deg[i]
         for q in range(n):
-            q1[q] = S[i, 0, q]
-            v1[q] = S[i, 1, q]
-            q2[q] = S[i, 2, q]
-            v2[q] = S[i, 3, q]
-            a1n[q] = J[i, 0, q]
-            j1n[q] = J[i, 1, q]
-            lam1[q] = G[i, _LAM1, q]
-            kd1[q] = G[i, _KD1, q]
-            b1[q] = G[i, _B1, q]
+            for a in range(4):  # input rows q1, q1', q2, q2' are the state's first four
+                wk[i0 + a, q] = S[i, a, q]
+            wk[i0 + _IA1N, q] = J[i, 0, q]
+            wk[i0 + _IA1N + 1, q] = J[i, 1, q]
+            wk[i0 + _ILAM1, q] = G[i, _LAM1, q]
+            wk[i0 + _IKD1, q] = G[i, _KD1, q]
+            wk[i0 + _IB1, q] = G[i, _B1, q]
             # The consensus error and its first three derivatives.
             g0 = 0.0
             g1 = 0.0
@@ -199,61 +208,70 @@ def _dynamics_block(
                     g1 += w * S[r, 1, q]
                     g2 += w * J[r, 0, q]
                     g3 += w * J[r, 1, q]
-            e0[q] = d * q1[q] - g0
-            e1[q] = d * v1[q] - g1
-            e2[q] = d * a1n[q] - g2
-            e3[q] = d * j1n[q] - g3
-        ur, dur, ddur = arm_reference_torque_jet(
-            q1, v1, a1n, j1n, e0, e1, e2, e3, pm, lam1, kd1, b1
-        )
+            wk[i0 + _IE0, q] = d * S[i, 0, q] - g0
+            wk[i0 + _IE0 + 1, q] = d * S[i, 1, q] - g1
+            wk[i0 + _IE0 + 2, q] = d * J[i, 0, q] - g2
+            wk[i0 + _IE0 + 3, q] = d * J[i, 1, q] - g3
+        reference_torque_jet_in(wk, pm)  # u_r and its derivatives to rows 0, 1, 2
         for q in range(n):
             Kn = pm[ng + _P_K * n + q]
-            lam2 = G[i, _LAM2, q]
+            lam1, lam2 = G[i, _LAM1, q], G[i, _LAM2, q]
+            q2, v2 = S[i, 2, q], S[i, 3, q]
+            e0, e1[q] = wk[i0 + _IE0, q], wk[i0 + _IE0 + 1, q]
+            ur = wk[0, q]
             if two_state:
                 q2d, dq2d, ddq2d[q], dc0, dc1 = desired_motor_two_state(
-                    q2[q], v2[q], S[i, 4, q], S[i, 5, q], ur[q], dur[q], ddur[q], e0[q], e1[q],
-                    Kn, lam1[q], lam2, G[i, _C_HAT, q],
+                    q2, v2, S[i, 4, q], S[i, 5, q], ur, wk[1, q], wk[2, q], e0, e1[q], Kn, lam1,
+                    lam2, G[i, _C_HAT, q],
                 )  # fmt: skip
                 K[ko, i, 5, q] = dc1
             else:
                 q2d, dq2d, ddq2d[q], dc0 = desired_motor_sigma(
-                    q2[q], v2[q], S[i, 4, q], ur[q], dur[q], ddur[q], e0[q], e1[q], Kn,
-                    lam1[q], lam2, G[i, _C_HAT, q],
+                    q2, v2, S[i, 4, q], ur, wk[1, q], wk[2, q], e0, e1[q], Kn, lam1, lam2,
+                    G[i, _C_HAT, q],
                 )  # fmt: skip
-            u[q], eps2 = motor_torque(
-                q2[q], v2[q], q2d, dq2d, ddq2d[q], ur[q], pm[ng + _P_J * n + q],
-                pm[ng + _P_B2 * n + q], lam2, G[i, _KD2, q], G[i, _B2, q], velocity_damping,
+            u, eps2 = motor_torque(
+                q2, v2, q2d, dq2d, ddq2d[q], ur, pm[ng + _P_J * n + q], pm[ng + _P_B2 * n + q],
+                lam2, G[i, _KD2, q], G[i, _B2, q], velocity_damping,
             )  # fmt: skip
-            dqt[q] = v2[q] - dq2d
-            eps1 = v1[q] + lam1[q] * e0[q]
+            wk[i0 + _IU, q] = u
+            dqt[q] = v2 - dq2d
+            eps1 = S[i, 1, q] + lam1 * e0
             K[ko, i, 4, q] = dc0
             K[ko, i, R - 2, q] = eps1
             K[ko, i, R - 1, q] = eps2
             if want_sig:
-                sig[i, 0, q] = u[q]
-                sig[i, 1, q] = e0[q]
+                sig[i, 0, q] = u
+                sig[i, 1, q] = e0
                 sig[i, 2, q] = eps1
                 sig[i, 3, q] = eps2
-                sig[i, 4, q] = ur[q]
+                sig[i, 4, q] = ur
                 sig[i, 7, q] = q2d
-        a1, a2 = arm_plant_accelerations(q1, v1, q2, v2, u, pp)
+        plant_accelerations_in(wk, pp)  # a1, a2 to rows n + 2, n + 3
         for q in range(n):
-            K[ko, i, 0, q] = v1[q]
+            a1[q] = wk[n + 2, q]
+            a2[q] = wk[n + 3, q]
+            wk[i0 + _IA1, q] = a1[q]
+            wk[i0 + _IA2, q] = a2[q]
+            K[ko, i, 0, q] = S[i, 1, q]
             K[ko, i, 1, q] = a1[q]
-            K[ko, i, 2, q] = v2[q]
+            K[ko, i, 2, q] = S[i, 3, q]
             K[ko, i, 3, q] = a2[q]
         if want_sig:
+            for q in range(n):
+                q1[q] = S[i, 0, q]
+                v1[q] = S[i, 1, q]
             _identity(i, S, q1, v1, a1, a2, dqt, ddq2d, e1, pm, G, sig)
         if node_slot >= 0:
-            da1n, dj1n = arm_jet_rate(q1, v1, q2, v2, a1, a2, pm)
+            jet_rate_in(wk, pm)  # d/dt a1n, d/dt j1n to rows n + 3, n + 5
             for q in range(n):
-                Hh[node_slot, i, 0, q] = q1[q]
-                Hh[node_slot, i, 1, q] = v1[q]
-                Hh[node_slot, i, 2, q] = a1n[q]
-                Hh[node_slot, i, 3, q] = j1n[q]
+                Hh[node_slot, i, 0, q] = S[i, 0, q]
+                Hh[node_slot, i, 1, q] = S[i, 1, q]
+                Hh[node_slot, i, 2, q] = J[i, 0, q]
+                Hh[node_slot, i, 3, q] = J[i, 1, q]
                 Hh[node_slot, i, 4, q] = a1[q]
-                Hh[node_slot, i, 5, q] = da1n[q]
-                Hh[node_slot, i, 6, q] = dj1n[q]
+                Hh[node_slot, i, 5, q] = wk[n + 3, q]
+                Hh[node_slot, i, 6, q] = wk[n + 5, q]
 
 
 @register_jitable
