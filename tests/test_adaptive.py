@@ -126,6 +126,25 @@ def test_divergence_names_time_and_agent():
     assert res.status == "diverged" and res.t[-1] < 5.0
 
 
+def test_a_solver_that_gives_up_says_so_and_blames_no_agent():
+    from flexsync.simulate import _to_result
+    from flexsync.solvers.grid import TimeGrid
+
+    sc = fs.paper_scenario(0.5)
+    cl = ClosedLoop.from_scenario(sc)
+    times = adaptive.output_times(5.0, 0.1)
+    traj, info = adaptive.integrate(
+        cl, adaptive.BS32, t_end=5.0, times=times, rtol=1e-6, atol=1e-6, max_steps=40
+    )
+    assert info["message"] == "more than max_steps = 40 step attempts"
+    assert traj[3] == "diverged" and 0.0 < traj[4] < 5.0 and traj[5] is None
+    n_out = traj[0].size
+    grid = TimeGrid(times=traj[0], jump=np.zeros(n_out, bool), record=np.arange(n_out), dt=0.1)
+    res = _to_result(sc, cl, grid, traj, "bs32", 0.0)
+    assert res.message == f"simulation stopped at t = {traj[4]:.6g} s, before t_end"
+    assert "agent" not in res.message
+
+
 @pytest.mark.parametrize(
     "kw, match",
     [

@@ -281,7 +281,9 @@ def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
         [signals["identity_link"] - c_link, signals["identity_motor"] + c_link], axis=2
     )
     message = "completed"
-    if status != "success":
+    if status != "success" and failed_index is None:  # the solver gave up, no state blew up
+        message = f"simulation stopped at t = {failed_time:.6g} s, before t_end"
+    elif status != "success":
         agent, rest = divmod(failed_index, rows * joints)
         row, joint = divmod(rest, joints)
         what = _ROW_NAMES[row] if row < PLANT_ROWS else "controller state"

@@ -305,7 +305,7 @@ def integrate(
         kernel.unflatten_signals(rec_sig[:n_out], N),
         "success" if ok else "diverged",
         None if ok else float(t_fail),
-        None if ok else kernel._unflatten_index(int(bad), cl),
+        kernel._unflatten_index(int(bad), cl) if code == kernel.DIVERGED else None,
         int(n_rhs),
     )
     info = dict(
