@@ -24,6 +24,23 @@ def test_public_contract_of_the_readme_example():
         res.q1[0, 0, 0] = 1.0
 
 
+def test_a_result_copies_what_it_is_given_unless_told_otherwise():
+    res = fs.simulate(fs.paper_scenario(0.5), t_end=0.2, dt=1e-3)
+    fields = {name: np.array(getattr(res, name)) for name in ("t", "q1", "dq1", "q2", "dq2",
+              "q2d", "u", "e1", "eps", "controller_state", "identity")}  # fmt: skip
+    copied = fs.Result(**fields)
+    assert not np.shares_memory(copied.q1, fields["q1"]) and fields["q1"].flags.writeable
+    taken = fs.Result(**fields, copy=False)
+    assert taken.q1 is fields["q1"] and not fields["q1"].flags.writeable
+    strided = fs.Result(**{**fields, "u": np.asfortranarray(fields["u"])}, copy=False)
+    assert strided.u.flags.c_contiguous and np.array_equal(strided.u, fields["u"])
+    for solver in ("rk4", "bs32"):  # the solvers hand over contiguous read-only records
+        out = fs.simulate(fs.paper_scenario(0.5), t_end=0.2, dt=1e-3, solver=solver)
+        for name in fields:
+            arr = getattr(out, name)
+            assert arr.flags.c_contiguous and not arr.flags.writeable, (solver, name)
+
+
 def test_netcdf_and_csv_round_trip(tmp_path):
     res = fs.simulate(fs.paper_scenario(0.5), t_end=1.0, save_every=10)
     path = res.to_netcdf(tmp_path / "run.nc")

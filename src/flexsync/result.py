@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -70,6 +70,11 @@ class Result:
         Steps, right-hand-side evaluations, wall time [s], solver name.
     attrs : dict
         Provenance kept with the result in files (scenario text, version, seed, ...).
+    copy : bool
+        Copy the arrays (default). ``False`` takes each as it is when it is already a
+        C-contiguous float64 array (copying only those that are not) and makes it
+        read-only: the caller hands it over. The solvers do, so that a result holds its
+        records once.
     """
 
     t: np.ndarray
@@ -88,10 +93,12 @@ class Result:
     message: str = "completed"
     stats: dict = field(default_factory=dict)
     attrs: dict = field(default_factory=dict)
+    copy: InitVar[bool] = True
 
-    def __post_init__(self) -> None:
+    def __post_init__(self, copy: bool) -> None:
         for name in ("t",) + tuple(v[0] for v in VARIABLES):
-            arr = np.array(getattr(self, name), dtype=float)
+            value = getattr(self, name)
+            arr = np.array(value, dtype=float) if copy else np.require(value, float, "C")
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
 

@@ -277,9 +277,9 @@ def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
     n, rows, joints = cl.x0.shape
     K = cl.model[4]
     c_link = -(K * (cl.x0[:, 0] - cl.x0[:, 2]) + signals["ur"][0])
-    identity = np.stack(
-        [signals["identity_link"] - c_link, signals["identity_motor"] + c_link], axis=2
-    )
+    identity = np.empty(signals["u"].shape[:2] + (2,) + signals["u"].shape[2:])
+    np.subtract(signals["identity_link"], c_link, out=identity[:, :, 0])
+    np.add(signals["identity_motor"], c_link, out=identity[:, :, 1])
     message = "completed"
     if status != "success" and failed_index is None:  # the solver gave up, no state blew up
         message = f"simulation stopped at t = {failed_time:.6g} s, before t_end"
@@ -317,4 +317,5 @@ def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
             dt=grid.dt,
             t_end=float(grid.times[-1]),
         ),
+        copy=False,  # the records are this result's alone
     )

@@ -275,8 +275,7 @@ def integrate(
     bp_class = np.append(bp_class, -1)
     times = np.asarray(times, dtype=float)
     N = cl.n_agents
-    rec_x = np.empty((times.size,) + x0.shape)
-    rec_sig = np.empty((times.size, x0.shape[0], kernel.N_SIGNALS))
+    rec_x, rec_sig = kernel.recording(times.size, x0)
     # Ring: about the nodes in one largest delay at a stability-limited step (the
     # driver doubles it when steps get shorter).
     B0 = 16
@@ -301,8 +300,8 @@ def integrate(
     ok = code == kernel.OK
     traj = (
         times[:n_out],
-        kernel.unflatten_states(rec_x[:n_out], N),
-        kernel.unflatten_signals(rec_sig[:n_out], N),
+        kernel.unflatten_states(rec_x[:, :n_out], N),
+        kernel.unflatten_signals(rec_sig[:, :n_out], N),
         "success" if ok else "diverged",
         None if ok else float(t_fail),
         kernel._unflatten_index(int(bad), cl) if code == kernel.DIVERGED else None,

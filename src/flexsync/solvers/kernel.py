@@ -676,6 +676,16 @@ def _first_bad(x, blowup):
 # Fixed-step RK4 on a grid
 
 
+@register_jitable(inline="always")
+def _record(rec_x, rec_sig, k, X3, ix, sig):
+    """Output ``k``: state ``X3[ix]`` and signals ``sig`` into the slabs of the records."""
+    for p in range(X3.shape[1]):
+        for r in range(X3.shape[2]):
+            rec_x[r, k, p] = X3[ix, p, r]
+        for j in range(sig.shape[1]):
+            rec_sig[j, k, p] = sig[p, j]
+
+
 @nb.njit(cache=True, error_model="numpy", nogil=True)
 def _run_rk4(
     x0, times, jump, record, B, BJ, net, Pr, flags, cls_delay, var, tol, blowup,
@@ -689,7 +699,7 @@ def _run_rk4(
     X3 = np.empty((2, Np, R))
     X3[0] = x0
     K = np.empty((5, Np, R))  # k1..k4 and the left-hand derivative at a jump node
-    sig = np.empty((Np, rec_sig.shape[2]))
+    sig = np.empty((Np, rec_sig.shape[0]))
     jets = np.empty((Np, 2))
     Hh = np.zeros((B, Np, H_ROWS))
     Th = np.zeros(B)
@@ -778,8 +788,7 @@ def _run_rk4(
         if jump[k]:
             n_jump += 1
         if want:
-            rec_x[n_rec] = X3[0]
-            rec_sig[n_rec] = sig
+            _record(rec_x, rec_sig, n_rec, X3, 0, sig)
             n_rec += 1
     return n_nodes, -1, n_rhs, n_rec
 
@@ -834,7 +843,7 @@ def _run_adaptive(
     X3[0] = x0
     ix = 0
     K = np.empty((S + 2, Np, R))
-    sig = np.empty((Np, rec_sig.shape[2]))
+    sig = np.empty((Np, rec_sig.shape[0]))
     jets = np.empty((Np, 2))
     Hh = np.zeros((B, Np, H_ROWS))
     Th = np.zeros(B)
@@ -945,8 +954,7 @@ def _run_adaptive(
         if job == _JOB_NODE0:
             last = 0
             if n_out > 0 and out_times[0] <= 0.0:
-                rec_x[0] = X3[0]
-                rec_sig[0] = sig
+                _record(rec_x, rec_sig, 0, X3, 0, sig)
                 io = 1
             if h_first > 0.0:
                 h = min(h_first, hmax)
@@ -1054,8 +1062,7 @@ def _run_adaptive(
             last += 1
             after_step = True
         else:  # _JOB_OUT
-            rec_x[io] = X3[2]
-            rec_sig[io] = sig
+            _record(rec_x, rec_sig, io, X3, 2, sig)
             io += 1
             after_step = True
         if after_step:
@@ -1242,17 +1249,25 @@ def channel_tables(cl: closedloop.ClosedLoop, t_end: float, dt: float):
     return tables, lookback
 
 
+def recording(n_out: int, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Empty records of states ``(rows, T, N n)`` and signals ``(signals, T, N n)`` for
+    ``n_out`` output times of the kernel state ``x0`` (``(N n, rows)``): one contiguous
+    slab per row and signal, so that each recorded variable is copied out in one pass."""
+    Np, R = x0.shape
+    return np.empty((R, n_out, Np)), np.empty((N_SIGNALS, n_out, Np))
+
+
 def unflatten_states(rec: np.ndarray, n_agents: int) -> np.ndarray:
-    """``(T, N n, rows)`` kernel rows to ``(T, N, rows, n)``."""
-    T, Np, R = rec.shape
-    return np.moveaxis(rec.reshape(T, n_agents, Np // n_agents, R), 3, 2)
+    """``(rows, T, N n)`` records to a ``(T, N, rows, n)`` view (each row contiguous)."""
+    R, T, Np = rec.shape
+    return np.moveaxis(rec.reshape(R, T, n_agents, Np // n_agents), 0, 2)
 
 
 def unflatten_signals(rec: np.ndarray, n_agents: int) -> dict:
-    """``(T, N n, signals)`` kernel rows to a dict of ``(T, N, n)`` arrays."""
-    T, Np, _ = rec.shape
-    rec = rec.reshape(T, n_agents, Np // n_agents, -1)
-    return {name: rec[:, :, :, j] for j, name in enumerate(closedloop.SIGNALS)}
+    """``(signals, T, N n)`` records to a dict of contiguous ``(T, N, n)`` arrays."""
+    S, T, Np = rec.shape
+    rec = rec.reshape(S, T, n_agents, Np // n_agents)
+    return {name: rec[j] for j, name in enumerate(closedloop.SIGNALS)}
 
 
 def integrate(
@@ -1272,8 +1287,7 @@ def integrate(
     jump_times = grid.times[grid.jump]
     BJ = ring_size(jump_times, lookback + grid.dt) if jump_times.size else 1
     N = cl.n_agents
-    rec_x = np.empty((grid.record.size,) + x0.shape)
-    rec_sig = np.empty((grid.record.size, x0.shape[0], N_SIGNALS))
+    rec_x, rec_sig = recording(grid.record.size, x0)
     k_end, bad, n_rhs, n_rec = _run_rk4(
         x0, grid.times, grid.jump, grid.record.astype(np.int64),
         ring_size(grid.times, lookback), BJ, net, Pr, flags, unique, tables,
@@ -1283,8 +1297,8 @@ def integrate(
     failed_time = None if bad < 0 else float(grid.times[k_end])
     return (
         grid.times[grid.record[:n_rec]],
-        unflatten_states(rec_x[:n_rec], N),
-        unflatten_signals(rec_sig[:n_rec], N),
+        unflatten_states(rec_x[:, :n_rec], N),
+        unflatten_signals(rec_sig[:, :n_rec], N),
         status,
         failed_time,
         None if bad < 0 else _unflatten_index(int(bad), cl),
