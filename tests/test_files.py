@@ -221,6 +221,8 @@ def test_defaults_of_a_minimal_file():
         "solver": "rk4",
         "discontinuity_order": 3,
         "blowup": 1e6,
+        "rtol": 1e-6,
+        "atol": 1e-6,
     }
 
 
@@ -656,6 +658,26 @@ MALFORMED = [
     ),
     ("tiny-dt", _edit("t_end = 0.5", "t_end = 1e6\ndt = 1e-9"), "simulation.dt"),
     ("zero-t_end", _edit("t_end = 0.5", "t_end = 0.0"), "simulation.t_end"),
+    (
+        "times-beyond-t_end",
+        _edit("t_end = 0.5", "t_end = 0.5\ntimes = [0.1, 0.9]"),
+        "simulation.times[1]",
+    ),  # fmt: skip
+    (
+        "zero-atol",
+        _edit("t_end = 0.5", 't_end = 0.5\nsolver = "dp54"\natol = 0.0'),
+        "simulation.atol",
+    ),
+    (
+        "times-backwards",
+        _edit("t_end = 0.5", "t_end = 0.5\ntimes = [0.3, 0.2]"),
+        "simulation.times",
+    ),  # fmt: skip
+    (
+        "times-and-save_every",
+        _edit("t_end = 0.5", "t_end = 0.5\ntimes = [0.3]\nsave_every = 2"),
+        "simulation.times",
+    ),  # fmt: skip
     ("negative-t_end", _edit("t_end = 0.5", "t_end = -3"), "simulation.t_end"),
     ("unknown-solver", _edit("t_end = 0.5", 't_end = 0.5\nsolver = "rk45"'), "simulation.solver"),
     ("unknown-figure", BASE + '\n[output]\nfigures = ["q1", "speed"]\n', "output.figures[1]"),
@@ -731,6 +753,17 @@ def test_round_trip_baselines_and_channels(scenario, sim):
     assert np.array_equal(a.t, b.t) and all(
         np.array_equal(getattr(a, n), getattr(b, n), equal_nan=True) for n, *_ in VARIABLES
     )
+
+
+@pytest.mark.parametrize("solver", ["rk4", "dp54"])
+def test_output_times_round_trip(solver):
+    sim = {"t_end": 3.0, "times": [0.0, 0.77, 1.5, 2.9], "solver": solver}
+    text = files.dumps(fs.paper_scenario(0.5), simulation=sim)
+    assert "times = [0.0, 0.77, 1.5, 2.9]" in text
+    run = files.loads(text)
+    assert run.to_toml() == text
+    a, b = fs.simulate(fs.paper_scenario(0.5), **sim), run.simulate()
+    assert np.array_equal(a.t, sim["times"]) and np.array_equal(a.q1, b.q1)
 
 
 @pytest.mark.parametrize(

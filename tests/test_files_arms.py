@@ -73,6 +73,8 @@ def test_arms_example_is_the_demo_scenario_bit_for_bit():
         "solver": "rk4",
         "discontinuity_order": 3,
         "blowup": 1e6,
+        "rtol": 1e-6,
+        "atol": 1e-6,
     }
     a = run.simulate(t_end=0.2)
     b = fs.simulate(ref, t_end=0.2, dt=1e-3, save_every=20)  # as the demo runs it

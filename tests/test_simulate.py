@@ -64,6 +64,47 @@ def test_output_decimation_keeps_every_kth_sample():
     assert np.array_equal(every.q1, full.q1[::50])
 
 
+def test_output_times_are_landed_on_or_interpolated():
+    sc = fs.paper_scenario(0.5)
+    full = fs.simulate(sc, t_end=4.0)
+    on_grid = [0.0, 0.25, 1.0, 2.5, 4.0]  # nodes of the uniform grid: the same steps
+    res = fs.simulate(sc, t_end=4.0, times=on_grid)
+    assert np.array_equal(res.t, on_grid) and res.stats["t_end"] == 4.0
+    idx = np.searchsorted(full.t, on_grid)
+    assert np.array_equal(res.q1, full.q1[idx]) and np.array_equal(res.u, full.u[idx])
+    off_grid = [0.0123, 0.5, 1.7071, 3.14159]  # extra nodes: RK4 lands on them
+    res = fs.simulate(sc, t_end=4.0, times=off_grid)
+    assert np.array_equal(res.t, off_grid) and res.stats["n_steps"] == 4000 + 3
+    fine = fs.simulate(sc, t_end=4.0, dt=1e-4)
+    q = np.array([np.interp(off_grid, fine.t, fine.q1[:, i, 0]) for i in range(3)]).T
+    assert np.abs(res.q1[:, :, 0] - q).max() < 1e-7  # interpolation of the fine run
+    ref = fs.simulate(sc, t_end=2.0, times=off_grid[:3], solver="rk4-reference")
+    assert np.abs(ref.q1 - res.q1[:3]).max() < 1e-12
+    # the adaptive solvers fill given times from the dense output of the same steps
+    uniform = fs.simulate(sc, t_end=4.0, dt=0.25, solver="dp54")
+    given = fs.simulate(sc, t_end=4.0, times=uniform.t[::2], solver="dp54")
+    assert np.array_equal(given.q1, uniform.q1[::2])
+    assert given.stats["n_steps"] == uniform.stats["n_steps"]
+
+
+@pytest.mark.parametrize(
+    "times, message",
+    [
+        ([0.5, 0.2], r"times must increase strictly: times\[1\] = 0.2 s follows 0.5 s"),
+        ([0.1, 5.0], r"times\[1\] must be within \[0, t_end = 2\] s, got 5.0"),
+        ([np.nan], r"times\[0\] must be within"),
+        ([], "times must be a non-empty 1-D list"),
+        ("soon", "times must be a list of numbers"),
+    ],
+)
+@pytest.mark.parametrize("solver", ["rk4", "bs32"])
+def test_bad_output_times_are_named(times, message, solver):
+    with pytest.raises((ValueError, TypeError), match=message):
+        fs.simulate(fs.paper_scenario(0.5), t_end=2.0, times=times, solver=solver)
+    with pytest.raises(ValueError, match="not both"):
+        fs.simulate(fs.paper_scenario(0.5), t_end=2.0, times=[1.0], save_every=2, solver=solver)
+
+
 def test_divergence_names_time_and_agent():
     # dt = 0.05 s is beyond RK4's stability for the stiffest joint (sqrt(K/J) = 88 1/s).
     sc = fs.paper_scenario(0.0)

@@ -61,7 +61,8 @@ from flexsync.controllers.paper import PaperController
 from flexsync.network import Graph, resolve_delays
 from flexsync.robots import Robots, paper_robots
 from flexsync.scenario import Scenario
-from flexsync.simulate import SOLVERS
+from flexsync.simulate import SOLVERS, default_discontinuity_order
+from flexsync.solvers.grid import check_output_times
 
 __all__ = [
     "FORMAT_VERSION",
@@ -109,7 +110,17 @@ BASELINE_GAINS = ("kp", "kd")
 CONTROLLER_TYPES = ("paper", "rigid", "pd")
 CHANNEL_KINDS = ("sine", "switching", "jitter", "random_walk", "sampled")
 INITIAL_FIELDS = ("q1_0", "q2_0", "dq1_0", "dq2_0")
-SIMULATION_FIELDS = ("t_end", "dt", "save_every", "solver", "discontinuity_order", "blowup")
+SIMULATION_FIELDS = (
+    "t_end",
+    "dt",
+    "save_every",
+    "times",
+    "solver",
+    "discontinuity_order",
+    "blowup",
+    "rtol",
+    "atol",
+)
 
 
 # ---------------------------------------------------------------------------
@@ -834,13 +845,21 @@ class SimulationSpec(_Section):
     """RK4 step [s]: <= t_end and <= the smallest nonzero delay."""
     save_every: Annotated[StrictInt, Field(ge=1)] = 1
     """Record every save_every-th step."""
+    times: list[Finite] | None = None
+    """Output times [s] instead (increasing, within [0, t_end]; save_every then 1): RK4
+    lands a step on each, the adaptive solvers interpolate."""
     solver: Literal[SOLVERS] = "rk4"
     """One of flexsync.simulate.SOLVERS: "rk4" (compiled kernel), "rk4-reference"
     (the slow NumPy reference), ..."""
-    discontinuity_order: Annotated[StrictInt, Field(ge=0, le=10)] = 3
-    """Steps land on sums of up to this many delays (3 keeps fourth order)."""
+    discontinuity_order: Annotated[StrictInt, Field(ge=0, le=10)] | None = None
+    """Steps land on sums of up to this many delays; default 3 for RK4 (keeps its fourth
+    order), the method's order for bs32 and dp54 (as flexsync.simulate)."""
     blowup: Positive = 1e6
     """A state entry beyond this magnitude stops the run as diverged."""
+    rtol: NonNegative = 1e-6
+    """Relative tolerance of bs32 and dp54 (RK4 ignores it)."""
+    atol: Positive = 1e-6
+    """Absolute tolerance of bs32 and dp54 [rad, rad/s] (RK4 ignores it)."""
 
 
 class OutputSpec(_Section):
@@ -1474,7 +1493,7 @@ def _resolve(spec: ScenarioSpec, document: dict, problems: _Problems, source, de
             **initial,
         )
     problems.stop_if_any()
-    sim = spec.simulation.model_dump()
+    sim = _resolved_simulation(spec.simulation)
     _check_simulation(sim, scenario, problems)
     return ScenarioRun(
         scenario=scenario,
@@ -2052,12 +2071,25 @@ def _channels(spec: ScenarioSpec, graph: Graph, delays, problems: _Problems):
     return out
 
 
+def _resolved_simulation(spec: SimulationSpec) -> dict:
+    """The arguments of flexsync.simulate, every default made explicit."""
+    sim = spec.model_dump()
+    if sim["discontinuity_order"] is None:
+        sim["discontinuity_order"] = default_discontinuity_order(sim["solver"])
+    return {key: value for key, value in sim.items() if value is not None}
+
+
 def _check_simulation(sim: dict, scenario: Scenario, problems: _Problems) -> None:
     """The checks of flexsync.solvers.grid.make_grid, and the size of the run, without
     building the grid."""
-    t_end, dt = sim["t_end"], sim["dt"]
+    t_end, dt, times = sim["t_end"], sim["dt"], sim.get("times")
     if dt > t_end:
         problems.add("simulation.dt", f"must be <= simulation.t_end = {t_end:g} s, got {dt:g} s")
+    if times is not None:
+        if sim["save_every"] != 1:
+            problems.add("simulation.times", "give times or save_every, not both")
+        with problems.at("simulation", SIMULATION_FIELDS):
+            check_output_times(times, t_end)
     from flexsync.simulate import solver_problem
 
     problem = solver_problem(scenario, sim["solver"])
@@ -2089,7 +2121,7 @@ def _check_simulation(sim: dict, scenario: Scenario, problems: _Problems) -> Non
             f"t_end / dt = {steps:.3g} steps; at most {MAX_STEPS:.0e} (raise dt or lower t_end)",
         )
         raise _Stop
-    records = steps / sim["save_every"] + 1
+    records = steps / sim["save_every"] + 1 if times is None else len(times)
     rows = 30  # floats kept per output time, agent and joint (states, signals, copies)
     size = records * scenario.n_agents * scenario.n_joints * rows * 8
     if size > MAX_RECORD_BYTES:
@@ -2118,13 +2150,13 @@ def _check_simulation(sim: dict, scenario: Scenario, problems: _Problems) -> Non
             from flexsync.simulate import _grid
 
             with problems.at("simulation", SIMULATION_FIELDS):
-                _grid(scenario, t_end, dt, order, sim["save_every"], sim["solver"])
+                _grid(scenario, t_end, dt, order, sim["save_every"], sim["solver"], times)
         return
     if steps <= 2_000_000:
         from flexsync.solvers.grid import make_grid
 
         with problems.at("simulation", SIMULATION_FIELDS):
-            make_grid(t_end, dt, delays, order=order, save_every=sim["save_every"])
+            make_grid(t_end, dt, delays, order=order, save_every=sim["save_every"], outputs=times)
 
 
 # ---------------------------------------------------------------------------
@@ -2406,7 +2438,7 @@ def scenario_document(
     unknown = sorted(set(sim) - set(SIMULATION_FIELDS))
     if unknown:
         raise ValueError(f"simulation has unknown keys {unknown}; allowed: {SIMULATION_FIELDS}")
-    sim = SimulationSpec.model_validate(_plain(sim, "simulation")).model_dump()
+    sim = _resolved_simulation(SimulationSpec.model_validate(_plain(sim, "simulation")))
     out = OutputSpec.model_validate(_plain(output or {}, "output")).model_dump()
     sc = scenario
     if not isinstance(sc.controller, PaperController | RigidConsensus | MotorPD):

@@ -7,6 +7,7 @@ import time
 import numpy as np
 
 from flexsync import armloop
+from flexsync._validation import positive_float
 from flexsync.closedloop import (
     PLANT_ROWS,
     ClosedLoop,
@@ -18,7 +19,7 @@ from flexsync.controllers.custom import CustomController
 from flexsync.result import Result, SimulationError
 from flexsync.scenario import Scenario
 from flexsync.solvers import reference
-from flexsync.solvers.grid import TimeGrid, make_grid
+from flexsync.solvers.grid import TimeGrid, check_output_times, make_grid
 
 __all__ = ["simulate", "solver_problem", "SOLVERS"]
 
@@ -35,6 +36,7 @@ def simulate(
     t_end: float,
     dt: float = 1e-3,
     save_every: int = 1,
+    times=None,
     solver: str = "rk4",
     discontinuity_order: int | None = None,
     blowup: float = 1e6,
@@ -56,6 +58,10 @@ def simulate(
         smooth. For the adaptive solvers, the output spacing (the times RK4 records).
     save_every : int
         Record every ``save_every``-th step (output decimation).
+    times : array_like, optional
+        Output times [s] instead: increasing, within ``[0, t_end]``. RK4 lands a step
+        on each; the adaptive solvers fill them from their dense output. With
+        ``times``, ``save_every`` must be 1 (and ``dt`` is only RK4's step).
     solver : {"rk4", "rk4-reference", "bs32", "dp54"}
         The compiled RK4 kernel, the plain NumPy reference (slow, for checking), or an
         adaptive embedded pair (:mod:`flexsync.solvers.adaptive`) that chooses its
@@ -89,11 +95,13 @@ def simulate(
     arm = armloop.is_arm_scenario(scenario)
     if solver in ("bs32", "dp54"):
         return _simulate_adaptive(
-            scenario, solver, t_end, dt, save_every, discontinuity_order, blowup, throw,
-            rtol, atol,
+            scenario, solver, t_end, dt, save_every, times, discontinuity_order, blowup,
+            throw, rtol, atol,
         )  # fmt: skip
-    order = 3 if discontinuity_order is None else discontinuity_order
-    grid = _grid(scenario, t_end, dt, order, save_every, solver)
+    order = (
+        default_discontinuity_order(solver) if discontinuity_order is None else discontinuity_order
+    )
+    grid = _grid(scenario, t_end, dt, order, save_every, solver, times)
     cl = armloop.ArmLoop.from_scenario(scenario) if arm else ClosedLoop.from_scenario(scenario)
     start = time.perf_counter()
     if arm and solver == "rk4":
@@ -116,6 +124,16 @@ def simulate(
     if throw and not result.ok:
         raise SimulationError(result.message, result)
     return result
+
+
+def default_discontinuity_order(solver: str) -> int:
+    """How many delays a landed breakpoint may sum by default: 3 for RK4 (keeps its
+    fourth order), the method's order for the adaptive solvers."""
+    if solver in ("bs32", "dp54"):
+        from flexsync.solvers import adaptive
+
+        return adaptive.METHODS[solver].order
+    return 3
 
 
 def solver_problem(scenario: Scenario, solver: str) -> str | None:
@@ -176,16 +194,23 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
 
 
 def _simulate_adaptive(
-    scenario, solver, t_end, dt, save_every, discontinuity_order, blowup, throw, rtol, atol
-) -> Result:
+    scenario, solver, t_end, dt, save_every, times, discontinuity_order, blowup, throw, rtol,
+    atol,
+) -> Result:  # fmt: skip
     from flexsync.solvers import adaptive
 
-    times = adaptive.output_times(t_end, dt, save_every)
+    if times is None:
+        times = adaptive.output_times(t_end, dt, save_every)
+    else:
+        t_end = positive_float(t_end, "t_end")
+        if save_every != 1:
+            raise ValueError(f"give times or save_every, not both (save_every = {save_every})")
+        times = check_output_times(times, t_end)
     rtol, atol = adaptive.check_tolerances(rtol, atol)
     cl = ClosedLoop.from_scenario(scenario)
     start = time.perf_counter()
     traj, info = adaptive.integrate(
-        cl, adaptive.METHODS[solver], t_end=float(times[-1]), times=times, rtol=rtol,
+        cl, adaptive.METHODS[solver], t_end=float(t_end), times=times, rtol=rtol,
         atol=atol, discontinuity_order=discontinuity_order, blowup=blowup,
     )  # fmt: skip
     wall = time.perf_counter() - start
@@ -193,8 +218,9 @@ def _simulate_adaptive(
                     dt=float(times[1] - times[0]) if times.size > 1 else float(t_end))  # fmt: skip
     result = _to_result(scenario, cl, grid, traj, solver, wall)
     result.stats.update(
-        n_steps=info["n_steps"], n_rejected=info["n_rejected"], rtol=rtol, atol=atol
-    )
+        n_steps=info["n_steps"], n_rejected=info["n_rejected"], rtol=rtol, atol=atol,
+        t_end=float(t_end),
+    )  # fmt: skip
     if traj[3] != "success" and info["message"] != "diverged":
         object.__setattr__(result, "message", result.message + f" ({info['message']})")
     if throw and not result.ok:
@@ -202,11 +228,13 @@ def _simulate_adaptive(
     return result
 
 
-def _grid(scenario: Scenario, t_end, dt, order, save_every, solver) -> TimeGrid:
+def _grid(scenario: Scenario, t_end, dt, order, save_every, solver, times=None) -> TimeGrid:
     """The RK4 step grid: constant delays propagate their breakpoints; other channels
-    add the times where what they deliver jumps."""
+    add the times where what they deliver jumps; ``times`` are landed on and recorded."""
     if scenario.channels is None:
-        return make_grid(t_end, dt, scenario.delays, order=order, save_every=save_every)
+        return make_grid(
+            t_end, dt, scenario.delays, order=order, save_every=save_every, outputs=times
+        )
     t_end = float(t_end)
     plain = [c is None for c in scenario.channels]
     jumps = [np.zeros(0)]
@@ -225,7 +253,7 @@ def _grid(scenario: Scenario, t_end, dt, order, save_every, solver) -> TimeGrid:
         jumps += [ch.jumps(t_end), ch.release(t_end)]
     return make_grid(
         t_end, dt, scenario.delays[plain], order=order, save_every=save_every,
-        jumps=np.concatenate(jumps),
+        jumps=np.concatenate(jumps), outputs=times,
     )  # fmt: skip
 
 

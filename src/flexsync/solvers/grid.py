@@ -16,7 +16,7 @@ import numpy as np
 
 from flexsync._validation import positive_float
 
-__all__ = ["TimeGrid", "make_grid", "breakpoints"]
+__all__ = ["TimeGrid", "make_grid", "breakpoints", "check_output_times"]
 
 
 @dataclass(frozen=True)
@@ -32,7 +32,7 @@ class TimeGrid:
         there, so both one-sided derivatives are kept.
     record : ndarray of int
         Indices of the nodes that are output times (every ``save_every``-th node of
-        the uniform grid, and ``t_end``).
+        the uniform grid and ``t_end``, or the nodes landed on given output times).
     dt : float
         The uniform step [s].
     """
@@ -64,8 +64,38 @@ def breakpoints(delays, t_end: float, order: int) -> np.ndarray:
     return _merge_close(np.unique(np.concatenate(found)), 1e-12)
 
 
+def check_output_times(times, t_end: float) -> np.ndarray:
+    """``times`` as a float array: 1-D, finite, strictly increasing, within ``[0, t_end]``."""
+    try:
+        out = np.array(times, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"times must be a list of numbers [s], got {times!r}") from exc
+    if out.ndim != 1 or out.size == 0:
+        raise ValueError(f"times must be a non-empty 1-D list of times [s], got shape {out.shape}")
+    bad = np.flatnonzero(~np.isfinite(out) | (out < 0) | (out > t_end * (1 + 1e-12)))
+    if bad.size:
+        k = int(bad[0])
+        raise ValueError(
+            f"times[{k}] must be within [0, t_end = {t_end:g}] s, got {float(out[k])!r}"
+        )
+    steps = np.flatnonzero(np.diff(out) <= 0)
+    if steps.size:
+        k = int(steps[0]) + 1
+        raise ValueError(
+            f"times must increase strictly: times[{k}] = {out[k]:g} s follows {out[k - 1]:g} s"
+        )
+    return np.minimum(out, t_end)
+
+
 def make_grid(
-    t_end: float, dt: float, delays, *, order: int = 3, save_every: int = 1, jumps=()
+    t_end: float,
+    dt: float,
+    delays,
+    *,
+    order: int = 3,
+    save_every: int = 1,
+    jumps=(),
+    outputs=None,
 ) -> TimeGrid:
     """Uniform nodes ``k dt`` merged with the breakpoints of ``delays``.
 
@@ -86,6 +116,9 @@ def make_grid(
     jumps : array, optional
         Further times [s] where the right-hand side jumps (time-varying, sampled or
         lossy channels): landed on and given both one-sided rates, not propagated.
+    outputs : array, optional
+        Output times [s] (:func:`check_output_times`): landed on and recorded, instead
+        of every ``save_every``-th node (which must then be 1).
     """
     t_end = positive_float(t_end, "t_end")
     dt = positive_float(dt, "dt")
@@ -95,6 +128,12 @@ def make_grid(
         raise ValueError(f"save_every must be an integer >= 1, got {save_every!r}")
     if dt > t_end:
         raise ValueError(f"dt must be <= t_end = {t_end:g} s, got {dt:g} s")
+    if outputs is not None:
+        if save_every != 1:
+            raise ValueError(
+                f"give output times or save_every, not both (save_every = {save_every})"
+            )
+        outputs = check_output_times(outputs, t_end)
     lags = np.asarray(delays, dtype=float)
     positive = lags[lags > 0]
     if positive.size and dt > positive.min() * (1 + 1e-12):
@@ -107,6 +146,8 @@ def make_grid(
     uniform[-1] = t_end
     extra = np.asarray(jumps, dtype=float).ravel()
     points = np.union1d(breakpoints(lags, t_end, order), extra)
+    if outputs is not None:
+        points = np.union1d(points, outputs)
     points = _merge_close(points[(points > 0) & (points < t_end)], 1e-12)
     # Drop uniform nodes that sit on a breakpoint; keep the breakpoint's exact value.
     tol = 1e-9 * h
@@ -134,8 +175,12 @@ def make_grid(
         for offset in (0, 1):
             idx = np.clip(nearest + offset, 0, first_order.size - 1)
             jump |= np.abs(first_order[idx] - times) <= tol
-    recorded = (is_uniform >= 0) & ((is_uniform % save_every == 0) | (is_uniform == n))
-    return TimeGrid(times=times, jump=jump, record=np.nonzero(recorded)[0], dt=h)
+    if outputs is None:
+        recorded = (is_uniform >= 0) & ((is_uniform % save_every == 0) | (is_uniform == n))
+        record = np.nonzero(recorded)[0]
+    else:  # the node each output time landed on (the points merge within 1e-12)
+        record = np.clip(np.searchsorted(times, outputs - tol), 0, times.size - 1)
+    return TimeGrid(times=times, jump=jump, record=record, dt=h)
 
 
 def _merge_close(points: np.ndarray, rel: float) -> np.ndarray:
