@@ -343,6 +343,17 @@ def test_trajectories_are_decimated_and_committed_with_their_rows(client, tmp_pa
     k = int(np.argmin(np.abs(direct.t - 1.5)))
     assert np.array_equal(at["q1"].to_numpy(), direct.q1[k, :, 0])
     assert np.array_equal(at["u"].to_numpy(), direct.u[k, :, 0])
+    uneven = sweep(
+        PAPER,
+        {"delays": [0.5]},
+        simulation={"t_end": 2.0, "times": [0.0, 0.2, 0.45, 0.6, 1.3, 1.9, 2.0]},
+        trajectories={"every": 0.5, "signals": ["q1"]},
+        out=tmp_path / "uneven",
+        client=client,
+    )
+    assert uneven["status"].values.tolist() == ["success"]
+    tr = read_trajectories(tmp_path / "uneven")
+    assert np.array_equal(np.unique(tr["t"]), [0.0, 0.6, 1.3, 1.9, 2.0])  # first at or after k/2
 
 
 def test_sweep_report_writes_tables_and_figures(failing, tmp_path):

@@ -852,9 +852,9 @@ def _cell(value, kind: str):
 
 def _trajectory(result, k: int, spec: Trajectories) -> dict:
     t = np.asarray(result.t)
-    spacing = float(t[1] - t[0]) if t.size > 1 else spec.every
-    step = max(1, round(spec.every / spacing))
-    idx = np.arange(0, t.size, step)
+    # the first output at or after each multiple of `every` (outputs may be uneven)
+    marks = np.arange(t[0], t[-1] + 0.5 * spec.every, spec.every)
+    idx = np.unique(np.minimum(np.searchsorted(t, marks - 1e-9 * spec.every), t.size - 1))
     T, N, n = result.q1[idx].shape
     out = {
         "run": np.full(T * N * n, k, np.int64),
