@@ -346,12 +346,13 @@ def test_trajectories_are_decimated_and_committed_with_their_rows(client, tmp_pa
     uneven = sweep(
         PAPER,
         {"delays": [0.5]},
-        simulation={"t_end": 2.0, "times": [0.0, 0.2, 0.45, 0.6, 1.3, 1.9, 2.0]},
+        simulation={"t_end": 2.2, "times": [0.0, 0.2, 0.45, 0.6, 1.3, 1.9, 2.0]},
         trajectories={"every": 0.5, "signals": ["q1"]},
         out=tmp_path / "uneven",
         client=client,
     )
     assert uneven["status"].values.tolist() == ["success"]
+    assert uneven["t_reached_s"].values.tolist() == [2.2]  # t_end, not the last output
     tr = read_trajectories(tmp_path / "uneven")
     assert np.array_equal(np.unique(tr["t"]), [0.0, 0.6, 1.3, 1.9, 2.0])  # first at or after k/2
 

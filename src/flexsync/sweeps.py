@@ -809,7 +809,7 @@ def _run_one(plan: Sweep, k: int) -> tuple[dict, dict | None]:
         row.update(
             status=result.status,
             message=result.message,
-            t_reached_s=float(result.t[-1]),
+            t_reached_s=float(result.stats["t_end"] if result.ok else result.t[-1]),
             n_steps=int(result.stats.get("n_steps", 0)),
             sim_wall_s=float(result.stats.get("wall_s", math.nan)),
         )
