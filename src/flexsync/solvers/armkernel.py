@@ -396,7 +396,7 @@ def _run_rk4(
     X_rows = X.reshape((1, N, R * n))
     K_rows = K.reshape((5, N, R * n))
     J = np.empty((N, 2, n))
-    sig = np.empty((N, rec_sig.shape[2], n))
+    sig = np.empty((N, rec_sig.shape[0], n))
     Hh = np.zeros((B, N, H_ROWS, n))
     Th = np.zeros(B)
     Ch = np.full(B, -1, dtype=np.int64)
@@ -456,8 +456,12 @@ def _run_rk4(
         )  # fmt: skip
         n_rhs += 1
         if want:
-            rec_x[n_rec] = X
-            rec_sig[n_rec] = sig
+            for i in range(N):  # one slab per state row and signal
+                for q in range(n):
+                    for a in range(R):
+                        rec_x[a, n_rec, i, q] = X[i, a, q]
+                    for j in range(sig.shape[1]):
+                        rec_sig[j, n_rec, i, q] = sig[i, j, q]
             n_rec += 1
     return n_nodes, -1, n_rhs, n_rec
 
@@ -518,8 +522,8 @@ def integrate(loop: ArmLoop, grid: TimeGrid, *, blowup: float = 1e6, parallel: b
     )
     tol = _SNAP * grid.dt
     gains = np.ascontiguousarray(np.stack([loop.gains[k] for k in GAIN_NAMES], axis=1))
-    rec_x = np.empty((grid.record.size, N, R, n))
-    rec_sig = np.empty((grid.record.size, N, N_SIGNALS, n))
+    rec_x = np.empty((R, grid.record.size, N, n))
+    rec_sig = np.empty((N_SIGNALS, grid.record.size, N, n))
     if parallel is None:
         parallel = N >= PARALLEL_MIN_AGENTS
     k_end, bad, n_rhs, n_rec = _run_rk4(
@@ -535,8 +539,8 @@ def integrate(loop: ArmLoop, grid: TimeGrid, *, blowup: float = 1e6, parallel: b
     status = "success" if bad < 0 else "diverged"
     return (
         grid.times[grid.record[:n_rec]],
-        rec_x[:n_rec],
-        {name: rec_sig[:n_rec, :, j] for j, name in enumerate(SIGNALS)},
+        np.moveaxis(rec_x[:, :n_rec], 0, 2),
+        {name: rec_sig[j, :n_rec] for j, name in enumerate(SIGNALS)},
         status,
         None if bad < 0 else float(grid.times[k_end]),
         None if bad < 0 else int(bad),
