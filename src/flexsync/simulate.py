@@ -328,9 +328,9 @@ def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
         dq1=states[:, :, 1],
         q2=states[:, :, 2],
         dq2=states[:, :, 3],
-        q2d=signals["q2d"],
-        u=signals["u"],
-        e1=signals["e1"],
+        q2d=signals["q2d"].copy(),  # copies, so that the rest of the signals' record
+        u=signals["u"].copy(),  # is freed; the states' record is kept as it is
+        e1=signals["e1"].copy(),
         eps=np.stack([signals["eps1"], signals["eps2"]], axis=2),
         controller_state=states[:, :, PLANT_ROWS:-2],
         identity=identity,
@@ -345,5 +345,5 @@ def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
             dt=grid.dt,
             t_end=float(grid.times[-1]),
         ),
-        copy=False,  # the records are this result's alone
+        copy=False,  # the states' record is this result's alone
     )
