@@ -2086,10 +2086,8 @@ def _check_simulation(sim: dict, scenario: Scenario, problems: _Problems) -> Non
     if dt > t_end:
         problems.add("simulation.dt", f"must be <= simulation.t_end = {t_end:g} s, got {dt:g} s")
     if times is not None:
-        if sim["save_every"] != 1:
-            problems.add("simulation.times", "give times or save_every, not both")
         with problems.at("simulation", SIMULATION_FIELDS):
-            check_output_times(times, t_end)
+            check_output_times(times, t_end, sim["save_every"])
     from flexsync.simulate import solver_problem
 
     problem = solver_problem(scenario, sim["solver"])

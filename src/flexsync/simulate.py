@@ -202,10 +202,7 @@ def _simulate_adaptive(
     if times is None:
         times = adaptive.output_times(t_end, dt, save_every)
     else:
-        t_end = positive_float(t_end, "t_end")
-        if save_every != 1:
-            raise ValueError(f"give times or save_every, not both (save_every = {save_every})")
-        times = check_output_times(times, t_end)
+        times = check_output_times(times, positive_float(t_end, "t_end"), save_every)
     rtol, atol = adaptive.check_tolerances(rtol, atol)
     cl = ClosedLoop.from_scenario(scenario)
     start = time.perf_counter()

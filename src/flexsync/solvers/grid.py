@@ -64,8 +64,11 @@ def breakpoints(delays, t_end: float, order: int) -> np.ndarray:
     return _merge_close(np.unique(np.concatenate(found)), 1e-12)
 
 
-def check_output_times(times, t_end: float) -> np.ndarray:
-    """``times`` as a float array: 1-D, finite, strictly increasing, within ``[0, t_end]``."""
+def check_output_times(times, t_end: float, save_every: int = 1) -> np.ndarray:
+    """``times`` as a float array: 1-D, finite, strictly increasing, within ``[0, t_end]``,
+    and given with ``save_every = 1`` (they replace it)."""
+    if save_every != 1:
+        raise ValueError(f"times: give times or save_every, not both (save_every = {save_every})")
     try:
         out = np.array(times, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -129,11 +132,7 @@ def make_grid(
     if dt > t_end:
         raise ValueError(f"dt must be <= t_end = {t_end:g} s, got {dt:g} s")
     if outputs is not None:
-        if save_every != 1:
-            raise ValueError(
-                f"give output times or save_every, not both (save_every = {save_every})"
-            )
-        outputs = check_output_times(outputs, t_end)
+        outputs = check_output_times(outputs, t_end, save_every)
     lags = np.asarray(delays, dtype=float)
     positive = lags[lags > 0]
     if positive.size and dt > positive.min() * (1 + 1e-12):
