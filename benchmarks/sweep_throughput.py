@@ -22,11 +22,12 @@ import tempfile
 import time
 from pathlib import Path
 
+import flexsync
 from flexsync import files, metrics
 from flexsync.simulate import simulate
 from flexsync.sweeps import from_document, local_cluster, read_rows, run
 
-EXAMPLES = Path(files.__file__).parent / "examples"
+EXAMPLES = Path(flexsync.__file__).parent / "examples"
 
 
 def _plan(n_runs: int, t_end: float):

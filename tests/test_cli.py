@@ -15,9 +15,10 @@ import pytest
 import xarray as xr
 from PIL import Image
 
+import flexsync
 from flexsync import cli, files
 
-EXAMPLES = Path(files.__file__).parent / "examples"
+EXAMPLES = Path(flexsync.__file__).parent / "examples"
 PAPER = EXAMPLES / "paper.toml"
 
 

@@ -5,9 +5,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from flexsync import files
+import flexsync
 
-PAPER = Path(files.__file__).parent / "examples" / "paper.toml"
+PAPER = Path(flexsync.__file__).parent / "examples" / "paper.toml"
 
 
 def run_cli(*args):

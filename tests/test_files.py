@@ -9,11 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import flexsync
 import flexsync as fs
 from flexsync import cli, files
+from flexsync.files.resolve import _map_message
 from flexsync.result import VARIABLES
 
-EXAMPLES = Path(files.__file__).parent / "examples"
+EXAMPLES = Path(flexsync.__file__).parent / "examples"
 
 
 def scenario_examples():
@@ -494,14 +496,14 @@ def test_constructor_errors_are_mapped_to_fields():
     assert (
         info.value.issues[0].path == "network" and "spanning tree" in info.value.issues[0].message
     )
-    assert files._map_message("network", "weights[2] must be > 0, got -1.0", ("weights",), 1) == (
+    assert _map_message("network", "weights[2] must be > 0, got -1.0", ("weights",), 1) == (
         "network.weights[2]",
         "must be > 0, got -1.0",
     )
-    assert files._map_message(
+    assert _map_message(
         "robots.plant", "Robots.inertia[agent 2, joint 0] must be > 0", ("inertia",), 1
     ) == ("robots.plant.inertia[2]", "must be > 0")
-    assert files._map_message("network", "something else", ("weights",), 1) == (
+    assert _map_message("network", "something else", ("weights",), 1) == (
         "network",
         "something else",
     )

@@ -10,13 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import flexsync
 import flexsync as fs
 from flexsync import cli, files
 from flexsync.presets import arm_scenario
 from flexsync.result import VARIABLES
 from flexsync.simulate import SOLVERS, solver_problem
 
-EXAMPLES = Path(files.__file__).parent / "examples"
+EXAMPLES = Path(flexsync.__file__).parent / "examples"
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "scenario-files.md"
 SHORT = {"t_end": 0.1, "dt": 1e-3, "solver": "rk4-reference"}
 

@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+import flexsync
 from flexsync import cli, files, metrics
 from flexsync.sweeps import (
     SweepError,
@@ -34,7 +35,7 @@ from flexsync.sweeps import (
 
 distributed = pytest.importorskip("distributed")
 
-EXAMPLES = Path(files.__file__).parent / "examples"
+EXAMPLES = Path(flexsync.__file__).parent / "examples"
 PAPER = EXAMPLES / "paper.toml"
 #: Columns that depend on the machine and the moment, not on the sweep.
 TIMING = ["wall_s", "sim_wall_s", "worker"]

@@ -53,6 +53,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, StrictStr, ValidationError
 
 from flexsync import files
+from flexsync.files.schema_errors import models_in
 
 __all__ = [
     "FORMAT_VERSION",
@@ -718,7 +719,7 @@ def _path_problems(path: str) -> list[str]:
                 msg += f"; did you mean {close[0]!r}?"
             where = ".".join(str(p) for p in parts[:depth]) or "the top level"
             return [f"{msg} (allowed at {where}: {', '.join(allowed)})"]
-        models = [m for k in known for m in files._models_in(k.model_fields[part].annotation)]
+        models = [m for k in known for m in models_in(k.model_fields[part].annotation)]
         if not models:
             return []  # a value, not a table: deeper parts index into it
     return []
