@@ -369,3 +369,39 @@ def test_held_packets_arriving_within_a_step_are_refused():
     with pytest.raises(ValueError, match=r"dt must be <= the smallest delay of channels\[0\]"):
         fs.simulate(sc, t_end=0.1, dt=1e-3)
     fs.simulate(sc, t_end=0.1, dt=5e-4)  # a step no longer than the transport delay: exact
+
+
+@pytest.mark.parametrize(
+    "build, error, message",
+    [
+        (lambda: SwitchingDelay((0.0, np.nan), (0.5, 0.2)), ValueError, "times must be finite"),
+        (lambda: SineDelay(0.5, 0.1, 0.1, phase=np.nan), ValueError, "phase must be a finite"),
+        (lambda: Sampled(rate=10, seed="x"), TypeError, "seed must be an integer >= 0, got 'x'"),
+        (lambda: Sampled(rate=10, seed=-1), ValueError, "seed must be an integer >= 0, got -1"),
+        (lambda: Sampled(rate=10, burst=0.1), ValueError, "burst must be two probabilities"),
+        (lambda: Sampled(rate=10, loss="x"), ValueError, "loss must be a probability"),
+        (
+            lambda: SwitchingDelay.jitter(minimum=0.1, spread=0.1, period=1e-9, t_end=1e3, seed=0),
+            ValueError,
+            r"1e\+12 pieces, more than 1e\+07",
+        ),
+        (
+            lambda: Sampled(rate=1e9, delay=0.05).packets(0.5),
+            ValueError,
+            r"4.5e\+08 packets, more than 1e\+07",
+        ),
+    ],
+)
+def test_channel_arguments_are_checked_before_any_work(build, error, message):
+    with pytest.raises(error, match=message):
+        build()
+
+
+def test_random_walk_with_a_step_beyond_the_band_reflects_in_closed_form():
+    # A step of many band widths used to reflect for ever; reflection has period 2 w.
+    kw = dict(start=0.5, lower=0.1, upper=1.0, period=0.1, t_end=2.0, seed=3)
+    big = SwitchingDelay.random_walk(step=1e9 + 0.05, **kw)
+    w2 = 2 * (1.0 - 0.1)
+    small = SwitchingDelay.random_walk(step=(1e9 + 0.05) % w2, **kw)
+    assert big.values == small.values
+    assert all(0.1 <= v <= 1.0 for v in big.values)

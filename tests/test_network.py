@@ -115,3 +115,11 @@ def test_delays_in_every_form():
 def test_delay_validation_errors(delays, message):
     with pytest.raises(ValueError, match=message):
         resolve_delays(delays, Graph.cycle(3))
+
+
+@pytest.mark.parametrize("key", [(0.9, 1), 0, (0, 1, 2), (True, 1)])
+def test_delay_mapping_keys_must_be_integer_pairs(key):
+    # (0.9, 1) used to be truncated to (0, 1) and accepted
+    g = Graph.cycle(3)
+    with pytest.raises(ValueError, match="keys must be \\(sender, receiver\\) pairs of integers"):
+        resolve_delays({key: 0.1}, g)

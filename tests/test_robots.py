@@ -50,3 +50,28 @@ def test_robots_are_immutable_and_validated():
         robots.replace(link_damping=np.array([[1.0], [np.nan], [0.0]]))
     with pytest.raises(TypeError, match="Robots.gravity must be numeric"):
         Robots.from_values(n_agents=2, inertia=1, gravity="heavy", motor_inertia=1, stiffness=1)
+
+
+@pytest.mark.parametrize(
+    "sizes, error, message",
+    [
+        (dict(n_agents=3, n_joints=0), ValueError, "n_joints must be an integer >= 1, got 0"),
+        (dict(n_agents=-1), ValueError, "n_agents must be an integer >= 1, got -1"),
+        (dict(n_agents=2.5), TypeError, "n_agents must be an integer >= 1, got 2.5"),
+        (dict(n_agents=True), TypeError, "n_agents must be an integer >= 1, got True"),
+    ],
+)
+def test_robot_counts_must_be_positive_integers(sizes, error, message):
+    with pytest.raises(error, match=message):
+        Robots.from_values(inertia=1.0, gravity=1.0, motor_inertia=1.0, stiffness=1.0, **sizes)
+
+
+@pytest.mark.parametrize("value", ["0.05", True, None])
+def test_parameters_that_are_not_numbers_are_refused(value):
+    with pytest.raises(TypeError, match="Robots.inertia must be numeric"):
+        Robots.from_values(n_agents=2, inertia=value, gravity=1.0, motor_inertia=1.0, stiffness=1.0)
+
+
+def test_robots_need_at_least_one_agent_and_joint():
+    with pytest.raises(ValueError, match="at least one agent and one joint, got shape"):
+        Robots(*(np.ones((3, 0)),) * 6)

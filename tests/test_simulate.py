@@ -10,6 +10,7 @@ import xarray as xr
 
 import flexsync as fs
 from flexsync import metrics
+from flexsync.result import VARIABLES
 
 
 def test_public_contract_of_the_readme_example():
@@ -54,6 +55,30 @@ def test_netcdf_and_csv_round_trip(tmp_path):
     assert {"time", "agent", "joint", "q1", "u", "eps_link", "eps_motor"} <= set(table.dtype.names)
     assert not list(tmp_path.glob("*.part"))
     assert isinstance(xr.open_dataset(path, engine="netcdf4"), xr.Dataset)
+
+
+def test_load_result_refuses_files_that_are_not_results(tmp_path):
+    res = fs.simulate(fs.paper_scenario(0.5), t_end=0.5, save_every=10)
+    ds = res.to_xarray()
+    other = tmp_path / "other.nc"
+    xr.Dataset({"x": ("time", np.arange(3.0))}).to_netcdf(other)
+    with pytest.raises(ValueError, match="not a flexsync result .* it lacks .*q1, dq1"):
+        fs.load_result(other)
+    swapped = tmp_path / "swapped.nc"
+    ds.assign(q1=ds["q1"].transpose("agent", "time", "joint")).to_netcdf(swapped)
+    with pytest.raises(ValueError, match=r"variable q1 has dims \('agent', 'time', 'joint'\)"):
+        fs.load_result(swapped)
+
+
+def test_result_checks_shapes_and_status():
+    res = fs.simulate(fs.paper_scenario(0.5), t_end=0.5, save_every=10)
+    arrays = {name: getattr(res, name) for name in ("t", *(v[0] for v in VARIABLES))}
+    with pytest.raises(ValueError, match=r"Result.q1 must have dims \(time, agent, joint\)"):
+        fs.Result(**{**arrays, "q1": res.q1[:2]})
+    with pytest.raises(ValueError, match=r"Result.eps must have dims \(time, agent, side"):
+        fs.Result(**{**arrays, "eps": res.eps[:, :2]})
+    with pytest.raises(ValueError, match="Result.status must be one of"):
+        fs.Result(**arrays, status="weird")
 
 
 def test_output_decimation_keeps_every_kth_sample():
@@ -124,6 +149,24 @@ def test_divergence_names_time_and_agent():
         (dict(t_end=1.0, solver="euler"), ValueError, "solver must be one of"),
         (dict(t_end=1.0, save_every=0), ValueError, "save_every must be an integer >= 1"),
         (dict(t_end=np.nan), ValueError, "t_end must be a finite number"),
+        (dict(t_end="1"), TypeError, "t_end must be a number, got '1'"),
+        (dict(t_end=True), TypeError, "t_end must be a number, got True"),
+        (dict(t_end=1.0, save_every=True), TypeError, "save_every must be an integer >= 1"),
+        (dict(t_end=1.0, blowup=-1.0), ValueError, "blowup must be a finite number > 0"),
+        (dict(t_end=1.0, blowup=np.nan), ValueError, "blowup must be a finite number > 0"),
+        (dict(t_end=1.0, blowup="big"), TypeError, "blowup must be a number, got 'big'"),
+        (dict(t_end=1.0, dt=1e-12), ValueError, r"1e\+12 steps, more than 2e\+08"),
+        (dict(t_end=1.0, dt=1e-12, solver="dp54"), ValueError, r"1e\+12 steps, more than"),
+        (
+            dict(t_end=1.0, solver="dp54", discontinuity_order=-1),
+            ValueError,
+            "discontinuity_order must be an integer >= 0, got -1",
+        ),
+        (
+            dict(t_end=1.0, solver="bs32", discontinuity_order=1.5),
+            TypeError,
+            "discontinuity_order must be an integer >= 0, got 1.5",
+        ),
     ],
 )
 def test_simulate_validates_its_arguments(kwargs, error, message):

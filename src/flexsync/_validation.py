@@ -11,13 +11,13 @@ def as_agent_joint_array(value, name: str, *, shape: tuple[int, int] | None) -> 
     With ``shape`` given, a scalar, an ``(N,)`` per-agent array or an ``(N, n)`` array
     is accepted and broadcast; without it the value must already be 2-D.
     """
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be numeric, got {value!r}") from exc
+    arr = as_float_array(value, name)
     if shape is None:
-        if arr.ndim != 2:
-            raise ValueError(f"{name} must have shape (agent, joint), got shape {arr.shape}")
+        if arr.ndim != 2 or 0 in arr.shape:
+            raise ValueError(
+                f"{name} must have shape (agent, joint) with at least one agent and one joint, "
+                f"got shape {arr.shape}"
+            )
     else:
         n_agents, n_joints = shape
         if arr.ndim == 1 and arr.shape[0] == n_agents:
@@ -44,12 +44,52 @@ def check_finite(arr: np.ndarray, name: str) -> None:
         raise ValueError(f"{name} must be finite, got {float(arr[idx])!r} at index {idx}")
 
 
-def positive_float(value, name: str, *, allow_zero: bool = False) -> float:
-    """A finite float > 0 (or >= 0 with ``allow_zero``)."""
+def as_float_array(value, name: str) -> np.ndarray:
+    """``value`` as a float array; booleans, strings and ``None`` are refused, not read
+    as numbers."""
     try:
-        x = float(value)
+        raw = np.asarray(value)
+    except ValueError as exc:  # ragged nesting
+        raise ValueError(f"{name} must be a regular array of numbers, got {value!r}") from exc
+    if raw.dtype.kind not in "iuf":
+        raise TypeError(f"{name} must be numeric, got {value!r}")
+    return np.array(raw, dtype=float)
+
+
+def number(value, name: str) -> float:
+    if isinstance(value, bool | np.bool_ | str | bytes) or value is None:
+        raise TypeError(f"{name} must be a number, got {value!r}")
+    try:
+        return float(value)
     except (TypeError, ValueError) as exc:
         raise TypeError(f"{name} must be a number, got {value!r}") from exc
+
+
+def positive_int(value, name: str, *, minimum: int = 1) -> int:
+    """An integer >= ``minimum`` (booleans and whole floats such as ``2.0`` are refused)."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+        raise TypeError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def finite_float(value, name: str) -> float:
+    """A finite float."""
+    x = number(value, name)
+    if not np.isfinite(x):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    return x
+
+
+def seed_value(value, name: str = "seed") -> int:
+    """A seed for :func:`numpy.random.default_rng`: an integer >= 0."""
+    return positive_int(value, name, minimum=0)
+
+
+def positive_float(value, name: str, *, allow_zero: bool = False) -> float:
+    """A finite float > 0 (or >= 0 with ``allow_zero``)."""
+    x = number(value, name)
     if not np.isfinite(x) or x < 0 or (x == 0 and not allow_zero):
         rule = ">= 0" if allow_zero else "> 0"
         raise ValueError(f"{name} must be a finite number {rule}, got {value!r}")

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flexsync._validation import positive_float
+from flexsync._validation import check_finite, finite_float, number, positive_float, seed_value
 
 __all__ = ["ConstantDelay", "SineDelay", "SwitchingDelay", "Sampled", "Channel"]
 
@@ -70,6 +70,28 @@ class Channel:
     def min_delay(self, t_end: float) -> float:
         """Smallest ``t - s(t)`` on ``[0, t_end]`` [s]."""
         raise NotImplementedError
+
+
+#: Most pieces of a drawn switching delay, and packets of a sampled channel, up to t_end.
+MAX_EVENTS = 10_000_000
+
+
+def _event_count(t_end: float, period: float, what: str) -> int:
+    n = int(np.ceil(positive_float(t_end, "t_end") / period)) + 1
+    if n > MAX_EVENTS:
+        raise ValueError(
+            f"t_end / period = {t_end:g} s / {period:g} s gives {n:.3g} {what}, more than "
+            f"{MAX_EVENTS:.0e}; choose a longer period or a shorter t_end"
+        )
+    return n
+
+
+def _number_or_nan(value) -> float:
+    """``value`` as a float for a range check, NaN (failing every check) if not a number."""
+    try:
+        return number(value, "")
+    except TypeError:
+        return float("nan")
 
 
 @dataclass(frozen=True)
@@ -116,7 +138,7 @@ class SineDelay(Channel):
                 "2 pi frequency amplitude must be < 1 (the delay may not grow faster than "
                 f"time), got {2 * np.pi * freq * amp:g}"
             )
-        object.__setattr__(self, "phase", float(self.phase))
+        object.__setattr__(self, "phase", finite_float(self.phase, "phase"))
 
     @property
     def angular_frequency(self) -> float:
@@ -167,6 +189,7 @@ class SwitchingDelay(Channel):
                 f"times and values must be 1-D of equal length, got {times.shape} and "
                 f"{values.shape}"
             )
+        check_finite(times, "times")
         if times[0] != 0 or np.any(np.diff(times) <= 0):
             raise ValueError("times must start at 0 and increase strictly")
         if not np.all(np.isfinite(values)) or np.any(values < 0):
@@ -178,8 +201,8 @@ class SwitchingDelay(Channel):
     def jitter(cls, *, minimum, spread, period, t_end, seed, in_order=True):
         """I.i.d. delays ``minimum + Uniform(0, spread)`` redrawn every ``period`` s."""
         period = positive_float(period, "period")
-        n = int(np.ceil(positive_float(t_end, "t_end") / period)) + 1
-        rng = np.random.default_rng(seed)
+        n = _event_count(t_end, period, "pieces")
+        rng = np.random.default_rng(seed_value(seed))
         values = positive_float(minimum, "minimum", allow_zero=True) + rng.uniform(
             0, positive_float(spread, "spread", allow_zero=True), n
         )
@@ -189,11 +212,16 @@ class SwitchingDelay(Channel):
     def random_walk(cls, *, start, step, lower, upper, period, t_end, seed, in_order=True):
         """A random walk of the delay (steps ``+-step`` every ``period`` s), reflected
         into ``[lower, upper]``."""
+        start, lower, upper = (finite_float(v, k) for v, k in ((start, "start"),
+                               (lower, "lower"), (upper, "upper")))  # fmt: skip
+        step = positive_float(step, "step", allow_zero=True)
         if not 0 <= lower <= start <= upper:
             raise ValueError(f"need 0 <= lower <= start <= upper, got {lower}, {start}, {upper}")
         period = positive_float(period, "period")
-        n = int(np.ceil(positive_float(t_end, "t_end") / period)) + 1
-        rng = np.random.default_rng(seed)
+        n = _event_count(t_end, period, "pieces")
+        rng = np.random.default_rng(seed_value(seed))
+        if step > 2 * (upper - lower) > 0:  # reflection has period 2 (upper - lower)
+            step %= 2 * (upper - lower)
         values = np.empty(n)
         values[0] = start
         for k in range(1, n):
@@ -284,12 +312,14 @@ class Sampled(Channel):
     def __post_init__(self):
         positive_float(self.rate, "rate")
         positive_float(self.delay, "delay", allow_zero=True)
-        if not 0 <= self.loss <= 1:
+        seed_value(self.seed)
+        if not 0 <= _number_or_nan(self.loss) <= 1:
             raise ValueError(f"loss must be a probability in [0, 1], got {self.loss!r}")
         if self.burst is not None:
-            if len(self.burst) != 2 or not all(0 <= p <= 1 for p in self.burst):
+            burst = self.burst if isinstance(self.burst, tuple | list) else ()
+            if len(burst) != 2 or not all(0 <= _number_or_nan(p) <= 1 for p in burst):
                 raise ValueError(f"burst must be two probabilities, got {self.burst!r}")
-        if not 0 <= self.offset < 1 / self.rate:
+        if not 0 <= _number_or_nan(self.offset) < 1 / self.rate:
             raise ValueError(f"offset must be in [0, 1/rate), got {self.offset!r}")
 
     def lost(self, n_packets: int) -> np.ndarray:
@@ -311,6 +341,11 @@ class Sampled(Channel):
         """Send and arrival times [s] of the delivered packets, increasing, covering
         at least ``t_end`` (cached: later packets may be included)."""
         n = max(int(np.floor((t_end - self.offset - self.delay) * self.rate)) + 1, 0)
+        if n > MAX_EVENTS:
+            raise ValueError(
+                f"rate * t_end = {self.rate:g} Hz * {t_end:g} s gives {n:.3g} packets, more "
+                f"than {MAX_EVENTS:.0e}; choose a lower rate or a shorter t_end"
+            )
         cache = self.__dict__.get("_cache")
         if cache is None or cache[0] < n:
             total = max(n, 2 * (cache[0] if cache else 0), 64)

@@ -275,6 +275,17 @@ class Graph:
         return f"Graph(n_agents={self.n_agents}, n_edges={self.n_edges})"
 
 
+def _edge_key(key) -> tuple[int, int]:
+    """A ``(sender, receiver)`` key of a delay mapping, as two integers."""
+    ok = isinstance(key, tuple) and len(key) == 2
+    ok = ok and all(isinstance(k, int | np.integer) and not isinstance(k, bool) for k in key)
+    if not ok:
+        raise ValueError(
+            f"delays: a mapping's keys must be (sender, receiver) pairs of integers, got {key!r}"
+        )
+    return int(key[0]), int(key[1])
+
+
 def resolve_delays(delays, graph: Graph) -> np.ndarray:
     """Per-channel delays ``T_ij`` [s], one per edge of ``graph`` (in its edge order).
 
@@ -287,7 +298,7 @@ def resolve_delays(delays, graph: Graph) -> np.ndarray:
         The network whose channels the delays belong to.
     """
     if isinstance(delays, Mapping):
-        lookup = {(int(s), int(r)): v for (s, r), v in delays.items()}
+        lookup = {_edge_key(key): v for key, v in delays.items()}
         known = set(zip(graph.senders.tolist(), graph.receivers.tolist(), strict=True))
         extra = sorted(set(lookup) - known)
         if extra:

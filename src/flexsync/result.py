@@ -26,6 +26,11 @@ VARIABLES = (
 )
 
 
+#: ``Result.status``: reached ``t_end``, or stopped early (left the bound, or the
+#: adaptive step control gave up).
+STATUSES = ("success", "diverged")
+
+
 class SimulationError(RuntimeError):
     """A simulation that could not be completed (for instance, it diverged)."""
 
@@ -101,6 +106,25 @@ class Result:
             arr = np.array(value, dtype=float) if copy else np.require(value, float, "C")
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
+        self._check_shapes()
+        if self.status not in STATUSES:
+            raise ValueError(f"Result.status must be one of {STATUSES}, got {self.status!r}")
+
+    def _check_shapes(self) -> None:
+        if self.t.ndim != 1:
+            raise ValueError(f"Result.t must be 1-D (time,), got shape {self.t.shape}")
+        sizes = {"time": self.t.size}
+        for name, dims, *_ in VARIABLES:
+            shape = getattr(self, name).shape
+            names = ("time",) + dims
+            if len(shape) != len(names) or any(
+                sizes.setdefault(d, n) != n for d, n in zip(names, shape, strict=True)
+            ):
+                expected = ", ".join(f"{d} = {sizes.get(d, '?')}" for d in names)
+                raise ValueError(
+                    f"Result.{name} must have dims ({', '.join(names)}) with {expected}, "
+                    f"got shape {shape}"
+                )
 
     @property
     def ok(self) -> bool:
@@ -158,6 +182,18 @@ def load_result(path: str | Path) -> Result:
 
     with xr.open_dataset(path, engine="netcdf4") as ds:
         ds = ds.load()
+    missing = [name for name in ("time", *(v[0] for v in VARIABLES)) if name not in ds.variables]
+    if missing:
+        raise ValueError(
+            f"{path}: not a flexsync result (written by Result.to_netcdf); it lacks "
+            f"{', '.join(missing)}"
+        )
+    for name, dims, *_ in VARIABLES:
+        if ds[name].dims != ("time",) + dims:
+            raise ValueError(
+                f"{path}: variable {name} has dims {ds[name].dims}, a flexsync result has "
+                f"{('time',) + dims}"
+            )
     stats = {k[len("stats_") :]: v for k, v in ds.attrs.items() if k.startswith("stats_")}
     kept = {
         k: v

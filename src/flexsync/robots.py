@@ -22,7 +22,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 from numba.extending import register_jitable
 
-from flexsync._validation import as_agent_joint_array
+from flexsync._validation import as_agent_joint_array, positive_int
 
 __all__ = [
     "Robots",
@@ -97,7 +97,7 @@ class Robots:
         motor_damping=0.0,
     ) -> Robots:
         """Build from scalars, per-agent ``(N,)`` or full ``(N, n)`` values."""
-        shape = (n_agents, n_joints)
+        shape = (positive_int(n_agents, "n_agents"), positive_int(n_joints, "n_joints"))
         values = dict(
             inertia=inertia,
             link_damping=link_damping,

@@ -26,6 +26,7 @@ reference and the compiled kernel share them.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from numbers import Integral
 
 import numpy as np
 from numba.extending import register_jitable
@@ -95,7 +96,8 @@ class PaperController:
             raise ValueError(
                 f"motor_damping must be one of {MOTOR_DAMPING}, got {self.motor_damping!r}"
             )
-        if self.proposition not in (1, 2):
+        p = self.proposition
+        if isinstance(p, bool) or not isinstance(p, Integral) or p not in (1, 2):
             raise ValueError(f"proposition must be 1 or 2, got {self.proposition!r}")
         if self.proposition == 1:
             for name in ("b1", "b2"):

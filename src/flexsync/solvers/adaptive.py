@@ -35,9 +35,9 @@ import numpy as np
 from numpy.polynomial import polynomial as poly
 
 from flexsync import closedloop
-from flexsync._validation import positive_float
+from flexsync._validation import positive_float, positive_int
 from flexsync.solvers import kernel
-from flexsync.solvers.grid import breakpoints
+from flexsync.solvers.grid import breakpoints, check_step_count
 
 __all__ = ["EmbeddedPair", "BS32", "DP54", "METHODS", "integrate", "output_times"]
 
@@ -193,10 +193,10 @@ def output_times(t_end: float, dt: float, save_every: int = 1) -> np.ndarray:
     and ``t_end`` (the times the RK4 path records)."""
     t_end = positive_float(t_end, "t_end")
     dt = positive_float(dt, "dt")
-    if not isinstance(save_every, int | np.integer) or save_every < 1:
-        raise ValueError(f"save_every must be an integer >= 1, got {save_every!r}")
+    positive_int(save_every, "save_every")
     if dt > t_end:
         raise ValueError(f"dt must be <= t_end = {t_end:g} s, got {dt:g} s")
+    check_step_count(t_end, dt)
     n = max(1, int(round(t_end / dt)))
     k = np.arange(0, n + 1, save_every)
     if k[-1] != n:

@@ -14,7 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flexsync._validation import positive_float
+from flexsync._validation import positive_float, positive_int
+
+#: Most steps (``t_end / dt``) a grid may have: 1.6 GB for its times alone.
+MAX_STEPS = 200_000_000
 
 __all__ = ["TimeGrid", "make_grid", "breakpoints", "check_output_times"]
 
@@ -90,6 +93,16 @@ def check_output_times(times, t_end: float, save_every: int = 1) -> np.ndarray:
     return np.minimum(out, t_end)
 
 
+def check_step_count(t_end: float, dt: float) -> None:
+    """Refuse ``t_end / dt`` above :data:`MAX_STEPS` before anything is allocated."""
+    if t_end / dt > MAX_STEPS:
+        raise ValueError(
+            f"t_end / dt = {t_end:g} s / {dt:g} s = {t_end / dt:.3g} steps, more than "
+            f"{MAX_STEPS:.0e} (every step is a node of the grid and of the history, some "
+            "bytes per agent each); choose a larger dt"
+        )
+
+
 def make_grid(
     t_end: float,
     dt: float,
@@ -125,12 +138,11 @@ def make_grid(
     """
     t_end = positive_float(t_end, "t_end")
     dt = positive_float(dt, "dt")
-    if not isinstance(order, int | np.integer) or order < 0:
-        raise ValueError(f"discontinuity order must be an integer >= 0, got {order!r}")
-    if not isinstance(save_every, int | np.integer) or save_every < 1:
-        raise ValueError(f"save_every must be an integer >= 1, got {save_every!r}")
+    positive_int(order, "discontinuity_order", minimum=0)
+    positive_int(save_every, "save_every")
     if dt > t_end:
         raise ValueError(f"dt must be <= t_end = {t_end:g} s, got {dt:g} s")
+    check_step_count(t_end, dt)
     if outputs is not None:
         outputs = check_output_times(outputs, t_end, save_every)
     lags = np.asarray(delays, dtype=float)
