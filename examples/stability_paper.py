@@ -5,7 +5,8 @@ paper's delays and writes the figures and a JSON summary:
 
     python examples/stability_paper.py [OUT_DIR]
 
-Under a minute on one core.
+Several minutes on one core: the delay-margin scan takes about a minute and the
+default 6 x 6 gain map most of the rest.
 """
 
 import sys
