@@ -5,7 +5,7 @@ import pytest
 
 import flexsync as fs
 from flexsync import metrics
-from flexsync.controllers import MotorPD, RigidConsensus
+from flexsync.controllers import CustomController, MotorPD, RigidConsensus
 
 
 def stiff(delay, factor=100.0):
@@ -120,3 +120,39 @@ def test_a_baseline_written_against_the_custom_interface_equals_the_builtin():
     assert np.array_equal(mine.q1, builtin.q1) and np.array_equal(mine.u, builtin.u)
     with pytest.raises(ValueError, match="custom controllers run on solver='rk4-reference'"):
         fs.simulate(sc.replace(controller=example["MyMotorPD"]()), t_end=1.0)
+
+
+class _Zero(CustomController):
+    """Zero torque; its declared attributes and outputs are varied by the tests."""
+
+    def torque(self, state, e, model, gains):
+        return np.zeros_like(state["q1"]), None
+
+
+def test_custom_controller_declarations_are_checked():
+    sc = fs.paper_scenario(0.5)
+    bad = type("BadPacket", (_Zero,), {"packet": "velocity"})
+    with pytest.raises(ValueError, match='BadPacket.packet must be "link" or "motor"'):
+        sc.replace(controller=bad())
+    bad = type("BadStates", (_Zero,), {"n_states": -1})
+    with pytest.raises(ValueError, match="BadStates.n_states must be an integer >= 0"):
+        sc.replace(controller=bad())
+
+
+@pytest.mark.parametrize(
+    "output, error, message",
+    [
+        (lambda u: None, TypeError, r"Wrong.torque must return \(u, rates\), got NoneType"),
+        (lambda u: (u[:, :0], None), ValueError, r"u must have shape \(agent, joint\) = \(3, 1\)"),
+        (lambda u: (u, np.zeros((3, 2, 1))), ValueError, r"rates must have shape .* \(3, 1, 1\)"),
+    ],
+)
+def test_custom_torque_output_is_checked(output, error, message):
+    wrong = type(
+        "Wrong",
+        (_Zero,),
+        {"n_states": 1, "torque": lambda self, s, e, m, g: output(np.zeros_like(s["q1"]))},
+    )
+    sc = fs.paper_scenario(0.5).replace(controller=wrong())
+    with pytest.raises(error, match=message):
+        fs.simulate(sc, t_end=0.1, solver="rk4-reference")

@@ -123,3 +123,27 @@ def test_delay_mapping_keys_must_be_integer_pairs(key):
     g = Graph.cycle(3)
     with pytest.raises(ValueError, match="keys must be \\(sender, receiver\\) pairs of integers"):
         resolve_delays({key: 0.1}, g)
+
+
+@pytest.mark.parametrize(
+    "build, error, message",
+    [
+        (
+            lambda: Graph.from_edges(3, [(0, 1, 2)]),
+            ValueError,
+            r"pairs, got an array of shape \(1, 3\)",
+        ),
+        (lambda: Graph.from_edges(3, [("a", "b")]), TypeError, "edges must be numeric"),
+        (lambda: Graph.from_edges(3, None), TypeError, "edges must be .* pairs, got None"),
+        (
+            lambda: Graph.from_edges(3, [(0, 1)], weights=["x"]),
+            TypeError,
+            "weights must be numeric",
+        ),
+        (lambda: Graph.random_strongly_connected(4, "a"), TypeError, "p must be a number"),
+        (lambda: Graph.random_strongly_connected(4, 0.3, seed=-1), ValueError, "seed must be"),
+    ],
+)
+def test_graph_constructors_name_the_bad_argument(build, error, message):
+    with pytest.raises(error, match=message):
+        build()

@@ -250,3 +250,25 @@ def test_reproduce_command_writes_figures_and_summaries(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary) == {"0", "0.05", "0.5", "2.5"}
     assert "| 0.5 |" in (out / "summary.md").read_text()
+
+
+@pytest.mark.parametrize(
+    "build, error, message",
+    [
+        (lambda: fs.ring_scenario(3, q1_range=(1,)), ValueError, r"q1_range must be a pair"),
+        (lambda: fs.ring_scenario(3.0), TypeError, "n_agents must be an integer >= 1, got 3.0"),
+        (lambda: fs.arm_scenario(3, delay_range=(1, 0.1)), ValueError, "low <= high"),
+        (lambda: fs.paper_scenario("x"), TypeError, "delay must be a number, got 'x'"),
+        (lambda: fs.paper_scenario(0.5, foo=1), TypeError, r"unknown overrides \['foo'\]"),
+        (lambda: fs.paper_scenario(0.5, channels=5), TypeError, "channels must be a Channel"),
+    ],
+)
+def test_presets_and_scenarios_name_the_bad_argument(build, error, message):
+    with pytest.raises(error, match=message):
+        build()
+
+
+def test_a_zero_delay_channel_says_to_use_the_plain_delay():
+    sc = fs.paper_scenario(0.5).replace(channels=fs.ConstantDelay(0.0))
+    with pytest.raises(ValueError, match=r"channels\[0\] has a zero delay .* plain delay 0"):
+        fs.simulate(sc, t_end=0.5)

@@ -320,13 +320,34 @@ def transmitted_rate(cl: ClosedLoop, x: np.ndarray, dx: np.ndarray) -> np.ndarra
     return np.stack(rate, 1)
 
 
+def _torque_output(ctrl, out, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(u, rates)`` of a custom ``torque``, checked against the shapes it must have."""
+    name = f"{type(ctrl).__name__}.torque"
+    if not isinstance(out, tuple | list) or len(out) != 2:
+        raise TypeError(f"{name} must return (u, rates), got {type(out).__name__}")
+    u = np.asarray(out[0], dtype=float)
+    if u.shape != shape:
+        raise ValueError(f"{name}: u must have shape (agent, joint) = {shape}, got {u.shape}")
+    rates = out[1]
+    if ctrl.n_states:
+        want = (shape[0], ctrl.n_states, shape[1])
+        rates = np.asarray(rates, dtype=float)
+        if rates.shape != want:
+            raise ValueError(
+                f"{name}: rates must have shape (agent, state, joint) = {want}, "
+                f"got {rates.shape}"
+            )
+    return u, rates
+
+
 def _custom_derivatives(cl: ClosedLoop, x: np.ndarray, e: list):
     """Right-hand side under a :class:`CustomController`."""
     ctrl, gains, nominal = cl.custom
     q1, v1, q2, v2 = x[:, Q1], x[:, V1], x[:, Q2], x[:, V2]
     rows = x[:, PLANT_ROWS : PLANT_ROWS + ctrl.n_states]
     state = dict(q1=q1, dq1=v1, q2=q2, dq2=v2, controller=rows)
-    u, rates = ctrl.torque(state, tuple(e), nominal, gains)
+    out = ctrl.torque(state, tuple(e), nominal, gains)
+    u, rates = _torque_output(ctrl, out, q1.shape)
     Ip, Bp, Mglp, Jp, Kp, B2p = cl.plant
     dx = np.zeros_like(x)
     dx[:, Q1], dx[:, V1] = v1, link_acceleration(q1, v1, q2, Ip, Bp, Mglp, Kp)

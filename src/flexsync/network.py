@@ -15,7 +15,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 
-from flexsync._validation import check_finite
+from flexsync._validation import as_float_array, check_finite, number, seed_value
 
 if TYPE_CHECKING:  # networkx is imported by the conversions only (0.1 s at import)
     import networkx as nx
@@ -56,9 +56,18 @@ class Graph:
         Built sparse: memory and time grow with the number of edges, not ``N^2``.
         """
         n = _node_count(n_agents)
-        pairs = np.asarray(edges if isinstance(edges, np.ndarray) else list(edges), dtype=float)
-        pairs = pairs.reshape(-1, 2)
-        w = np.ones(len(pairs)) if weights is None else np.array(weights, dtype=float)
+        try:
+            listed = edges if isinstance(edges, np.ndarray) else list(edges)
+        except TypeError:
+            raise TypeError(f"edges must be (sender, receiver) pairs, got {edges!r}") from None
+        pairs = as_float_array(listed, "edges")
+        if pairs.size == 0:
+            pairs = pairs.reshape(0, 2)
+        if pairs.ndim != 2 or pairs.shape[1] != 2:
+            raise ValueError(
+                f"edges must be (sender, receiver) pairs, got an array of shape {pairs.shape}"
+            )
+        w = np.ones(len(pairs)) if weights is None else as_float_array(weights, "weights")
         if w.shape != (len(pairs),):
             raise ValueError(
                 f"weights must have one entry per edge ({len(pairs)}), got shape {w.shape}"
@@ -161,8 +170,10 @@ class Graph:
         """Random digraph: a directed cycle through a random permutation (so it is
         strongly connected) plus every other channel with probability ``p``."""
         n = _node_count(n_agents)
-        if not 0 <= p <= 1:
+        if not 0 <= number(p, "p") <= 1:
             raise ValueError(f"p must be in [0, 1], got {p!r}")
+        if not (seed is None or isinstance(seed, np.random.Generator)):
+            seed = seed_value(seed)
         rng = np.random.default_rng(seed)
         order = rng.permutation(n)
         a = (rng.random((n, n)) < p).astype(float)

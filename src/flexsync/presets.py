@@ -4,6 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from flexsync._validation import (
+    as_float_array,
+    check_finite,
+    positive_float,
+    positive_int,
+    seed_value,
+)
 from flexsync.arms import PlanarArms, two_link_arm
 from flexsync.controllers.paper import GAIN_NAMES, PaperController
 from flexsync.network import Graph
@@ -39,6 +46,7 @@ def paper_scenario(delay: float = 0.0, *, proposition: int | None = None, **over
         Scenario fields (``graph``, ``model``, ``q2_0``, ...) or controller gains
         (``lam1``, ``b1``, ...) to change.
     """
+    delay = positive_float(delay, "delay", allow_zero=True)
     plant, model = paper_robots()
     gain_overrides = {k: overrides.pop(k) for k in list(overrides) if k in GAIN_NAMES}
     if proposition is None:
@@ -54,13 +62,25 @@ def paper_scenario(delay: float = 0.0, *, proposition: int | None = None, **over
         delays=delay,
         name=f"paper, delay {delay:g} s",
     )
-    unknown = sorted(set(overrides) - set(fields) - {"q2_0", "dq1_0", "dq2_0", "channels"})
+    allowed = set(fields) | {"q2_0", "dq1_0", "dq2_0", "channels"}
+    unknown = sorted(set(overrides) - allowed)
     if unknown:
         raise TypeError(
             f"paper_scenario got unknown overrides {unknown}; allowed: Scenario fields "
-            f"{sorted(fields)} and controller gains {list(GAIN_NAMES)}"
+            f"{sorted(allowed)} and controller gains {list(GAIN_NAMES)}"
         )
     return Scenario(**{**fields, **overrides})
+
+
+def _interval(value, name: str) -> tuple[float, float]:
+    """A ``(low, high)`` pair of finite numbers with ``low <= high``."""
+    pair = as_float_array(value, name)
+    if pair.shape != (2,):
+        raise ValueError(f"{name} must be a pair (low, high), got {value!r}")
+    check_finite(pair, name)
+    if pair[0] > pair[1]:
+        raise ValueError(f"{name} must have low <= high, got {value!r}")
+    return float(pair[0]), float(pair[1])
 
 
 def ring_scenario(
@@ -73,12 +93,15 @@ def ring_scenario(
     (``Lambda_2 = 3`` for all) and ``b1 = 0.5``; the same ``delay`` [s] on every
     channel.
     """
+    n_agents = positive_int(n_agents, "n_agents")
+    delay = positive_float(delay, "delay", allow_zero=True)
+    q1_range = _interval(q1_range, "q1_range")
     plant, model = paper_robots()
     plant_n, model_n = (
         Robots.from_values(n_agents=n_agents, **{k: getattr(r, k)[1, 0] for k in PARAMETERS})
         for r in (plant, model)
     )
-    q1_0 = np.random.default_rng(seed).uniform(*q1_range, n_agents)
+    q1_0 = np.random.default_rng(seed_value(seed)).uniform(*q1_range, n_agents)
     controller = PaperController(proposition=2, lam1=1.5, lam2=3.0, kd1=0.25, kd2=0.5, b1=0.5)
     return Scenario(
         plant=plant_n,
@@ -130,7 +153,12 @@ def arm_scenario(
     where only the inertia is uncertain. Initial link
     angles are uniform in ``q1_range`` [rad] per joint, at rest, motors at the links.
     """
-    rng = np.random.default_rng(seed)
+    n_agents = positive_int(n_agents, "n_agents")
+    delay_range = _interval(delay_range, "delay_range")
+    q1_range = _interval(q1_range, "q1_range")
+    if np.ndim(lam2) == 1 and len(lam2) == 2:
+        lam2 = _interval(lam2, "lam2")
+    rng = np.random.default_rng(seed_value(seed))
     graph = Graph.random_strongly_connected(n_agents, p, seed=rng)
     base = two_link_arm(n_agents)
     shape = (n_agents, base.n_joints)

@@ -104,6 +104,8 @@ class Scenario:
             raise ValueError(
                 f"graph has {self.graph.n_agents} nodes but the plant has {shape[0]} robots"
             )
+        if isinstance(self.controller, CustomController):
+            _check_custom(self.controller)
         self.graph.require(self.controller.connectivity)
         delays = resolve_delays(self.delays, self.graph)
         if getattr(self.controller, "proposition", None) == 1 and np.any(delays > 0):
@@ -159,6 +161,20 @@ class Scenario:
         )
 
 
+def _check_custom(ctrl: CustomController) -> None:
+    """The class attributes a :class:`CustomController` declares."""
+    name = type(ctrl).__name__
+    if ctrl.packet not in ("link", "motor"):
+        raise ValueError(f'{name}.packet must be "link" or "motor", got {ctrl.packet!r}')
+    if ctrl.connectivity not in ("strong", "spanning_tree", "none"):
+        raise ValueError(
+            f'{name}.connectivity must be "strong", "spanning_tree" or "none", '
+            f"got {ctrl.connectivity!r}"
+        )
+    if isinstance(ctrl.n_states, bool) or not isinstance(ctrl.n_states, int) or ctrl.n_states < 0:
+        raise ValueError(f"{name}.n_states must be an integer >= 0, got {ctrl.n_states!r}")
+
+
 def resolve_channels(channels, graph: Graph) -> tuple | None:
     """One :class:`~flexsync.channels.Channel` or ``None`` per edge of ``graph``, or
     ``None`` when every channel is a constant delay."""
@@ -172,12 +188,17 @@ def resolve_channels(channels, graph: Graph) -> tuple | None:
         if unknown:
             raise ValueError(f"channels given for channels that do not exist: {unknown}")
         out = tuple(channels.get(pair) for pair in pairs)
-    else:
+    elif isinstance(channels, list | tuple):
         out = tuple(channels)
         if len(out) != graph.n_edges:
             raise ValueError(
                 f"channels must have one entry per channel ({graph.n_edges}), got {len(out)}"
             )
+    else:
+        raise TypeError(
+            "channels must be a Channel, a list with one Channel or None per channel, or a "
+            f"mapping {{(sender, receiver): Channel}}, got {channels!r}"
+        )
     for k, ch in enumerate(out):
         if ch is not None and not isinstance(ch, Channel):
             raise TypeError(f"channels[{k}] must be a Channel or None, got {type(ch).__name__}")

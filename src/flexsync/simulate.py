@@ -242,6 +242,12 @@ def _grid(scenario: Scenario, t_end, dt, order, save_every, solver, times=None) 
         if ch is None:
             continue
         least = ch.min_delay(t_end)
+        if least == 0 and not ch.held:
+            raise ValueError(
+                f"channels[{k}] has a zero delay (at some t <= t_end); a delayed channel "
+                "needs a delay of at least dt; for an instantaneous link leave the channel "
+                "None and give it the plain delay 0 (delays=...)"
+            )
         if least < dt and not (ch.held and least == 0):
             # a held packet without transport delay is exact at any dt; one that
             # arrives less than a step after it was sent is not (its jet is not stored)
