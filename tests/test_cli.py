@@ -300,3 +300,20 @@ def test_one_joint_commands_refuse_arms_with_exit_2(command, tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"flexsync {command}: " in err and 'robots.type = "arm"' in err
     assert "Traceback" not in err and not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["run", PAPER, "--out", "{tmp}/afile/sub"], "afile is a file, not a folder"),
+        (["compare", PAPER, "--t-end", "-1"], "--t-end: expected a number > 0, got -1"),
+        (["info", "{tmp}"], "a folder, not a result file"),
+        (["stability", PAPER, "--degree", "0", "--out", "{tmp}/st"], "--degree: expected a number"),
+    ],
+)
+def test_bad_command_line_input_exits_2_and_writes_nothing(tmp_path, capsys, args, message):
+    (tmp_path / "afile").write_text("")
+    args = [str(a).format(tmp=tmp_path) for a in args]
+    assert cli.main(args) == 2
+    assert message in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]

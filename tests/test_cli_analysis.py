@@ -51,3 +51,11 @@ def test_bundled_comparison_study_runs(tmp_path):
     text = (tmp_path / "comparison.md").read_text()
     assert text.count("| rigid (link) | diverged |") == 8  # non-collocated: always unstable
     assert text.count("| paper | success |") == 8
+
+
+def test_stability_command_can_skip_the_gain_map(tmp_path):
+    done = run_cli(
+        "stability", str(PAPER), "--delays", "0.5", "--no-gain-map", "--out", str(tmp_path)
+    )
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "spectrum.png").exists() and not list(tmp_path.glob("gain_map.*"))

@@ -272,3 +272,14 @@ def test_a_zero_delay_channel_says_to_use_the_plain_delay():
     sc = fs.paper_scenario(0.5).replace(channels=fs.ConstantDelay(0.0))
     with pytest.raises(ValueError, match=r"channels\[0\] has a zero delay .* plain delay 0"):
         fs.simulate(sc, t_end=0.5)
+
+
+def test_metrics_take_results_only():
+    with pytest.raises(TypeError, match="metrics.summary takes a flexsync Result, got dict"):
+        metrics.summary({})
+
+
+def test_writing_into_a_missing_folder_names_the_folder(tmp_path):
+    res = fs.simulate(fs.paper_scenario(0.5), t_end=0.1)
+    with pytest.raises(FileNotFoundError, match="the folder .*missing does not exist"):
+        res.to_netcdf(tmp_path / "missing" / "run.nc")

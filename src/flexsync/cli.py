@@ -80,6 +80,16 @@ def _refuse_overwrite(paths: list[Path], force: bool) -> None:
 def _check_out_dir(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a folder")
+    above = next((p for p in out.parents if p.exists()), None)
+    if above is not None and not above.is_dir():
+        raise UsageError(f"--out {out}: {above} is a file, not a folder")
+
+
+def _check_positive(**options) -> None:
+    """Refuse option values that must be > 0 (``None``: not given)."""
+    for name, value in options.items():
+        if value is not None and not value > 0:
+            raise UsageError(f"--{name.replace('_', '-')}: expected a number > 0, got {value:g}")
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -337,6 +347,8 @@ def _open_result(path: str):
     from flexsync.result import load_result
 
     p = Path(path)
+    if p.is_dir():
+        raise UsageError(f"{path}: a folder, not a result file (result.nc)")
     if not p.is_file():
         raise UsageError(f"{path}: no such file")
     try:
@@ -386,9 +398,7 @@ def _animate(args: argparse.Namespace) -> int:
         raise UsageError(f"--out: expected a .gif or .mp4 file, got {str(out)!r}")
     _check_out_dir(out.parent)
     _refuse_overwrite([out], args.force)
-    for name, value in (("--fps", args.fps), ("--speed", args.speed)):
-        if not value > 0:
-            raise UsageError(f"{name}: expected a number > 0, got {value:g}")
+    _check_positive(fps=args.fps, speed=args.speed)
     plant = None
     text = attrs.get("scenario")
     if text and str(text).lstrip().startswith("#"):
@@ -617,12 +627,17 @@ def _stability(args: argparse.Namespace) -> int:
     _one_joint_only(run, "stability", "flexsync.stability linearises one-joint robots only")
     out = Path(args.out or f"results/{Path(args.file).stem}-stability")
     _check_out_dir(out)
+    _check_positive(degree=args.degree, n_roots=args.n_roots)
+    created = not out.exists()
     try:
         paths = stability.stability_report(
-            run.scenario, delays=args.delays, out_dir=out, degree=args.degree, gains=None
-        )
+            run.scenario, delays=args.delays, out_dir=out, degree=args.degree,
+            n_roots=args.n_roots, gains=False if args.no_gain_map else None,
+        )  # fmt: skip
     except ValueError as exc:
-        raise UsageError(str(exc)) from exc
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()
+        raise UsageError(str(exc).replace("n_roots", "--n-roots")) from exc
     if args.json:
         print(Path(paths["summary_json"]).read_text())
     else:
@@ -642,11 +657,12 @@ def _compare(args: argparse.Namespace) -> int:
     unknown = [n for n in names if n not in known]
     if unknown or not names:
         raise UsageError(f"--controllers: expected names from {sorted(known)}, got {unknown}")
+    _check_positive(t_end=args.t_end)
     sim = run.simulation
     runs = compare.compare(
         run.scenario,
         {n: known[n] for n in names},
-        t_end=args.t_end or sim["t_end"],
+        t_end=sim["t_end"] if args.t_end is None else args.t_end,
         dt=sim["dt"],
         save_every=sim["save_every"],
     )
@@ -817,6 +833,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--delays", default="0:5:0.1", help="common delays to chart, START:STOP:STEP [s]"
     )
     stb.add_argument("--degree", type=int, default=None, help="discretisation degree")
+    stb.add_argument(
+        "--n-roots", type=int, default=None, help="roots to compute (needed for large networks)"
+    )
+    stb.add_argument(
+        "--no-gain-map", action="store_true", help="skip the gain map (the slowest part)"
+    )
     stb.add_argument("--out", help="output folder (default: results/<file>-stability)")
     stb.add_argument("--json", action="store_true", help="print the report as JSON")
     stb.set_defaults(func=_stability)

@@ -334,8 +334,7 @@ def _torque_output(ctrl, out, shape: tuple[int, int]) -> tuple[np.ndarray, np.nd
         rates = np.asarray(rates, dtype=float)
         if rates.shape != want:
             raise ValueError(
-                f"{name}: rates must have shape (agent, state, joint) = {want}, "
-                f"got {rates.shape}"
+                f"{name}: rates must have shape (agent, state, joint) = {want}, got {rates.shape}"
             )
     return u, rates
 

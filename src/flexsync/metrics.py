@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from flexsync._validation import positive_float
@@ -20,6 +22,23 @@ __all__ = [
 ]
 
 
+def _measure(func):
+    """A metric of a :class:`Result`: refuse anything else, and a result without samples."""
+
+    @functools.wraps(func)
+    def checked(result, *args, **kwargs):
+        if not isinstance(result, Result):
+            raise TypeError(
+                f"metrics.{func.__name__} takes a flexsync Result, got {type(result).__name__}"
+            )
+        if result.t.size == 0:
+            raise ValueError(f"metrics.{func.__name__}: the result holds no samples")
+        return func(result, *args, **kwargs)
+
+    return checked
+
+
+@_measure
 def disagreement(result: Result) -> np.ndarray:
     """``max_ij |q1_i - q1_j|`` over agents (and the largest over joints) [rad], shape (T,)."""
     # Agents first and contiguous: NumPy then reduces whole time rows at once, 3-4x
@@ -28,11 +47,13 @@ def disagreement(result: Result) -> np.ndarray:
     return (q1.max(axis=0) - q1.min(axis=0)).max(axis=-1)
 
 
+@_measure
 def consensus_value(result: Result) -> np.ndarray:
     """Mean final link angle over agents [rad], shape (n,)."""
     return result.q1[-1].mean(axis=0)
 
 
+@_measure
 def settling_time(result: Result, tol: float = 0.02) -> float:
     """First time [s] after which the disagreement stays below ``tol`` times its
     initial value; ``nan`` if it does not settle within the run."""
@@ -47,26 +68,31 @@ def _settling_time(t: np.ndarray, d: np.ndarray, tol: float) -> float:
     return float(t[last + 1]) if last + 1 < d.size else float("nan")
 
 
+@_measure
 def peak_effort(result: Result) -> np.ndarray:
     """``max_t |u_i|`` per robot (largest over joints) [N m], shape (N,)."""
     return np.abs(result.u).max(axis=(0, 2))
 
 
+@_measure
 def rms_effort(result: Result) -> np.ndarray:
     """Root-mean-square motor torque per robot over the run [N m], shape (N,)."""
     return np.sqrt(np.mean(result.u**2, axis=(0, 2)))
 
 
+@_measure
 def peak_deflection(result: Result) -> np.ndarray:
     """``max_t |q1_i - q2_i|`` per robot, the largest spring deflection [rad], (N,)."""
     return np.abs(result.q1 - result.q2).max(axis=(0, 2))
 
 
+@_measure
 def control_error_norm(result: Result) -> np.ndarray:
     """Euclidean norm of all control errors ``eps`` [rad/s], shape (T,)."""
     return np.sqrt(np.sum(result.eps**2, axis=(1, 2, 3)))
 
 
+@_measure
 def identity_residual(result: Result) -> np.ndarray:
     """Largest residual of the closed-loop identity (20) over agents, rows and joints
     [N m], shape (T,). Zero up to integration error when the nominal model equals the
@@ -74,6 +100,7 @@ def identity_residual(result: Result) -> np.ndarray:
     return np.abs(result.identity).max(axis=(1, 2, 3))
 
 
+@_measure
 def summary(result: Result, *, tol: float = 0.02) -> dict:
     """The figures a results table shows for one run (plain Python types)."""
     d = disagreement(result)
