@@ -131,13 +131,16 @@ def test_bad_output_times_are_named(times, message, solver):
 
 
 def test_divergence_names_time_and_agent():
-    # dt = 0.05 s is beyond RK4's stability for the stiffest joint (sqrt(K/J) = 88 1/s).
+    # dt = 0.05 s is beyond RK4's stability for the stiffest joint (spring mode 93.5 rad/s).
     sc = fs.paper_scenario(0.0)
     with pytest.raises(fs.SimulationError, match=r"diverged at t = [\d.]+ s: agent \d, joint 0"):
         fs.simulate(sc, t_end=10.0, dt=0.05)
     res = fs.simulate(sc, t_end=10.0, dt=0.05, throw=False)
     assert res.status == "diverged" and not res.ok
     assert res.t[-1] < 10.0 and np.all(np.isfinite(res.q1))
+    assert "sqrt(K (1/I + 1/J)) is up to 93.5 rad/s" in res.message
+    # the steps taken up to the failure, not the grid's 200
+    assert res.stats["n_steps"] == round(float(res.message.split("t = ")[1].split(" s")[0]) / 0.05)
 
 
 @pytest.mark.parametrize(

@@ -8,8 +8,10 @@ import numpy as np
 def as_agent_joint_array(value, name: str, *, shape: tuple[int, int] | None) -> np.ndarray:
     """A finite float array of shape ``(N, n)``.
 
-    With ``shape`` given, a scalar, an ``(N,)`` per-agent array or an ``(N, n)`` array
-    is accepted and broadcast; without it the value must already be 2-D.
+    With ``shape`` given, a scalar, an ``(N,)`` per-agent array, a ``(1, n)`` per-joint
+    row or an ``(N, n)`` array is accepted and broadcast (a flat list of length ``n`` is
+    read per joint unless ``n == N``, when it is per agent: write ``[[...]]`` to be
+    explicit); without ``shape`` the value must already be 2-D.
     """
     arr = as_float_array(value, name)
     if shape is None:
@@ -24,8 +26,9 @@ def as_agent_joint_array(value, name: str, *, shape: tuple[int, int] | None) -> 
             arr = arr[:, None]
         if arr.ndim > 2 or not _broadcastable(arr.shape, shape):
             raise ValueError(
-                f"{name} must be a scalar, a per-agent array of length {n_agents} or an "
-                f"array of shape {shape}, got shape {arr.shape}"
+                f"{name} must be a scalar, a per-agent array of length {n_agents}, a per-joint "
+                f"row [[...]] of length {n_joints} or an array of shape {shape}, got shape "
+                f"{arr.shape}"
             )
         arr = np.array(np.broadcast_to(arr, shape))
     check_finite(arr, name)

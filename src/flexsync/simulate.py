@@ -8,6 +8,7 @@ import numpy as np
 
 from flexsync import armloop
 from flexsync._validation import positive_float, positive_int
+from flexsync.arms import PlanarArms
 from flexsync.closedloop import (
     PLANT_ROWS,
     ClosedLoop,
@@ -306,6 +307,16 @@ def _integrate_reference(
     )
 
 
+def spring_rate(plant) -> np.ndarray:
+    """Natural frequency of each joint's link-spring-motor mode [rad/s] (for arms, with
+    each link's inertia about its own joint)."""
+    if isinstance(plant, PlanarArms):
+        inertia = plant.link_inertia + plant.mass * plant.com**2
+    else:
+        inertia = plant.inertia
+    return np.sqrt(plant.stiffness * (1 / inertia + 1 / plant.motor_inertia))
+
+
 def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
     times, states, signals, status, failed_time, failed_index, n_rhs = traj
     n, rows, joints = cl.x0.shape
@@ -315,6 +326,9 @@ def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
     np.subtract(signals["identity_link"], c_link, out=identity[:, :, 0])
     np.add(signals["identity_motor"], c_link, out=identity[:, :, 1])
     message = "completed"
+    n_steps = grid.n_steps
+    if status != "success":  # the steps taken up to the failure
+        n_steps = int(np.searchsorted(grid.times, failed_time, side="left"))
     if status != "success" and failed_index is None:  # the solver gave up, no state blew up
         message = f"simulation stopped at t = {failed_time:.6g} s, before t_end"
     elif status != "success":
@@ -324,7 +338,8 @@ def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
         message = (
             f"simulation diverged at t = {failed_time:.6g} s: agent {agent}, joint {joint}, "
             f"{what} left the bound |x| <= blowup. Likely causes: dt too large for the "
-            f"stiffest joint (sqrt(K/J) up to {np.sqrt(K / cl.model[3]).max():.3g} rad/s), "
+            f"stiffest joint (its spring mode sqrt(K (1/I + 1/J)) is up to "
+            f"{spring_rate(scenario.plant).max():.3g} rad/s; RK4 needs dt times it below 2.8), "
             "gains outside the proposition's conditions, or a delay the loop cannot "
             "tolerate with this nominal model."
         )
@@ -345,7 +360,7 @@ def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
         message=message,
         stats=dict(
             solver=solver,
-            n_steps=grid.n_steps,
+            n_steps=n_steps,
             n_rhs=int(n_rhs),
             wall_s=wall,
             dt=grid.dt,

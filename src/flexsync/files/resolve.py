@@ -39,7 +39,7 @@ from flexsync.files.schema import (
 )
 from flexsync.network import Graph, resolve_delays
 from flexsync.scenario import Scenario
-from flexsync.simulate import default_discontinuity_order
+from flexsync.simulate import default_discontinuity_order, spring_rate
 from flexsync.solvers.grid import check_output_times
 
 
@@ -749,13 +749,13 @@ def _check_simulation(sim: dict, scenario: Scenario, problems: Problems) -> None
             "simulation.dt",
             f"must be <= the smallest nonzero delay ({positive.min():g} s), got {dt:g} s",
         )
-    omega = float(np.sqrt(scenario.plant.stiffness / scenario.plant.motor_inertia).max())
+    omega = float(spring_rate(scenario.plant).max())
     if dt * omega > RK4_LIMIT:
         problems.add(
             "simulation.dt",
-            f"{dt:g} s is too large for the stiffest joint: sqrt(K/J) = {omega:.3g} rad/s "
-            f"puts dt * sqrt(K/J) = {dt * omega:.3g} outside RK4's stability region; "
-            f"use dt <= {RK4_LIMIT / omega:.3g} s",
+            f"{dt:g} s is too large for the stiffest joint: its spring mode "
+            f"sqrt(K (1/I + 1/J)) = {omega:.3g} rad/s puts dt * omega = {dt * omega:.3g} "
+            f"outside RK4's stability region; use dt <= {RK4_LIMIT / omega:.3g} s",
         )
     problems.stop_if_any()
     steps = t_end / dt

@@ -34,7 +34,8 @@ MAX_JOINTS = 64
 MAX_STEPS = 100_000_000
 MAX_RECORD_BYTES = 8 * 2**30
 MAX_BREAKPOINT_WORK = 20_000_000
-#: ``dt * sqrt(K / J)`` above this lies outside RK4's stability region (radius 2.96).
+#: ``dt * sqrt(K (1/I + 1/J))`` (the joint's spring mode) above this lies outside RK4's
+#: stability region (radius 2.96).
 RK4_LIMIT = 3.0
 #: Signals that can be plotted (``flexsync.plots.SIGNALS``), and figure formats.
 SIGNAL_NAMES = ("q1", "q2", "e1", "tracking", "eps1", "eps2", "u")
