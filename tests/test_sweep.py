@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -480,3 +481,27 @@ def test_bundled_delay_sweep_settles_slower_with_longer_delays(tmp_path):
     settle = ds["settling_time_s"].sel({"controller.b1": 1.0}).values
     finite = settle[~np.isnan(settle)]
     assert finite[-1] > 10 * finite[0] and not math.isnan(settle[20])
+
+
+@pytest.mark.parametrize(
+    "base, axes, kwargs, error, message",
+    [
+        ("scenario", {"delays": [0.1]}, dict(seed="x"), TypeError, "seed must be an integer"),
+        ("scenario", 5, {}, TypeError, "axes must be a mapping"),
+        (5, {"delays": [0.1]}, {}, TypeError, "base must be a Scenario"),
+        ("scenario", {"delays": [0.1]}, dict(batch_size=0), ValueError, "batch_size must be"),
+        ("scenario", {"delays": [0.1]}, dict(simulation={"tend": 0.1}), ValueError, "['tend']"),
+        (
+            "scenario",
+            {"delays": [0.1]},
+            dict(simulation={"t_end": -1.0}),
+            ValueError,
+            "simulation.t_end: expected a number > 0, got -1",
+        ),
+    ],
+)
+def test_sweep_arguments_are_checked_before_any_run(base, axes, kwargs, error, message):
+    base = flexsync.paper_scenario(0.5) if base == "scenario" else base
+    kwargs.setdefault("simulation", {"t_end": 0.1})
+    with pytest.raises(error, match=re.escape(message)):
+        flexsync.sweep(base, axes, **kwargs)

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from pydantic import ValidationError
 
 from flexsync.channels import Sampled, SineDelay, SwitchingDelay
 from flexsync.controllers.baselines import MotorPD, RigidConsensus
@@ -19,6 +20,7 @@ from flexsync.scenario import Scenario
 
 if TYPE_CHECKING:
     from flexsync.files.read import ScenarioRun
+from flexsync.files.errors import ScenarioFileError
 from flexsync.files.overrides import as_plain
 from flexsync.files.resolve import build_channels, resolved_simulation
 from flexsync.files.schema import (
@@ -31,6 +33,7 @@ from flexsync.files.schema import (
     OutputSpec,
     SimulationSpec,
 )
+from flexsync.files.schema_errors import issue_from_pydantic
 
 
 def scenario_document(
@@ -68,13 +71,13 @@ def scenario_document(
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
     sim = dict(simulation or {})
-    if "t_end" not in sim:
-        raise ValueError("simulation must give t_end, the final time [s]")
     unknown = sorted(set(sim) - set(SIMULATION_FIELDS))
     if unknown:
         raise ValueError(f"simulation has unknown keys {unknown}; allowed: {SIMULATION_FIELDS}")
-    sim = resolved_simulation(SimulationSpec.model_validate(as_plain(sim, "simulation")))
-    out = OutputSpec.model_validate(as_plain(output or {}, "output")).model_dump()
+    if "t_end" not in sim:
+        raise ValueError("simulation must give t_end, the final time [s]")
+    sim = resolved_simulation(_validated(SimulationSpec, sim, "simulation"))
+    out = _validated(OutputSpec, output or {}, "output").model_dump()
     sc = scenario
     if not isinstance(sc.controller, PaperController | RigidConsensus | MotorPD):
         raise TypeError(
@@ -134,6 +137,17 @@ def scenario_document(
     if channel_table is not None:
         doc["channels"] = channel_table
     return doc
+
+
+def _validated(model, value, section: str):
+    """``model`` validated from ``value``; problems as a :class:`ScenarioFileError` that
+    names the fields (``simulation.t_end``), not pydantic's report."""
+    try:
+        return model.model_validate(as_plain(value, section))
+    except ValidationError as exc:
+        errors = exc.errors(include_url=False)
+        issues = [issue_from_pydantic({**e, "loc": (section, *e["loc"])}) for e in errors]
+        raise ScenarioFileError(issues, None) from None
 
 
 def robot_type(scenario: Scenario) -> str:

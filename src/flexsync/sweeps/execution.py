@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from flexsync import files
+from flexsync._validation import positive_int, seed_value
 from flexsync.sweeps.definition import Sweep, as_plain, from_document
 from flexsync.sweeps.errors import SweepError, SweepExecutionError
 from flexsync.sweeps.store import PARTS, Store, read_manifest, read_rows, to_dataset
@@ -228,8 +229,10 @@ def run(
     -------
     SweepStats
     """
-    if workers is not None and (type(workers) is not int or workers < 1):
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    if workers is not None:
+        positive_int(workers, "workers")
+    if batch_size is not None:
+        positive_int(batch_size, "batch_size")
     store = Store(Path(out), plan)
     done_before = store.open()
     stats = SweepStats(n_runs=plan.n_runs, skipped=int(done_before.size))
@@ -401,6 +404,17 @@ def sweep(
     """
     from flexsync.scenario import Scenario
 
+    seed = seed_value(seed)
+    if not isinstance(base, Scenario | files.ScenarioRun | str | os.PathLike | Mapping):
+        raise TypeError(
+            "base must be a Scenario, a ScenarioRun, a scenario file's path or its document, "
+            f"got {type(base).__name__}"
+        )
+    if not isinstance(axes, Mapping | list | tuple):
+        raise TypeError(
+            "axes must be a mapping {path: values} or a list of axis tables, "
+            f"got {type(axes).__name__}"
+        )
     overrides = dict(overrides or {})
     if isinstance(base, Scenario):
         sim = dict(simulation or {})
