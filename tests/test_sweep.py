@@ -19,6 +19,7 @@ import pandas as pd
 import pytest
 
 import flexsync
+import flexsync as fs
 from flexsync import cli, files, metrics
 from flexsync.sweeps import (
     SweepError,
@@ -501,7 +502,7 @@ def test_bundled_delay_sweep_settles_slower_with_longer_delays(tmp_path):
     ],
 )
 def test_sweep_arguments_are_checked_before_any_run(base, axes, kwargs, error, message):
-    base = flexsync.paper_scenario(0.5) if base == "scenario" else base
+    base = fs.paper_scenario(0.5) if base == "scenario" else base
     kwargs.setdefault("simulation", {"t_end": 0.1})
     with pytest.raises(error, match=re.escape(message)):
-        flexsync.sweep(base, axes, **kwargs)
+        fs.sweep(base, axes, **kwargs)
