@@ -317,3 +317,15 @@ def test_bad_command_line_input_exits_2_and_writes_nothing(tmp_path, capsys, arg
     assert cli.main(args) == 2
     assert message in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
+
+
+def test_validate_checks_sweep_files_too(tmp_path, capsys):
+    assert cli.main(["validate", str(EXAMPLES / "delay-sweep.toml")]) == 0
+    assert "valid sweep 'delay sweep, paper network': 204 runs" in capsys.readouterr().out
+    bad = tmp_path / "bad-sweep.toml"
+    (tmp_path / "paper.toml").write_text(PAPER.read_text())  # its base
+    text = (EXAMPLES / "delay-sweep.toml").read_text()
+    bad.write_text(text.replace('path = "delays"', 'path = "delays"\nvalus = [1]', 1))
+    assert 'path = "delays"' in text
+    assert cli.main(["validate", str(bad)]) == 2
+    assert "valus" in capsys.readouterr().err

@@ -295,8 +295,11 @@ def _controller_text(sc) -> str:
 
 
 def _validate(args: argparse.Namespace) -> int:
+    from flexsync import files
     from flexsync.files import robot_type
 
+    if _is_sweep(files.load_document(args.file)):
+        return _validate_sweep(args)
     run = _load(args)
     sc = run.scenario
     if args.resolved:
@@ -326,6 +329,32 @@ def _validate(args: argparse.Namespace) -> int:
             f"{sc.graph.n_edges} channels, {_delays_text(sc)}, {_controller_text(sc)}; "
             f"t_end = {sim['t_end']:g} s, dt = {sim['dt']:g} s, solver {sim['solver']}"
         )
+    return EXIT_OK
+
+
+def _is_sweep(document: dict) -> bool:
+    """A sweep file has a ``base`` and ``axes`` (docs/sweeps.md); a scenario file neither."""
+    return "base" in document or "axes" in document
+
+
+def _validate_sweep(args: argparse.Namespace) -> int:
+    from flexsync.sweeps import load_sweep
+
+    if args.set or args.resolved:
+        raise UsageError(f"--set and --resolved take scenario files; {args.file} is a sweep file")
+    plan = load_sweep(args.file)
+    info = {
+        "ok": True,
+        "file": args.file,
+        "sweep": plan.name,
+        "n_runs": plan.n_runs,
+        "dims": dict(zip(plan.dims, plan.shape, strict=True)),
+    }
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        dims = " x ".join(f"{d} ({n})" for d, n in info["dims"].items())
+        print(f"{args.file}: valid sweep {plan.name!r}: {plan.n_runs} runs over {dims}")
     return EXIT_OK
 
 
