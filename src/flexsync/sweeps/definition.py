@@ -486,13 +486,27 @@ def _path_problems(path: str) -> list[str]:
     return []
 
 
+#: pydantic's names of union branches in an error's location (not keys of the file).
+_BRANCHES = {"int", "str", "float", "bool", "list", "dict", "none"}
+
+
 def _issues(exc: ValidationError, prefix: tuple) -> list[files.Issue]:
-    out = []
+    """One issue per field path; of a union's branches, the one for the value's type."""
+    found: dict[str, list[dict]] = {}
     for e in exc.errors(include_url=False):
-        loc = list(prefix) + [p for p in e["loc"] if not (isinstance(p, str) and "[" in p)]
+        loc = list(prefix) + [
+            p
+            for p in e["loc"]
+            if not (isinstance(p, str) and ("[" in p or "-" in p or p in _BRANCHES))
+        ]
         path = ""
         for p in loc:
             path += f"[{p}]" if isinstance(p, int) else (f".{p}" if path else str(p))
+        found.setdefault(path, []).append(e)
+    out = []
+    for path, errors in found.items():
+        fitting = [e for e in errors if not e["type"].endswith("_type")] or errors
+        e = fitting[0]
         if e["type"] == "extra_forbidden":
             msg = f"unknown key {str(e['loc'][-1])!r}"
         elif e["type"] == "missing":
