@@ -38,6 +38,8 @@ from flexsync.sweeps.spec import (
     ZipAxis,
 )
 
+#: Most values a linspace or geomspace axis may have.
+MAX_GRID_POINTS = 10_000_000
 _EXECUTION_ONLY = ("batch_size",)
 
 
@@ -417,8 +419,13 @@ def _grid_values(member, where) -> tuple[list, list[files.Issue]]:
     if form == "values":
         return list(member.values), []
     start, stop, num = getattr(member, form)
-    if num != int(num) or not 1 <= num <= 10_000_000:
-        return [], [files.Issue(f"{where}.{form}[2]", f"expected a whole count >= 1, got {num!r}")]
+    if num != int(num) or not 1 <= num <= MAX_GRID_POINTS:
+        return [], [
+            files.Issue(
+                f"{where}.{form}[2]",
+                f"expected a whole count from 1 to {MAX_GRID_POINTS:.0e}, got {num!r}",
+            )
+        ]
     if form == "geomspace" and (start <= 0 or stop <= 0):
         return [], [files.Issue(f"{where}.geomspace", "start and stop must be > 0")]
     fn = np.linspace if form == "linspace" else np.geomspace
