@@ -1,0 +1,276 @@
+"""Figures of the stability analysis and the report folder (what ``flexsync stability``
+writes)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from flexsync.scenario import Scenario
+from flexsync.stability.linearisation import check_scenario, linearisation
+from flexsync.stability.report import StabilityReport, analyse, analyse_system, jsonable
+from flexsync.stability.scans import as_values, first_crossing, gain_map, gain_names
+
+
+def _pyplot():
+    from flexsync import plots  # matplotlib (Agg) on first use only
+
+    return plots.plt
+
+
+def plot_spectrum(report: StabilityReport, ax=None):
+    """The roots of ``report`` in the complex plane; returns ``ax``."""
+    plt = _pyplot()
+    ax = ax or plt.gca()
+    styles = {
+        "visible": dict(marker="o", color="C0", label="shows in the disagreement"),
+        "hidden": dict(marker="x", color="0.5", label="hidden (no link disagreement)"),
+        "consensus": dict(marker="*", color="C3", s=120, label="consensus mode (set aside)"),
+    }
+    for kind, style in styles.items():
+        z = report.roots[report.kind == kind]
+        if z.size:
+            ax.scatter(z.real, z.imag, zorder=3, **{"s": 25, **style})
+    if np.isfinite(report.dominant_root.real):
+        z = report.dominant_root
+        ax.scatter(
+            [z.real] * 2,
+            [z.imag, -z.imag],
+            s=160,
+            facecolors="none",
+            edgecolors="k",
+            zorder=4,
+            label=f"dominant: rate {report.rate:.4g} 1/s",
+        )
+    ax.axvline(0.0, color="k", lw=0.8)
+    finite = report.roots[np.isfinite(report.roots)]
+    if finite.size:
+        left, right = float(finite.real.min()), float(finite.real.max())
+        span = max(right - left, 1e-3)
+        ax.set_xlim(left - 0.05 * span, max(right, 0.0) + 0.15 * span)
+    ax.set_xlabel("Re $\\lambda$ [1/s]")
+    ax.set_ylabel("Im $\\lambda$ [rad/s]")
+    ax.set_title(f"{report.name}: rightmost {report.roots.size} roots (degree {report.degree})")
+    ax.legend(fontsize="small", loc="best")
+    ax.grid(alpha=0.3)
+    return ax
+
+
+def plot_rate_against_delay(delays, rates, ax=None, *, margin: float | None = None):
+    """Rate [1/s] against the common delay [s]; a log axis when every rate is positive."""
+    plt = _pyplot()
+    ax = ax or plt.gca()
+    delays, rates = np.asarray(delays, float), np.asarray(rates, float)
+    ax.plot(delays, rates, "o-", ms=3)
+    if np.all(rates > 0):
+        ax.set_yscale("log")
+    else:
+        ax.axhline(0.0, color="k", lw=0.8)
+    if margin is not None:
+        ax.axvline(margin, color="C3", ls="--", label=f"delay margin {margin:.6g} s")
+        ax.legend(fontsize="small")
+    ax.set_xlabel("delay on every channel [s]")
+    ax.set_ylabel("convergence rate of the disagreement [1/s]")
+    ax.grid(alpha=0.3, which="both")
+    return ax
+
+
+def plot_gain_map(values_a, values_b, rates, gain_a: str, gain_b: str, ax=None, *, mark=None):
+    """Map of the rate over two gains, the stability boundary (rate 0) as a contour."""
+    plt = _pyplot()
+    ax = ax or plt.gca()
+    va, vb, rates = np.asarray(values_a, float), np.asarray(values_b, float), np.asarray(rates)
+    mesh = ax.pcolormesh(vb, va, rates, shading="nearest", cmap="viridis")
+    ax.figure.colorbar(mesh, ax=ax, label="convergence rate [1/s]")
+    if rates.min() < 0 < rates.max() and min(va.size, vb.size) > 1:
+        ax.contour(vb, va, rates, levels=[0.0], colors="w", linewidths=1.5)
+    if mark is not None:
+        ax.plot([mark[1]], [mark[0]], "r+", ms=14, mew=2, label="scenario's gains")
+        ax.legend(fontsize="small")
+    ax.set_xlabel(gain_b)
+    ax.set_ylabel(gain_a)
+    return ax
+
+
+def parse_delays(text: str) -> np.ndarray:
+    """Delays from a command-line string [s]: ``"0:5:0.05"`` (start:stop:step, stop
+    included), ``"0,0.5,2.5"`` or ``"2.5"``."""
+    if not isinstance(text, str) or not text.strip():
+        raise ValueError(f"delays must be 'start:stop:step', 'a,b,c' or a number, got {text!r}")
+    try:
+        if ":" in text:
+            parts = [float(p) for p in text.split(":")]
+            if len(parts) != 3:
+                raise ValueError
+            start, stop, step = parts
+            if not step > 0 or stop < start:
+                raise ValueError
+            count = int(math.floor((stop - start) / step + 1e-9)) + 1
+            values = start + step * np.arange(count)
+        else:
+            values = np.array([float(p) for p in text.split(",")])
+    except ValueError:
+        raise ValueError(
+            f"delays must be 'start:stop:step' (step > 0, stop >= start), 'a,b,c' or a "
+            f"number, got {text!r}"
+        ) from None
+    if np.any(values < 0) or not np.all(np.isfinite(values)):
+        raise ValueError(f"delays must be finite and >= 0, got {text!r}")
+    return np.round(values, 12)
+
+
+DEFAULT_DELAYS = "0:5:0.1"
+
+
+def _resolve_gain_grid(scenario: Scenario, gains):
+    """``(gain_a, values_a, gain_b, values_b)`` for :func:`stability_report`, or False."""
+    if gains is False:
+        return False
+    if gains is None:
+        if "lam1" not in scenario.gains:  # not the paper's law: no default map
+            return False
+        second = "b1" if getattr(scenario.controller, "proposition", 2) == 2 else "kd1"
+        return ("lam1", np.linspace(0.5, 3.0, 6), second, np.linspace(0.0, 1.0, 6))
+    if not (isinstance(gains, tuple | list) and len(gains) == 4):
+        raise ValueError(
+            f"gains must be (gain_a, values_a, gain_b, values_b), None or False, got {gains!r}"
+        )
+    gain_a, values_a, gain_b, values_b = gains
+    allowed = gain_names(scenario)
+    for name, gain in (("gains[0] (gain_a)", gain_a), ("gains[2] (gain_b)", gain_b)):
+        if gain not in allowed:
+            raise ValueError(f"{name} must be one of {allowed}, got {gain!r}")
+    return (
+        gain_a,
+        as_values(values_a, "gains[1] (values_a)"),
+        gain_b,
+        as_values(values_b, "gains[3] (values_b)"),
+    )
+
+
+def stability_report(
+    scenario: Scenario,
+    *,
+    delays=DEFAULT_DELAYS,
+    out_dir="results/stability",
+    gains=None,
+    t_max: float | None = None,
+    q_c=None,
+    degree: int | None = None,
+    n_roots: int | None = None,
+) -> dict[str, Path]:
+    """Figures and a JSON summary of the stability of ``scenario``, written to ``out_dir``.
+
+    Writes ``spectrum``, ``rate_against_delay`` and ``gain_map`` as PNG and PDF, and
+    ``stability.json`` (the :class:`StabilityReport`, the chart, the delay margin and the
+    gain map).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    delays : str or array_like of float
+        Common delays of the chart [s]; a string as :func:`parse_delays` reads it
+        (default ``"0:5:0.1"``). The chart always includes 0.
+    out_dir : str or Path
+        Output folder (created).
+    gains : tuple (gain_a, values_a, gain_b, values_b), False or None
+        The gain map; ``None``: ``lam1`` in 0.5..3 against ``b1`` in 0..1 (``kd1`` in
+        0..1 under Proposition 1), 6 x 6 points, at the scenario's delays (no map for a
+        controller without ``lam1``). ``False``: no map.
+    t_max : float, optional
+        Largest delay [s] searched for a margin; default the largest delay of the chart.
+        The margin is found on the chart's points, then narrowed.
+    q_c, degree, n_roots
+        As in :func:`analyse`.
+
+    Returns
+    -------
+    dict of str to Path
+        ``spectrum_png``, ``spectrum_pdf``, ``rate_png``, ``rate_pdf``, ``gain_map_png``,
+        ``gain_map_pdf`` (absent with ``gains=False``), ``summary_json``.
+    """
+    check_scenario(scenario)
+    gains = _resolve_gain_grid(scenario, gains)
+    plt = _pyplot()
+    grid = parse_delays(delays) if isinstance(delays, str) else as_values(delays, "delays")
+    if np.any(grid < 0):
+        raise ValueError(f"delays must be >= 0, got {grid[grid < 0][0]!r}")
+    grid = np.unique(np.concatenate([[0.0], grid]))  # the margin scan starts at 0
+    if t_max is not None:
+        if not (isinstance(t_max, int | float) and np.isfinite(t_max) and t_max > 0):
+            raise ValueError(f"t_max must be a finite positive delay [s], got {t_max!r}")
+        grid = np.unique(np.concatenate([grid, np.linspace(0.0, float(t_max), 26)]))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    report = analyse(scenario, q_c=q_c, degree=degree, n_roots=n_roots)
+    lin = linearisation(scenario, q_c)
+
+    def at(t: float) -> StabilityReport:
+        return analyse_system(
+            lin,
+            lin.system(float(t)),
+            degree=degree,
+            n_roots=n_roots,
+            zero_tol=1e-8,
+            settle=0.02,
+            warn_stacklevel=4,
+        )
+
+    chart = [at(t) for t in grid]
+    rates = np.array([r.rate for r in chart])
+    abscissae = np.array([r.abscissa for r in chart])
+    margin = first_crossing(lambda t: at(t).abscissa, grid, abscissae, 1e-8)
+    paths: dict[str, Path] = {}
+
+    from flexsync import plots
+
+    def save(fig, stem: str, key: str) -> None:
+        fig.tight_layout()
+        for path in plots.save(fig, out / stem):
+            paths[f"{key}_{path.suffix[1:]}"] = path
+
+    fig, ax = plt.subplots(figsize=(7, 5))
+    plot_spectrum(report, ax)
+    save(fig, "spectrum", "spectrum")
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    plot_rate_against_delay(grid, rates, ax, margin=margin)
+    ax.set_title(f"{scenario.name}: rate against a common delay")
+    save(fig, "rate_against_delay", "rate")
+    summary = {
+        "report": report.to_dict(),
+        "chart": {"delays_s": grid, "rate_per_s": rates, "abscissa_per_s": abscissae},
+        "delay_margin_s": margin,
+        "delay_margin_searched_up_to_s": float(grid[-1]),
+    }
+    if gains is not False:
+        gain_a, values_a, gain_b, values_b = gains
+        table = gain_map(
+            scenario,
+            gain_a=gain_a,
+            values_a=values_a,
+            gain_b=gain_b,
+            values_b=values_b,
+            q_c=q_c,
+            degree=degree,
+            n_roots=n_roots,
+        )
+        current = [np.asarray(scenario.gains[g]) for g in (gain_a, gain_b)]
+        mark = [float(c.flat[0]) for c in current] if all(np.ptp(c) == 0 for c in current) else None
+        fig, ax = plt.subplots(figsize=(6.5, 5))
+        plot_gain_map(values_a, values_b, table, gain_a, gain_b, ax, mark=mark)
+        ax.set_title(f"{scenario.name}: rate over {gain_a} and {gain_b}")
+        save(fig, "gain_map", "gain_map")
+        summary["gain_map"] = {
+            "gain_a": gain_a,
+            "values_a": values_a,
+            "gain_b": gain_b,
+            "values_b": values_b,
+            "rate_per_s": table,
+        }
+    path = out / "stability.json"
+    path.write_text(json.dumps(jsonable(summary), indent=2) + "\n")
+    paths["summary_json"] = path
+    return paths

@@ -1,0 +1,395 @@
+"""The exact linearisation of the closed loop about its consensus equilibrium (complex
+step on the one description of the dynamics)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+import scipy.sparse
+import scipy.sparse.linalg
+
+from flexsync.closedloop import ClosedLoop, derivatives, transmitted
+from flexsync.robots import Robots
+from flexsync.scenario import Scenario
+from flexsync.stability.system import SparseDelaySystem
+
+#: Rows of the linear state per agent and joint (a controller without states, such as
+#: a baseline law, has the first four only).
+ROW_NAMES = ("q1", "dq1", "q2", "dq2", "sigma")
+Q1, V1, Q2, V2, SIG = range(5)
+#: Complex step: Jacobian = Im f(x + i h e_k) / h, exact to rounding for h this small.
+_H = 1e-30
+_EQUILIBRIUM_TOL = 1e-10
+
+
+# ---------------------------------------------------------------------------
+# The reduced state: (q1, q1', q2, q2', sigma) per agent and joint.
+
+
+class _Reduction:
+    """Maps between the closed loop's state and the linear state.
+
+    The integrals ``s1, s2`` (identity checks only) are dropped, and so is the
+    placeholder row of a controller without states. The two-state realisation
+    ``(zeta, z)`` enters the dynamics only through ``sigma = zeta + Lambda_2 z``; it is
+    represented by ``zeta = sigma, z = 0`` and its ``sigma' = zeta' + Lambda_2 z'``.
+    These facts are verified on the Jacobians (:func:`_check_reduction`).
+    """
+
+    def __init__(self, cl: ClosedLoop, n_states: int):
+        self.cl = cl
+        self.n_states = int(n_states)
+        self.two_state = self.n_states == 2
+        self.lam2 = cl.gains[1]
+        self.rows = 4 + min(self.n_states, 1)
+        self.shape = (cl.n_agents, self.rows, cl.n_joints)
+
+    def embed(self, r: np.ndarray) -> np.ndarray:
+        cl = self.cl
+        x = np.zeros((cl.n_agents, cl.n_rows, cl.n_joints), dtype=r.dtype)
+        x[:, : self.rows] = r
+        return x
+
+    def project(self, dx: np.ndarray) -> np.ndarray:
+        out = dx[:, : self.rows].copy()
+        if self.two_state:
+            out[:, SIG] = dx[:, SIG] + self.lam2 * dx[:, SIG + 1]
+        return out
+
+
+#: (unknowns, equations) of the equilibrium by rows of the linear state: the motor angle
+#: solves ``q1'' = 0`` (true plant), the controller state ``sigma' = 0``.
+_EQUILIBRIUM_ROWS = {5: ((Q2, SIG), (V1, SIG)), 4: ((Q2,), (V1,))}
+
+
+def _reduction(scenario: Scenario) -> _Reduction:
+    cl = ClosedLoop.from_scenario(scenario)
+    return _Reduction(cl, getattr(scenario.controller, "n_states", cl.n_rows - 6))
+
+
+def _rhs(red: _Reduction, r: np.ndarray, received: np.ndarray) -> np.ndarray:
+    """Linear-state derivative at ``r`` with the channels delivering ``received``."""
+    return red.project(derivatives(red.cl, red.embed(r), received)[0])
+
+
+def _at_rest_received(red: _Reduction, r: np.ndarray) -> np.ndarray:
+    """What the channels deliver when everyone has been at ``r`` for ever."""
+    return transmitted(red.cl, red.embed(r))[red.cl.senders]
+
+
+def _local_jacobian(red: _Reduction, r: np.ndarray, received: np.ndarray, rows) -> np.ndarray:
+    """``d f_i / d r_i[rows]`` with the received jets held: shape (N, 5, n, len(rows), n).
+
+    One complex evaluation per (row, joint) perturbs that entry of every agent at once:
+    agent ``i``'s derivative depends on its own state and its received jets only.
+    """
+    n_agents, _, n = red.shape
+    out = np.empty((n_agents, red.rows, n, len(rows), n))
+    rec = received.astype(complex)
+    for a, row in enumerate(rows):
+        for j in range(n):
+            rc = r.astype(complex)
+            rc[:, row, j] += 1j * _H
+            out[:, :, :, a, j] = _rhs(red, rc, rec).imag / _H
+    return out
+
+
+def _check_reduction(red: _Reduction, r: np.ndarray, received: np.ndarray) -> None:
+    """The dropped directions (``s1, s2``, a placeholder controller row, ``z - zeta /
+    Lambda_2``) must not feed back."""
+    cl = red.cl
+    x = red.embed(r).astype(complex)
+    rec = received.astype(complex)
+    directions = [cl.n_rows - 2, cl.n_rows - 1] + list(range(red.rows, cl.n_rows - 2))
+    if red.two_state:
+        directions = [d for d in directions if d != SIG + 1] + [None]
+    for row in directions:
+        xc = x.copy()
+        if row is None:  # zeta -> zeta - Lambda_2 d, z -> z + d leaves sigma unchanged
+            xc[:, SIG] -= 1j * _H * red.lam2
+            xc[:, SIG + 1] += 1j * _H
+        else:
+            xc[:, row] += 1j * _H
+        effect = np.abs(red.project(derivatives(cl, xc, rec)[0]).imag / _H).max()
+        if effect > 1e-8:
+            raise RuntimeError(
+                "internal: a state dropped from the linearisation feeds back into the "
+                f"closed loop (effect {effect:.3g}); flexsync.closedloop changed?"
+            )
+
+
+def _resolve_qc(scenario: Scenario, q_c) -> np.ndarray:
+    n = scenario.n_joints
+    if q_c is None or (isinstance(q_c, str) and q_c == "mean"):
+        return np.asarray(scenario.q1_0, dtype=float).mean(axis=0)
+    if isinstance(q_c, str):
+        if q_c != "simulate":
+            raise ValueError(
+                f"q_c must be a number, an (n,) array, 'mean' or 'simulate', got {q_c!r}"
+            )
+        from flexsync.simulate import simulate
+
+        t_end = 60.0 + 100.0 * scenario.max_delay
+        result = simulate(scenario, t_end=t_end, save_every=1000)
+        return result.q1[-1].mean(axis=0)
+    try:
+        arr = np.array(q_c, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"q_c must be numeric, got {q_c!r}") from exc
+    if arr.ndim > 1 or (arr.ndim == 1 and arr.shape != (n,)):
+        raise ValueError(f"q_c must be a scalar or an array of shape ({n},), got shape {arr.shape}")
+    arr = np.broadcast_to(arr, (n,)).astype(float)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"q_c must be finite, got {q_c!r}")
+    return arr
+
+
+def _equilibrium(red: _Reduction, q_c: np.ndarray) -> np.ndarray:
+    """The consensus equilibrium in linear-state coordinates, shape (N, 5, n).
+
+    Links at ``q_c``, at rest; the motor angles and the controller state solve
+    ``q1'' = 0`` (true plant) and ``sigma' = 0`` by Newton's method on the closed loop
+    itself; every other entry of the derivative is then checked to vanish.
+    """
+    n_agents, _, n = red.shape
+    r = np.zeros(red.shape)
+    r[:, Q1] = q_c
+    r[:, Q2] = q_c
+    unknowns, equations = _EQUILIBRIUM_ROWS[red.rows]
+    for _ in range(20):
+        received = _at_rest_received(red, r)
+        f = _rhs(red, r, received)
+        g = f[:, equations].transpose(0, 2, 1).reshape(n_agents, -1)
+        jac = _local_jacobian(red, r, received, unknowns)[:, equations]
+        k = len(unknowns)
+        jac = jac.transpose(0, 2, 1, 4, 3).reshape(n_agents, k * n, k * n)
+        step = np.linalg.solve(jac, g[..., None])[..., 0].reshape(n_agents, n, k)
+        r[:, unknowns] -= step.transpose(0, 2, 1)
+        if np.abs(step).max() <= 1e-15 * (1.0 + np.abs(r).max()):
+            break
+    received = _at_rest_received(red, r)
+    f = _rhs(red, r, received)
+    scale = 1.0 + np.abs(f).max(initial=0.0) + np.abs(r).max()
+    bad = np.abs(f) > _EQUILIBRIUM_TOL * scale
+    if np.any(bad):
+        agent, row, joint = (int(k) for k in np.argwhere(bad)[0])
+        raise ValueError(
+            f"the scenario has no consensus equilibrium at q_c = {q_c.tolist()}: at rest "
+            f"the derivative of {ROW_NAMES[row]} of agent {agent}, joint {joint} is "
+            f"{f[agent, row, joint]:.3g} (not 0). Likely cause: the nominal gravity or "
+            "stiffness differs from the plant's, so the controller's gravity compensation "
+            "cannot hold the links at q_c; q_c = 0 or pi (no gravity torque) is an equilibrium"
+        )
+    return r
+
+
+def equilibrium(scenario: Scenario, *, q_c=None) -> np.ndarray:
+    """The consensus equilibrium the linearisation is taken about.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    q_c : float, array (n,), "mean" or "simulate", optional
+        Consensus link angle [rad]. Default (``None`` or ``"mean"``): the mean initial
+        link angle per joint. ``"simulate"`` runs :func:`flexsync.simulate` for
+        ``60 + 100 * max_delay`` s and takes the final mean link angle.
+
+    Returns
+    -------
+    ndarray, shape (N, 5, n)
+        Rows ``ROW_NAMES`` = ``q1 [rad], q1' [rad/s], q2 [rad], q2' [rad/s], sigma``.
+        For the two-state realisation ``sigma = zeta + Lambda_2 z``.
+    """
+    check_scenario(scenario)
+    return _equilibrium(_reduction(scenario), _resolve_qc(scenario, q_c))
+
+
+# ---------------------------------------------------------------------------
+# Linearisation.
+
+
+@dataclass(frozen=True, eq=False)
+class Linearisation:
+    """Local and per-channel Jacobian blocks of one scenario at its equilibrium."""
+
+    shape: tuple[int, int, int]
+    q_c: np.ndarray
+    state: np.ndarray  # (N, 5, n)
+    local: np.ndarray  # (N, b, b)
+    channel: np.ndarray  # (E, b, b): d f_receiver / d r_sender through the channel
+    senders: np.ndarray
+    receivers: np.ndarray
+    delays: np.ndarray  # per channel
+    tangent: np.ndarray  # (m, n) equilibrium tangent d state / d q_c
+    name: str
+
+    @property
+    def dim(self) -> int:
+        return int(np.prod(self.shape))
+
+    def system(self, common_delay: float | None = None) -> SparseDelaySystem:
+        """The linear delay system; ``common_delay`` puts every channel on one delay."""
+        n_agents, _, _ = self.shape
+        delays = self.delays if common_delay is None else np.full(self.delays.shape, common_delay)
+        agents = np.arange(n_agents)
+        zero = delays == 0.0
+        a0 = _blocks(
+            np.concatenate([self.local, self.channel[zero]]),
+            np.concatenate([agents, self.receivers[zero]]),
+            np.concatenate([agents, self.senders[zero]]),
+            n_agents,
+        )
+        taus = np.unique(delays[~zero])
+        mats = tuple(
+            _blocks(
+                self.channel[delays == t],
+                self.receivers[delays == t],
+                self.senders[delays == t],
+                n_agents,
+            )
+            for t in taus
+        )
+        return SparseDelaySystem(a0=a0, delays=taus, matrices=mats)
+
+
+def _blocks(data: np.ndarray, brow: np.ndarray, bcol: np.ndarray, nb: int):
+    """Sparse ``(nb b, nb b)`` matrix summing blocks ``data[k]`` at ``(brow[k], bcol[k])``."""
+    b = data.shape[1]
+    idx = np.arange(b)
+    rows = (brow[:, None, None] * b + idx[None, :, None]) + 0 * idx[None, None, :]
+    cols = (bcol[:, None, None] * b + idx[None, None, :]) + 0 * idx[None, :, None]
+    out = scipy.sparse.coo_array(
+        (data.ravel(), (rows.ravel(), cols.ravel())), shape=(nb * b, nb * b)
+    ).tocsr()
+    out.eliminate_zeros()
+    return out
+
+
+def check_scenario(scenario) -> None:
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    if not isinstance(scenario.plant, Robots):
+        raise ValueError(
+            "the stability analysis linearises the one-joint model (flexsync.Robots); "
+            f"a plant of {type(scenario.plant).__name__} is not covered"
+        )
+
+
+def linearisation(scenario: Scenario, q_c=None) -> Linearisation:
+    check_scenario(scenario)
+    red = _reduction(scenario)
+    cl = red.cl
+    q_c = _resolve_qc(scenario, q_c)
+    r = _equilibrium(red, q_c)
+    received = _at_rest_received(red, r)
+    _check_reduction(red, r, received)
+    n_agents, _, n = red.shape
+    rows = red.rows
+    b = rows * n
+    every = tuple(range(rows))
+    local = _local_jacobian(red, r, received, every).reshape(n_agents, b, b)
+    # d f_receiver / d received jet, by colours: channels at the same position within
+    # their receiver's list never share a receiver, so they are perturbed together.
+    n_edges = cl.senders.shape[0]
+    position = np.arange(n_edges) - cl.indptr[cl.receivers]
+    d_received = np.empty((n_edges, rows, n, 4, n))
+    base = red.embed(r).astype(complex)
+    for colour in range(int(position.max(initial=-1)) + 1):
+        chosen = position == colour
+        for k in range(4):
+            for j in range(n):
+                rec = received.astype(complex)
+                rec[chosen, k, j] += 1j * _H
+                df = red.project(derivatives(cl, base, rec)[0]).imag / _H
+                d_received[chosen, :, :, k, j] = df[cl.receivers[chosen]]
+    # d jet_i / d r_i
+    d_jet = np.empty((n_agents, 4, n, rows, n))
+    for row in every:
+        for j in range(n):
+            rc = r.astype(complex)
+            rc[:, row, j] += 1j * _H
+            d_jet[:, :, :, row, j] = transmitted(cl, red.embed(rc)).imag / _H
+    channel = np.einsum(
+        "eab,ebc->eac",
+        d_received.reshape(n_edges, b, 4 * n),
+        d_jet.reshape(n_agents, 4 * n, b)[cl.senders],
+    )
+    lin = Linearisation(
+        shape=red.shape,
+        q_c=q_c,
+        state=r,
+        local=local,
+        channel=channel,
+        senders=cl.senders.copy(),
+        receivers=cl.receivers.copy(),
+        delays=np.asarray(scenario.delays, dtype=float).copy(),
+        tangent=np.zeros((0, 0)),
+        name=scenario.name,
+    )
+    return dataclasses.replace(lin, tangent=_tangent(lin))
+
+
+def _tangent(lin: Linearisation) -> np.ndarray:
+    """``d state / d q_c`` (one column per joint): the consensus modes' eigenvectors.
+
+    Solves the rows ``q1'' = 0`` and ``sigma' = 0`` of ``Delta(0) t = 0`` for the motor
+    and controller entries with ``t_q1 = 1`` (joint ``j``) and velocities 0.
+    """
+    n_agents, _, n = lin.shape
+    sys = lin.system()
+    total = sys.a0.copy()
+    for a in sys.matrices:
+        total = total + a
+    total = scipy.sparse.csr_array(total)
+    index = np.arange(lin.dim).reshape(lin.shape)
+    unknowns, equations = _EQUILIBRIUM_ROWS[lin.shape[1]]
+    unknown = index[:, list(unknowns)].ravel()
+    equation = index[:, list(equations)].ravel()
+    square = scipy.sparse.csc_array(total[equation][:, unknown])
+    out = np.zeros((lin.dim, n))
+    for j in range(n):
+        t = np.zeros(lin.shape)
+        t[:, Q1, j] = 1.0
+        rhs = -(total @ t.ravel())[equation]
+        t.ravel()[unknown] = scipy.sparse.linalg.spsolve(square, rhs)
+        out[:, j] = t.ravel()
+    return out
+
+
+def linearise(scenario: Scenario, *, q_c=None, sparse: bool = False):
+    """The closed loop of ``scenario`` linearised exactly about its consensus equilibrium.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Any scenario: controller, graph, per-channel delays, nominal and true models.
+    q_c : float, array (n,), "mean" or "simulate", optional
+        Consensus link angle [rad] (see :func:`equilibrium`; default: the mean initial
+        link angle). Without gravity the spectrum does not depend on it; with gravity it
+        does, through ``Mgl cos(q_c)``.
+    sparse : bool
+        Return a :class:`SparseDelaySystem` (for large networks) instead of a dense
+        :class:`~flexsync.spectrum.LinearDelaySystem`.
+
+    Returns
+    -------
+    LinearDelaySystem or SparseDelaySystem
+        ``x' = A0 x + sum_k A_k x(t - tau_k)`` in 1/s, one ``A_k`` per distinct positive
+        channel delay ``tau_k`` [s]; zero-delay channels are folded into ``A0``. The state
+        is ``(agent, row, joint)`` flattened in C order, rows ``ROW_NAMES``.
+
+    Notes
+    -----
+    ``A0 = d f / d x`` with the zero-delay channels delivering the current jets, and
+    ``A_tau = sum over channels with delay tau of d f / d received @ d jet / d sender``,
+    each factor a complex-step derivative of :func:`flexsync.closedloop.derivatives` or
+    :func:`flexsync.closedloop.transmitted` (exact to rounding). The integrals ``s1, s2``
+    of the identity check do not feed back and are dropped; the two-state controller is
+    represented by ``sigma = zeta + Lambda_2 z`` (the only way ``zeta, z`` enter).
+    """
+    system = linearisation(scenario, q_c).system()
+    return system if sparse else system.to_dense()

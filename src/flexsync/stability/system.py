@@ -1,0 +1,75 @@
+"""A linear retarded delay system with sparse coefficient matrices."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+import scipy.sparse
+import scipy.sparse.linalg
+
+from flexsync.spectrum import (
+    LinearDelaySystem,
+)
+
+
+@dataclass(frozen=True, eq=False)
+class SparseDelaySystem:
+    """``x'(t) = a0 x(t) + sum_k matrices[k] x(t - delays[k])`` with sparse matrices.
+
+    The large-network twin of :class:`~flexsync.spectrum.LinearDelaySystem` (which
+    stores dense arrays); :meth:`to_dense` converts.
+
+    Attributes
+    ----------
+    a0 : scipy.sparse.csr_array, shape (m, m)
+        Undelayed coefficients [1/s].
+    delays : ndarray, shape (K,)
+        Distinct positive delays [s], ascending.
+    matrices : tuple of scipy.sparse.csr_array
+        One ``(m, m)`` matrix per delay [1/s].
+    """
+
+    a0: scipy.sparse.csr_array
+    delays: np.ndarray
+    matrices: tuple
+
+    @property
+    def dim(self) -> int:
+        """State dimension ``m``."""
+        return self.a0.shape[0]
+
+    @property
+    def tau_max(self) -> float:
+        """Largest delay [s] (0 without delays)."""
+        return float(self.delays.max(initial=0.0))
+
+    def to_dense(self) -> LinearDelaySystem:
+        """The same system as a dense :class:`~flexsync.spectrum.LinearDelaySystem`."""
+        m = self.dim
+        mats = np.array([a.toarray() for a in self.matrices]).reshape(len(self.matrices), m, m)
+        return LinearDelaySystem(self.a0.toarray(), self.delays, mats)
+
+    def characteristic_matrix(self, lam: complex) -> scipy.sparse.csc_array:
+        """``Delta(lam) = lam I - A0 - sum_k A_k exp(-lam tau_k)`` (sparse, complex)."""
+        out = lam * scipy.sparse.eye_array(self.dim, dtype=complex) - self.a0
+        for tau, a in zip(self.delays, self.matrices, strict=True):
+            out = out - np.exp(-lam * tau) * a
+        return scipy.sparse.csc_array(out)
+
+    def characteristic_derivative(self, lam: complex) -> scipy.sparse.csr_array:
+        """``Delta'(lam) = I + sum_k tau_k A_k exp(-lam tau_k)`` (sparse, complex)."""
+        out = scipy.sparse.eye_array(self.dim, dtype=complex, format="csr")
+        for tau, a in zip(self.delays, self.matrices, strict=True):
+            out = out + tau * np.exp(-lam * tau) * a
+        return scipy.sparse.csr_array(out)
+
+    def scale(self, lam: complex) -> float:
+        """Size of the terms of ``Delta(lam)`` (for relative residuals)."""
+        total = abs(lam) + scipy.sparse.linalg.norm(self.a0, 1)
+        for tau, a in zip(self.delays, self.matrices, strict=True):
+            total += scipy.sparse.linalg.norm(a, 1) * math.exp(min(-lam.real * tau, 700.0))
+        return float(total)
