@@ -481,16 +481,23 @@ def _random(spec, shape, seed: int, path: str, problems: Problems):
     return out
 
 
-def _baseline(spec, shape, problems: Problems):
+def _gains(spec, names: tuple[str, ...], shape, problems: Problems) -> dict | None:
+    """The controller's gains ``names``: numbers, or arrays of per-agent or per-joint lists
+    (``None`` when one of them is wrong; the problem is recorded)."""
     gains = {}
-    for name in BASELINE_GAINS:
+    for name in names:
         value = getattr(spec, name)
         gains[name] = (
             _array(value, shape, f"controller.{name}", problems)
             if isinstance(value, list)
             else float(value)
         )
-    if any(v is None for v in gains.values()):
+    return None if any(v is None for v in gains.values()) else gains
+
+
+def _baseline(spec, shape, problems: Problems):
+    gains = _gains(spec, BASELINE_GAINS, shape, problems)
+    if gains is None:
         return None, None
     controller = resolved = None
     with problems.at("controller", BASELINE_GAINS + ("measure",)):
@@ -505,15 +512,8 @@ def _baseline(spec, shape, problems: Problems):
 def _controller(spec, shape, problems: Problems):
     if spec.type != "paper":
         return _baseline(spec, shape, problems)
-    gains = {}
-    for name in GAINS:
-        value = getattr(spec, name)
-        gains[name] = (
-            _array(value, shape, f"controller.{name}", problems)
-            if isinstance(value, list)
-            else float(value)
-        )
-    if any(v is None for v in gains.values()):
+    gains = _gains(spec, GAINS, shape, problems)
+    if gains is None:
         return None, None
     if spec.proposition == 1:
         for name in ("b1", "b2"):
