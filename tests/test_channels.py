@@ -405,3 +405,10 @@ def test_random_walk_with_a_step_beyond_the_band_reflects_in_closed_form():
     small = SwitchingDelay.random_walk(step=(1e9 + 0.05) % w2, **kw)
     assert big.values == small.values
     assert all(0.1 <= v <= 1.0 for v in big.values)
+
+
+def test_sine_delay_frequency_is_in_hertz():
+    # a quarter period of 0.5 Hz is 0.5 s: T = mean + amplitude there
+    ch = SineDelay(0.5, 0.2, 0.5)
+    assert ch.delay_at(0.5) == pytest.approx(0.7, abs=1e-15)
+    assert ch.timestamps(0.5) == pytest.approx(-0.2, abs=1e-15)

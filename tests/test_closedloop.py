@@ -133,7 +133,12 @@ def test_transmitted_jet_rate_is_its_time_derivative():
         [closedloop.transmitted_rate(cl, x[k], dx[k]) for k in range(1, x.shape[0] - 1)]
     )
     fd = (jets[2:] - jets[:-2]) / 2e-4
-    assert np.abs(fd - rates).max() < 1e-4 * np.abs(rates).max()
+    # Each entry on its own (the rates of q1, q1', q1'' and the jerk against central
+    # differences): measured 3.7e-6, 0, 4.7e-5 and 4.5e-11 relative; the gravity-velocity
+    # term of the last entry is 1.2e-5 of it, so a sign slip there fails the 1e-9 bound.
+    for k, tol in enumerate((4e-5, 1e-12, 5e-4, 1e-9)):
+        scale = np.abs(rates[:, :, k]).max()
+        assert np.abs(fd[:, :, k] - rates[:, :, k]).max() <= tol * scale, k
 
 
 # --- realisations and forms agree --------------------------------------------------
@@ -253,3 +258,14 @@ def test_one_sided_rates_at_the_jump_keep_the_order():
     slope, errors = _order_on_closed_loop(0.5, jump_rates=False)
     assert slope < 2.6
     assert errors[-1] > 1e-8
+
+
+def test_two_state_realisation_agrees_with_sigma_when_c_hat_is_not_zero():
+    # the two-state form must take c_hat as the sigma form does (the paper sets it to 0,
+    # so the other agreement tests cannot see it)
+    sc = fs.paper_scenario(0.5, c_hat=0.1)
+    two = sc.replace(controller=dataclasses.replace(sc.controller, realisation="two_state"))
+    a = fs.simulate(sc, t_end=3.0, dt=1e-3, save_every=10)
+    b = fs.simulate(two, t_end=3.0, dt=1e-3, save_every=10)
+    assert np.abs(a.q2d - b.q2d).max() < 1e-9
+    assert np.abs(a.q1 - b.q1).max() < 1e-9

@@ -286,3 +286,14 @@ def test_writing_into_a_missing_folder_names_the_folder(tmp_path):
     res = fs.simulate(fs.paper_scenario(0.5), t_end=0.1)
     with pytest.raises(FileNotFoundError, match="the folder .*missing does not exist"):
         res.to_netcdf(tmp_path / "missing" / "run.nc")
+
+
+def test_disagreement_is_the_largest_spread_over_joints():
+    # two joints whose spreads differ (joint 1 spreads 3x joint 0); independent value: ptp
+    res = fs.simulate(fs.paper_scenario(0.5), t_end=0.1)
+    twice = {name: np.concatenate([getattr(res, name)] * 2, axis=-1) for name, *_ in VARIABLES}
+    twice["q1"] = np.concatenate([res.q1, 3.0 * res.q1], axis=-1)
+    two = fs.Result(t=res.t, **twice)
+    expected = np.ptp(twice["q1"], axis=1).max(axis=-1)
+    np.testing.assert_array_equal(metrics.disagreement(two), expected)
+    np.testing.assert_allclose(metrics.disagreement(two), 3 * metrics.disagreement(res))

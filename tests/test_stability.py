@@ -13,6 +13,7 @@ from flexsync.robots import Robots, paper_robots
 from flexsync.solvers import reference
 from flexsync.solvers.grid import make_grid
 from flexsync.spectrum import LinearDelaySystem, characteristic_roots
+from flexsync.stability.roots import mode_disagreement
 
 Q_C = 0.2618  # the mean initial link angle of Section V [rad]
 
@@ -452,3 +453,14 @@ def test_no_equilibrium_is_explained():
 def test_arms_are_refused_with_a_clear_error():
     with pytest.raises(ValueError, match="one-joint model"):
         stability.analyse(flexsync.arm_scenario())
+
+
+def test_consensus_modes_and_common_motion_carry_no_disagreement():
+    # share = |q1 - mean over agents| / |v|: the consensus root moves every link alike
+    report = stability.analyse(flexsync.paper_scenario(0.5))
+    assert report.disagreement_share[report.kind == "consensus"].max() < 1e-12
+    v = np.zeros((3, 5, 1))
+    v[:, 0], v[:, 2] = 1.0, 1.0  # all links and motors shifted together
+    assert mode_disagreement(v.ravel(), v.shape) == 0.0
+    v[:, 0, 0] = [1.0, -1.0, 0.0]
+    assert np.isclose(mode_disagreement(v.ravel(), v.shape), np.sqrt(2.0) / np.linalg.norm(v))
