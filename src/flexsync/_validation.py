@@ -60,6 +60,7 @@ def as_float_array(value, name: str) -> np.ndarray:
 
 
 def number(value, name: str) -> float:
+    """``value`` as a float; booleans, strings and ``None`` are refused."""
     if isinstance(value, bool | np.bool_ | str | bytes) or value is None:
         raise TypeError(f"{name} must be a number, got {value!r}")
     try:

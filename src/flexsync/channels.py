@@ -212,8 +212,9 @@ class SwitchingDelay(Channel):
     def random_walk(cls, *, start, step, lower, upper, period, t_end, seed, in_order=True):
         """A random walk of the delay (steps ``+-step`` every ``period`` s), reflected
         into ``[lower, upper]``."""
-        start, lower, upper = (finite_float(v, k) for v, k in ((start, "start"),
-                               (lower, "lower"), (upper, "upper")))  # fmt: skip
+        start = finite_float(start, "start")
+        lower = finite_float(lower, "lower")
+        upper = finite_float(upper, "upper")
         step = positive_float(step, "step", allow_zero=True)
         if not 0 <= lower <= start <= upper:
             raise ValueError(f"need 0 <= lower <= start <= upper, got {lower}, {start}, {upper}")

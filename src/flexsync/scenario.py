@@ -6,7 +6,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from flexsync._validation import as_agent_joint_array
+from flexsync._validation import as_agent_joint_array, positive_int
 from flexsync.arms import PlanarArms
 from flexsync.channels import Channel
 from flexsync.controllers.baselines import MotorPD, RigidConsensus
@@ -171,8 +171,7 @@ def _check_custom(ctrl: CustomController) -> None:
             f'{name}.connectivity must be "strong", "spanning_tree" or "none", '
             f"got {ctrl.connectivity!r}"
         )
-    if isinstance(ctrl.n_states, bool) or not isinstance(ctrl.n_states, int) or ctrl.n_states < 0:
-        raise ValueError(f"{name}.n_states must be an integer >= 0, got {ctrl.n_states!r}")
+    positive_int(ctrl.n_states, f"{name}.n_states", minimum=0)
 
 
 def resolve_channels(channels, graph: Graph) -> tuple | None:
