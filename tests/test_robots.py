@@ -75,3 +75,13 @@ def test_parameters_that_are_not_numbers_are_refused(value):
 def test_robots_need_at_least_one_agent_and_joint():
     with pytest.raises(ValueError, match="at least one agent and one joint, got shape"):
         Robots(*(np.ones((3, 0)),) * 6)
+
+
+def test_spring_rate_is_the_nonzero_frequency_of_link_spring_motor():
+    # independent value: eigenvalues of M^-1 K for the free two-mass spring
+    plant, _ = paper_robots()
+    for i in range(plant.n_agents):
+        inertia, motor, k = plant.inertia[i, 0], plant.motor_inertia[i, 0], plant.stiffness[i, 0]
+        m_inv_k = np.diag([1 / inertia, 1 / motor]) @ np.array([[k, -k], [-k, k]])
+        omega = np.sqrt(np.linalg.eigvals(m_inv_k).real.max())
+        assert plant.spring_rate()[i, 0] == pytest.approx(omega, rel=1e-12)

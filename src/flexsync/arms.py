@@ -246,6 +246,13 @@ class PlanarArms:
         """Joints per arm ``n``."""
         return self.mass.shape[1]
 
+    def spring_rate(self) -> np.ndarray:
+        """Natural frequency ``sqrt(K (1/I + 1/J))`` of each joint's spring mode [rad/s],
+        shape (N, n), with ``I`` the link's inertia about its own joint (the outer links
+        add to it in most poses, so this is an upper bound)."""
+        inertia = self.link_inertia + self.mass * self.com**2
+        return np.sqrt(self.stiffness * (1 / inertia + 1 / self.motor_inertia))
+
     def replace(self, **changes) -> PlanarArms:
         """A copy with some fields replaced (same validation)."""
         return replace(self, **changes)

@@ -333,7 +333,8 @@ def _validate(args: argparse.Namespace) -> int:
 
 
 def _is_sweep(document: dict) -> bool:
-    """A sweep file has a ``base`` and ``axes`` (docs/sweeps.md); a scenario file neither."""
+    """A sweep file has a ``base`` and ``axes`` (docs/sweeps.md); a scenario file has
+    neither."""
     return "base" in document or "axes" in document
 
 

@@ -120,6 +120,11 @@ class Robots:
         """Joints per robot ``n``."""
         return self.inertia.shape[1]
 
+    def spring_rate(self) -> np.ndarray:
+        """Natural frequency ``sqrt(K (1/I + 1/J))`` of each joint's link-spring-motor
+        mode [rad/s], shape (N, n): the rate that bounds an explicit solver's step."""
+        return np.sqrt(self.stiffness * (1 / self.inertia + 1 / self.motor_inertia))
+
     def replace(self, **changes) -> Robots:
         """A copy with some fields replaced (same validation)."""
         return replace(self, **changes)

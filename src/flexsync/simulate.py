@@ -8,7 +8,6 @@ import numpy as np
 
 from flexsync import armloop
 from flexsync._validation import positive_float, positive_int
-from flexsync.arms import PlanarArms
 from flexsync.closedloop import (
     PLANT_ROWS,
     ClosedLoop,
@@ -307,16 +306,6 @@ def _integrate_reference(
     )
 
 
-def spring_rate(plant) -> np.ndarray:
-    """Natural frequency of each joint's link-spring-motor mode [rad/s] (for arms, with
-    each link's inertia about its own joint)."""
-    if isinstance(plant, PlanarArms):
-        inertia = plant.link_inertia + plant.mass * plant.com**2
-    else:
-        inertia = plant.inertia
-    return np.sqrt(plant.stiffness * (1 / inertia + 1 / plant.motor_inertia))
-
-
 def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
     times, states, signals, status, failed_time, failed_index, n_rhs = traj
     n, rows, joints = cl.x0.shape
@@ -339,7 +328,7 @@ def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
             f"simulation diverged at t = {failed_time:.6g} s: agent {agent}, joint {joint}, "
             f"{what} left the bound |x| <= blowup. Likely causes: dt too large for the "
             f"stiffest joint (its spring mode sqrt(K (1/I + 1/J)) is up to "
-            f"{spring_rate(scenario.plant).max():.3g} rad/s; RK4 needs dt times it below 2.8), "
+            f"{scenario.plant.spring_rate().max():.3g} rad/s; RK4 needs dt times it below 2.8), "
             "gains outside the proposition's conditions, or a delay the loop cannot "
             "tolerate with this nominal model."
         )

@@ -39,7 +39,7 @@ from flexsync.files.schema import (
 )
 from flexsync.network import Graph, resolve_delays
 from flexsync.scenario import Scenario
-from flexsync.simulate import default_discontinuity_order, spring_rate
+from flexsync.simulate import default_discontinuity_order
 from flexsync.solvers.grid import check_output_times
 
 
@@ -749,7 +749,7 @@ def _check_simulation(sim: dict, scenario: Scenario, problems: Problems) -> None
             "simulation.dt",
             f"must be <= the smallest nonzero delay ({positive.min():g} s), got {dt:g} s",
         )
-    omega = float(spring_rate(scenario.plant).max())
+    omega = float(scenario.plant.spring_rate().max())
     if dt * omega > RK4_LIMIT:
         problems.add(
             "simulation.dt",
