@@ -177,3 +177,14 @@ def test_methods_know_their_order_and_tableau_identities():
         np.testing.assert_allclose(m.e.sum(), 0.0, atol=1e-14)
         np.testing.assert_allclose(m.dense.sum(axis=1), m.b, atol=1e-14)  # theta = 1
         np.testing.assert_allclose(m.A[-1], m.b)  # FSAL
+
+
+@pytest.mark.parametrize("solver", ["bs32", "dp54"])
+def test_a_solver_that_gives_up_names_where_the_error_is_largest(solver):
+    # only robot 1's motor loop is made stiff: the step control must point at it
+    sc = fs.paper_scenario(0.5, kd2=[0.5, 1e9, 0.5])
+    res = fs.simulate(sc, t_end=1.0, solver=solver, throw=False)
+    assert res.status == "diverged"
+    assert res.message.startswith("simulation stopped at t = ")
+    assert "step size fell below its minimum" in res.message
+    assert res.message.endswith("the error estimate is largest at agent 1, joint 0, dq2)")

@@ -222,7 +222,9 @@ def _simulate_adaptive(
         t_end=float(t_end),
     )  # fmt: skip
     if traj[3] != "success" and info["message"] != "diverged":
-        object.__setattr__(result, "message", result.message + f" ({info['message']})")
+        where = _component(info["worst"], cl)
+        message = f"{result.message} ({info['message']}; the error estimate is largest at {where})"
+        object.__setattr__(result, "message", message)
     if throw and not result.ok:
         raise SimulationError(result.message, result)
     return result
@@ -306,9 +308,17 @@ def _integrate_reference(
     )
 
 
+def _component(index: int, cl) -> str:
+    """``"agent a, joint j, dq2"``: an entry of the flat ``(N, rows, n)`` state."""
+    _, rows, joints = cl.x0.shape
+    agent, rest = divmod(index, rows * joints)
+    row, joint = divmod(rest, joints)
+    what = _ROW_NAMES[row] if row < PLANT_ROWS else "controller state"
+    return f"agent {agent}, joint {joint}, {what}"
+
+
 def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
     times, states, signals, status, failed_time, failed_index, n_rhs = traj
-    n, rows, joints = cl.x0.shape
     K = cl.model[4]
     c_link = -(K * (cl.x0[:, 0] - cl.x0[:, 2]) + signals["ur"][0])
     identity = np.empty(signals["u"].shape[:2] + (2,) + signals["u"].shape[2:])
@@ -321,12 +331,9 @@ def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
     if status != "success" and failed_index is None:  # the solver gave up, no state blew up
         message = f"simulation stopped at t = {failed_time:.6g} s, before t_end"
     elif status != "success":
-        agent, rest = divmod(failed_index, rows * joints)
-        row, joint = divmod(rest, joints)
-        what = _ROW_NAMES[row] if row < PLANT_ROWS else "controller state"
         message = (
-            f"simulation diverged at t = {failed_time:.6g} s: agent {agent}, joint {joint}, "
-            f"{what} left the bound |x| <= blowup. Likely causes: dt too large for the "
+            f"simulation diverged at t = {failed_time:.6g} s: {_component(failed_index, cl)} "
+            "left the bound |x| <= blowup. Likely causes: dt too large for the "
             f"stiffest joint (its spring mode sqrt(K (1/I + 1/J)) is up to "
             f"{scenario.plant.spring_rate().max():.3g} rad/s; RK4 needs dt times it below 2.8), "
             "gains outside the proposition's conditions, or a delay the loop cannot "

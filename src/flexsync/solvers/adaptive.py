@@ -42,6 +42,10 @@ from flexsync.solvers.grid import breakpoints, check_step_count
 __all__ = ["EmbeddedPair", "BS32", "DP54", "METHODS", "integrate", "output_times"]
 
 
+#: Exit codes of the kernel where the step control gave up (no entry left the bound).
+GAVE_UP = (kernel.STEP_TOO_SMALL, kernel.TOO_MANY_STEPS)
+
+
 @dataclass(frozen=True, eq=False)
 class EmbeddedPair:
     """An explicit FSAL embedded Runge-Kutta pair with a dense output.
@@ -313,5 +317,6 @@ def integrate(
         n_rhs=int(n_rhs),
         history_nodes=int(B),
         message=messages[code],
+        worst=kernel._unflatten_index(int(bad), cl) if code in GAVE_UP else None,
     )
     return traj, info

@@ -664,6 +664,24 @@ def _left_rates(slot, X3, ix, K, kk, jets, Hm, Pr, flags):
 
 
 @register_jitable
+def _worst_error(K, ecoef, X3, ib, it, rtol, atol):
+    """Flat index (``p * R + row``) of the largest scaled entry of the last trial's error
+    estimate: where a step size that keeps shrinking is being spent."""
+    best = -1.0
+    where = 0
+    for p in range(X3.shape[1]):
+        for a in range(X3.shape[2]):
+            d = 0.0
+            for m in range(ecoef.shape[0]):
+                d += ecoef[m] * K[m, p, a]
+            v = abs(d) / (atol + rtol * max(abs(X3[ib, p, a]), abs(X3[it, p, a])))
+            if v > best:
+                best = v
+                where = p * X3.shape[2] + a
+    return where
+
+
+@register_jitable
 def _first_bad(x, blowup):
     flat = x.ravel()
     for idx in range(flat.size):
@@ -830,7 +848,9 @@ def _run_adaptive(
     and one evaluation each for their signals.
 
     Constant delays only. Returns
-    ``(code, t_fail, bad_index, n_acc, n_rej, n_rhs, n_out, B)``.
+    ``(code, t_fail, index, n_acc, n_rej, n_rhs, n_out, B)``; ``index`` is the entry that
+    left the bound (``DIVERGED``) or the largest entry of the last error estimate (when
+    the step control gave up).
     """
     Np, R = x0.shape
     n_agents = net[0].shape[0] - 1  # a stage block runs over agents, Np over rows
@@ -1056,7 +1076,16 @@ def _run_adaptive(
                     h = hh / facc1
                 rejected_before = True
                 if n_acc + n_rej >= max_steps:
-                    return TOO_MANY_STEPS, t, -1, n_acc, n_rej, n_rhs, io, B
+                    return (
+                        TOO_MANY_STEPS,
+                        t,
+                        _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol),
+                        n_acc,
+                        n_rej,
+                        n_rhs,
+                        io,
+                        B,
+                    )
                 start_trial = True
         elif job == _JOB_RIGHT:
             last += 1
@@ -1083,7 +1112,16 @@ def _run_adaptive(
             if ib >= bps.shape[0]:
                 return OK, t, -1, n_acc, n_rej, n_rhs, io, B
             if n_acc + n_rej >= max_steps:
-                return TOO_MANY_STEPS, t, -1, n_acc, n_rej, n_rhs, io, B
+                return (
+                    TOO_MANY_STEPS,
+                    t,
+                    _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol),
+                    n_acc,
+                    n_rej,
+                    n_rhs,
+                    io,
+                    B,
+                )
             start_trial = True
         if start_trial:
             # The next trial from t, shortened to land on the next breakpoint.
@@ -1099,7 +1137,16 @@ def _run_adaptive(
                 hh = 0.5 * rem
             t_new = bps[ib] if land else t + hh
             if hh < hmin:
-                return STEP_TOO_SMALL, t, _first_bad(X3[ix], blowup), n_acc, n_rej, n_rhs, io, B
+                return (
+                    STEP_TOO_SMALL,
+                    t,
+                    _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol),
+                    n_acc,
+                    n_rej,
+                    n_rhs,
+                    io,
+                    B,
+                )
 
 
 # ---------------------------------------------------------------------------
