@@ -159,3 +159,46 @@ def test_zero_delay_is_the_current_value():
         lambda t, x, z: (-z[:, 0], None), np.ones(1), grid, lags, lambda s, c: np.ones(c.shape)
     )
     assert np.allclose(traj.states[:, 0], np.exp(-traj.times), atol=1e-9)
+
+
+def exact_release(t: np.ndarray, tau: float, c: float) -> np.ndarray:
+    """x' = -z0 + c z1 with the transmitted (x, -x) delayed by tau, and the past sending
+    (1, 0): x = 1 - t on [0, tau], then x' = -(1 + c) x(t - tau); the rate jumps at tau
+    (the received second entry jumps from 0 to -1), exactly like a robot's release.
+
+    By the method of steps with exact polynomial integration, each piece a polynomial
+    in the local time ``u = t - k tau`` (well conditioned up to degree 10 and beyond).
+    """
+    P = np.polynomial.Polynomial
+    pieces = [P([1.0, -tau])]  # on [0, tau], u in [0, 1]: x = 1 - tau u
+    while len(pieces) * tau < t.max():
+        # x(k tau + tau u) = x(k tau) - (1 + c) tau * int_0^u x((k - 1) tau + tau v) dv
+        pieces.append(pieces[-1](1.0) - (1 + c) * tau * pieces[-1].integ(lbnd=0.0))
+    k = np.minimum((t / tau).astype(int), len(pieces) - 1)
+    return np.array([pieces[ki](ti / tau - ki) for ki, ti in zip(k, t, strict=True)])
+
+
+def test_a_rate_that_jumps_after_t0_keeps_the_fourth_order():
+    # The delayed rate jumps at t = tau (not at 0): the interval that ends there must
+    # use the left-hand rate, or delayed values on [2 tau - h, 2 tau] lose an order.
+    tau, c = 1.0, 0.5
+    lags = reference.Lags(delays=np.array([tau, tau]), components=np.array([[0], [1]]))
+
+    def f(t, x, z):
+        return np.array([-z[0, 0] + c * z[1, 0]]), None
+
+    def past(s, comps):
+        return np.where(comps == 0, 1.0, 0.0)
+
+    dts, errors = [0.1, 0.05, 0.025, 0.0125], []
+    for dt in dts:
+        grid = make_grid(10.0, dt, [tau])
+        traj = reference.integrate(
+            f, np.ones(1), grid, lags, past,
+            transmit=lambda x: np.array([x[0], -x[0]]),
+            transmit_rate=lambda x, dx: np.array([dx[0], -dx[0]]),
+        )  # fmt: skip
+        errors.append(np.abs(traj.states[:, 0] - exact_release(traj.times, tau, c)).max())
+    assert exact_release(np.array([2.0]), tau, c)[0] == pytest.approx(1 - 1 - 1.5 * 0.5)
+    assert errors[-1] < 1e-8
+    assert abs(fitted_order(dts, errors) - 4) < 0.3
