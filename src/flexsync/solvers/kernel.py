@@ -1076,16 +1076,8 @@ def _run_adaptive(
                     h = hh / facc1
                 rejected_before = True
                 if n_acc + n_rej >= max_steps:
-                    return (
-                        TOO_MANY_STEPS,
-                        t,
-                        _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol),
-                        n_acc,
-                        n_rej,
-                        n_rhs,
-                        io,
-                        B,
-                    )
+                    worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
+                    return TOO_MANY_STEPS, t, worst, n_acc, n_rej, n_rhs, io, B
                 start_trial = True
         elif job == _JOB_RIGHT:
             last += 1
@@ -1112,16 +1104,8 @@ def _run_adaptive(
             if ib >= bps.shape[0]:
                 return OK, t, -1, n_acc, n_rej, n_rhs, io, B
             if n_acc + n_rej >= max_steps:
-                return (
-                    TOO_MANY_STEPS,
-                    t,
-                    _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol),
-                    n_acc,
-                    n_rej,
-                    n_rhs,
-                    io,
-                    B,
-                )
+                worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
+                return TOO_MANY_STEPS, t, worst, n_acc, n_rej, n_rhs, io, B
             start_trial = True
         if start_trial:
             # The next trial from t, shortened to land on the next breakpoint.
@@ -1137,16 +1121,8 @@ def _run_adaptive(
                 hh = 0.5 * rem
             t_new = bps[ib] if land else t + hh
             if hh < hmin:
-                return (
-                    STEP_TOO_SMALL,
-                    t,
-                    _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol),
-                    n_acc,
-                    n_rej,
-                    n_rhs,
-                    io,
-                    B,
-                )
+                worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
+                return STEP_TOO_SMALL, t, worst, n_acc, n_rej, n_rhs, io, B
 
 
 # ---------------------------------------------------------------------------
