@@ -16,10 +16,6 @@ from pydantic import ValidationError
 from flexsync.channels import Sampled, SineDelay, SwitchingDelay
 from flexsync.controllers.baselines import MotorPD, RigidConsensus
 from flexsync.controllers.paper import PaperController
-from flexsync.scenario import Scenario
-
-if TYPE_CHECKING:
-    from flexsync.files.read import ScenarioRun
 from flexsync.files.errors import ScenarioFileError
 from flexsync.files.overrides import as_plain
 from flexsync.files.resolve import build_channels, resolved_simulation
@@ -34,6 +30,10 @@ from flexsync.files.schema import (
     SimulationSpec,
 )
 from flexsync.files.schema_errors import issue_from_pydantic
+from flexsync.scenario import Scenario
+
+if TYPE_CHECKING:
+    from flexsync.files.read import ScenarioRun
 
 
 def scenario_document(
