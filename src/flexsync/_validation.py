@@ -69,7 +69,7 @@ def number(value, name: str) -> float:
         raise TypeError(f"{name} must be a number, got {value!r}") from exc
 
 
-def positive_int(value, name: str, *, minimum: int = 1) -> int:
+def int_at_least(value, name: str, *, minimum: int = 1) -> int:
     """An integer >= ``minimum`` (booleans and whole floats such as ``2.0`` are refused)."""
     if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
         raise TypeError(f"{name} must be an integer >= {minimum}, got {value!r}")
@@ -88,7 +88,7 @@ def finite_float(value, name: str) -> float:
 
 def seed_value(value, name: str = "seed") -> int:
     """A seed for :func:`numpy.random.default_rng`: an integer >= 0."""
-    return positive_int(value, name, minimum=0)
+    return int_at_least(value, name, minimum=0)
 
 
 def positive_float(value, name: str, *, allow_zero: bool = False) -> float:

@@ -67,7 +67,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 from numba.extending import register_jitable
 
-from flexsync._validation import as_agent_joint_array, check_finite, positive_int
+from flexsync._validation import as_agent_joint_array, check_finite, int_at_least
 
 __all__ = [
     "PlanarArms",
@@ -209,7 +209,7 @@ class PlanarArms:
         As in :meth:`flexsync.robots.Robots.from_values`, a 1-D array is per agent; give
         the same arm to every agent as a ``(1, n)`` row.
         """
-        shape = (positive_int(n_agents, "n_agents"), positive_int(n_joints, "n_joints"))
+        shape = (int_at_least(n_agents, "n_agents"), int_at_least(n_joints, "n_joints"))
         values = dict(
             mass=mass,
             length=length,

@@ -7,8 +7,8 @@ import numpy as np
 from flexsync._validation import (
     as_float_array,
     check_finite,
+    int_at_least,
     positive_float,
-    positive_int,
     seed_value,
 )
 from flexsync.arms import PlanarArms, two_link_arm
@@ -93,7 +93,7 @@ def ring_scenario(
     (``Lambda_2 = 3`` for all) and ``b1 = 0.5``; the same ``delay`` [s] on every
     channel.
     """
-    n_agents = positive_int(n_agents, "n_agents")
+    n_agents = int_at_least(n_agents, "n_agents")
     delay = positive_float(delay, "delay", allow_zero=True)
     q1_range = _interval(q1_range, "q1_range")
     plant, model = paper_robots()
@@ -153,7 +153,7 @@ def arm_scenario(
     where only the inertia is uncertain. Initial link
     angles are uniform in ``q1_range`` [rad] per joint, at rest, motors at the links.
     """
-    n_agents = positive_int(n_agents, "n_agents")
+    n_agents = int_at_least(n_agents, "n_agents")
     delay_range = _interval(delay_range, "delay_range")
     q1_range = _interval(q1_range, "q1_range")
     if np.ndim(lam2) == 1 and len(lam2) == 2:

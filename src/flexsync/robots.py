@@ -22,7 +22,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 from numba.extending import register_jitable
 
-from flexsync._validation import as_agent_joint_array, positive_int
+from flexsync._validation import as_agent_joint_array, int_at_least
 
 __all__ = [
     "Robots",
@@ -97,7 +97,7 @@ class Robots:
         motor_damping=0.0,
     ) -> Robots:
         """Build from scalars, per-agent ``(N,)`` or full ``(N, n)`` values."""
-        shape = (positive_int(n_agents, "n_agents"), positive_int(n_joints, "n_joints"))
+        shape = (int_at_least(n_agents, "n_agents"), int_at_least(n_joints, "n_joints"))
         values = dict(
             inertia=inertia,
             link_damping=link_damping,

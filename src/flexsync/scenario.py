@@ -6,7 +6,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from flexsync._validation import as_agent_joint_array, positive_int
+from flexsync._validation import as_agent_joint_array, int_at_least
 from flexsync.arms import PlanarArms
 from flexsync.channels import Channel
 from flexsync.controllers.baselines import MotorPD, RigidConsensus
@@ -171,7 +171,7 @@ def _check_custom(ctrl: CustomController) -> None:
             f'{name}.connectivity must be "strong", "spanning_tree" or "none", '
             f"got {ctrl.connectivity!r}"
         )
-    positive_int(ctrl.n_states, f"{name}.n_states", minimum=0)
+    int_at_least(ctrl.n_states, f"{name}.n_states", minimum=0)
 
 
 def resolve_channels(channels, graph: Graph) -> tuple | None:

@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from flexsync import armloop
-from flexsync._validation import positive_float, positive_int
+from flexsync._validation import positive_float
 from flexsync.closedloop import (
     PLANT_ROWS,
     ClosedLoop,
@@ -90,8 +90,6 @@ def simulate(
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
     blowup = positive_float(blowup, "blowup")
-    if discontinuity_order is not None:
-        positive_int(discontinuity_order, "discontinuity_order", minimum=0)
     problem = solver_problem(scenario, solver)
     if problem is not None:
         raise ValueError(problem)

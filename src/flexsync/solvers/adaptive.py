@@ -35,7 +35,7 @@ import numpy as np
 from numpy.polynomial import polynomial as poly
 
 from flexsync import closedloop
-from flexsync._validation import positive_float, positive_int
+from flexsync._validation import int_at_least, positive_float
 from flexsync.solvers import kernel
 from flexsync.solvers.grid import breakpoints, check_step_count
 
@@ -197,7 +197,7 @@ def output_times(t_end: float, dt: float, save_every: int = 1) -> np.ndarray:
     and ``t_end`` (the times the RK4 path records)."""
     t_end = positive_float(t_end, "t_end")
     dt = positive_float(dt, "dt")
-    positive_int(save_every, "save_every")
+    int_at_least(save_every, "save_every")
     if dt > t_end:
         raise ValueError(f"dt must be <= t_end = {t_end:g} s, got {dt:g} s")
     check_step_count(t_end, dt)
@@ -258,7 +258,11 @@ def integrate(
         ``n_steps`` (accepted), ``n_rejected``, ``n_rhs``, ``history_nodes`` (ring size),
         ``message``.
     """
-    order = method.order if discontinuity_order is None else int(discontinuity_order)
+    order = (
+        method.order
+        if discontinuity_order is None
+        else int_at_least(discontinuity_order, "discontinuity_order", minimum=0)
+    )
     x0, net, Pr, flags, unique = kernel.flatten(cl)
     positive = unique[unique > 0]
     tau_min = float(positive.min()) if positive.size else np.inf

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flexsync._validation import positive_float, positive_int
+from flexsync._validation import int_at_least, positive_float
 
 #: Most steps (``t_end / dt``) a grid may have: 1.6 GB for its times alone.
 MAX_STEPS = 200_000_000
@@ -138,8 +138,8 @@ def make_grid(
     """
     t_end = positive_float(t_end, "t_end")
     dt = positive_float(dt, "dt")
-    positive_int(order, "discontinuity_order", minimum=0)
-    positive_int(save_every, "save_every")
+    int_at_least(order, "discontinuity_order", minimum=0)
+    int_at_least(save_every, "save_every")
     if dt > t_end:
         raise ValueError(f"dt must be <= t_end = {t_end:g} s, got {dt:g} s")
     check_step_count(t_end, dt)

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from flexsync import files
-from flexsync._validation import positive_int, seed_value
+from flexsync._validation import int_at_least, seed_value
 from flexsync.sweeps.definition import Sweep, as_plain, from_document
 from flexsync.sweeps.errors import SweepError, SweepExecutionError
 from flexsync.sweeps.store import PARTS, Store, read_manifest, read_rows, to_dataset
@@ -230,9 +230,9 @@ def run(
     SweepStats
     """
     if workers is not None:
-        positive_int(workers, "workers")
+        int_at_least(workers, "workers")
     if batch_size is not None:
-        positive_int(batch_size, "batch_size")
+        int_at_least(batch_size, "batch_size")
     store = Store(Path(out), plan)
     done_before = store.open()
     stats = SweepStats(n_runs=plan.n_runs, skipped=int(done_before.size))
