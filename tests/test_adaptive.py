@@ -30,7 +30,7 @@ def paper_error(solver, tol, reference, **kw):
     return np.abs(res.q1[:, :, 0] - q_ref).max(), res
 
 
-@pytest.mark.parametrize("solver", ["bs32", "dp54"])
+@pytest.mark.parametrize("solver", ["bs32", "dp54", "ros34pw2"])
 def test_paper_experiment_converges_as_the_tolerance_tightens(solver, paper_reference):
     tols = (1e-5, 1e-7, 1e-9)
     errors = [paper_error(solver, tol, paper_reference)[0] for tol in tols]
@@ -46,11 +46,12 @@ def test_tight_tolerance_reaches_the_reference(paper_reference):
     assert res.stats["n_rejected"] >= 0 and res.stats["rtol"] == 1e-11
 
 
-@pytest.mark.parametrize("method", [adaptive.BS32, adaptive.DP54], ids=lambda m: m.name)
+@pytest.mark.parametrize("method", adaptive.METHODS.values(), ids=lambda m: m.name)
 def test_fixed_steps_show_the_order(method):
     """With the error control switched off (huge tolerances) and the step capped, the
-    pair runs at a fixed step: the fitted order is the method's (DP54: 4, the order of
-    the cubic Hermite history of the transmitted jets)."""
+    method runs at a fixed step: the fitted order is the method's (DP54: 4, the order of
+    the cubic Hermite history of the transmitted jets; ROS34PW2: 3 with its matrix W
+    frozen at t = 0)."""
     sc = fs.paper_scenario(0.5)
     cl = ClosedLoop.from_scenario(sc)
     t_end = 2.4
@@ -77,23 +78,27 @@ def test_landing_on_the_discontinuities_matters(paper_reference):
 
 def test_adaptive_agrees_with_rk4_on_a_random_heterogeneous_network():
     """Twelve distinct delays (one channel without), two joints, the two-state
-    controller: both pairs at 1e-11 agree to 1e-10; RK4 converges to them at fourth
-    order (5.8e-5, 3.2e-6, 1.8e-7, 1.1e-8 in q1' for dt = 5, 2.5, 1.25, 0.625 ms)."""
+    controller: both pairs at 1e-11 (and ROS34PW2 at 1e-10) agree to 1e-10; RK4
+    converges to them at fourth order (5.8e-5, 3.2e-6, 1.8e-7, 1.1e-8 in q1' for
+    dt = 5, 2.5, 1.25, 0.625 ms)."""
     sc = random_network(4, n_joints=2, realisation="two_state")
     kw = dict(t_end=1.5, dt=6.25e-4, save_every=80)
     rk4 = fs.simulate(sc, **kw)
     bs, dp = (fs.simulate(sc, **kw, solver=s, rtol=1e-11, atol=1e-11) for s in ("bs32", "dp54"))
     assert_close(bs, dp, rel=1e-9)
+    w = fs.simulate(sc, **kw, solver="ros34pw2", rtol=1e-10, atol=1e-10)
+    assert_close(w, dp, rel=1e-9)
     assert_close(dp, rk4, rel=2e-7, fields=("q1", "dq1", "q2", "dq2", "u", "e1"))
 
 
-def test_parallel_build_agrees_with_the_serial_one():
+@pytest.mark.parametrize("method", [adaptive.DP54, adaptive.ROS34PW2], ids=lambda m: m.name)
+def test_parallel_build_agrees_with_the_serial_one(method):
     sc = random_network(5, n_joints=2)
     cl = ClosedLoop.from_scenario(sc)
     times = adaptive.output_times(0.4, 0.05)
     kw = dict(t_end=0.4, times=times, rtol=1e-6, atol=1e-6)
-    serial, info_s = adaptive.integrate(cl, adaptive.DP54, parallel=False, **kw)
-    par, info_p = adaptive.integrate(cl, adaptive.DP54, parallel=True, **kw)
+    serial, info_s = adaptive.integrate(cl, method, parallel=False, **kw)
+    par, info_p = adaptive.integrate(cl, method, parallel=True, **kw)
     assert info_s["n_steps"] == info_p["n_steps"]
     np.testing.assert_allclose(par[1], serial[1], rtol=0, atol=1e-12)
 
@@ -118,11 +123,12 @@ def test_without_delays_and_with_a_long_delay():
         assert np.abs(res.q1 - rk4.q1).max() < 1e-9
 
 
-def test_divergence_names_time_and_agent():
+@pytest.mark.parametrize("solver", ["bs32", "ros34pw2"])
+def test_divergence_names_time_and_agent(solver):
     sc = fs.paper_scenario(0.5)
-    with pytest.raises(fs.SimulationError, match=r"diverged at t = [\d.]+ s: agent \d"):
-        fs.simulate(sc, t_end=5.0, dt=0.1, solver="bs32", blowup=0.3)
-    res = fs.simulate(sc, t_end=5.0, dt=0.1, solver="bs32", blowup=0.3, throw=False)
+    with pytest.raises(fs.SimulationError, match=r"diverged at t = [\d.e-]+ s: agent \d"):
+        fs.simulate(sc, t_end=5.0, dt=0.1, solver=solver, blowup=0.3)
+    res = fs.simulate(sc, t_end=5.0, dt=0.1, solver=solver, blowup=0.3, throw=False)
     assert res.status == "diverged" and res.t[-1] < 5.0
 
 
@@ -164,13 +170,19 @@ def test_channels_other_than_constant_delays_are_refused():
     from flexsync.channels import SineDelay
 
     sc = fs.paper_scenario(0.5, channels=SineDelay(0.5, 0.1, 0.2))
-    for solver in ("bs32", "dp54"):
+    for solver in adaptive.METHODS:
         with pytest.raises(ValueError, match="rk4-reference"):
             fs.simulate(sc, t_end=1.0, solver=solver)
 
 
-def test_methods_know_their_order_and_tableau_identities():
-    for m in adaptive.METHODS.values():
+def test_the_adaptive_solvers_are_the_methods():
+    from flexsync.simulate import ADAPTIVE, SOLVERS
+
+    assert ADAPTIVE == tuple(adaptive.METHODS) and set(ADAPTIVE) < set(SOLVERS)
+
+
+def test_pairs_know_their_order_and_tableau_identities():
+    for m in adaptive.PAIRS.values():
         assert m.order > m.error_order
         np.testing.assert_allclose(m.A.sum(axis=1), m.c, atol=1e-14)  # row sums are nodes
         np.testing.assert_allclose(m.b.sum(), 1.0, atol=1e-14)
@@ -179,7 +191,7 @@ def test_methods_know_their_order_and_tableau_identities():
         np.testing.assert_allclose(m.A[-1], m.b)  # FSAL
 
 
-@pytest.mark.parametrize("solver", ["bs32", "dp54"])
+@pytest.mark.parametrize("solver", ["bs32", "dp54", "ros34pw2"])
 def test_a_solver_that_gives_up_names_where_the_error_is_largest(solver):
     # only robot 1's motor loop is made stiff: the step control must point at it
     sc = fs.paper_scenario(0.5, kd2=[0.5, 1e9, 0.5])

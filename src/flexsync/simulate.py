@@ -26,7 +26,9 @@ __all__ = ["simulate", "solver_problem", "SOLVERS"]
 #: Fixed-step classical RK4: compiled kernel (default) and the NumPy reference;
 #: adaptive embedded pairs with error control (compiled): Bogacki-Shampine 3(2),
 #: Dormand-Prince 5(4).
-SOLVERS = ("rk4", "rk4-reference", "bs32", "dp54")
+SOLVERS = ("rk4", "rk4-reference", "bs32", "dp54", "ros34pw2")
+#: The adaptive solvers (:mod:`flexsync.solvers.adaptive`).
+ADAPTIVE = ("bs32", "dp54", "ros34pw2")
 _ROW_NAMES = ("q1", "dq1", "q2", "dq2")
 
 
@@ -62,15 +64,17 @@ def simulate(
         Output times [s] instead: increasing, within ``[0, t_end]``. RK4 lands a step
         on each; the adaptive solvers fill them from their dense output. With
         ``times``, ``save_every`` must be 1 (and ``dt`` is only RK4's step).
-    solver : {"rk4", "rk4-reference", "bs32", "dp54"}
+    solver : {"rk4", "rk4-reference", "bs32", "dp54", "ros34pw2"}
         The compiled RK4 kernel, the plain NumPy reference (slow, for checking), or an
-        adaptive embedded pair (:mod:`flexsync.solvers.adaptive`) that chooses its
-        steps for ``rtol``/``atol``. Both RK4 solvers run every channel of
-        :mod:`flexsync.channels` and agree to rounding; the adaptive ones take constant
-        delays. Arm scenarios (a :class:`~flexsync.arms.PlanarArms` plant,
-        :mod:`flexsync.armloop`) run on both RK4 solvers (compiled: constant delays),
-        custom controllers on ``"rk4-reference"`` only (:func:`solver_problem` says
-        what runs where).
+        adaptive method (:mod:`flexsync.solvers.adaptive`) that chooses its steps for
+        ``rtol``/``atol``: the explicit pairs ``"bs32"`` and ``"dp54"``, or the
+        linearly implicit ``"ros34pw2"`` (:mod:`flexsync.solvers.rosenbrock`), whose
+        step is not held at the stability bound of a stiff joint. Both RK4 solvers run
+        every channel of :mod:`flexsync.channels` and agree to rounding; the adaptive
+        ones take constant delays. Arm scenarios (a :class:`~flexsync.arms.PlanarArms`
+        plant, :mod:`flexsync.armloop`) run on both RK4 solvers (compiled: constant
+        delays), custom controllers on ``"rk4-reference"`` only (:func:`solver_problem`
+        says what runs where).
     discontinuity_order : int, optional
         How many delays a landed breakpoint may sum; default 3 for RK4 (keeps its
         fourth order), the method's order for the adaptive solvers.
@@ -94,7 +98,7 @@ def simulate(
     if problem is not None:
         raise ValueError(problem)
     arm = armloop.is_arm_scenario(scenario)
-    if solver in ("bs32", "dp54"):
+    if solver in ADAPTIVE:
         return _simulate_adaptive(
             scenario, solver, t_end, dt, save_every, times, discontinuity_order, blowup,
             throw, rtol, atol,
@@ -130,7 +134,7 @@ def simulate(
 def default_discontinuity_order(solver: str) -> int:
     """How many delays a landed breakpoint may sum by default: 3 for RK4 (keeps its
     fourth order), the method's order for the adaptive solvers."""
-    if solver in ("bs32", "dp54"):
+    if solver in ADAPTIVE:
         from flexsync.solvers import adaptive
 
         return adaptive.METHODS[solver].order
@@ -147,8 +151,8 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
     * ``"rk4"`` (compiled) runs the one-joint model with the built-in laws, over
       constant delays and the channels of :mod:`flexsync.channels` (sine, switching,
       jitter, random walk, sampled with loss), mixed freely;
-    * ``"bs32"`` and ``"dp54"`` (compiled) run what ``"rk4"`` runs with constant
-      delays only;
+    * ``"bs32"``, ``"dp54"`` and ``"ros34pw2"`` (compiled) run what ``"rk4"`` runs
+      with constant delays only;
     * arms (:class:`~flexsync.arms.PlanarArms`) run on ``"rk4"`` (the compiled arm
       kernel, :mod:`flexsync.solvers.armkernel`) with constant delays, and on
       ``"rk4-reference"`` with any channels.

@@ -719,13 +719,13 @@ class SimulationSpec(_Section):
     (the slow NumPy reference), ..."""
     discontinuity_order: Annotated[StrictInt, Field(ge=0, le=10)] | None = None
     """Steps land on sums of up to this many delays; default 3 for RK4 (keeps its fourth
-    order), the method's order for bs32 and dp54 (as flexsync.simulate)."""
+    order), the method's order for the adaptive solvers (as flexsync.simulate)."""
     blowup: Positive = 1e6
     """A state entry beyond this magnitude stops the run as diverged."""
     rtol: NonNegative = 1e-6
-    """Relative tolerance of bs32 and dp54 (RK4 ignores it)."""
+    """Relative tolerance of the adaptive solvers bs32, dp54, ros34pw2 (RK4 ignores it)."""
     atol: Positive = 1e-6
-    """Absolute tolerance of bs32 and dp54 [rad, rad/s] (RK4 ignores it)."""
+    """Absolute tolerance of the adaptive solvers [rad, rad/s] (RK4 ignores it)."""
 
 
 class OutputSpec(_Section):

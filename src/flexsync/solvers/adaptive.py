@@ -1,11 +1,14 @@
-"""Adaptive embedded Runge-Kutta pairs for the delayed closed loop.
+"""Adaptive embedded Runge-Kutta methods for the delayed closed loop.
 
-Two FSAL pairs with error control and dense output:
+Two explicit FSAL pairs with error control and dense output:
 
 * :data:`BS32` -- Bogacki-Shampine 3(2), 3 new right-hand sides per step, cubic Hermite
   dense output (the pair jitcdde uses);
 * :data:`DP54` -- Dormand-Prince 5(4), 6 new right-hand sides per step, Hairer's
-  4th-order continuous extension.
+  4th-order continuous extension;
+
+and, for stiff joints, the linearly implicit Rosenbrock-W method
+:data:`~flexsync.solvers.rosenbrock.ROS34PW2` (3(2), 4 right-hand sides per step).
 
 The steps land on the propagated discontinuities ``t = T_a + T_b + ...`` (sums of up
 to ``discontinuity_order`` delays, :func:`flexsync.solvers.grid.breakpoints`); at the
@@ -21,8 +24,9 @@ Error control: the RMS over all state entries of the embedded error estimate sca
 Outputs at the requested times come from the dense output of the step containing them,
 their signals (torque, errors) from one right-hand side evaluation each.
 
-The compiled driver is :func:`flexsync.solvers.kernel._run_adaptive`; this module holds
-the methods (tableaux as data) and the Python entry point.
+The compiled drivers are :func:`flexsync.solvers.kernel._run_adaptive` (explicit pairs)
+and :func:`flexsync.solvers.rosenbrock._run_w`; this module holds the explicit
+tableaux and the Python entry point of all three.
 """
 
 from __future__ import annotations
@@ -36,10 +40,11 @@ from numpy.polynomial import polynomial as poly
 
 from flexsync import closedloop
 from flexsync._validation import int_at_least, positive_float
-from flexsync.solvers import kernel
+from flexsync.solvers import kernel, rosenbrock
 from flexsync.solvers.grid import breakpoints, check_step_count
+from flexsync.solvers.rosenbrock import ROS34PW2, WMethod
 
-__all__ = ["EmbeddedPair", "BS32", "DP54", "METHODS", "integrate", "output_times"]
+__all__ = ["EmbeddedPair", "BS32", "DP54", "PAIRS", "METHODS", "integrate", "output_times"]
 
 
 #: Exit codes of the kernel where the step control gave up (no entry left the bound).
@@ -168,8 +173,10 @@ def _dp54() -> EmbeddedPair:
 
 BS32 = _bs32()
 DP54 = _dp54()
-#: The adaptive methods by name.
-METHODS = {"bs32": BS32, "dp54": DP54}
+#: The explicit pairs by name.
+PAIRS = {"bs32": BS32, "dp54": DP54}
+#: The adaptive methods by name (the solver names of :func:`flexsync.simulate`).
+METHODS = {**PAIRS, "ros34pw2": ROS34PW2}
 
 
 def check_tolerances(rtol, atol) -> tuple[float, float]:
@@ -230,7 +237,7 @@ def integrate(
     Parameters
     ----------
     cl : ClosedLoop
-    method : EmbeddedPair
+    method : EmbeddedPair or WMethod
     t_end : float
         Final time [s].
     times : ndarray
@@ -289,16 +296,26 @@ def integrate(
     B0 = 16
     if tau_max > 0:
         B0 = 1 << int(np.ceil(np.log2(max(16.0, 2 * tau_max / min(hmax, 0.02) + 4))))
-    code, t_fail, bad, n_acc, n_rej, n_rhs, n_out, B = kernel._run_adaptive(
-        x0, method.A, method.c, method.e, method.dense,
+    control = (
         1.0 / (method.error_order + 1) - 0.75 * method.beta, method.beta,
-        float(method.order), float(rtol), float(atol),
-        -1.0 if first_step is None else float(first_step), float(hmax),
-        1e-12 * max(1.0, t_end), int(max_steps),
-        bps, bp_class, times, int(B0), net, Pr, flags, unique, tau_max,
-        1e-12 * max(1.0, tau_max), float(blowup), rec_x, rec_sig,
-        kernel.n_blocks(x0.shape[0], parallel),
     )  # fmt: skip
+    common = (
+        float(rtol), float(atol), -1.0 if first_step is None else float(first_step),
+        float(hmax), 1e-12 * max(1.0, t_end), int(max_steps), bps, bp_class, times, int(B0),
+        net, Pr, flags, unique, tau_max, 1e-12 * max(1.0, tau_max), float(blowup), rec_x,
+        rec_sig, kernel.n_blocks(x0.shape[0], parallel),
+    )  # fmt: skip
+    if isinstance(method, WMethod):
+        run = rosenbrock._run_w(
+            x0, method.alpha, method.a, method.c, method.m, method.e, method.gamma, *control,
+            *common,
+        )  # fmt: skip
+    else:
+        run = kernel._run_adaptive(
+            x0, method.A, method.c, method.e, method.dense, *control, float(method.order),
+            *common,
+        )  # fmt: skip
+    code, t_fail, bad, n_acc, n_rej, n_rhs, n_out, B = run
     messages = {
         kernel.OK: "completed",
         kernel.DIVERGED: "diverged",

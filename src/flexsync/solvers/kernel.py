@@ -819,6 +819,65 @@ _JOB_NODE0, _JOB_HINIT, _JOB_TRIAL, _JOB_RIGHT, _JOB_OUT = 0, 1, 2, 3, 4
 OK, DIVERGED, STEP_TOO_SMALL, TOO_MANY_STEPS = 0, 1, 2, 3
 
 
+# ---------------------------------------------------------------------------
+# Step control and history ring of the adaptive drivers
+
+_SHRINK = 5.0  # a step shrinks at most 5x
+_GROW = 10.0  # and grows at most 10x
+_SAFE = 0.9
+
+
+@register_jitable
+def next_step(h, hh, err, facold, rejected_before, expo, beta):
+    """Hairer's PI controller after an accepted step ``hh`` with error ``err <= 1``:
+    ``(h, facold)`` for the next trial; a step shortened to land on a breakpoint
+    (``hh < h``) does not shorten the next one, and after a rejection it does not grow."""
+    fac = max(1.0 / _GROW, min(_SHRINK, err**expo / facold**beta / _SAFE))
+    hnew = hh / fac
+    if rejected_before:
+        hnew = min(hnew, hh)
+    return (max(h, hnew) if hh < h else hnew), max(err, 1e-4)
+
+
+@register_jitable
+def shorter_step(hh, err, expo):
+    """The step to retry after ``hh`` was rejected with error ``err > 1`` (or NaN)."""
+    if err == err:
+        return hh / min(_SHRINK, err**expo / _SAFE)
+    return hh / _SHRINK  # not finite: shrink hard
+
+
+@register_jitable
+def trial_step(t, h, hmax, breakpoint):
+    """The next trial from ``t``: ``(hh, land, t_new)``, ``h`` capped at ``hmax`` and
+    shortened to land on ``breakpoint`` (or to halve the rest when it is near)."""
+    hh = min(h, hmax)
+    rem = breakpoint - t
+    if rem <= hh * (1.0 + 1e-9):
+        return rem, True, breakpoint
+    if rem < 2.0 * hh:
+        hh = 0.5 * rem
+    return hh, False, t + hh
+
+
+@register_jitable
+def grown_ring(Hh, Th, Ch, Li, first, last):
+    """The history ring at twice its size, nodes ``first..last`` kept (and the lookups'
+    search pointers moved into them)."""
+    B = Th.shape[0]
+    B2 = 2 * B
+    Hh2 = np.zeros((B2, Hh.shape[1], Hh.shape[2]))
+    Th2 = np.zeros(B2)
+    Ch2 = np.full(B2, -1, dtype=np.int64)
+    for j in range(first, last + 1):
+        Hh2[j & (B2 - 1)] = Hh[j & (B - 1)]
+        Th2[j & (B2 - 1)] = Th[j & (B - 1)]
+        Ch2[j & (B2 - 1)] = Ch[j & (B - 1)]
+    for cc in range(Li.shape[0]):
+        Li[cc, _L_PTR] = max(Li[cc, _L_PTR], first)
+    return Hh2, Th2, Ch2
+
+
 @register_jitable
 def _scaled_rms(a, b, x, rtol, atol, inv_h):
     """RMS over all entries of ``(a - b) inv_h / (atol + rtol |x|)``."""
@@ -896,9 +955,6 @@ def _run_adaptive(
     n_rhs = 0
     s = 1
     new_slot = 0
-    facc1 = 5.0  # a step shrinks at most 5x
-    facc2 = 0.1  # and grows at most 10x
-    safe = 0.9
     job = _JOB_NODE0
     while True:
         # ---- what to evaluate
@@ -1014,21 +1070,9 @@ def _run_adaptive(
                 n_acc += 1
                 # Store the node, growing the ring if the steps got shorter.
                 if last + 1 - first >= B - 1:
-                    B2 = 2 * B
-                    Hh2 = np.zeros((B2, Np, H_ROWS))
-                    Th2 = np.zeros(B2)
-                    Ch2 = np.full(B2, -1, dtype=np.int64)
-                    for j in range(first, last + 1):
-                        Hh2[j & (B2 - 1)] = Hh[j & mask]
-                        Th2[j & (B2 - 1)] = Th[j & mask]
-                        Ch2[j & (B2 - 1)] = Ch[j & mask]
-                    for cc in range(n_cls):  # ring slots of the lookups moved
-                        Li[cc, _L_PTR] = max(Li[cc, _L_PTR], first)
-                    B = B2
+                    Hh, Th, Ch = grown_ring(Hh, Th, Ch, Li, first, last)
+                    B = Th.shape[0]
                     mask = B - 1
-                    Hh = Hh2
-                    Th = Th2
-                    Ch = Ch2
                 new_slot = (last + 1) & mask
                 Th[new_slot] = t_new
                 cls = bp_class[ib] if land else -1
@@ -1055,14 +1099,8 @@ def _run_adaptive(
                     return DIVERGED, t_new, bad, n_acc, n_rej, n_rhs, io, B
                 # Step-size control: Hairer's PI controller; a step shortened to land
                 # on a breakpoint does not shorten the next one.
-                fac11 = err**expo
-                fac = max(facc2, min(facc1, fac11 / facold**beta / safe))
-                hnew = hh / fac
-                if rejected_before:
-                    hnew = min(hnew, hh)
-                facold = max(err, 1e-4)
+                h, facold = next_step(h, hh, err, facold, rejected_before, expo, beta)
                 rejected_before = False
-                h = max(h, hnew) if hh < h else hnew
                 if cls >= 0:
                     job = _JOB_RIGHT  # the right-hand derivative, stored as the node
                     continue
@@ -1070,10 +1108,7 @@ def _run_adaptive(
                 after_step = True
             else:
                 n_rej += 1
-                if err == err:
-                    h = hh / min(facc1, err**expo / safe)
-                else:  # not finite: shrink hard
-                    h = hh / facc1
+                h = shorter_step(hh, err, expo)
                 rejected_before = True
                 if n_acc + n_rej >= max_steps:
                     worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
@@ -1111,15 +1146,7 @@ def _run_adaptive(
             # The next trial from t, shortened to land on the next breakpoint.
             s = 1
             job = _JOB_TRIAL
-            hh = min(h, hmax)
-            rem = bps[ib] - t
-            land = False
-            if rem <= hh * (1.0 + 1e-9):
-                hh = rem
-                land = True
-            elif rem < 2.0 * hh:
-                hh = 0.5 * rem
-            t_new = bps[ib] if land else t + hh
+            hh, land, t_new = trial_step(t, h, hmax, bps[ib])
             if hh < hmin:
                 worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
                 return STEP_TOO_SMALL, t, worst, n_acc, n_rej, n_rhs, io, B

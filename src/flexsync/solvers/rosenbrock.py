@@ -1,0 +1,525 @@
+"""A linearly implicit (Rosenbrock-W) method for stiff joints.
+
+The joint spring makes the closed loop stiff: on the paper's robots its mode has
+eigenvalues near ``-38 +- 82i`` 1/s, and an explicit method's step is held at the
+stability bound (about 20 ms) long after the solution has become smooth; a stiffer joint
+shortens it by ``sqrt(K)``. A W-method solves, per stage, one linear system with
+``I / (h gamma) - W`` and is stable for any step whatever ``W`` is; its order conditions
+hold for *any* matrix ``W`` (Hairer & Wanner, *Solving ODEs II*, IV.7), so ``W`` need
+not be the exact Jacobian.
+
+Here ``W`` is block diagonal, one ``R x R`` block per agent-joint: the derivative of
+the agent's rates by its own state at ``t = 0`` with the received packets held fixed
+(forward differences, ``R`` evaluations once per run). Delayed packets are known
+history, so the blocks hold all that is stiff: the spring, the motor loop and the
+controller's own states. Zero-delay channels couple agents at the same time; their
+coupling is left out of ``W``, which costs no order. ``W`` is not refreshed, and the
+explicit ``t``-derivative that a Rosenbrock method proper needs is not used: a W-method
+does not need either.
+
+:data:`ROS34PW2` (Rang & Angermann, BIT 45, 2005): 4 stages, order 3, embedded order
+2, L-stable, stiffly accurate; 4 right-hand sides per step (the one at the new node is
+the next step's first stage and gives the history node). Written in Hairer & Wanner's
+transformed variables ``U_i = h sum_j gamma_ij k_j``::
+
+    (I / (h gamma) - W) U_i = f(t + alpha_i h, x + sum_j a_ij U_j) + sum_j c_ij U_j / h
+    x_new = x + sum_i m_i U_i,   error = sum_i e_i U_i
+
+Steps land on the propagated discontinuities and store the history ring exactly as the
+explicit pairs of :mod:`flexsync.solvers.adaptive` do; outputs and the ring interpolate
+with the cubic Hermite polynomial of the step's end values and rates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numba as nb
+import numpy as np
+from numba.extending import register_jitable
+
+from flexsync.solvers.kernel import (
+    _END,
+    _JOB_NODE0,
+    _MID,
+    _START,
+    DIVERGED,
+    H_ROWS,
+    OK,
+    STEP_TOO_SMALL,
+    TOO_MANY_STEPS,
+    _first_bad,
+    _left_rates,
+    _locate,
+    _record,
+    _scaled_square,
+    _stage_block,
+    _stage_parallel,
+    _worst_error,
+    grown_ring,
+    next_step,
+    shorter_step,
+    trial_step,
+)
+
+__all__ = ["WMethod", "ROS34PW2"]
+
+
+@dataclass(frozen=True, eq=False)
+class WMethod:
+    """A Rosenbrock-W method with an embedded error estimate.
+
+    Attributes
+    ----------
+    name : str
+    order, error_order : int
+        Orders of the solution and of the embedded one (for any ``W``).
+    gamma : float
+        Diagonal of the method's ``Gamma``.
+    alpha : ndarray, shape (S,)
+        Stage times (fractions of the step).
+    a, c : ndarray, shape (S, S)
+        Strictly lower coefficients in transformed variables (``A Gamma^-1`` and
+        ``diag(Gamma)^-1 - Gamma^-1``).
+    m, e : ndarray, shape (S,)
+        Weights of the solution and of the error estimate in transformed variables.
+    beta : float
+        PI step-size controller's ``beta``, as for the explicit pairs.
+    """
+
+    name: str
+    order: int
+    error_order: int
+    gamma: float
+    alpha: np.ndarray
+    a: np.ndarray
+    c: np.ndarray
+    m: np.ndarray
+    e: np.ndarray
+    beta: float = 0.0
+    stages: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "stages", self.alpha.size)
+        for name in ("alpha", "a", "c", "m", "e"):
+            getattr(self, name).setflags(write=False)
+
+    @property
+    def rhs_per_step(self) -> int:
+        """New right-hand-side evaluations per step (the first stage is the last node's)."""
+        return self.stages
+
+    @classmethod
+    def from_gamma_form(cls, name, order, error_order, alpha_ij, gamma_ij, b, b_hat, beta):
+        """The method from its published ``(alpha_ij, gamma_ij, b, b_hat)``."""
+        G = np.asarray(gamma_ij, dtype=float)
+        Gi = np.linalg.inv(G)
+        b = np.asarray(b, dtype=float)
+        a = np.tril(np.asarray(alpha_ij) @ Gi, -1)  # strictly lower: drop the rounding
+        c = np.tril(np.diag(1.0 / np.diag(G)) - Gi, -1)
+        return cls(
+            name, order, error_order, float(G[0, 0]), np.asarray(alpha_ij).sum(axis=1), a, c,
+            b @ Gi, (b - np.asarray(b_hat, dtype=float)) @ Gi, beta,
+        )  # fmt: skip
+
+    def __repr__(self) -> str:
+        return f"WMethod({self.name!r}, order={self.order}({self.error_order}))"
+
+
+def _ros34pw2() -> WMethod:
+    g = 4.3586652150845900e-01
+    alpha = np.zeros((4, 4))
+    alpha[1, 0] = 8.7173304301691801e-01
+    alpha[2, :2] = [8.4457060015369423e-01, -1.1299064236484185e-01]
+    alpha[3, :3] = [0.0, 0.0, 1.0]
+    gam = np.diag([g] * 4)
+    gam[1, 0] = -8.7173304301691801e-01
+    gam[2, :2] = [-9.0338057013044082e-01, 5.4180672388095326e-02]
+    gam[3, :3] = [2.4212380706095346e-01, -1.2232505839045147e00, 5.4526025533510214e-01]
+    b = [2.4212380706095346e-01, -1.2232505839045147e00, 1.5452602553351020e00, g]
+    b_hat = [3.7810903145819369e-01, -9.6042292212423178e-02, 0.5, 2.1793326075422950e-01]
+    return WMethod.from_gamma_form("ros34pw2", 3, 2, alpha, gam, b, b_hat, beta=0.4 / 3)
+
+
+ROS34PW2 = _ros34pw2()
+
+
+# ---------------------------------------------------------------------------
+# Compiled driver
+
+
+@register_jitable(inline="always")
+def _solve_block(
+    lo, hi, K, s, src, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef, kd,
+    err_rows, rtol, atol, blowup,
+):  # fmt: skip
+    """Stage ``s`` of rows ``lo..hi-1``: ``K[s] = (I inv_hg - W)^-1 (K[src] + sum_j
+    ccoef[j] K[j])`` (LU with partial pivoting, refactored first if ``refactor``).
+    After the last stage: the new state ``X3[1 - ix]``, its increment ``K[kd]``, each
+    row's sum of squared scaled errors in ``err_rows`` (summed by the driver in row
+    order, so that serial and parallel builds take the same steps), and the count of
+    entries beyond ``blowup`` is returned."""
+    R = X3.shape[2]
+    F = R - 2  # rows that feed back: all but the integrals s1, s2 (W's last columns are 0)
+    S = mcoef.shape[0]
+    bad = 0
+    for p in range(lo, hi):
+        if refactor:  # G = I inv_hg - W on the first F rows and columns
+            for r in range(F):
+                for q in range(F):
+                    LU[p, r, q] = -W[p, r, q]
+                LU[p, r, r] += inv_hg
+            for k in range(F):
+                big = k
+                for r in range(k + 1, F):
+                    if abs(LU[p, r, k]) > abs(LU[p, big, k]):
+                        big = r
+                piv[p, k] = big
+                if big != k:
+                    for q in range(F):
+                        v = LU[p, k, q]
+                        LU[p, k, q] = LU[p, big, q]
+                        LU[p, big, q] = v
+                LU[p, k, k] = 1.0 / LU[p, k, k]  # kept inverted
+                for r in range(k + 1, F):
+                    f = LU[p, r, k] * LU[p, k, k]
+                    LU[p, r, k] = f
+                    for q in range(k + 1, F):
+                        LU[p, r, q] -= f * LU[p, k, q]
+        for a in range(R):
+            v = K[src, p, a]
+            for j in range(s):
+                v += ccoef[j] * K[j, p, a]
+            K[s, p, a] = v
+        for k in range(F):
+            big = piv[p, k]
+            if big != k:
+                v = K[s, p, k]
+                K[s, p, k] = K[s, p, big]
+                K[s, p, big] = v
+        for r in range(1, F):
+            v = K[s, p, r]
+            for q in range(r):
+                v -= LU[p, r, q] * K[s, p, q]
+            K[s, p, r] = v
+        for r in range(F - 1, -1, -1):
+            v = K[s, p, r]
+            for q in range(r + 1, F):
+                v -= LU[p, r, q] * K[s, p, q]
+            K[s, p, r] = v * LU[p, r, r]
+        for r in range(F, R):  # the integrals: their rows of G are (-W[r, :F], inv_hg)
+            v = K[s, p, r]
+            for q in range(F):
+                v += W[p, r, q] * K[s, p, q]
+            K[s, p, r] = v / inv_hg
+        if s == S - 1:
+            acc = 0.0
+            for a in range(R):
+                d = 0.0
+                err = 0.0
+                for j in range(S):
+                    d += mcoef[j] * K[j, p, a]
+                    err += ecoef[j] * K[j, p, a]
+                x_old = X3[ix, p, a]
+                x_new = x_old + d
+                X3[1 - ix, p, a] = x_new
+                K[kd, p, a] = d
+                acc += _scaled_square(err, x_old, x_new, rtol, atol)
+                if not (abs(x_new) <= blowup):
+                    bad += 1
+            err_rows[p] = acc
+    return bad
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _solve_block_call(
+    lo, hi, K, s, src, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef, kd,
+    err_rows, rtol, atol, blowup,
+):  # fmt: skip
+    return _solve_block(
+        lo, hi, K, s, src, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef, kd,
+        err_rows, rtol, atol, blowup,
+    )  # fmt: skip
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _solve_parallel(
+    nblk, K, s, src, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef, kd,
+    err_rows, rtol, atol, blowup,
+):  # fmt: skip
+    Np = X3.shape[1]
+    size = (Np + nblk - 1) // nblk
+    bad = np.zeros(nblk, dtype=np.int64)
+    for b in nb.prange(nblk):
+        bad[b] = _solve_block_call(
+            b * size, min(Np, (b + 1) * size), K, s, src, ccoef, refactor, inv_hg, W, LU,
+            piv, X3, ix, mcoef, ecoef, kd, err_rows, rtol, atol, blowup,
+        )  # fmt: skip
+    return bad.sum()
+
+
+_JOB_JAC, _JOB_STAGE, _JOB_LEFT, _JOB_RIGHT, _JOB_OUT = 1, 2, 3, 4, 5
+
+
+@nb.njit(cache=True, error_model="numpy", nogil=True)
+def _run_w(
+    x0, alpha, A, C, mcoef, ecoef, gamma, expo, beta, rtol, atol, h_first, hmax, hmin,
+    max_steps, bps, bp_class, out_times, B, net, Pr, flags, cls_delay, tau_max, tol,
+    blowup, rec_x, rec_sig, nblk,
+):  # fmt: skip
+    """Integrate with the W-method ``(alpha, A, C, mcoef, ecoef, gamma)``; the arguments
+    and the return value are those of :func:`flexsync.solvers.kernel._run_adaptive`."""
+    Np, R = x0.shape
+    n_agents = net[0].shape[0] - 1
+    S = alpha.shape[0]
+    M = Np * R
+    # Slots of K: the stage increments U_0..U_S-1, then
+    KF = S  # the right-hand side of the current stage
+    K0 = S + 1  # the rate at the step's start (right-hand)
+    KD = S + 2  # the step's increment x_new - x
+    KN = S + 3  # the rate at the new node (right-hand): the next step's K0
+    KL = S + 4  # its left-hand rate, at a jump node
+    KP = S + 5  # a perturbation (W), or an output's rate
+    mask = B - 1
+    X3 = np.empty((3, Np, R))
+    X3[0] = x0
+    ix = 0
+    K = np.zeros((S + 6, Np, R))
+    W = np.zeros((Np, R, R))
+    LU = np.zeros((Np, R, R))
+    piv = np.zeros((Np, R), dtype=np.int64)
+    sig = np.empty((Np, rec_sig.shape[0]))
+    jets = np.empty((Np, 2))
+    Hh = np.zeros((B, Np, H_ROWS))
+    Th = np.zeros(B)
+    Ch = np.full(B, -1, dtype=np.int64)
+    n_cls = cls_delay.shape[0]
+    BJ = 1
+    while BJ < n_cls:
+        BJ *= 2
+    Hm = np.zeros((BJ, Np, 3))
+    no_latch = np.zeros((0, 4))
+    Li = np.zeros((n_cls, 5), dtype=np.int64)
+    Lc = np.zeros((n_cls, 4))
+    acoef = np.zeros(S + 6)
+    ccoef = np.zeros(S)
+    no_err = np.zeros(0)
+    n_out = out_times.shape[0]
+    io = 0
+    t = 0.0
+    first = 0
+    last = -1
+    ib = 0
+    h = h_first
+    hh = 0.0
+    t_new = 0.0
+    land = False
+    jumped = False
+    facold = 1e-4
+    rejected_before = False
+    n_acc = 0
+    n_rej = 0
+    n_rhs = 0
+    s = 1
+    col = 0
+    new_slot = 0
+    err_rows = np.zeros(Np)
+    n_bad = 0
+    h_lu = -1.0  # the step G is factored for
+    job = _JOB_NODE0
+    while True:
+        # ---- what to evaluate
+        base = ix
+        m0 = 0
+        ns = 0
+        ko = KF
+        want = False
+        node_slot = -1
+        side = _START
+        ts = t
+        if job == _JOB_NODE0:
+            node_slot = 0
+            want = True
+            ko = K0
+            Th[0] = 0.0
+            Ch[0] = -1
+        elif job == _JOB_JAC:
+            m0 = KP
+            ns = KP + 1
+            acoef[KP] = 1.0
+        elif job == _JOB_STAGE:
+            for j in range(s):
+                acoef[j] = A[s, j]
+            ns = s
+            if alpha[s] == 1.0:
+                ts = t_new
+                side = _END
+            else:
+                ts = t + alpha[s] * hh
+                side = _MID
+        elif job == _JOB_LEFT:
+            base = 1 - ix
+            ts = t_new
+            side = _END
+            ko = KL
+        elif job == _JOB_RIGHT:
+            base = 1 - ix
+            ts = t_new
+            ko = KN
+            node_slot = new_slot
+        else:  # _JOB_OUT: cubic Hermite of the step's ends
+            ts = out_times[io]
+            th = (ts - t) / hh
+            t2 = th * th
+            acoef[K0] = hh * (t2 * th - 2.0 * t2 + th)
+            acoef[KD] = 3.0 * t2 - 2.0 * t2 * th
+            end = hh * (t2 * th - t2)
+            acoef[KN] = 0.0 if jumped else end
+            acoef[KL] = end if jumped else 0.0
+            m0 = K0
+            ns = KL + 1
+            ko = KP
+            want = True
+        _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc)
+        if nblk > 1:
+            _stage_parallel(
+                nblk, X3, base, 2, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
+                Hh, Hm, no_latch, Li, Lc, net, Pr, flags, no_err, 0, rtol, atol,
+            )  # fmt: skip
+        else:
+            _stage_block(
+                0, n_agents, X3, base, 2, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
+                Hh, Hm, no_latch, Li, Lc, net, Pr, flags, no_err, 0, rtol, atol,
+            )  # fmt: skip
+        n_rhs += 1
+        # ---- what follows
+        start_trial = False
+        after_step = False
+        solve = False
+        if job == _JOB_NODE0:
+            last = 0
+            if n_out > 0 and out_times[0] <= 0.0:
+                _record(rec_x, rec_sig, 0, X3, 0, sig)
+                io = 1
+            job = _JOB_JAC
+            col = 0
+        elif job == _JOB_JAC:  # column col - 1 of every block, from this evaluation
+            for p in range(Np):
+                d = K[KP, p, col - 1]
+                for r in range(R):
+                    W[p, r, col - 1] = (K[KF, p, r] - K[K0, p, r]) / d
+                K[KP, p, col - 1] = 0.0
+        elif job == _JOB_STAGE:
+            solve = True
+        elif job == _JOB_LEFT:
+            _left_rates(Ch[new_slot], X3, 1 - ix, K, KL, jets, Hm, Pr, flags)
+            jumped = True
+            job = _JOB_RIGHT
+            continue
+        elif job == _JOB_RIGHT:
+            last += 1
+            after_step = True
+        else:  # _JOB_OUT
+            _record(rec_x, rec_sig, io, X3, 2, sig)
+            io += 1
+            after_step = True
+        if job == _JOB_JAC:
+            if col < R:  # perturb entry col of every row
+                for p in range(Np):
+                    K[KP, p, col] = 1.5e-8 * max(1.0, abs(X3[0, p, col]))
+                col += 1
+                continue
+            acoef[KP] = 0.0
+            if h_first > 0.0:
+                h = min(h_first, hmax)
+            else:  # Hairer's first guess from |x| and |x'|, at least 1 us: |x'| is
+                # large on a stiff row, which does not limit this method's step
+                acc0 = 0.0
+                acc1 = 0.0
+                for p in range(Np):
+                    for a in range(R):
+                        sk = atol + rtol * abs(X3[0, p, a])
+                        acc0 += (X3[0, p, a] / sk) ** 2
+                        acc1 += (K[K0, p, a] / sk) ** 2
+                dny = np.sqrt(acc0 / M)
+                dnf = np.sqrt(acc1 / M)
+                h = 1e-6 if (dnf <= 1e-5 or dny <= 1e-5) else max(1e-6, 0.01 * dny / dnf)
+                h = min(h, hmax)
+            start_trial = True
+        if after_step:
+            if io < n_out and out_times[io] <= t_new:
+                job = _JOB_OUT
+                continue
+            # The step is complete.
+            K[K0] = K[KN]
+            ix = 1 - ix
+            t = t_new
+            if land:
+                ib += 1
+            while first + 1 < last and Th[(first + 1) & mask] <= t - tau_max:
+                first += 1
+            if ib >= bps.shape[0]:
+                return OK, t, -1, n_acc, n_rej, n_rhs, io, B
+            if n_acc + n_rej >= max_steps:
+                worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
+                return TOO_MANY_STEPS, t, worst, n_acc, n_rej, n_rhs, io, B
+            start_trial = True
+        if start_trial:
+            s = 0  # the first stage needs no evaluation: its rate is K0
+            solve = True
+        while solve:
+            if s == 0:  # a new trial from t
+                hh, land, t_new = trial_step(t, h, hmax, bps[ib])
+                if hh < hmin:
+                    worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
+                    return STEP_TOO_SMALL, t, worst, n_acc, n_rej, n_rhs, io, B
+            for j in range(s):
+                ccoef[j] = C[s, j] / hh
+            src = K0 if s == 0 else KF
+            inv_hg = 1.0 / (hh * gamma)
+            refactor = s == 0 and hh != h_lu
+            h_lu = hh
+            if nblk > 1:
+                n_bad = _solve_parallel(
+                    nblk, K, s, src, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
+                    KD, err_rows, rtol, atol, blowup,
+                )  # fmt: skip
+            else:
+                n_bad = _solve_block(
+                    0, Np, K, s, src, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
+                    KD, err_rows, rtol, atol, blowup,
+                )  # fmt: skip
+            if s < S - 1:  # evaluate the next stage
+                s += 1
+                job = _JOB_STAGE
+                break
+            acc = 0.0
+            for p in range(Np):
+                acc += err_rows[p]
+            err = np.sqrt(acc / M)
+            if err <= 1.0:
+                n_acc += 1
+                if n_bad > 0:
+                    bad = _first_bad(X3[1 - ix], blowup)
+                    return DIVERGED, t_new, bad, n_acc, n_rej, n_rhs, io, B
+                if last + 1 - first >= B - 1:
+                    Hh, Th, Ch = grown_ring(Hh, Th, Ch, Li, first, last)
+                    B = Th.shape[0]
+                    mask = B - 1
+                new_slot = (last + 1) & mask
+                Th[new_slot] = t_new
+                Ch[new_slot] = bp_class[ib] if land else -1
+                h, facold = next_step(h, hh, err, facold, rejected_before, expo, beta)
+                if hh <= h <= 1.2 * hh:  # keep the step, and G (as Hairer's RADAU5)
+                    h = hh
+                rejected_before = False
+                jumped = False
+                job = _JOB_LEFT if Ch[new_slot] >= 0 else _JOB_RIGHT
+                break
+            n_rej += 1
+            h = shorter_step(hh, err, expo)
+            rejected_before = True
+            if n_acc + n_rej >= max_steps:
+                worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
+                return TOO_MANY_STEPS, t, worst, n_acc, n_rej, n_rhs, io, B
+            s = 0
