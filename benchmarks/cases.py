@@ -74,6 +74,17 @@ def ring_scenario(n: int, delay: float = 0.5, seed: int = 0) -> Scenario:
     )
 
 
+def stiff_paper(factor: float) -> Scenario:
+    """The paper experiment (T = 0.5 s) with every joint ``factor`` times stiffer, in
+    the plant and in the controller's model."""
+    sc = fs.paper_scenario(0.5)
+    return sc.replace(
+        plant=sc.plant.replace(stiffness=sc.plant.stiffness * factor),
+        model=sc.model.replace(stiffness=sc.model.stiffness * factor),
+        name=f"paper, delay 0.5 s, joints x{factor:g} stiffer",
+    )
+
+
 # ---------------------------------------------------------------------------
 # Floating-point operations per agent-joint and right-hand-side evaluation, counted
 # in the kernel's arithmetic (adds, multiplies, divides; an FMA counts 2; sin and cos

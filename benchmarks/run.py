@@ -85,7 +85,7 @@ def paper_rows(repeat):
             jit[tol] = (err, run_s)
             rows.append(row("paper T=0.5", 3, f"jitcdde tol={tol:g}", err, model.compile_s, run_s,
                             steps=out["n_steps"], rejected=out["n_rejected"]))  # fmt: skip
-    for solver in ("bs32", "dp54"):
+    for solver in ("bs32", "dp54", "ros34pw2"):
         for tol in TOLERANCES:
             run_s, res = best_of(
                 lambda s=solver, tol=tol: fs.simulate(
@@ -182,42 +182,75 @@ def fastest_within(rows, prefix, target):
 
 
 # ---------------------------------------------------------------------------
-# Rings against jitcdde at its 1e-6 accuracy
+# Rings and stiff joints against jitcdde at its 1e-6 accuracy
 
 
-def ring_vs_jitcdde(n, repeat):
-    sc = cases.ring_scenario(n)
-    times = np.linspace(0.0, RING_T_END, 81)
-    ref = fs.simulate(sc, t_end=RING_T_END, dt=0.25, solver="dp54", rtol=1e-11, atol=1e-11)
+def versus_jitcdde(case, sc, pb, t_end, times, repeat, solvers=("bs32", "dp54"),
+                   tolerances=(1e-5, 3e-6, 1e-6, 3e-7, 1e-7), peer_tolerances=(1e-6,),
+                   target=None):  # fmt: skip
+    """jitcdde on problem ``pb``, then per flexsync solver its fastest run of ``sc``
+    within the same error, over ``tolerances``; errors at ``times`` against flexsync
+    dp54 at 1e-11. The error to meet is ``target`` [rad] (jitcdde's row: its fastest
+    run within it) or, by default, jitcdde's error at its one tolerance."""
+    dt = float(times[1] - times[0])
+    ref = fs.simulate(sc, t_end=t_end, dt=dt, solver="dp54", rtol=1e-11, atol=1e-11)
     q_ref = ref.q1[:, :, 0]
     rows = []
-    target = None
     if HAVE_JITCDDE:
-        pb = ring_problem(n)
         assert np.array_equal(pb["q0"], sc.q1_0[:, 0])
         model = JitcddeClosedLoop(pb["params"], pb["senders"], pb["delay"], pb["gains"])
-        run_s, out = best_of(
-            lambda: model.run(pb["q0"], RING_T_END, times=times, rtol=1e-6, atol=1e-6),
-            max(1, repeat // 2),
-        )
-        target = float(np.abs(out["q1"] - q_ref).max())
-        rows.append(row(f"ring T=0.5 {RING_T_END:g}s", n, "jitcdde tol=1e-06", target,
-                        model.compile_s, run_s, steps=out["n_steps"]))  # fmt: skip
-    for solver in ("bs32", "dp54"):
+        peers = []
+        for tol in peer_tolerances:
+            run_s, out = best_of(
+                lambda tol=tol: model.run(pb["q0"], t_end, times=times, rtol=tol, atol=tol),
+                max(1, repeat // 2),
+            )
+            err = float(np.abs(out["q1"] - q_ref).max())
+            peers.append(row(case, sc.n_agents, f"jitcdde tol={tol:g}", err, model.compile_s,
+                             run_s, steps=out["n_steps"]))  # fmt: skip
+        within = [r for r in peers if target is None or r["error"] <= target]
+        rows.append(min(within, key=lambda r: r["run_s"]) if within
+                    else min(peers, key=lambda r: r["error"]))  # fmt: skip
+        if target is None:
+            target = rows[0]["error"]
+    for solver in solvers:
         candidates = []
-        for tol in (1e-5, 3e-6, 1e-6, 3e-7, 1e-7):
+        for tol in tolerances:
             run_s, res = best_of(
                 lambda s=solver, tol=tol: fs.simulate(
-                    sc, t_end=RING_T_END, dt=0.25, solver=s, rtol=tol, atol=tol
+                    sc, t_end=t_end, dt=dt, solver=s, rtol=tol, atol=tol
                 ),
                 repeat,
             )
             err = float(np.abs(res.q1[:, :, 0] - q_ref).max())
-            candidates.append(row(f"ring T=0.5 {RING_T_END:g}s", n, f"{solver} tol={tol:g}", err,
-                                  0.0, run_s, steps=res.stats["n_steps"]))  # fmt: skip
+            candidates.append(row(case, sc.n_agents, f"{solver} tol={tol:g}", err, 0.0, run_s,
+                                  steps=res.stats["n_steps"]))  # fmt: skip
         ok = [c for c in candidates if target is None or c["error"] <= target]
-        rows.append(min(ok or candidates, key=lambda r: r["run_s"]))
+        rows.append(min(ok, key=lambda r: r["run_s"]) if ok
+                    else min(candidates, key=lambda r: r["error"]))  # fmt: skip
     return rows
+
+
+def ring_vs_jitcdde(n, repeat):
+    times = np.linspace(0.0, RING_T_END, 81)
+    pb = ring_problem(n) if HAVE_JITCDDE else None
+    return versus_jitcdde(f"ring T=0.5 {RING_T_END:g}s", cases.ring_scenario(n), pb,
+                          RING_T_END, times, repeat)  # fmt: skip
+
+
+def stiff_vs_jitcdde(factor, repeat):
+    """The paper experiment with joints ``factor`` times stiffer (plant and model), each
+    method's fastest run within the paper's target error."""
+    pb = None
+    if HAVE_JITCDDE:
+        pb = paper_problem(0.5)
+        pb["params"]["K"] = pb["params"]["K"] * factor
+    return versus_jitcdde(f"paper T=0.5, joints x{factor:g} stiffer", cases.stiff_paper(factor),
+                          pb, 40.0, np.linspace(0.0, 40.0, 81), repeat,
+                          solvers=("bs32", "dp54", "ros34pw2"),
+                          tolerances=(1e-4, 1e-5, 3e-6, 1e-6, 3e-7, 1e-7, 1e-8),
+                          peer_tolerances=(1e-3, 1e-4, 1e-5, 1e-6),
+                          target=TARGET_ERROR)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------
@@ -367,6 +400,7 @@ def main(argv=None):
     peer = fastest_within(paper, "jitcdde", TARGET_ERROR)
     selected = [r for r in (peer, fastest_within(paper, "bs32", TARGET_ERROR),
                             fastest_within(paper, "dp54", TARGET_ERROR),
+                            fastest_within(paper, "ros34pw2", TARGET_ERROR),
                             fastest_within(paper, "rk4", TARGET_ERROR)) if r]  # fmt: skip
     add_ratios(paper, peer)
 
@@ -379,6 +413,13 @@ def main(argv=None):
         part = ring_vs_jitcdde(n, repeat)
         add_ratios(part, part[0] if part[0]["method"].startswith("jitcdde") else None)
         rings += part
+
+    print("stiff joints against jitcdde ...", flush=True)
+    stiff = []
+    for factor in (10, 100, 1000):
+        part = stiff_vs_jitcdde(factor, repeat)
+        add_ratios(part, part[0] if part[0]["method"].startswith("jitcdde") else None)
+        stiff += part
 
     print("channels and arms ...", flush=True)
     channels = channel_rows(repeat)
@@ -397,7 +438,7 @@ def main(argv=None):
     fresh_rk = fresh_process("rk4", 1e-3)
     cold_rk4, cold_adaptive = cold_compile()
     load_s = fresh_dp[2]  # first call in a fresh process: cache load + run
-    for r in paper + dense + rings:
+    for r in paper + dense + rings + stiff:
         if not r["method"].startswith("jitcdde"):
             r["compile_s"] = 0.0
 
@@ -416,14 +457,14 @@ def main(argv=None):
     rate.append(("ring N=10^4", big["method"], cases.flops_per_rhs("dp54"),
                  flops / big["run_s"] / 1e9, threads))  # fmt: skip
 
-    table_rows = (selected + [r for r in paper if r not in selected] + dense + rings + scaling
-                  + channels)  # fmt: skip
+    table_rows = (selected + [r for r in paper if r not in selected] + dense + rings + stiff
+                  + scaling + channels)  # fmt: skip
     # One table, best candidates of the paper experiment first.
     table = fmt_table(table_rows)
     print()
     print(table)
-    figures = summarize(peer, selected, dense, rings, scaling, slope, fresh_dp, fresh_rk, cold_rk4,
-                        cold_adaptive, load_s, rate, mach)  # fmt: skip
+    figures = summarize(peer, selected, dense, rings, stiff, scaling, slope, fresh_dp, fresh_rk,
+                        cold_rk4, cold_adaptive, load_s, rate, mach)  # fmt: skip
     figures += "\n" + summarize_extensions(channels, arm_rows, cold_arm)
     print()
     print(figures)
@@ -432,7 +473,7 @@ def main(argv=None):
     print(f"\nwrote {args.out} ({elapsed:.0f} s)")
 
 
-def summarize(peer, selected, dense, rings, scaling, slope, fresh_dp, fresh_rk, cold_rk4,
+def summarize(peer, selected, dense, rings, stiff, scaling, slope, fresh_dp, fresh_rk, cold_rk4,
               cold_adaptive, load_s, rate, mach):  # fmt: skip
     out = []
     if peer:
@@ -458,6 +499,12 @@ def summarize(peer, selected, dense, rings, scaling, slope, fresh_dp, fresh_rk, 
         if r.get("ratio_total"):
             out.append(f"- Ring N={r['N']}: {r['method']} {r['run_s'] * 1e3:.1f} ms, error "
                        f"{r['error']:.1e}: {r['ratio_run']:.0f}x jitcdde's integration, "
+                       f"{r['ratio_total']:.0f}x its compile + integration.")  # fmt: skip
+    for r in stiff:
+        if r.get("ratio_total"):
+            out.append(f"- {r['case']}: {r['method']} {r['run_s'] * 1e3:.1f} ms "
+                       f"({r['steps']} steps), error {r['error']:.1e}: "
+                       f"{r['ratio_run']:.1f}x jitcdde's integration, "
                        f"{r['ratio_total']:.0f}x its compile + integration.")  # fmt: skip
     for r in scaling:
         out.append(f"- Ring N={r['N']:,} (20 s, dp54 1e-6, outputs every 1 s, {r['threads']} "

@@ -150,15 +150,17 @@ ROS34PW2 = _ros34pw2()
 
 @register_jitable(inline="always")
 def _solve_block(
-    lo, hi, K, s, src, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef, kd,
-    err_rows, rtol, atol, blowup,
+    lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, GI, X3, ix, mcoef, ecoef,
+    kd, err_rows, rtol, atol, blowup,
 ):  # fmt: skip
     """Stage ``s`` of rows ``lo..hi-1``: ``K[s] = (I inv_hg - W)^-1 (K[src] + sum_j
-    ccoef[j] K[j])`` (LU with partial pivoting, refactored first if ``refactor``).
-    After the last stage: the new state ``X3[1 - ix]``, its increment ``K[kd]``, each
-    row's sum of squared scaled errors in ``err_rows`` (summed by the driver in row
-    order, so that serial and parallel builds take the same steps), and the count of
-    entries beyond ``blowup`` is returned."""
+    ccoef[j] K[j])``, the right-hand side formed in ``K[tmp]``. With ``refactor`` the
+    inverse ``GI`` is formed first (LU with partial pivoting in ``LU``, ``piv``; then
+    column by column, so that the loops carry no dependence). After the last stage: the
+    new state ``X3[1 - ix]``, its increment ``K[kd]``, each row's sum of squared scaled
+    errors in ``err_rows`` (summed by the driver in row order, so that serial and
+    parallel builds take the same steps); returns the count of entries beyond
+    ``blowup``."""
     R = X3.shape[2]
     F = R - 2  # rows that feed back: all but the integrals s1, s2 (W's last columns are 0)
     S = mcoef.shape[0]
@@ -168,7 +170,9 @@ def _solve_block(
             for r in range(F):
                 for q in range(F):
                     LU[p, r, q] = -W[p, r, q]
+                    GI[p, r, q] = 0.0
                 LU[p, r, r] += inv_hg
+                GI[p, r, r] = 1.0
             for k in range(F):
                 big = k
                 for r in range(k + 1, F):
@@ -180,35 +184,39 @@ def _solve_block(
                         v = LU[p, k, q]
                         LU[p, k, q] = LU[p, big, q]
                         LU[p, big, q] = v
+                        v = GI[p, k, q]
+                        GI[p, k, q] = GI[p, big, q]
+                        GI[p, big, q] = v
                 LU[p, k, k] = 1.0 / LU[p, k, k]  # kept inverted
                 for r in range(k + 1, F):
                     f = LU[p, r, k] * LU[p, k, k]
                     LU[p, r, k] = f
                     for q in range(k + 1, F):
                         LU[p, r, q] -= f * LU[p, k, q]
+            for r in range(1, F):  # GI = U^-1 L^-1 P
+                for q in range(r):
+                    f = LU[p, r, q]
+                    for col in range(F):
+                        GI[p, r, col] -= f * GI[p, q, col]
+            for r in range(F - 1, -1, -1):
+                for q in range(r + 1, F):
+                    f = LU[p, r, q]
+                    for col in range(F):
+                        GI[p, r, col] -= f * GI[p, q, col]
+                for col in range(F):
+                    GI[p, r, col] *= LU[p, r, r]
         for a in range(R):
             v = K[src, p, a]
             for j in range(s):
                 v += ccoef[j] * K[j, p, a]
-            K[s, p, a] = v
-        for k in range(F):
-            big = piv[p, k]
-            if big != k:
-                v = K[s, p, k]
-                K[s, p, k] = K[s, p, big]
-                K[s, p, big] = v
-        for r in range(1, F):
-            v = K[s, p, r]
-            for q in range(r):
-                v -= LU[p, r, q] * K[s, p, q]
+            K[tmp, p, a] = v
+        for r in range(F):
+            v = 0.0
+            for q in range(F):
+                v += GI[p, r, q] * K[tmp, p, q]
             K[s, p, r] = v
-        for r in range(F - 1, -1, -1):
-            v = K[s, p, r]
-            for q in range(r + 1, F):
-                v -= LU[p, r, q] * K[s, p, q]
-            K[s, p, r] = v * LU[p, r, r]
         for r in range(F, R):  # the integrals: their rows of G are (-W[r, :F], inv_hg)
-            v = K[s, p, r]
+            v = K[tmp, p, r]
             for q in range(F):
                 v += W[p, r, q] * K[s, p, q]
             K[s, p, r] = v / inv_hg
@@ -233,27 +241,27 @@ def _solve_block(
 
 @nb.njit(cache=True, error_model="numpy")
 def _solve_block_call(
-    lo, hi, K, s, src, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef, kd,
-    err_rows, rtol, atol, blowup,
+    lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, GI, X3, ix, mcoef, ecoef,
+    kd, err_rows, rtol, atol, blowup,
 ):  # fmt: skip
     return _solve_block(
-        lo, hi, K, s, src, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef, kd,
-        err_rows, rtol, atol, blowup,
+        lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, GI, X3, ix, mcoef, ecoef,
+        kd, err_rows, rtol, atol, blowup,
     )  # fmt: skip
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _solve_parallel(
-    nblk, K, s, src, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef, kd,
-    err_rows, rtol, atol, blowup,
+    nblk, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, GI, X3, ix, mcoef, ecoef,
+    kd, err_rows, rtol, atol, blowup,
 ):  # fmt: skip
     Np = X3.shape[1]
     size = (Np + nblk - 1) // nblk
     bad = np.zeros(nblk, dtype=np.int64)
     for b in nb.prange(nblk):
         bad[b] = _solve_block_call(
-            b * size, min(Np, (b + 1) * size), K, s, src, ccoef, refactor, inv_hg, W, LU,
-            piv, X3, ix, mcoef, ecoef, kd, err_rows, rtol, atol, blowup,
+            b * size, min(Np, (b + 1) * size), K, s, src, tmp, ccoef, refactor, inv_hg, W,
+            LU, piv, GI, X3, ix, mcoef, ecoef, kd, err_rows, rtol, atol, blowup,
         )  # fmt: skip
     return bad.sum()
 
@@ -279,7 +287,7 @@ def _run_w(
     KD = S + 2  # the step's increment x_new - x
     KN = S + 3  # the rate at the new node (right-hand): the next step's K0
     KL = S + 4  # its left-hand rate, at a jump node
-    KP = S + 5  # a perturbation (W), or an output's rate
+    KP = S + 5  # a perturbation (W), a stage's right-hand side, or an output's rate
     mask = B - 1
     X3 = np.empty((3, Np, R))
     X3[0] = x0
@@ -287,6 +295,7 @@ def _run_w(
     K = np.zeros((S + 6, Np, R))
     W = np.zeros((Np, R, R))
     LU = np.zeros((Np, R, R))
+    GI = np.zeros((Np, R, R))
     piv = np.zeros((Np, R), dtype=np.int64)
     sig = np.empty((Np, rec_sig.shape[0]))
     jets = np.empty((Np, 2))
@@ -325,7 +334,7 @@ def _run_w(
     new_slot = 0
     err_rows = np.zeros(Np)
     n_bad = 0
-    h_lu = -1.0  # the step G is factored for
+    h_lu = -1.0  # the step G^-1 is formed for (steps held at hmax reuse it)
     job = _JOB_NODE0
     while True:
         # ---- what to evaluate
@@ -481,13 +490,13 @@ def _run_w(
             h_lu = hh
             if nblk > 1:
                 n_bad = _solve_parallel(
-                    nblk, K, s, src, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
-                    KD, err_rows, rtol, atol, blowup,
+                    nblk, K, s, src, KP, ccoef, refactor, inv_hg, W, LU, piv, GI, X3, ix, mcoef,
+                    ecoef, KD, err_rows, rtol, atol, blowup,
                 )  # fmt: skip
             else:
                 n_bad = _solve_block(
-                    0, Np, K, s, src, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
-                    KD, err_rows, rtol, atol, blowup,
+                    0, Np, K, s, src, KP, ccoef, refactor, inv_hg, W, LU, piv, GI, X3, ix, mcoef,
+                    ecoef, KD, err_rows, rtol, atol, blowup,
                 )  # fmt: skip
             if s < S - 1:  # evaluate the next stage
                 s += 1
@@ -510,8 +519,6 @@ def _run_w(
                 Th[new_slot] = t_new
                 Ch[new_slot] = bp_class[ib] if land else -1
                 h, facold = next_step(h, hh, err, facold, rejected_before, expo, beta)
-                if hh <= h <= 1.2 * hh:  # keep the step, and G (as Hairer's RADAU5)
-                    h = hh
                 rejected_before = False
                 jumped = False
                 job = _JOB_LEFT if Ch[new_slot] >= 0 else _JOB_RIGHT
