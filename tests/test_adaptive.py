@@ -130,6 +130,7 @@ def test_divergence_names_time_and_agent(solver):
         fs.simulate(sc, t_end=5.0, dt=0.1, solver=solver, blowup=0.3)
     res = fs.simulate(sc, t_end=5.0, dt=0.1, solver=solver, blowup=0.3, throw=False)
     assert res.status == "diverged" and res.t[-1] < 5.0
+    assert "dt too large" not in res.message  # the solver chose its steps
 
 
 def test_a_solver_that_gives_up_says_so_and_blames_no_agent():

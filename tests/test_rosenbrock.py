@@ -77,8 +77,8 @@ def stiff_paper(factor):
 
 def test_stiff_joints_cost_the_w_method_few_steps():
     """Joints 100 times stiffer: the explicit pair's step is held at the stability bound
-    (measured: bs32 21,397 steps, ros34pw2 1,412, at 1e-6), and the W-method still meets
-    the tolerance (3.5e-8 rad against dp54 at 1e-11)."""
+    (measured: bs32 21,397 steps, ros34pw2 1,244, at 1e-6), and the W-method still meets
+    the tolerance (7.7e-8 rad against dp54 at 1e-11; bs32 3.1e-9)."""
     sc = stiff_paper(100.0)
     kw = dict(t_end=40.0, dt=0.5, rtol=1e-6, atol=1e-6)
     ref = fs.simulate(sc, t_end=40.0, dt=0.5, solver="dp54", rtol=1e-11, atol=1e-11)

@@ -333,13 +333,18 @@ def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
     if status != "success" and failed_index is None:  # the solver gave up, no state blew up
         message = f"simulation stopped at t = {failed_time:.6g} s, before t_end"
     elif status != "success":
+        step = (  # an adaptive solver's step is not the user's to blame
+            "dt too large for the stiffest joint (its spring mode sqrt(K (1/I + 1/J)) is up "
+            f"to {scenario.plant.spring_rate().max():.3g} rad/s; RK4 needs dt times it below "
+            "2.8), "
+            if solver not in ADAPTIVE
+            else ""
+        )
         message = (
             f"simulation diverged at t = {failed_time:.6g} s: {_component(failed_index, cl)} "
-            "left the bound |x| <= blowup. Likely causes: dt too large for the "
-            f"stiffest joint (its spring mode sqrt(K (1/I + 1/J)) is up to "
-            f"{scenario.plant.spring_rate().max():.3g} rad/s; RK4 needs dt times it below 2.8), "
-            "gains outside the proposition's conditions, or a delay the loop cannot "
-            "tolerate with this nominal model."
+            f"left the bound |x| <= blowup. Likely causes: {step}gains outside the "
+            "proposition's conditions, or a delay the loop cannot tolerate with this nominal "
+            "model."
         )
     return Result(
         t=times,

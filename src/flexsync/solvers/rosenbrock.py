@@ -148,111 +148,132 @@ ROS34PW2 = _ros34pw2()
 # Compiled driver
 
 
+def _rows_solver(F: int):
+    """The stage solve of :func:`_solve_block` for ``F`` rows that feed back, ``F`` a
+    compile-time constant: numba unrolls the small loops (measured on the paper
+    experiment at 1e-6: 1.22 ms, against 1.42 ms with ``F`` read from the shape)."""
+    R = F + 2
+
+    @register_jitable(inline="always")
+    def solve(
+        lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
+        kd, err_rows, rtol, atol, blowup,
+    ):  # fmt: skip
+        S = mcoef.shape[0]
+        bad = 0
+        for p in range(lo, hi):
+            if refactor:  # G = I inv_hg - W on the first F rows and columns
+                for r in range(F):
+                    for q in range(F):
+                        LU[p, r, q] = -W[p, r, q]
+                    LU[p, r, r] += inv_hg
+                for k in range(F):
+                    big = k
+                    for r in range(k + 1, F):
+                        if abs(LU[p, r, k]) > abs(LU[p, big, k]):
+                            big = r
+                    piv[p, k] = big
+                    if big != k:
+                        for q in range(F):
+                            v = LU[p, k, q]
+                            LU[p, k, q] = LU[p, big, q]
+                            LU[p, big, q] = v
+                    LU[p, k, k] = 1.0 / LU[p, k, k]  # kept inverted
+                    for r in range(k + 1, F):
+                        f = LU[p, r, k] * LU[p, k, k]
+                        LU[p, r, k] = f
+                        for q in range(k + 1, F):
+                            LU[p, r, q] -= f * LU[p, k, q]
+            for a in range(R):
+                v = K[src, p, a]
+                for j in range(s):
+                    v += ccoef[j] * K[j, p, a]
+                K[tmp, p, a] = v
+            for k in range(F):  # the row swaps, then L^-1 and U^-1
+                big = piv[p, k]
+                if big != k:
+                    v = K[tmp, p, k]
+                    K[tmp, p, k] = K[tmp, p, big]
+                    K[tmp, p, big] = v
+            for r in range(F):
+                v = K[tmp, p, r]
+                for q in range(r):
+                    v -= LU[p, r, q] * K[tmp, p, q]
+                K[tmp, p, r] = v
+            for r in range(F - 1, -1, -1):
+                v = K[tmp, p, r]
+                for q in range(r + 1, F):
+                    v -= LU[p, r, q] * K[s, p, q]
+                K[s, p, r] = v * LU[p, r, r]
+            for r in range(F, R):  # the integrals: their rows of G are (-W[r, :F], inv_hg)
+                v = K[tmp, p, r]
+                for q in range(F):
+                    v += W[p, r, q] * K[s, p, q]
+                K[s, p, r] = v / inv_hg
+            if s == S - 1:
+                acc = 0.0
+                for a in range(R):
+                    d = 0.0
+                    err = 0.0
+                    for j in range(S):
+                        d += mcoef[j] * K[j, p, a]
+                        err += ecoef[j] * K[j, p, a]
+                    x_old = X3[ix, p, a]
+                    x_new = x_old + d
+                    X3[1 - ix, p, a] = x_new
+                    K[kd, p, a] = d
+                    acc += _scaled_square(err, x_old, x_new, rtol, atol)
+                    if not (abs(x_new) <= blowup):
+                        bad += 1
+                err_rows[p] = acc
+        return bad
+
+    return solve
+
+
+_solve_one_state = _rows_solver(5)  # q1, q1', q2, q2', sigma
+_solve_two_state = _rows_solver(6)  # ... and the paper's (zeta, z)
+
+
 @register_jitable(inline="always")
 def _solve_block(
-    lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, GI, X3, ix, mcoef, ecoef,
+    lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
     kd, err_rows, rtol, atol, blowup,
 ):  # fmt: skip
     """Stage ``s`` of rows ``lo..hi-1``: ``K[s] = (I inv_hg - W)^-1 (K[src] + sum_j
-    ccoef[j] K[j])``, the right-hand side formed in ``K[tmp]``. With ``refactor`` the
-    inverse ``GI`` is formed first (LU with partial pivoting in ``LU``, ``piv``; then
-    column by column, so that the loops carry no dependence). After the last stage: the
-    new state ``X3[1 - ix]``, its increment ``K[kd]``, each row's sum of squared scaled
-    errors in ``err_rows`` (summed by the driver in row order, so that serial and
-    parallel builds take the same steps); returns the count of entries beyond
-    ``blowup``."""
-    R = X3.shape[2]
-    F = R - 2  # rows that feed back: all but the integrals s1, s2 (W's last columns are 0)
-    S = mcoef.shape[0]
-    bad = 0
-    for p in range(lo, hi):
-        if refactor:  # G = I inv_hg - W on the first F rows and columns
-            for r in range(F):
-                for q in range(F):
-                    LU[p, r, q] = -W[p, r, q]
-                    GI[p, r, q] = 0.0
-                LU[p, r, r] += inv_hg
-                GI[p, r, r] = 1.0
-            for k in range(F):
-                big = k
-                for r in range(k + 1, F):
-                    if abs(LU[p, r, k]) > abs(LU[p, big, k]):
-                        big = r
-                piv[p, k] = big
-                if big != k:
-                    for q in range(F):
-                        v = LU[p, k, q]
-                        LU[p, k, q] = LU[p, big, q]
-                        LU[p, big, q] = v
-                        v = GI[p, k, q]
-                        GI[p, k, q] = GI[p, big, q]
-                        GI[p, big, q] = v
-                LU[p, k, k] = 1.0 / LU[p, k, k]  # kept inverted
-                for r in range(k + 1, F):
-                    f = LU[p, r, k] * LU[p, k, k]
-                    LU[p, r, k] = f
-                    for q in range(k + 1, F):
-                        LU[p, r, q] -= f * LU[p, k, q]
-            for r in range(1, F):  # GI = U^-1 L^-1 P
-                for q in range(r):
-                    f = LU[p, r, q]
-                    for col in range(F):
-                        GI[p, r, col] -= f * GI[p, q, col]
-            for r in range(F - 1, -1, -1):
-                for q in range(r + 1, F):
-                    f = LU[p, r, q]
-                    for col in range(F):
-                        GI[p, r, col] -= f * GI[p, q, col]
-                for col in range(F):
-                    GI[p, r, col] *= LU[p, r, r]
-        for a in range(R):
-            v = K[src, p, a]
-            for j in range(s):
-                v += ccoef[j] * K[j, p, a]
-            K[tmp, p, a] = v
-        for r in range(F):
-            v = 0.0
-            for q in range(F):
-                v += GI[p, r, q] * K[tmp, p, q]
-            K[s, p, r] = v
-        for r in range(F, R):  # the integrals: their rows of G are (-W[r, :F], inv_hg)
-            v = K[tmp, p, r]
-            for q in range(F):
-                v += W[p, r, q] * K[s, p, q]
-            K[s, p, r] = v / inv_hg
-        if s == S - 1:
-            acc = 0.0
-            for a in range(R):
-                d = 0.0
-                err = 0.0
-                for j in range(S):
-                    d += mcoef[j] * K[j, p, a]
-                    err += ecoef[j] * K[j, p, a]
-                x_old = X3[ix, p, a]
-                x_new = x_old + d
-                X3[1 - ix, p, a] = x_new
-                K[kd, p, a] = d
-                acc += _scaled_square(err, x_old, x_new, rtol, atol)
-                if not (abs(x_new) <= blowup):
-                    bad += 1
-            err_rows[p] = acc
-    return bad
+    ccoef[j] K[j])``, the right-hand side formed in ``K[tmp]``. Only the first
+    ``F = R - 2`` rows feed back (the integrals s1, s2 do not: W's last two columns are
+    0), so ``G = I inv_hg - W`` is inverted on those, and the integrals' rows follow by
+    substitution. With ``refactor`` ``G`` is factored first (LU with partial pivoting in
+    ``LU``, ``piv``). After the last stage: the new state ``X3[1 - ix]``, its increment
+    ``K[kd]``, each row's sum of squared scaled errors in ``err_rows`` (summed by the
+    driver in row order, so that serial and parallel builds take the same steps);
+    returns the count of entries beyond ``blowup``."""
+    if X3.shape[2] == 7:
+        return _solve_one_state(
+            lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef,
+            ecoef, kd, err_rows, rtol, atol, blowup,
+        )  # fmt: skip
+    return _solve_two_state(
+        lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
+        kd, err_rows, rtol, atol, blowup,
+    )  # fmt: skip
 
 
 @nb.njit(cache=True, error_model="numpy")
 def _solve_block_call(
-    lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, GI, X3, ix, mcoef, ecoef,
+    lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
     kd, err_rows, rtol, atol, blowup,
 ):  # fmt: skip
     return _solve_block(
-        lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, GI, X3, ix, mcoef, ecoef,
+        lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
         kd, err_rows, rtol, atol, blowup,
     )  # fmt: skip
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _solve_parallel(
-    nblk, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, GI, X3, ix, mcoef, ecoef,
+    nblk, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
     kd, err_rows, rtol, atol, blowup,
 ):  # fmt: skip
     Np = X3.shape[1]
@@ -261,7 +282,7 @@ def _solve_parallel(
     for b in nb.prange(nblk):
         bad[b] = _solve_block_call(
             b * size, min(Np, (b + 1) * size), K, s, src, tmp, ccoef, refactor, inv_hg, W,
-            LU, piv, GI, X3, ix, mcoef, ecoef, kd, err_rows, rtol, atol, blowup,
+            LU, piv, X3, ix, mcoef, ecoef, kd, err_rows, rtol, atol, blowup,
         )  # fmt: skip
     return bad.sum()
 
@@ -295,7 +316,6 @@ def _run_w(
     K = np.zeros((S + 6, Np, R))
     W = np.zeros((Np, R, R))
     LU = np.zeros((Np, R, R))
-    GI = np.zeros((Np, R, R))
     piv = np.zeros((Np, R), dtype=np.int64)
     sig = np.empty((Np, rec_sig.shape[0]))
     jets = np.empty((Np, 2))
@@ -334,7 +354,7 @@ def _run_w(
     new_slot = 0
     err_rows = np.zeros(Np)
     n_bad = 0
-    h_lu = -1.0  # the step G^-1 is formed for (steps held at hmax reuse it)
+    h_lu = -1.0  # the step G is factored for (steps held at hmax reuse it)
     job = _JOB_NODE0
     while True:
         # ---- what to evaluate
@@ -490,12 +510,12 @@ def _run_w(
             h_lu = hh
             if nblk > 1:
                 n_bad = _solve_parallel(
-                    nblk, K, s, src, KP, ccoef, refactor, inv_hg, W, LU, piv, GI, X3, ix, mcoef,
+                    nblk, K, s, src, KP, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef,
                     ecoef, KD, err_rows, rtol, atol, blowup,
                 )  # fmt: skip
             else:
                 n_bad = _solve_block(
-                    0, Np, K, s, src, KP, ccoef, refactor, inv_hg, W, LU, piv, GI, X3, ix, mcoef,
+                    0, Np, K, s, src, KP, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef,
                     ecoef, KD, err_rows, rtol, atol, blowup,
                 )  # fmt: skip
             if s < S - 1:  # evaluate the next stage
