@@ -328,7 +328,8 @@ def fresh_process(solver, dt, extra="", env=None, repeat=3):
 
 
 def cold_compile():
-    """First calls with an empty numba cache (NUMBA_CACHE_DIR set to a new directory)."""
+    """First calls with an empty numba cache (NUMBA_CACHE_DIR set to a new directory):
+    RK4, then the explicit pairs' driver, then the W-method's [s]."""
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache)
         code = (
@@ -336,12 +337,13 @@ def cold_compile():
             "sc = fs.paper_scenario(0.5)\n"
             "t = time.perf_counter(); fs.simulate(sc, t_end=1.0)\n"
             "t1 = time.perf_counter(); fs.simulate(sc, t_end=1.0, dt=0.5, solver='dp54')\n"
-            "print(t1 - t, time.perf_counter() - t1)\n"
+            "t2 = time.perf_counter(); fs.simulate(sc, t_end=1.0, dt=0.5, solver='ros34pw2')\n"
+            "print(t1 - t, t2 - t1, time.perf_counter() - t2)\n"
         )
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                              check=True, env=env)  # fmt: skip
-        rk4, adaptive = map(float, out.stdout.split())
-    return rk4, adaptive
+        rk4, adaptive, w_method = map(float, out.stdout.split())
+    return rk4, adaptive, w_method
 
 
 # ---------------------------------------------------------------------------
@@ -391,9 +393,10 @@ def main(argv=None):
     print(f"machine: {mach['model']}, {mach['cpus']} cores, {mach['mhz']:.0f} MHz", flush=True)
     if not HAVE_JITCDDE:
         print("jitcdde not installed (pip install .[bench]): its rows are skipped")
-    # Warm the cache (a first, cold build takes about a minute).
+    # Warm the cache (a first, cold build takes about two minutes).
     fs.simulate(fs.paper_scenario(0.5), t_end=1.0)
-    fs.simulate(fs.paper_scenario(0.5), t_end=1.0, dt=0.5, solver="dp54")
+    for solver in ("dp54", "ros34pw2"):
+        fs.simulate(fs.paper_scenario(0.5), t_end=1.0, dt=0.5, solver=solver)
 
     print("paper experiment ...", flush=True)
     paper, jit = paper_rows(repeat)
@@ -436,7 +439,7 @@ def main(argv=None):
     print("fresh process and cold compile ...", flush=True)
     fresh_dp = fresh_process("dp54", 0.5)
     fresh_rk = fresh_process("rk4", 1e-3)
-    cold_rk4, cold_adaptive = cold_compile()
+    cold_rk4, cold_adaptive, cold_w = cold_compile()
     load_s = fresh_dp[2]  # first call in a fresh process: cache load + run
     for r in paper + dense + rings + stiff:
         if not r["method"].startswith("jitcdde"):
@@ -464,7 +467,7 @@ def main(argv=None):
     print()
     print(table)
     figures = summarize(peer, selected, dense, rings, stiff, scaling, slope, fresh_dp, fresh_rk,
-                        cold_rk4, cold_adaptive, load_s, rate, mach)  # fmt: skip
+                        (cold_rk4, cold_adaptive, cold_w), load_s, rate, mach)  # fmt: skip
     figures += "\n" + summarize_extensions(channels, arm_rows, cold_arm)
     print()
     print(figures)
@@ -473,8 +476,8 @@ def main(argv=None):
     print(f"\nwrote {args.out} ({elapsed:.0f} s)")
 
 
-def summarize(peer, selected, dense, rings, stiff, scaling, slope, fresh_dp, fresh_rk, cold_rk4,
-              cold_adaptive, load_s, rate, mach):  # fmt: skip
+def summarize(peer, selected, dense, rings, stiff, scaling, slope, fresh_dp, fresh_rk, cold,
+              load_s, rate, mach):  # fmt: skip
     out = []
     if peer:
         out.append(f"- Paper experiment at error <= {TARGET_ERROR:g} rad: jitcdde "
@@ -515,8 +518,8 @@ def summarize(peer, selected, dense, rings, stiff, scaling, slope, fresh_dp, fre
     out.append(f"- Fresh process (interpreter, import, cached kernel load, paper experiment): "
                f"dp54 {fresh_dp[0]:.2f} s (import {fresh_dp[1]:.2f} s, load + run "
                f"{fresh_dp[2]:.2f} s); rk4 dt=1e-3 {fresh_rk[0]:.2f} s.")  # fmt: skip
-    out.append(f"- Cold compile (empty cache): rk4 path {cold_rk4:.0f} s, then the adaptive "
-               f"driver {cold_adaptive:.0f} s.")  # fmt: skip
+    out.append(f"- Cold compile (empty cache): rk4 path {cold[0]:.0f} s, then the explicit "
+               f"pairs' driver {cold[1]:.0f} s, then the W-method's {cold[2]:.0f} s.")  # fmt: skip
     peak = mach["peak_gflops_core"]
     scalar = mach["scalar_peak_gflops_core"]
     out.append(f"- Peak of one core: {mach['mhz']:.0f} MHz x {mach['fma_units']} FMA units x "

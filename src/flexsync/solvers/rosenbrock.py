@@ -9,13 +9,13 @@ hold for *any* matrix ``W`` (Hairer & Wanner, *Solving ODEs II*, IV.7), so ``W``
 not be the exact Jacobian.
 
 Here ``W`` is block diagonal, one ``R x R`` block per agent-joint: the derivative of
-the agent's rates by its own state at ``t = 0`` with the received packets held fixed
-(forward differences, ``R`` evaluations once per run). Delayed packets are known
-history, so the blocks hold all that is stiff: the spring, the motor loop and the
-controller's own states. Zero-delay channels couple agents at the same time; their
-coupling is left out of ``W``, which costs no order. ``W`` is not refreshed, and the
-explicit ``t``-derivative that a Rosenbrock method proper needs is not used: a W-method
-does not need either.
+the agent's rates by its own state at ``t = 0`` (forward differences, every agent
+perturbed at once: ``R`` evaluations once per run). Delayed packets are known history,
+so the blocks hold all that is stiff: the spring, the motor loop and the controller's
+own states. A zero-delay channel couples agents at the same time; the differences fold
+that coupling into each block as if the neighbours moved alike. ``W`` is not refreshed,
+and the explicit ``t``-derivative that a Rosenbrock method proper needs is not used: a
+W-method needs neither, and keeps its order.
 
 :data:`ROS34PW2` (Rang & Angermann, BIT 45, 2005): 4 stages, order 3, embedded order
 2, L-stable, stiffly accurate; 4 right-hand sides per step (the one at the new node is
