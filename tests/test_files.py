@@ -130,6 +130,7 @@ def test_examples_are_bundled_and_linked_from_the_top_level_folder():
         "paper",
         "random_network",
         "ring100",
+        "stiff_joints",
     ]
     assert sorted(set(names) - {p.stem for p in scenario_examples()}) == [
         "delay-sweep",

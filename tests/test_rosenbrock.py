@@ -1,10 +1,13 @@
 """The Rosenbrock-W method: its order for any matrix W, and stiff joints."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
 import flexsync as fs
+from flexsync import files
 from flexsync.solvers.rosenbrock import ROS34PW2, WMethod
 
 
@@ -67,19 +70,15 @@ def test_tableau_from_the_published_form():
         m.m[0] = 1.0  # read-only
 
 
-def stiff_paper(factor):
-    sc = fs.paper_scenario(0.5)
-    return sc.replace(
-        plant=sc.plant.replace(stiffness=sc.plant.stiffness * factor),
-        model=sc.model.replace(stiffness=sc.model.stiffness * factor),
-    )
-
-
 def test_stiff_joints_cost_the_w_method_few_steps():
-    """Joints 100 times stiffer: the explicit pair's step is held at the stability bound
-    (measured: bs32 21,397 steps, ros34pw2 1,244, at 1e-6), and the W-method still meets
-    the tolerance (7.7e-8 rad against dp54 at 1e-11; bs32 3.1e-9)."""
-    sc = stiff_paper(100.0)
+    """Joints 100 times stiffer (``examples/stiff_joints.toml``): the explicit pair's
+    step is held at the stability bound (measured: bs32 21,397 steps, ros34pw2 1,244, at
+    1e-6), and the W-method still meets the tolerance (7.7e-8 rad against dp54 at 1e-11;
+    bs32 3.1e-9)."""
+    run = files.load(Path(fs.__file__).parent / "examples" / "stiff_joints.toml")
+    sc = run.scenario
+    assert run.simulation["solver"] == "ros34pw2"
+    np.testing.assert_allclose(sc.plant.stiffness[:, 0], [4650.0, 3100.0, 6200.0])
     kw = dict(t_end=40.0, dt=0.5, rtol=1e-6, atol=1e-6)
     ref = fs.simulate(sc, t_end=40.0, dt=0.5, solver="dp54", rtol=1e-11, atol=1e-11)
     w = fs.simulate(sc, **kw, solver="ros34pw2")

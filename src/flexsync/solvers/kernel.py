@@ -861,6 +861,50 @@ def trial_step(t, h, hmax, breakpoint):
 
 
 @register_jitable
+def adaptive_history(B, Np, n_cls):
+    """The history of an adaptive driver (constant delays): node ring ``Hh, Th, Ch`` of
+    ``B`` nodes, left rates ``Hm`` at the node equal to each delay class (slot =
+    class), no latches, and the lookup rows ``Li, Lc`` of the classes."""
+    BJ = 1
+    while BJ < n_cls:
+        BJ *= 2
+    return (
+        np.zeros((B, Np, H_ROWS)),
+        np.zeros(B),
+        np.full(B, -1, dtype=np.int64),
+        np.zeros((BJ, Np, 3)),
+        np.zeros((0, 4)),
+        np.zeros((n_cls, 5), dtype=np.int64),
+        np.zeros((n_cls, 4)),
+    )
+
+
+@register_jitable
+def first_guess(x, f, rtol, atol):
+    """Hairer's first step guess from the scaled norms of the state ``x`` and its rate
+    ``f``: ``0.01 |x| / |f|``, or 1e-6 s where either is tiny."""
+    acc0 = 0.0
+    acc1 = 0.0
+    for p in range(x.shape[0]):
+        for a in range(x.shape[1]):
+            sk = atol + rtol * abs(x[p, a])
+            acc0 += (x[p, a] / sk) ** 2
+            acc1 += (f[p, a] / sk) ** 2
+    dny = np.sqrt(acc0 / x.size)
+    dnf = np.sqrt(acc1 / x.size)
+    return 1e-6 if (dnf <= 1e-5 or dny <= 1e-5) else 0.01 * dny / dnf
+
+
+@register_jitable
+def oldest_needed(first, last, Th, t_oldest):
+    """The oldest node a lookup back to ``t_oldest`` can still read (from ``first``)."""
+    mask = Th.shape[0] - 1
+    while first + 1 < last and Th[(first + 1) & mask] <= t_oldest:
+        first += 1
+    return first
+
+
+@register_jitable
 def grown_ring(Hh, Th, Ch, Li, first, last):
     """The history ring at twice its size, nodes ``first..last`` kept (and the lookups'
     search pointers moved into them)."""
@@ -924,17 +968,7 @@ def _run_adaptive(
     K = np.empty((S + 2, Np, R))
     sig = np.empty((Np, rec_sig.shape[0]))
     jets = np.empty((Np, 2))
-    Hh = np.zeros((B, Np, H_ROWS))
-    Th = np.zeros(B)
-    Ch = np.full(B, -1, dtype=np.int64)
-    n_cls = cls_delay.shape[0]
-    BJ = 1  # left rates at the node equal to each delay class, at slot = class
-    while BJ < n_cls:
-        BJ *= 2
-    Hm = np.zeros((BJ, Np, 3))
-    no_latch = np.zeros((0, 4))  # no held packets: constant delays only
-    Li = np.zeros((n_cls, 5), dtype=np.int64)
-    Lc = np.zeros((n_cls, 4))
+    Hh, Th, Ch, Hm, no_latch, Li, Lc = adaptive_history(B, Np, cls_delay.shape[0])
     acoef = np.zeros(S)
     ecoef = np.zeros(S)
     n_out = out_times.shape[0]
@@ -1036,17 +1070,7 @@ def _run_adaptive(
                 h = min(h_first, hmax)
                 start_trial = True
             else:  # Hairer's initial step from |x| and |x'| ...
-                acc0 = 0.0
-                acc1 = 0.0
-                for p in range(Np):
-                    for a in range(R):
-                        sk = atol + rtol * abs(X3[0, p, a])
-                        acc0 += (X3[0, p, a] / sk) ** 2
-                        acc1 += (K[0, p, a] / sk) ** 2
-                dny = np.sqrt(acc0 / M)
-                dnf = np.sqrt(acc1 / M)
-                h0 = 1e-6 if (dnf <= 1e-5 or dny <= 1e-5) else 0.01 * dny / dnf
-                h0 = min(h0, hmax)
+                h0 = min(first_guess(X3[0], K[0], rtol, atol), hmax)
                 job = _JOB_HINIT
                 continue
         elif job == _JOB_HINIT:
@@ -1134,8 +1158,7 @@ def _run_adaptive(
             t = t_new
             if land:
                 ib += 1
-            while first + 1 < last and Th[(first + 1) & mask] <= t - tau_max:
-                first += 1
+            first = oldest_needed(first, last, Th, t - tau_max)
             if ib >= bps.shape[0]:
                 return OK, t, -1, n_acc, n_rej, n_rhs, io, B
             if n_acc + n_rej >= max_steps:

@@ -44,7 +44,6 @@ from flexsync.solvers.kernel import (
     _MID,
     _START,
     DIVERGED,
-    H_ROWS,
     OK,
     STEP_TOO_SMALL,
     TOO_MANY_STEPS,
@@ -56,8 +55,11 @@ from flexsync.solvers.kernel import (
     _stage_block,
     _stage_parallel,
     _worst_error,
+    adaptive_history,
+    first_guess,
     grown_ring,
     next_step,
+    oldest_needed,
     shorter_step,
     trial_step,
 )
@@ -319,17 +321,7 @@ def _run_w(
     piv = np.zeros((Np, R), dtype=np.int64)
     sig = np.empty((Np, rec_sig.shape[0]))
     jets = np.empty((Np, 2))
-    Hh = np.zeros((B, Np, H_ROWS))
-    Th = np.zeros(B)
-    Ch = np.full(B, -1, dtype=np.int64)
-    n_cls = cls_delay.shape[0]
-    BJ = 1
-    while BJ < n_cls:
-        BJ *= 2
-    Hm = np.zeros((BJ, Np, 3))
-    no_latch = np.zeros((0, 4))
-    Li = np.zeros((n_cls, 5), dtype=np.int64)
-    Lc = np.zeros((n_cls, 4))
+    Hh, Th, Ch, Hm, no_latch, Li, Lc = adaptive_history(B, Np, cls_delay.shape[0])
     acoef = np.zeros(S + 6)
     ccoef = np.zeros(S)
     no_err = np.zeros(0)
@@ -461,19 +453,9 @@ def _run_w(
             acoef[KP] = 0.0
             if h_first > 0.0:
                 h = min(h_first, hmax)
-            else:  # Hairer's first guess from |x| and |x'|, at least 1 us: |x'| is
-                # large on a stiff row, which does not limit this method's step
-                acc0 = 0.0
-                acc1 = 0.0
-                for p in range(Np):
-                    for a in range(R):
-                        sk = atol + rtol * abs(X3[0, p, a])
-                        acc0 += (X3[0, p, a] / sk) ** 2
-                        acc1 += (K[K0, p, a] / sk) ** 2
-                dny = np.sqrt(acc0 / M)
-                dnf = np.sqrt(acc1 / M)
-                h = 1e-6 if (dnf <= 1e-5 or dny <= 1e-5) else max(1e-6, 0.01 * dny / dnf)
-                h = min(h, hmax)
+            else:  # Hairer's first guess, at least 1 us: |x'| is large on a stiff row,
+                # which does not limit this method's step
+                h = min(max(1e-6, first_guess(X3[0], K[K0], rtol, atol)), hmax)
             start_trial = True
         if after_step:
             if io < n_out and out_times[io] <= t_new:
@@ -485,8 +467,7 @@ def _run_w(
             t = t_new
             if land:
                 ib += 1
-            while first + 1 < last and Th[(first + 1) & mask] <= t - tau_max:
-                first += 1
+            first = oldest_needed(first, last, Th, t - tau_max)
             if ib >= bps.shape[0]:
                 return OK, t, -1, n_acc, n_rej, n_rhs, io, B
             if n_acc + n_rej >= max_steps:
