@@ -114,11 +114,15 @@ def test_output_times_do_not_change_the_steps():
         np.testing.assert_array_equal(getattr(fine, name)[idx], getattr(coarse, name), name)
 
 
-def test_without_delays_and_with_a_long_delay():
+@pytest.mark.parametrize("solver", ["dp54", "ros34pw2"])
+def test_without_delays_and_with_a_long_delay(solver):
+    """Without delays every channel couples robots at the same time (for ros34pw2: its
+    W folds that coupling into each robot's block); measured 7.9e-11 and 3.7e-10 rad
+    for ros34pw2."""
     for delay, t_end in ((0.0, 5.0), (2.5, 6.0)):
         sc = fs.paper_scenario(delay)
         rk4 = fs.simulate(sc, t_end=t_end, dt=1e-3, save_every=100)
-        res = fs.simulate(sc, t_end=t_end, dt=1e-3, save_every=100, solver="dp54", rtol=1e-10,
+        res = fs.simulate(sc, t_end=t_end, dt=1e-3, save_every=100, solver=solver, rtol=1e-10,
                           atol=1e-10)  # fmt: skip
         assert np.abs(res.q1 - rk4.q1).max() < 1e-9
 
