@@ -1225,12 +1225,12 @@ def flatten(cl: closedloop.ClosedLoop, *, channels: bool = False):
         rows,
     )
     Pr = np.empty((N, n, N_PARAMS))
-    Pr[:, :, _PLANT : _PLANT + 6] = np.moveaxis(cl.plant, 0, -1)
-    Pr[:, :, _MODEL : _MODEL + 6] = np.moveaxis(cl.model, 0, -1)
-    Pr[:, :, _GAINS : _GAINS + 7] = np.moveaxis(cl.gains[:7], 0, -1)
-    Pr[:, :, _PAST_JET : _PAST_JET + 4] = np.moveaxis(cl.past_jet, 1, -1)
+    Pr[:, :, _PLANT : _PLANT + 6] = cl.plant.transpose(1, 2, 0)
+    Pr[:, :, _MODEL : _MODEL + 6] = cl.model.transpose(1, 2, 0)
+    Pr[:, :, _GAINS : _GAINS + 7] = cl.gains[:7].transpose(1, 2, 0)
+    Pr[:, :, _PAST_JET : _PAST_JET + 4] = cl.past_jet.transpose(0, 2, 1)
     Pr[:, :, _DEGREE] = cl.in_degree[:, None]
-    x0 = np.ascontiguousarray(np.moveaxis(cl.x0, 2, 1).reshape(N * n, R))
+    x0 = np.ascontiguousarray(cl.x0.transpose(0, 2, 1).reshape(N * n, R))
     flags = (bool(cl.two_state), bool(cl.velocity_damping), int(getattr(cl, "law", PAPER)))
     return (
         x0,
@@ -1333,7 +1333,7 @@ def recording(n_out: int, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def unflatten_states(rec: np.ndarray, n_agents: int) -> np.ndarray:
     """``(rows, T, N n)`` records to a ``(T, N, rows, n)`` view (each row contiguous)."""
     R, T, Np = rec.shape
-    return np.moveaxis(rec.reshape(R, T, n_agents, Np // n_agents), 0, 2)
+    return rec.reshape(R, T, n_agents, Np // n_agents).transpose(1, 2, 0, 3)
 
 
 def unflatten_signals(rec: np.ndarray, n_agents: int) -> dict:
