@@ -86,3 +86,15 @@ def test_stiff_joints_cost_the_w_method_few_steps():
     assert w.stats["n_steps"] * 10 < bs.stats["n_steps"]
     assert np.abs(w.q1 - ref.q1).max() < 3e-7
     assert np.abs(bs.q1 - ref.q1).max() < 3e-7
+
+
+def test_a_frozen_w_holds_on_large_swings():
+    """W is the Jacobian at t = 0 and is never refreshed. With links starting at 1.5, 0.1
+    and -1.4 rad, the gravity term Mgl cos(q1) of robot 0 grows from 0.07 Mgl to Mgl on
+    the way to consensus, and W stays a fair matrix: measured 4.2e-8 rad against dp54 at
+    1e-11, in 2,313 steps with 26 rejections."""
+    sc = fs.paper_scenario(0.5).replace(q1_0=np.array([[1.5], [0.1], [-1.4]]))
+    ref = fs.simulate(sc, t_end=40.0, dt=0.5, solver="dp54", rtol=1e-11, atol=1e-11)
+    w = fs.simulate(sc, t_end=40.0, dt=0.5, solver="ros34pw2", rtol=1e-6, atol=1e-6)
+    assert np.abs(w.q1 - ref.q1).max() < 4e-7
+    assert w.stats["n_rejected"] < 0.05 * w.stats["n_steps"]
