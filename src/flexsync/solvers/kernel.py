@@ -40,8 +40,11 @@ RK4 driver :func:`_run_rk4` and the adaptive embedded-pair driver
 :func:`_run_adaptive` (tableaux in :mod:`flexsync.solvers.adaptive`) call it once per
 stage on all agents or, for large networks, through :func:`_stage_parallel`, which
 gives each thread one block of agents for the whole stage. The adaptive driver takes
-constant delays only. Every compiled function is a distinct module-level function, so
-serial and parallel builds have separate cache entries. ``error_model="numpy"`` (no
+constant delays only; so does the Rosenbrock-W driver of
+:mod:`flexsync.solvers.rosenbrock`, which uses the same stage function and shares the
+adaptive drivers' step control and history helpers defined here. Every compiled
+function is a distinct module-level function, so serial and parallel builds have
+separate cache entries. ``error_model="numpy"`` (no
 division checks) lets numba prune reference counting from the inner loops. numba also
 prunes the counting of the arrays an inlined stage function is handed only if every
 call in its body is inlined too: so the drivers, not inline wrappers, dispatch to the
