@@ -23,12 +23,14 @@ from flexsync.solvers.grid import TimeGrid, check_output_times, make_grid
 
 __all__ = ["simulate", "solver_problem", "SOLVERS"]
 
-#: Fixed-step classical RK4: compiled kernel (default) and the NumPy reference;
-#: adaptive embedded pairs with error control (compiled): Bogacki-Shampine 3(2),
-#: Dormand-Prince 5(4).
-SOLVERS = ("rk4", "rk4-reference", "bs32", "dp54", "ros34pw2")
-#: The adaptive solvers (:mod:`flexsync.solvers.adaptive`).
+#: The adaptive solvers with error control (compiled, :mod:`flexsync.solvers.adaptive`,
+#: whose ``METHODS`` has the same names; that module is imported only when one runs):
+#: the explicit pairs Bogacki-Shampine 3(2) and Dormand-Prince 5(4), and the
+#: Rosenbrock-W method ROS34PW2.
 ADAPTIVE = ("bs32", "dp54", "ros34pw2")
+#: Fixed-step classical RK4, compiled kernel (default) and the NumPy reference, then the
+#: adaptive solvers.
+SOLVERS = ("rk4", "rk4-reference") + ADAPTIVE
 _ROW_NAMES = ("q1", "dq1", "q2", "dq2")
 
 
