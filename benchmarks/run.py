@@ -182,7 +182,7 @@ def fastest_within(rows, prefix, target):
 
 
 # ---------------------------------------------------------------------------
-# Rings and stiff joints against jitcdde at its 1e-6 accuracy
+# Rings (at jitcdde's 1e-6 accuracy) and stiff joints (within 1e-7 rad) against jitcdde
 
 
 def versus_jitcdde(case, sc, pb, t_end, times, repeat, solvers=("bs32", "dp54"),
