@@ -161,6 +161,18 @@ def test_paper_preset_equals_the_explicit_tables():
     assert run.scenario.nominal == fs.paper_scenario(0.5).nominal
 
 
+def test_overrides_of_the_experiment_are_added_to_its_name():
+    run = files.load(EXAMPLES / "paper.toml", overrides=["delays=2.5", "simulation.t_end=5"])
+    assert run.scenario.name == "paper, delay 0.5 s (delays=2.5)"  # not the run's length
+    assert run.document["name"] == run.scenario.name  # what a resolved file says
+    derived = files.derive(run, {"controller.lam1": 2.0})
+    assert derived.scenario.name == "paper, delay 0.5 s (delays=2.5) (controller.lam1=2.0)"
+    named = files.load(EXAMPLES / "paper.toml", overrides=["delays=2.5", 'name="slow"'])
+    assert named.scenario.name == "slow"
+    unchanged = files.load(EXAMPLES / "paper.toml", overrides=["output.figures=[]"])
+    assert unchanged.scenario.name == "paper, delay 0.5 s"
+
+
 def test_ring_example_is_ring_scenario():
     run = files.load(EXAMPLES / "ring100.toml")
     ref = fs.ring_scenario(100, delay=0.5, seed=0)

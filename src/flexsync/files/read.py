@@ -109,7 +109,8 @@ def load(path: str | os.PathLike, overrides=None) -> ScenarioRun:
     path : path
         A TOML scenario file.
     overrides : mapping or iterable, optional
-        Dotted-path changes applied before validation (see :func:`apply_overrides`).
+        Dotted-path changes applied before validation (see :func:`apply_overrides`);
+        those that change the experiment are added to its name.
 
     Raises
     ------
@@ -149,6 +150,7 @@ def from_document(
     origins = []
     if overrides:
         document, origins = apply_with_origins(document, overrides, source)
+        _name_changes(document, origins, default_name)
     else:
         document = as_plain(document, "")
     lines = LineIndex(text) if text is not None else None
@@ -190,6 +192,26 @@ def from_document(
         spec=spec,
         source=source,
     )
+
+
+#: Top-level keys of a scenario document that change the experiment itself (an override
+#: of one of them is added to the scenario's name).
+_EXPERIMENT_KEYS = ("robots", "network", "delays", "controller", "channels", "initial", "seed")
+
+
+def _name_changes(document: dict, origins, default_name: str) -> None:
+    """Add the overrides that change the experiment to its name, in place:
+    ``"paper, delay 0.5 s"`` with ``delays=2.5`` becomes
+    ``"paper, delay 0.5 s (delays=2.5)"``, so results do not carry a stale label. An
+    override of ``name`` itself is kept as given."""
+    if any(path == "name" for path, _ in origins):
+        return
+    changes = [
+        text for path, text in origins if path.split(".")[0].split("[")[0] in _EXPERIMENT_KEYS
+    ]
+    name = document.get("name", default_name)
+    if changes and isinstance(name, str):
+        document["name"] = f"{name} ({', '.join(changes)})"
 
 
 def derive(base, overrides, **kwargs) -> ScenarioRun:
