@@ -91,6 +91,41 @@ def test_adaptive_agrees_with_rk4_on_a_random_heterogeneous_network():
     assert_close(dp, rk4, rel=2e-7, fields=("q1", "dq1", "q2", "dq2", "u", "e1"))
 
 
+def test_many_distinct_delays_lower_the_landing_order():
+    """20 distinct delays over 4 s have 230 sums of up to two, 53,129 of up to five
+    (DP54's order): by default DP54 lands on the first, in 60x fewer steps, within
+    the tolerance of a tight reference (5.9e-10 against 8.9e-11 rad at 1e-8)."""
+    rng = np.random.default_rng(3)
+    sc = fs.ring_scenario(20, seed=0)
+    sc = sc.replace(delays=rng.uniform(0.1, 0.3, sc.graph.n_edges))
+    kw = dict(t_end=4.0, dt=0.1, solver="dp54")
+    ref = fs.simulate(sc, **kw, rtol=1e-12, atol=1e-12, discontinuity_order=3)
+    auto = fs.simulate(sc, **kw, rtol=1e-8, atol=1e-8)
+    full = fs.simulate(sc, **kw, rtol=1e-8, atol=1e-8, discontinuity_order=5)
+    assert (auto.stats["discontinuity_order"], full.stats["discontinuity_order"]) == (2, 5)
+    assert auto.stats["n_steps"] < full.stats["n_steps"] / 20
+    for res in (auto, full):
+        assert np.abs(res.q1 - ref.q1).max() < 3e-9
+
+
+@pytest.mark.parametrize("solver", ["bs32", "dp54", "ros34pw2"])
+def test_breakpoints_closer_than_the_smallest_step_are_one(solver):
+    """0.25 + 0.25 s lies 2e-11 s before the delay 0.5 + 2e-11 s, closer than the
+    smallest step (4e-11 s over 40 s): the sum is dropped and the release kept (the
+    run used to stop at t = 0.5 s, its step below the minimum)."""
+    sc = fs.paper_scenario(0.5).replace(delays=[0.25, 0.5 + 2e-11, 0.7])
+    res = fs.simulate(sc, t_end=40.0, dt=0.5, solver=solver, rtol=1e-8, atol=1e-8)
+    rk4 = fs.simulate(sc, t_end=40.0, dt=1e-3, save_every=500)
+    assert np.abs(res.q1 - rk4.q1).max() < 1e-8
+
+
+def test_delays_closer_than_the_smallest_step_are_refused():
+    sc = fs.paper_scenario(0.5).replace(delays=[0.5, 0.5 + 2e-11, 0.7])
+    with pytest.raises(ValueError, match=r"delays 0\.5 s and 0\.50000000002 s differ by 2e-11 s"):
+        fs.simulate(sc, t_end=40.0, dt=0.5, solver="dp54")
+    fs.simulate(sc, t_end=1.0, dt=1e-3)  # RK4 takes the 2e-11 s step
+
+
 @pytest.mark.parametrize("method", [adaptive.DP54, adaptive.ROS34PW2], ids=lambda m: m.name)
 def test_parallel_build_agrees_with_the_serial_one(method):
     sc = random_network(5, n_joints=2)

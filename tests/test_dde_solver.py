@@ -8,7 +8,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from flexsync.solvers import reference
-from flexsync.solvers.grid import breakpoints, make_grid
+from flexsync.solvers.grid import breakpoints, capped_breakpoints, make_grid
 
 
 def exact_negative_feedback(t: float, tau: float) -> float:
@@ -128,6 +128,15 @@ def test_dde23_example_against_a_tight_reference():
         errors.append(np.abs(traj.states[::10] - ref).max())
     assert errors[1] < 1e-8
     assert errors[0] / errors[1] > 12  # fourth order: 16 in the limit
+
+
+def test_capped_breakpoints_lower_the_order():
+    """Sums of 1, 2, 3 of (0.3, 0.5) up to 1.2 s: 2, 5, 7 points; a cap of 6 stops at 2."""
+    assert capped_breakpoints([0.5, 0.3], 1.2, 3, 7)[1] == 3
+    points, order = capped_breakpoints([0.5, 0.3], 1.2, 3, 6)
+    assert order == 2 and np.allclose(points, [0.3, 0.5, 0.6, 0.8, 1.0])
+    assert capped_breakpoints([0.5, 0.3], 1.2, 3, 1)[1] == 0
+    assert capped_breakpoints([0.5], 0.3, 4)[1] == 4  # none reached: nothing to lower
 
 
 def test_breakpoints_are_sums_of_delays():

@@ -241,6 +241,23 @@ def test_defaults_of_a_minimal_file():
     }
 
 
+def test_the_resolved_discontinuity_order_is_the_one_simulate_lands_on():
+    """dp54 lands on sums of up to 5 delays of one delay, of up to 2 of 20 distinct
+    delays (5 would be 53,129 points over 4 s); the file states the order used."""
+    one = files.load(EXAMPLES / "paper.toml", overrides=["simulation.solver='dp54'"])
+    assert one.simulation["discontinuity_order"] == 5
+    delays = np.random.default_rng(3).uniform(0.1, 0.3, 20).round(6).tolist()
+    many = files.from_document(
+        files.scenario_document(fs.ring_scenario(20, seed=0).replace(delays=delays),
+                                simulation={"t_end": 4.0, "dt": 0.1, "solver": "dp54"})
+    )  # fmt: skip
+    assert many.simulation["discontinuity_order"] == 2
+    res = many.simulate()
+    assert res.stats["discontinuity_order"] == 2
+    again = fs.simulate(many.scenario, t_end=4.0, dt=0.1, solver="dp54")
+    assert np.array_equal(res.q1, again.q1)
+
+
 @pytest.mark.parametrize(
     "network, expected",
     [

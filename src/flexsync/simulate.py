@@ -79,7 +79,9 @@ def simulate(
         says what runs where).
     discontinuity_order : int, optional
         How many delays a landed breakpoint may sum; default 3 for RK4 (keeps its
-        fourth order), the method's order for the adaptive solvers.
+        fourth order), the method's order for the adaptive solvers, lowered where many
+        distinct delays would give more than 1,000 breakpoints and 4 per smallest delay
+        (``Result.stats["discontinuity_order"]`` says which).
     blowup : float
         A state entry (angle, velocity, controller state) beyond this magnitude stops
         the run as diverged.
@@ -106,7 +108,9 @@ def simulate(
             throw, rtol, atol,
         )  # fmt: skip
     order = (
-        default_discontinuity_order(solver) if discontinuity_order is None else discontinuity_order
+        default_discontinuity_order(solver, scenario.delays, t_end)
+        if discontinuity_order is None
+        else discontinuity_order
     )
     grid = _grid(scenario, t_end, dt, order, save_every, solver, times)
     cl = armloop.ArmLoop.from_scenario(scenario) if arm else ClosedLoop.from_scenario(scenario)
@@ -133,13 +137,15 @@ def simulate(
     return result
 
 
-def default_discontinuity_order(solver: str) -> int:
+def default_discontinuity_order(solver: str, delays, t_end: float) -> int:
     """How many delays a landed breakpoint may sum by default: 3 for RK4 (keeps its
-    fourth order), the method's order for the adaptive solvers."""
+    fourth order); for the adaptive solvers the method's order, lowered where many
+    distinct ``delays`` [s] would give too many breakpoints over ``[0, t_end]``
+    (:func:`flexsync.solvers.adaptive.default_order`)."""
     if solver in ADAPTIVE:
         from flexsync.solvers import adaptive
 
-        return adaptive.METHODS[solver].order
+        return adaptive.default_order(adaptive.METHODS[solver], delays, t_end)
     return 3
 
 
@@ -223,7 +229,7 @@ def _simulate_adaptive(
     result = _to_result(scenario, cl, grid, traj, solver, wall)
     result.stats.update(
         n_steps=info["n_steps"], n_rejected=info["n_rejected"], rtol=rtol, atol=atol,
-        t_end=float(t_end),
+        t_end=float(t_end), discontinuity_order=info["discontinuity_order"],
     )  # fmt: skip
     if traj[3] != "success" and info["message"] != "diverged":
         where = _component(info["worst"], cl)

@@ -148,7 +148,7 @@ def resolve(spec: ScenarioSpec, problems: Problems, default_name: str) -> tuple[
             **initial,
         )
     problems.stop_if_any()
-    sim = resolved_simulation(spec.simulation)
+    sim = resolved_simulation(spec.simulation, scenario)
     _check_simulation(sim, scenario, problems)
     return scenario, sim
 
@@ -717,11 +717,13 @@ def _channels(spec: ScenarioSpec, graph: Graph, delays, problems: Problems):
     return out
 
 
-def resolved_simulation(spec: SimulationSpec) -> dict:
-    """The arguments of flexsync.simulate, every default made explicit."""
+def resolved_simulation(spec: SimulationSpec, scenario: Scenario) -> dict:
+    """The arguments of flexsync.simulate for ``scenario``, every default made explicit."""
     sim = spec.model_dump()
     if sim["discontinuity_order"] is None:
-        sim["discontinuity_order"] = default_discontinuity_order(sim["solver"])
+        sim["discontinuity_order"] = default_discontinuity_order(
+            sim["solver"], scenario.delays, sim["t_end"]
+        )
     return {key: value for key, value in sim.items() if value is not None}
 
 

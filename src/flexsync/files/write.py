@@ -76,7 +76,7 @@ def scenario_document(
         raise ValueError(f"simulation has unknown keys {unknown}; allowed: {SIMULATION_FIELDS}")
     if "t_end" not in sim:
         raise ValueError("simulation must give t_end, the final time [s]")
-    sim = resolved_simulation(_validated(SimulationSpec, sim, "simulation"))
+    sim = resolved_simulation(_validated(SimulationSpec, sim, "simulation"), scenario)
     out = _validated(OutputSpec, output or {}, "output").model_dump()
     sc = scenario
     if not isinstance(sc.controller, PaperController | RigidConsensus | MotorPD):

@@ -11,7 +11,9 @@ and, for stiff joints, the linearly implicit Rosenbrock-W method
 :data:`~flexsync.solvers.rosenbrock.ROS34PW2` (3(2), 4 right-hand sides per step).
 
 The steps land on the propagated discontinuities ``t = T_a + T_b + ...`` (sums of up
-to ``discontinuity_order`` delays, :func:`flexsync.solvers.grid.breakpoints`); at the
+to ``discontinuity_order`` delays, :func:`flexsync.solvers.grid.breakpoints`; by
+default the method's order, lowered where a network's many distinct delays would make
+more of them than :data:`MIN_LANDINGS` and :data:`LANDINGS_PER_STEP` allow); at the
 ones equal to a single delay the right-hand side jumps, so the step ending there is
 evaluated from the left, the left rate of the transmitted jet is kept, and the next
 step starts from the right-hand rate. Every accepted step stores the transmitted link
@@ -41,14 +43,25 @@ from numpy.polynomial import polynomial as poly
 from flexsync import closedloop
 from flexsync._validation import int_at_least, positive_float
 from flexsync.solvers import kernel, rosenbrock
-from flexsync.solvers.grid import breakpoints, check_step_count
+from flexsync.solvers.grid import capped_breakpoints, check_step_count, merge_close
 from flexsync.solvers.rosenbrock import ROS34PW2, WMethod
 
-__all__ = ["EmbeddedPair", "BS32", "DP54", "PAIRS", "METHODS", "integrate", "output_times"]
+__all__ = [
+    "EmbeddedPair", "BS32", "DP54", "PAIRS", "METHODS", "integrate", "output_times",
+    "default_order", "landing_budget",
+]  # fmt: skip
 
 
 #: Exit codes of the kernel where the step control gave up (no entry left the bound).
 GAVE_UP = (kernel.STEP_TOO_SMALL, kernel.TOO_MANY_STEPS)
+#: Breakpoints landed on by default: at most ``max(MIN_LANDINGS, LANDINGS_PER_STEP *
+#: t_end / tau_min)``, the smallest delay ``tau_min`` being the longest step. The sums of
+#: ``k`` of ``D`` distinct delays grow like ``D^k / k!``: with 45 delays over 40 s
+#: there are 1,080 sums of up to two, 17,295 of three and 2.1 million of five, each a
+#: step, while a sum of three or more is a jump in a third or higher derivative, which
+#: the error control handles at a few steps' cost.
+MIN_LANDINGS = 1000
+LANDINGS_PER_STEP = 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -217,6 +230,56 @@ def output_times(t_end: float, dt: float, save_every: int = 1) -> np.ndarray:
     return times
 
 
+def landing_budget(delays, t_end: float) -> float:
+    """How many breakpoints the adaptive solvers land on at most by default:
+    ``max(MIN_LANDINGS, LANDINGS_PER_STEP t_end / tau_min)``."""
+    lags = np.asarray(delays, dtype=float)
+    positive = lags[lags > 0]
+    if not positive.size:
+        return float(MIN_LANDINGS)
+    return max(float(MIN_LANDINGS), LANDINGS_PER_STEP * t_end / float(positive.min()))
+
+
+def default_order(method, delays, t_end: float) -> int:
+    """The discontinuity order ``method`` lands on by default for ``delays`` [s] over
+    ``[0, t_end]``: its order, lowered while there would be more breakpoints than
+    :func:`landing_budget`."""
+    return capped_breakpoints(delays, t_end, method.order, landing_budget(delays, t_end))[1]
+
+
+def _landings(unique, t_end, order, budget, spacing):
+    """The breakpoints a run lands on, closed by ``t_end``; per point the index in
+    ``unique`` of the delay it equals (the right-hand side jumps there) or -1; the order.
+
+    A step must be longer than the minimum step, so points within ``spacing`` [s] of a
+    single delay, of the point before, of 0 or of ``t_end`` are dropped; two delays
+    that close are an error.
+    """
+    positive = unique[unique > 0]
+    near = np.flatnonzero(np.diff(positive) <= spacing)
+    if near.size:
+        a, b = positive[near[0]], positive[near[0] + 1]
+        raise ValueError(
+            f"delays {float(a)!r} s and {float(b)!r} s differ by {b - a:.3g} s: the "
+            f"adaptive solvers cannot land two steps that close ({spacing:.3g} s apart "
+            f"at t_end = {t_end:g} s); give them one value, or use solver='rk4'"
+        )
+    bps, order = capped_breakpoints(positive, t_end, order, budget)
+    bps = bps[(bps > spacing) & (bps < t_end - spacing)]
+    single = positive[(positive > spacing) & (positive < t_end - spacing) & (order > 0)]
+    if single.size:
+        j = np.searchsorted(single, bps)
+        gap = np.minimum(
+            np.abs(bps - single[np.maximum(j - 1, 0)]),
+            np.abs(single[np.minimum(j, single.size - 1)] - bps),
+        )
+        bps = np.union1d(bps[gap > spacing], single)
+    bps = merge_close(bps, 0.0, spacing)  # keeps the single delays: none is that close
+    j = np.minimum(np.searchsorted(unique, bps), unique.size - 1)
+    bp_class = np.where(unique[j] == bps, j, -1).astype(np.int64) if unique.size else j
+    return np.append(bps, t_end), np.append(bp_class, -1), order
+
+
 def integrate(
     cl: closedloop.ClosedLoop,
     method: EmbeddedPair,
@@ -245,7 +308,9 @@ def integrate(
     rtol, atol : float
         Relative and absolute tolerances on every state entry.
     discontinuity_order : int, optional
-        Land on sums of up to this many delays (default: the method's order).
+        Land on sums of up to this many delays (default: the method's order, lowered
+        while there would be more than ``max(MIN_LANDINGS, LANDINGS_PER_STEP t_end /
+        tau_min)`` of them).
     blowup : float
         An accepted state entry beyond this magnitude stops the run as diverged.
     first_step, max_step : float, optional
@@ -263,7 +328,7 @@ def integrate(
         fixed-step kernel returns.
     info : dict
         ``n_steps`` (accepted), ``n_rejected``, ``n_rhs``, ``history_nodes`` (ring size),
-        ``message``.
+        ``discontinuity_order`` (the one landed on), ``message``.
     """
     order = (
         method.order
@@ -277,17 +342,9 @@ def integrate(
     hmax = min(tau_min, t_end)
     if max_step is not None:
         hmax = min(hmax, float(max_step))
-    bps = breakpoints(cl.delays, t_end, order) if order > 0 else np.zeros(0)
-    bps = bps[(bps > 0) & (bps < t_end * (1 - 1e-12))]
-    bp_class = np.full(bps.size, -1, dtype=np.int64)
-    if positive.size and bps.size:
-        idx = np.searchsorted(unique, bps)
-        for off in (-1, 0):
-            j = np.clip(idx + off, 0, unique.size - 1)
-            hit = (np.abs(unique[j] - bps) <= 1e-12 * np.maximum(1.0, bps)) & (unique[j] > 0)
-            bp_class[hit] = j[hit]
-    bps = np.append(bps, t_end)
-    bp_class = np.append(bp_class, -1)
+    hmin = 1e-12 * max(1.0, t_end)
+    budget = landing_budget(unique, t_end) if discontinuity_order is None else np.inf
+    bps, bp_class, order = _landings(unique, t_end, order, budget, 100 * hmin)
     times = np.asarray(times, dtype=float)
     N = cl.n_agents
     rec_x, rec_sig = kernel.recording(times.size, x0)
@@ -301,7 +358,7 @@ def integrate(
     )  # fmt: skip
     common = (
         float(rtol), float(atol), -1.0 if first_step is None else float(first_step),
-        float(hmax), 1e-12 * max(1.0, t_end), int(max_steps), bps, bp_class, times, int(B0),
+        float(hmax), hmin, int(max_steps), bps, bp_class, times, int(B0),
         net, Pr, flags, unique, tau_max, 1e-12 * max(1.0, tau_max), float(blowup), rec_x,
         rec_sig, kernel.n_blocks(x0.shape[0], parallel),
     )  # fmt: skip
@@ -337,6 +394,7 @@ def integrate(
         n_rejected=int(n_rej),
         n_rhs=int(n_rhs),
         history_nodes=int(B),
+        discontinuity_order=order,
         message=messages[code],
         worst=kernel._unflatten_index(int(bad), cl) if code in GAVE_UP else None,
     )

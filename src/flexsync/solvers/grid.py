@@ -52,19 +52,30 @@ class TimeGrid:
 
 def breakpoints(delays, t_end: float, order: int) -> np.ndarray:
     """Sums of 1 to ``order`` positive delays that are ``<= t_end``, sorted, unique."""
+    return capped_breakpoints(delays, t_end, order)[0]
+
+
+def capped_breakpoints(
+    delays, t_end: float, order: int, max_points: float = np.inf
+) -> tuple[np.ndarray, int]:
+    """:func:`breakpoints` with the order lowered while there would be more than
+    ``max_points`` of them (a network with ``D`` distinct delays has about
+    ``D^k / k!`` sums of ``k``). Returns the points and the order they go up to."""
     lags = np.unique(np.asarray(delays, dtype=float))
     lags = lags[lags > 0]
     points = np.zeros(1)
-    found = []
-    for _ in range(order):
+    found = [np.zeros(0)]
+    reached = order
+    for k in range(order):
         points = np.unique((points[:, None] + lags[None, :]).ravel())
         points = points[points <= t_end * (1 + 1e-12)]
-        if points.size == 0:
+        if points.size == 0:  # no sum of more delays is reached either
+            break
+        if sum(f.size for f in found) + points.size > max_points:
+            reached = k
             break
         found.append(points)
-    if not found:
-        return np.zeros(0)
-    return _merge_close(np.unique(np.concatenate(found)), 1e-12)
+    return merge_close(np.unique(np.concatenate(found)), 1e-12), reached
 
 
 def check_output_times(times, t_end: float, save_every: int = 1) -> np.ndarray:
@@ -159,7 +170,7 @@ def make_grid(
     points = np.union1d(breakpoints(lags, t_end, order), extra)
     if outputs is not None:
         points = np.union1d(points, outputs)
-    points = _merge_close(points[(points > 0) & (points < t_end)], 1e-12)
+    points = merge_close(points[(points > 0) & (points < t_end)], 1e-12)
     # Drop uniform nodes that sit on a breakpoint; keep the breakpoint's exact value.
     tol = 1e-9 * h
     near = np.searchsorted(points, uniform)
@@ -194,8 +205,11 @@ def make_grid(
     return TimeGrid(times=times, jump=jump, record=record, dt=h)
 
 
-def _merge_close(points: np.ndarray, rel: float) -> np.ndarray:
+def merge_close(points: np.ndarray, rel: float, spacing: float = 0.0) -> np.ndarray:
+    """Sorted ``points`` without those within ``rel max(1, |t|)`` or ``spacing`` [s] of
+    the one before."""
     if points.size < 2:
         return points
-    keep = np.concatenate([[True], np.diff(points) > rel * np.maximum(1.0, points[1:])])
+    gap = np.maximum(rel * np.maximum(1.0, points[1:]), spacing)
+    keep = np.concatenate([[True], np.diff(points) > gap])
     return points[keep]
