@@ -135,7 +135,8 @@ def test_capped_breakpoints_lower_the_order():
     assert capped_breakpoints([0.5, 0.3], 1.2, 3, 7)[1] == 3
     points, order = capped_breakpoints([0.5, 0.3], 1.2, 3, 6)
     assert order == 2 and np.allclose(points, [0.3, 0.5, 0.6, 0.8, 1.0])
-    assert capped_breakpoints([0.5, 0.3], 1.2, 3, 1)[1] == 0
+    assert capped_breakpoints([0.5, 0.3], 1.2, 3, 1)[1] == 1  # the delays are kept
+    assert capped_breakpoints([0.5, 0.3], 1.2, 0, 1)[1] == 0
     assert capped_breakpoints([0.5], 0.3, 4)[1] == 4  # none reached: nothing to lower
 
 
