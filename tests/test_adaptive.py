@@ -9,8 +9,10 @@ from test_kernel import FIELDS, assert_close, random_network
 import flexsync as fs
 from flexsync.closedloop import ClosedLoop
 from flexsync.solvers import adaptive
+from flexsync.sweeps import load_sweep
 
 REFERENCE = Path(__file__).parents[1] / "benchmarks" / "peers" / "paper_reference_q1.csv"
+EXAMPLES = Path(fs.__file__).parent / "examples"
 
 
 @pytest.fixture(scope="module")
@@ -106,6 +108,21 @@ def test_many_distinct_delays_lower_the_landing_order():
     assert auto.stats["n_steps"] < full.stats["n_steps"] / 20
     for res in (auto, full):
         assert np.abs(res.q1 - ref.q1).max() < 3e-9
+
+
+@pytest.mark.parametrize("draw", [0, 75, 180])
+def test_monte_carlo_networks_run_on_every_adaptive_solver(draw):
+    """Draws of the bundled Monte Carlo (45, 57 and 73 distinct delays over 40 s):
+    each adaptive solver at 1e-6 agrees with RK4 (dt = 1 ms) to 1e-6 rad. With the
+    full order, draw 0 had 2.1 million breakpoints for DP54, two of them 2.7e-11 s
+    apart, and DP54 gave up at t = 3.27 s. (Every 5th of the 500 draws: at most
+    1.9e-7, 7.1e-7 and 4.6e-7 rad for bs32, dp54 and ros34pw2.)"""
+    sc = load_sweep(EXAMPLES / "monte-carlo.toml").derive(draw).scenario
+    rk4 = fs.simulate(sc, t_end=40.0, dt=1e-3, save_every=500)
+    for solver in ("bs32", "dp54", "ros34pw2"):
+        res = fs.simulate(sc, t_end=40.0, dt=0.5, solver=solver)
+        assert res.stats["discontinuity_order"] <= 2
+        assert np.abs(res.q1 - rk4.q1).max() < 1e-6, solver
 
 
 @pytest.mark.parametrize("solver", ["bs32", "dp54", "ros34pw2"])
