@@ -19,7 +19,7 @@ from flexsync._validation import int_at_least, positive_float
 #: Most steps (``t_end / dt``) a grid may have: 1.6 GB for its times alone.
 MAX_STEPS = 200_000_000
 
-__all__ = ["TimeGrid", "make_grid", "breakpoints", "check_output_times"]
+__all__ = ["TimeGrid", "make_grid", "breakpoints", "capped_breakpoints", "check_output_times"]
 
 
 @dataclass(frozen=True)
