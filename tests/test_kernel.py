@@ -1,5 +1,7 @@
 """The compiled kernels against the NumPy reference, decimation, the parallel build."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -8,6 +10,7 @@ from flexsync.closedloop import ClosedLoop
 from flexsync.controllers import PaperController
 from flexsync.solvers import kernel
 from flexsync.solvers.grid import make_grid
+from flexsync.sweeps import load_sweep
 
 FIELDS = ("q1", "dq1", "q2", "dq2", "q2d", "u", "e1", "eps", "controller_state", "identity")
 
@@ -153,3 +156,22 @@ def test_parallel_blocks_default_to_large_networks_only():
     assert kernel.n_blocks(3, None) == 1
     assert kernel.n_blocks(10, False) == 1
     assert kernel.n_blocks(kernel.PARALLEL_MIN_AGENTS, None) >= 1
+
+
+def test_many_distinct_delays_land_rk4_on_the_sums_of_two():
+    """73 distinct delays (a draw of the bundled Monte Carlo) have 70,226 sums of up to
+    three over 40 s, more than the 40,000 steps of dt = 1 ms: RK4 lands on the 2,774
+    sums of up to two, in 2.6x fewer steps, within 2e-10 rad of landing on all sums of
+    three, and keeps its fourth order (4.1e-9, then 2.4e-10 rad at dt = 0.5 ms, against
+    DP54 at 1e-12)."""
+    sc = load_sweep(Path(fs.__file__).parent / "examples" / "monte-carlo.toml").derive(180).scenario
+    ref = fs.simulate(sc, t_end=40.0, dt=0.5, solver="dp54", rtol=1e-12, atol=1e-12)
+    errors = []
+    for dt in (1e-3, 5e-4):
+        res = fs.simulate(sc, t_end=40.0, dt=dt, save_every=round(0.5 / dt))
+        assert res.stats["discontinuity_order"] == 2
+        errors.append(np.abs(res.q1 - ref.q1).max())
+    assert errors[0] < 1e-8 and errors[0] / errors[1] > 12
+    full = fs.simulate(sc, t_end=40.0, dt=1e-3, save_every=500, discontinuity_order=3)
+    assert full.stats["n_steps"] > 2.5 * 42_774
+    assert np.abs(full.q1 - fs.simulate(sc, t_end=40.0, dt=1e-3, save_every=500).q1).max() < 1e-9

@@ -19,7 +19,7 @@ from flexsync.controllers.custom import CustomController
 from flexsync.result import Result, SimulationError
 from flexsync.scenario import Scenario
 from flexsync.solvers import reference
-from flexsync.solvers.grid import TimeGrid, check_output_times, make_grid
+from flexsync.solvers.grid import TimeGrid, capped_breakpoints, check_output_times, make_grid
 
 __all__ = ["simulate", "solver_problem", "SOLVERS"]
 
@@ -79,9 +79,11 @@ def simulate(
         says what runs where).
     discontinuity_order : int, optional
         How many delays a landed breakpoint may sum; default 3 for RK4 (keeps its
-        fourth order), the method's order for the adaptive solvers, lowered where many
-        distinct delays would give more than 1,000 breakpoints and 4 per smallest delay
-        (``Result.stats["discontinuity_order"]`` says which).
+        fourth order), lowered to 2 where many distinct delays would give more
+        breakpoints than steps; the method's order for the adaptive solvers, lowered
+        where they would give more than 1,000 breakpoints and 4 per smallest delay
+        (:func:`default_discontinuity_order`; ``Result.stats["discontinuity_order"]``
+        says which).
     blowup : float
         A state entry (angle, velocity, controller state) beyond this magnitude stops
         the run as diverged.
@@ -108,7 +110,9 @@ def simulate(
             throw, rtol, atol,
         )  # fmt: skip
     order = (
-        default_discontinuity_order(solver, scenario.delays, t_end)
+        default_discontinuity_order(
+            solver, scenario.delays, positive_float(t_end, "t_end"), positive_float(dt, "dt")
+        )
         if discontinuity_order is None
         else discontinuity_order
     )
@@ -132,21 +136,24 @@ def simulate(
         traj = _integrate_reference(cl, grid, blowup)
     wall = time.perf_counter() - start
     result = _to_result(scenario, cl, grid, traj, solver, wall)
+    result.stats["discontinuity_order"] = order
     if throw and not result.ok:
         raise SimulationError(result.message, result)
     return result
 
 
-def default_discontinuity_order(solver: str, delays, t_end: float) -> int:
-    """How many delays a landed breakpoint may sum by default: 3 for RK4 (keeps its
-    fourth order); for the adaptive solvers the method's order, lowered where many
-    distinct ``delays`` [s] would give too many breakpoints over ``[0, t_end]``
-    (:func:`flexsync.solvers.adaptive.default_order`)."""
+def default_discontinuity_order(solver: str, delays, t_end: float, dt: float) -> int:
+    """How many delays a landed breakpoint may sum by default, for ``delays`` [s] over
+    ``[0, t_end]``: for RK4 3 (keeps its fourth order), lowered to 2 where there would
+    be more breakpoints than steps of ``dt``; for the adaptive solvers the method's
+    order, lowered where there would be too many breakpoints
+    (:func:`flexsync.solvers.adaptive.default_order`). Many distinct delays have many
+    sums: 73 delays over 40 s have 2,774 sums of up to two, 70,226 of up to three."""
     if solver in ADAPTIVE:
         from flexsync.solvers import adaptive
 
         return adaptive.default_order(adaptive.METHODS[solver], delays, t_end)
-    return 3
+    return capped_breakpoints(delays, t_end, 3, t_end / dt, min_order=2)[1]
 
 
 def solver_problem(scenario: Scenario, solver: str) -> str | None:

@@ -56,12 +56,13 @@ def breakpoints(delays, t_end: float, order: int) -> np.ndarray:
 
 
 def capped_breakpoints(
-    delays, t_end: float, order: int, max_points: float = np.inf
+    delays, t_end: float, order: int, max_points: float = np.inf, min_order: int = 1
 ) -> tuple[np.ndarray, int]:
     """:func:`breakpoints` with the order lowered while there would be more than
     ``max_points`` of them (a network with ``D`` distinct delays has about
-    ``D^k / k!`` sums of ``k``), but not below 1: the delays themselves, where the
-    right-hand side jumps, are kept. Returns the points and the order they go up to."""
+    ``D^k / k!`` sums of ``k``), but not below ``min_order``: at least the delays
+    themselves, where the right-hand side jumps, are kept. Returns the points and the
+    order they go up to."""
     lags = np.unique(np.asarray(delays, dtype=float))
     lags = lags[lags > 0]
     points = np.zeros(1)
@@ -72,7 +73,7 @@ def capped_breakpoints(
         points = points[points <= t_end * (1 + 1e-12)]
         if points.size == 0:  # no sum of more delays is reached either
             break
-        if k > 0 and sum(f.size for f in found) + points.size > max_points:
+        if k >= min_order and sum(f.size for f in found) + points.size > max_points:
             reached = k
             break
         found.append(points)
