@@ -355,13 +355,20 @@ def test_gain_map_agrees_with_analyse():
 
 
 def test_stability_report_writes_figures_and_summary(tmp_path):
+    calls = []
     paths = stability.stability_report(
         flexsync.paper_scenario(0.5),
         delays="0:1:0.5",
         out_dir=tmp_path / "out",
         gains=("lam1", [1.0, 1.5], "b1", [0.0, 0.5]),
         degree=30,
+        progress=lambda *call: calls.append(call),
     )
+    # the scenario, 3 chart delays, the margin, 4 map points: in order, of 9
+    assert [done for done, _, _ in calls] == list(range(9))
+    assert {total for _, total, _ in calls} == {9}
+    assert calls[2][2] == "chart: every delay 0.5 s (2 of 3)"
+    assert calls[-1][2] == "gain map: lam1 = 1.5, b1 = 0.5"
     expected = {"spectrum", "rate", "gain_map"}
     assert set(paths) == {f"{k}_{e}" for k in expected for e in ("png", "pdf")} | {"summary_json"}
     for path in paths.values():

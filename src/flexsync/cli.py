@@ -652,6 +652,7 @@ def _one_joint_only(run, command: str, reason: str) -> None:
 
 def _stability(args: argparse.Namespace) -> int:
     from flexsync import stability
+    from flexsync.progress import Stages
 
     run = _load(args)
     _one_joint_only(run, "stability", "flexsync.stability linearises one-joint robots only")
@@ -659,11 +660,14 @@ def _stability(args: argparse.Namespace) -> int:
     _check_out_dir(out)
     _check_positive(degree=args.degree, n_roots=args.n_roots)
     created = not out.exists()
+    show = not args.json and sys.stdout.isatty()
     try:
-        paths = stability.stability_report(
-            run.scenario, delays=args.delays, out_dir=out, degree=args.degree,
-            n_roots=args.n_roots, gains=False if args.no_gain_map else None,
-        )  # fmt: skip
+        with Stages(1, enabled=show) as progress:
+            paths = stability.stability_report(
+                run.scenario, delays=args.delays, out_dir=out, degree=args.degree,
+                n_roots=args.n_roots, gains=False if args.no_gain_map else None,
+                progress=lambda done, total, what: progress.stage(what, done=done, total=total),
+            )  # fmt: skip
     except ValueError as exc:
         if created and out.is_dir() and not any(out.iterdir()):
             out.rmdir()

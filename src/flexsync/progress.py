@@ -70,15 +70,13 @@ class Stages:
                 self._progress.start()
                 self._shown = True
 
-    def stage(self, description: str, *, done: int | None = None) -> None:
-        """Name the stage now running; ``done`` stages are complete (default: one more)."""
+    def stage(self, description: str, *, done: int | None = None, total: int | None = None) -> None:
+        """Name the stage now running; ``done`` of ``total`` stages are complete (each
+        default: as before)."""
         if self._progress is None:
             return
         with self._lock:
-            if done is None:
-                self._progress.update(self._task, description=description)
-            else:
-                self._progress.update(self._task, description=description, completed=done)
+            self._progress.update(self._task, description=description, completed=done, total=total)
 
     def advance(self) -> None:
         """Mark one more stage as complete."""

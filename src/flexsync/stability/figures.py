@@ -161,6 +161,7 @@ def stability_report(
     q_c=None,
     degree: int | None = None,
     n_roots: int | None = None,
+    progress=None,
 ) -> dict[str, Path]:
     """Figures and a JSON summary of the stability of ``scenario``, written to ``out_dir``.
 
@@ -185,6 +186,9 @@ def stability_report(
         The margin is found on the chart's points, then narrowed.
     q_c, degree, n_roots
         As in :func:`analyse`.
+    progress : callable, optional
+        Called as ``progress(done, total, what)`` before each analysis: the scenario,
+        each delay of the chart, the margin's narrowing, each point of the gain map.
 
     Returns
     -------
@@ -205,6 +209,14 @@ def stability_report(
         grid = np.unique(np.concatenate([grid, np.linspace(0.0, float(t_max), 26)]))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    n_map = 0 if gains is False else gains[1].size * gains[3].size
+    total = 2 + grid.size + n_map
+
+    def step(done: int, what: str) -> None:
+        if progress is not None:
+            progress(done, total, what)
+
+    step(0, f"roots of {scenario.name}")
     report = analyse(scenario, q_c=q_c, degree=degree, n_roots=n_roots)
     lin = linearisation(scenario, q_c)
 
@@ -219,9 +231,13 @@ def stability_report(
             warn_stacklevel=4,
         )
 
-    chart = [at(t) for t in grid]
+    chart = []
+    for k, t in enumerate(grid):
+        step(1 + k, f"chart: every delay {t:g} s ({k + 1} of {grid.size})")
+        chart.append(at(t))
     rates = np.array([r.rate for r in chart])
     abscissae = np.array([r.abscissa for r in chart])
+    step(1 + grid.size, "delay margin")
     margin = first_crossing(lambda t: at(t).abscissa, grid, abscissae, 1e-8)
     paths: dict[str, Path] = {}
 
@@ -256,6 +272,7 @@ def stability_report(
             q_c=q_c,
             degree=degree,
             n_roots=n_roots,
+            progress=lambda done, _, what: step(2 + grid.size + done, what),
         )
         current = [np.asarray(scenario.gains[g]) for g in (gain_a, gain_b)]
         mark = [float(c.flat[0]) for c in current] if all(np.ptp(c) == 0 for c in current) else None

@@ -180,6 +180,7 @@ def gain_map(
     degree: int | None = None,
     n_roots: int | None = None,
     zero_tol: float = 1e-8,
+    progress=None,
 ) -> np.ndarray:
     """The convergence rate over a grid of two controller gains (to help choose them).
 
@@ -200,6 +201,9 @@ def gain_map(
         As in :func:`rate_against_delay`.
     q_c, degree, n_roots, zero_tol
         As in :func:`analyse`.
+    progress : callable, optional
+        Called as ``progress(done, total, what)`` before each point (a few seconds
+        each for a network of ten robots).
 
     Returns
     -------
@@ -219,6 +223,8 @@ def gain_map(
     out = np.empty((va.size, vb.size))
     for i, a in enumerate(va):
         for j, b in enumerate(vb):
+            if progress is not None:
+                progress(i * vb.size + j, out.size, f"gain map: {gain_a} = {a:g}, {gain_b} = {b:g}")
             lin = linearisation(_with_gains(scenario, {gain_a: a, gain_b: b}), q_c)
             report = analyse_system(
                 lin,
