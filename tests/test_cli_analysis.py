@@ -42,6 +42,16 @@ def test_compare_command_writes_table_and_figure(tmp_path):
     assert bad.returncode == 2 and "magic" in bad.stderr
 
 
+def test_compare_runs_the_files_solver(tmp_path):
+    """stiff_joints.toml runs on ros34pw2, with outputs every 0.01 s: RK4 at that step
+    (what compare used to run, whatever the file said) diverges on its stiff joints."""
+    stiff = PAPER.with_name("stiff_joints.toml")
+    done = run_cli("compare", str(stiff), "--t-end", "2", "--out", str(tmp_path))
+    assert done.returncode == 0, done.stderr
+    rows = json.loads((tmp_path / "comparison.json").read_text())
+    assert [r["status"] for r in rows] == ["success"] * 3
+
+
 def test_bundled_comparison_study_runs(tmp_path):
     done = subprocess.run(
         [sys.executable, str(Path(__file__).parents[1] / "examples" / "compare_baselines.py"),

@@ -692,14 +692,10 @@ def _compare(args: argparse.Namespace) -> int:
     if unknown or not names:
         raise UsageError(f"--controllers: expected names from {sorted(known)}, got {unknown}")
     _check_positive(t_end=args.t_end)
-    sim = run.simulation
-    runs = compare.compare(
-        run.scenario,
-        {n: known[n] for n in names},
-        t_end=sim["t_end"] if args.t_end is None else args.t_end,
-        dt=sim["dt"],
-        save_every=sim["save_every"],
-    )
+    sim = dict(run.simulation)  # the file's solver and tolerances too
+    if args.t_end is not None:
+        sim["t_end"] = args.t_end
+    runs = compare.compare(run.scenario, {n: known[n] for n in names}, **sim)
     out = Path(args.out or f"results/{Path(args.file).stem}-compare")
     _check_out_dir(out)
     written = compare.write_comparison(runs, out, title=run.scenario.name)

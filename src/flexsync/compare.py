@@ -41,6 +41,7 @@ def compare(
     t_end: float = 40.0,
     dt: float = 1e-3,
     save_every: int = 10,
+    **options,
 ) -> dict[str, Result]:
     """Simulate ``scenario`` once per controller (divergence is recorded, not raised).
 
@@ -50,14 +51,14 @@ def compare(
         The experiment; its controller is replaced in turn.
     controllers : mapping name -> controller, optional
         Default: :func:`default_controllers`.
-    t_end, dt, save_every
-        As for :func:`~flexsync.simulate.simulate`.
+    t_end, dt, save_every, **options
+        As for :func:`~flexsync.simulate.simulate` (``solver``, ``rtol``, ...).
     """
     controllers = default_controllers(scenario) if controllers is None else controllers
     runs = {}
     for name, controller in controllers.items():
         sc = scenario.replace(controller=controller, name=f"{scenario.name} [{name}]")
-        runs[name] = simulate(sc, t_end=t_end, dt=dt, save_every=save_every, throw=False)
+        runs[name] = simulate(sc, t_end=t_end, dt=dt, save_every=save_every, throw=False, **options)
     return runs
 
 
