@@ -258,6 +258,15 @@ def test_the_resolved_discontinuity_order_is_the_one_simulate_lands_on():
     assert np.array_equal(res.q1, again.q1)
 
 
+def test_delays_too_close_for_the_adaptive_solvers_are_refused_by_validation():
+    sc = fs.paper_scenario(0.5).replace(delays=[0.5, 0.5 + 2e-11, 0.7])
+    doc = files.scenario_document(sc, simulation={"t_end": 40.0, "solver": "dp54"})
+    with pytest.raises(files.ScenarioFileError, match=r"delays: delays 0\.5 s and 0\.50000000002"):
+        files.from_document(doc)
+    doc["simulation"]["solver"] = "rk4"
+    files.from_document(doc)  # RK4 takes the 2e-11 s step
+
+
 @pytest.mark.parametrize(
     "network, expected",
     [

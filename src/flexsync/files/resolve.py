@@ -742,8 +742,13 @@ def _check_simulation(sim: dict, scenario: Scenario, problems: Problems) -> None
     if problem is not None:
         problems.add("simulation.solver", problem)
         return
-    if not sim["solver"].startswith("rk4"):
-        return  # the fixed-step checks below are RK4's
+    if not sim["solver"].startswith("rk4"):  # the fixed-step checks below are RK4's
+        from flexsync.solvers import adaptive
+
+        problem = adaptive.close_delays(scenario.delays, t_end)
+        if problem is not None:
+            problems.add("delays", problem)
+        return
     delays = scenario.delays
     positive = delays[delays > 0]
     if positive.size and dt > positive.min() * (1 + 1e-12):

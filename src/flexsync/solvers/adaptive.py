@@ -247,23 +247,46 @@ def default_order(method, delays, t_end: float) -> int:
     return capped_breakpoints(delays, t_end, method.order, landing_budget(delays, t_end))[1]
 
 
+def min_step(t_end: float) -> float:
+    """The smallest step [s] the adaptive solvers take over ``[0, t_end]``."""
+    return 1e-12 * max(1.0, t_end)
+
+
+def landing_spacing(t_end: float) -> float:
+    """Breakpoints closer than this [s] are landed on as one: 100 minimum steps."""
+    return 100 * min_step(t_end)
+
+
+def close_delays(delays, t_end: float) -> str | None:
+    """Why ``delays`` [s] cannot run on the adaptive solvers over ``[0, t_end]``: two
+    distinct delays closer than 100 minimum steps, where the right-hand side jumps
+    twice (:func:`landing_spacing`); or ``None``."""
+    lags = np.unique(np.asarray(delays, dtype=float))
+    positive = lags[lags > 0]
+    spacing = landing_spacing(t_end)
+    near = np.flatnonzero(np.diff(positive) <= spacing)
+    if not near.size:
+        return None
+    a, b = positive[near[0]], positive[near[0] + 1]
+    return (
+        f"delays {float(a)!r} s and {float(b)!r} s differ by {b - a:.3g} s: the adaptive "
+        f"solvers cannot land two steps that close ({spacing:.3g} s apart at t_end = "
+        f"{t_end:g} s); give them one value, or use solver='rk4'"
+    )
+
+
 def _landings(unique, t_end, order, budget, spacing):
     """The breakpoints a run lands on, closed by ``t_end``; per point the index in
     ``unique`` of the delay it equals (the right-hand side jumps there) or -1; the order.
 
     A step must be longer than the minimum step, so points within ``spacing`` [s] of a
     single delay, of the point before, of 0 or of ``t_end`` are dropped; two delays
-    that close are an error.
+    that close are an error (:func:`close_delays`).
     """
+    problem = close_delays(unique, t_end)
+    if problem is not None:
+        raise ValueError(problem)
     positive = unique[unique > 0]
-    near = np.flatnonzero(np.diff(positive) <= spacing)
-    if near.size:
-        a, b = positive[near[0]], positive[near[0] + 1]
-        raise ValueError(
-            f"delays {float(a)!r} s and {float(b)!r} s differ by {b - a:.3g} s: the "
-            f"adaptive solvers cannot land two steps that close ({spacing:.3g} s apart "
-            f"at t_end = {t_end:g} s); give them one value, or use solver='rk4'"
-        )
     bps, order = capped_breakpoints(positive, t_end, order, budget)
     bps = bps[(bps > spacing) & (bps < t_end - spacing)]
     single = positive[(positive > spacing) & (positive < t_end - spacing) & (order > 0)]
@@ -342,9 +365,9 @@ def integrate(
     hmax = min(tau_min, t_end)
     if max_step is not None:
         hmax = min(hmax, float(max_step))
-    hmin = 1e-12 * max(1.0, t_end)
+    hmin = min_step(t_end)
     budget = landing_budget(unique, t_end) if discontinuity_order is None else np.inf
-    bps, bp_class, order = _landings(unique, t_end, order, budget, 100 * hmin)
+    bps, bp_class, order = _landings(unique, t_end, order, budget, landing_spacing(t_end))
     times = np.asarray(times, dtype=float)
     N = cl.n_agents
     rec_x, rec_sig = kernel.recording(times.size, x0)
