@@ -275,17 +275,18 @@ def close_delays(delays, t_end: float) -> str | None:
     )
 
 
-def _landings(unique, t_end, order, budget, spacing):
+def _landings(unique, t_end, order, budget):
     """The breakpoints a run lands on, closed by ``t_end``; per point the index in
     ``unique`` of the delay it equals (the right-hand side jumps there) or -1; the order.
 
-    A step must be longer than the minimum step, so points within ``spacing`` [s] of a
-    single delay, of the point before, of 0 or of ``t_end`` are dropped; two delays
-    that close are an error (:func:`close_delays`).
+    A step must be longer than the minimum step, so points within
+    :func:`landing_spacing` of a single delay, of the point before, of 0 or of ``t_end``
+    are dropped; two delays that close are an error (:func:`close_delays`).
     """
     problem = close_delays(unique, t_end)
     if problem is not None:
         raise ValueError(problem)
+    spacing = landing_spacing(t_end)
     positive = unique[unique > 0]
     bps, order = capped_breakpoints(positive, t_end, order, budget)
     bps = bps[(bps > spacing) & (bps < t_end - spacing)]
@@ -367,7 +368,7 @@ def integrate(
         hmax = min(hmax, float(max_step))
     hmin = min_step(t_end)
     budget = landing_budget(unique, t_end) if discontinuity_order is None else np.inf
-    bps, bp_class, order = _landings(unique, t_end, order, budget, landing_spacing(t_end))
+    bps, bp_class, order = _landings(unique, t_end, order, budget)
     times = np.asarray(times, dtype=float)
     N = cl.n_agents
     rec_x, rec_sig = kernel.recording(times.size, x0)
