@@ -706,6 +706,31 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------
+# cache
+
+
+def _cache(args: argparse.Namespace) -> int:
+    from flexsync.solvers import compiled
+
+    if args.action == "clear":
+        n, size = compiled.clear_cache()
+        print(f"removed {n} cached kernel files ({size / 1e6:.1f} MB); the next run compiles")
+        return EXIT_OK
+    info = compiled.cache_info()
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return EXIT_OK
+    print(f"flexsync {info['flexsync']}, numba {info['numba']}, kernel source {info['source']}")
+    for folder in info["folders"]:
+        print(f"cache folder: {folder}")
+    print(f"size: {info['bytes'] / 1e6:.1f} MB")
+    for name, done in info["kernels"].items():
+        state = {True: "compiled", False: "not compiled", None: "unknown"}[done]
+        print(f"  {name:<20} {state}")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------
 # parser and entry point
 
 
@@ -885,7 +910,31 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--t-end", type=float, default=None, help="horizon [s] (default: file's)")
     cmp_.add_argument("--out", help="output folder (default: results/<file>-compare)")
     cmp_.set_defaults(func=_compare)
+
+    cch = sub.add_parser(
+        "cache",
+        help="where the compiled kernels are cached, which are compiled; clear them",
+        parents=[common],
+        description="The simulation kernels compile on first use (about 15 s for RK4) and "
+        "are cached on disk. 'info' says where and which; 'clear' removes them all (the "
+        "remedy for a cache that a crash or a copy left broken).",
+    )
+    cch.add_argument("action", choices=("info", "clear"), help="what to do")
+    cch.add_argument("--json", action="store_true", help="print the information as JSON")
+    cch.set_defaults(func=_cache)
     return parser
+
+
+def _announce_compiles() -> None:
+    """On a terminal, show on the progress display when a first run compiles."""
+    import logging
+
+    from flexsync.progress import CompileNotice
+
+    logger = logging.getLogger("flexsync.compile")
+    if not any(isinstance(h, CompileNotice) for h in logger.handlers):
+        logger.addHandler(CompileNotice())
+        logger.setLevel(logging.INFO)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -902,6 +951,8 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INPUT
     debug = getattr(args, "debug", False)
     json_out = getattr(args, "json", False)
+    if sys.stdout.isatty() and not (json_out or getattr(args, "quiet", False)):
+        _announce_compiles()
     try:
         return args.func(args)
     except KeyboardInterrupt:

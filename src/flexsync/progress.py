@@ -2,15 +2,24 @@
 
 The simulation is one compiled call, so the display counts *stages* (simulate, write
 the result, draw the figures) rather than time steps; it appears only when a run has
-lasted ``delay`` seconds, only on a terminal, and vanishes when done.
+lasted ``delay`` seconds, only on a terminal, and vanishes when done. A first run that
+compiles the kernels says so on it (:class:`CompileNotice`).
 """
 
 from __future__ import annotations
 
+import logging
 import sys
 import threading
 
-__all__ = ["Stages"]
+__all__ = ["Stages", "CompileNotice", "active"]
+
+_active: list[Stages] = []
+
+
+def active() -> Stages | None:
+    """The innermost display now shown or pending, if any."""
+    return _active[-1] if _active else None
 
 
 class Stages:
@@ -35,6 +44,8 @@ class Stages:
         self._timer = None
         self._lock = threading.Lock()
         self._shown = False
+        self._description = "starting"
+        self._aside = None
 
     def __enter__(self) -> Stages:
         if not self.enabled:
@@ -58,10 +69,11 @@ class Stages:
             console=Console(file=sys.stdout),
             transient=True,
         )
-        self._task = self._progress.add_task("starting", total=self.total)
+        self._task = self._progress.add_task(self._description, total=self.total)
         self._timer = threading.Timer(self.delay, self._show)
         self._timer.daemon = True
         self._timer.start()
+        _active.append(self)
         return self
 
     def _show(self) -> None:
@@ -76,7 +88,22 @@ class Stages:
         if self._progress is None:
             return
         with self._lock:
-            self._progress.update(self._task, description=description, completed=done, total=total)
+            self._description = description
+            self._progress.update(self._task, description=self._text(), completed=done, total=total)
+
+    def aside(self, note: str | None) -> None:
+        """Show ``note`` beside the stage's description at once (``None``: remove it):
+        what a long wait inside the stage is spent on."""
+        if self._progress is None:
+            return
+        self._aside = note
+        with self._lock:
+            self._progress.update(self._task, description=self._text())
+        if note is not None:
+            self._show()
+
+    def _text(self) -> str:
+        return self._description if self._aside is None else f"{self._description} ({self._aside})"
 
     def advance(self) -> None:
         """Mark one more stage as complete."""
@@ -85,9 +112,36 @@ class Stages:
                 self._progress.advance(self._task)
 
     def __exit__(self, *exc) -> None:
+        if self in _active:
+            _active.remove(self)
         if self._timer is not None:
             self._timer.cancel()
         with self._lock:
             if self._shown:
                 self._progress.stop()
             self._progress = None
+
+
+class CompileNotice(logging.Handler):
+    """Shows the ``flexsync.compile`` records of a first run on the terminal: beside the
+    stage of the display now shown, or on a display of their own."""
+
+    def __init__(self):
+        super().__init__(logging.INFO)
+        self._own = None
+
+    def emit(self, record: logging.LogRecord) -> None:
+        what = getattr(record, "flexsync_compile", None)
+        shown = active()
+        if what == "start":
+            if shown is not None:
+                shown.aside(record.getMessage())
+            else:
+                self._own = Stages(1, delay=0.0).__enter__()
+                self._own.stage(record.getMessage())
+        elif what == "done":
+            if self._own is not None:
+                own, self._own = self._own, None
+                own.__exit__(None, None, None)
+            elif shown is not None:
+                shown.aside(None)

@@ -26,8 +26,8 @@ Error control: the RMS over all state entries of the embedded error estimate sca
 Outputs at the requested times come from the dense output of the step containing them,
 their signals (torque, errors) from one right-hand side evaluation each.
 
-The compiled drivers are :func:`flexsync.solvers.kernel._run_adaptive` (explicit pairs)
-and :func:`flexsync.solvers.rosenbrock._run_w`; this module holds the explicit
+The compiled drivers are :func:`flexsync.solvers.kernel._explicit_driver` (explicit
+pairs) and :func:`flexsync.solvers.rosenbrock._w_driver`; this module holds the explicit
 tableaux and the Python entry point of all three.
 """
 
@@ -42,7 +42,7 @@ from numpy.polynomial import polynomial as poly
 
 from flexsync import closedloop
 from flexsync._validation import int_at_least, positive_float
-from flexsync.solvers import kernel, rosenbrock
+from flexsync.solvers import compiled, kernel, rosenbrock
 from flexsync.solvers.grid import capped_breakpoints, check_step_count, merge_close
 from flexsync.solvers.rosenbrock import ROS34PW2, WMethod
 
@@ -386,15 +386,16 @@ def integrate(
         net, Pr, flags, unique, tau_max, 1e-12 * max(1.0, tau_max), float(blowup), rec_x,
         rec_sig, kernel.n_blocks(x0.shape[0], parallel),
     )  # fmt: skip
+    parallel = common[-1] > 1
     if isinstance(method, WMethod):
-        run = rosenbrock._run_w(
-            x0, method.alpha, method.a, method.c, method.m, method.e, method.gamma, *control,
-            *common,
+        run = compiled.call(
+            rosenbrock._W_METHOD[parallel], x0, method.alpha, method.a, method.c, method.m,
+            method.e, method.gamma, *control, *common,
         )  # fmt: skip
     else:
-        run = kernel._run_adaptive(
-            x0, method.A, method.c, method.e, method.dense, *control, float(method.order),
-            *common,
+        run = compiled.call(
+            kernel._EXPLICIT[parallel], x0, method.A, method.c, method.e, method.dense,
+            *control, float(method.order), *common,
         )  # fmt: skip
     code, t_fail, bad, n_acc, n_rej, n_rhs, n_out, B = run
     messages = {

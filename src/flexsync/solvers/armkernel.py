@@ -68,6 +68,7 @@ from flexsync.controllers.paper import (
     desired_motor_two_state,
     motor_torque,
 )
+from flexsync.solvers import compiled
 from flexsync.solvers.grid import TimeGrid
 from flexsync.solvers.kernel import (
     _END,
@@ -319,16 +320,16 @@ def _left_rates(cls, S, K, kk, DJm, net, receivers, Pm):
                 DJm[ch, 2, q] = dj1n[q]
 
 
-# Parallel builds: one block of agents per thread and pass; the prange bodies call
-# compiled (not inlined) copies of the block functions.
+# Parallel passes: one block of agents per thread and pass, inlined into the parallel
+# driver; the prange bodies call compiled (not inlined) copies of the block functions.
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(error_model="numpy")
 def _jets_block_call(lo, hi, X, S, K, m0, ns, acoef, J, Pm):
     _jets_block(lo, hi, X, S, K, m0, ns, acoef, J, Pm)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(error_model="numpy")
 def _dynamics_block_call(
     lo, hi, S, K, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc, net, Pp, Pm, G, past,
     deg, flags,
@@ -339,7 +340,7 @@ def _dynamics_block_call(
     )  # fmt: skip
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(inline="always", error_model="numpy")
 def _stage_parallel(
     nblk, X, S, K, m0, ns, acoef, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc, net,
     Pp, Pm, G, past, deg, flags,
@@ -359,13 +360,14 @@ def _stage_parallel(
 # Fixed-step RK4 on a grid
 
 
-@register_jitable
+@nb.njit(inline="always", error_model="numpy")
 def _evaluate(
-    nblk, X, S, K, m0, ns, acoef, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc, net,
-    Pp, Pm, G, past, deg, flags,
+    parallel, nblk, X, S, K, m0, ns, acoef, ko, sig, want_sig, J, node_slot, Hh, DJm, Li,
+    Lc, net, Pp, Pm, G, past, deg, flags,
 ):  # fmt: skip
-    """One right-hand side of all agents: both passes, in blocks if ``nblk > 1``."""
-    if nblk > 1:
+    """One right-hand side of all agents: both passes, in ``nblk`` blocks if
+    ``parallel`` (a driver's compile-time constant)."""
+    if parallel:
         _stage_parallel(
             nblk, X, S, K, m0, ns, acoef, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc,
             net, Pp, Pm, G, past, deg, flags,
@@ -379,91 +381,99 @@ def _evaluate(
         )  # fmt: skip
 
 
-@nb.njit(cache=True, error_model="numpy", nogil=True)
-def _run_rk4(
-    x0, times, node_class, record, B, net, receivers, Pp, Pm, G, past, deg, flags,
-    cls_delay, tol, blowup, rec_x, rec_sig, nblk,
-):  # fmt: skip
-    """Returns ``(k_end, bad, n_rhs, n_rec)``: the last node reached, the flat index of
-    the first entry beyond ``blowup`` (-1: none), evaluations and recorded nodes."""
-    N, R, n = x0.shape
-    E = net[3].shape[0]
-    mask = B - 1
-    X = x0.copy()
-    S = np.empty_like(X)  # the stage state
-    K = np.empty((5, N, R, n))  # k1..k4 and the left-hand derivative at a jump node
-    # The same memory as one row per agent, for the update of the one-joint kernel.
-    X_rows = X.reshape((1, N, R * n))
-    K_rows = K.reshape((5, N, R * n))
-    J = np.empty((N, 2, n))
-    sig = np.empty((N, rec_sig.shape[0], n))
-    Hh = np.zeros((B, N, H_ROWS, n))
-    Th = np.zeros(B)
-    Ch = np.full(B, -1, dtype=np.int64)
-    DJm = np.zeros((max(E, 1), 3, n))
-    n_cls = cls_delay.shape[0]
-    Li = np.zeros((n_cls, 5), dtype=np.int64)
-    Lc = np.zeros((n_cls, 4))
-    acoef = np.zeros(3)
-    n_rhs = 0
-    n_rec = 0
-    n_nodes = times.shape[0]
-    for k in range(n_nodes):
-        first = max(0, k - B + 2)
-        slot = k & mask
-        if k > 0:
-            # Stages 2-4 of the step from node k - 1 (stage 1 is that node's derivative).
-            h = times[k] - times[k - 1]
-            acoef[0] = 0.5 * h
-            acoef[1] = 0.5 * h
-            acoef[2] = h
-            for m in range(1, 4):
-                if m < 3:
-                    _locate(times[k - 1] + h / 2, _MID, first, k - 1, mask, Th, Ch,
-                            cls_delay, tol, Li, Lc)  # fmt: skip
+def _arm_driver(parallel: bool):
+    """The arms' RK4 driver, serial or in ``nblk`` blocks of arms (``parallel``)."""
+
+    def run(
+        x0, times, node_class, record, B, net, receivers, Pp, Pm, G, past, deg, flags,
+        cls_delay, tol, blowup, rec_x, rec_sig, nblk,
+    ):  # fmt: skip
+        """Returns ``(k_end, bad, n_rhs, n_rec)``: the last node reached, the flat index of
+        the first entry beyond ``blowup`` (-1: none), evaluations and recorded nodes."""
+        N, R, n = x0.shape
+        E = net[3].shape[0]
+        mask = B - 1
+        X = x0.copy()
+        S = np.empty_like(X)  # the stage state
+        K = np.empty((5, N, R, n))  # k1..k4 and the left-hand derivative at a jump node
+        # The same memory as one row per agent, for the update of the one-joint kernel.
+        X_rows = X.reshape((1, N, R * n))
+        K_rows = K.reshape((5, N, R * n))
+        J = np.empty((N, 2, n))
+        sig = np.empty((N, rec_sig.shape[0], n))
+        Hh = np.zeros((B, N, H_ROWS, n))
+        Th = np.zeros(B)
+        Ch = np.full(B, -1, dtype=np.int64)
+        DJm = np.zeros((max(E, 1), 3, n))
+        n_cls = cls_delay.shape[0]
+        Li = np.zeros((n_cls, 5), dtype=np.int64)
+        Lc = np.zeros((n_cls, 4))
+        acoef = np.zeros(3)
+        n_rhs = 0
+        n_rec = 0
+        n_nodes = times.shape[0]
+        for k in range(n_nodes):
+            first = max(0, k - B + 2)
+            slot = k & mask
+            if k > 0:
+                # Stages 2-4 of the step from node k - 1 (stage 1 is that node's derivative).
+                h = times[k] - times[k - 1]
+                acoef[0] = 0.5 * h
+                acoef[1] = 0.5 * h
+                acoef[2] = h
+                for m in range(1, 4):
+                    if m < 3:
+                        _locate(times[k - 1] + h / 2, _MID, first, k - 1, mask, Th, Ch,
+                                cls_delay, tol, Li, Lc)  # fmt: skip
+                    else:
+                        _locate(times[k], _END, first, k - 1, mask, Th, Ch, cls_delay, tol, Li,
+                                Lc)  # fmt: skip
+                    _evaluate(
+                        parallel, nblk, X, S, K, m - 1, m, acoef, m, sig, False, J, -1, Hh, DJm,
+                        Li, Lc, net, Pp, Pm, G, past, deg, flags,
+                    )  # fmt: skip
+                n_rhs += 3
+                if parallel:
+                    n_bad = _rk4_update_parallel(nblk, X_rows, K_rows, h, blowup)
                 else:
-                    _locate(times[k], _END, first, k - 1, mask, Th, Ch, cls_delay, tol, Li,
-                            Lc)  # fmt: skip
-                _evaluate(
-                    nblk, X, S, K, m - 1, m, acoef, m, sig, False, J, -1, Hh, DJm, Li, Lc,
-                    net, Pp, Pm, G, past, deg, flags,
-                )  # fmt: skip
-            n_rhs += 3
-            if nblk > 1:
-                n_bad = _rk4_update_parallel(nblk, X_rows, K_rows, h, blowup)
-            else:
-                n_bad = _rk4_update_block(0, N, X_rows, K_rows, h, blowup)
-            if n_bad > 0:
-                return k, _first_bad(X, blowup), n_rhs, n_rec
-            if node_class[k] >= 0:
-                # Received jets jump here: the left-hand derivative, and from it the left
-                # rates of the receivers' jets, kept for the channels of that delay.
-                _locate(times[k], _END, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
-                _evaluate(
-                    nblk, X, S, K, 0, 0, acoef, 4, sig, False, J, -1, Hh, DJm, Li, Lc, net,
-                    Pp, Pm, G, past, deg, flags,
-                )  # fmt: skip
-                n_rhs += 1
-                _left_rates(node_class[k], S, K, 4, DJm, net, receivers, Pm)
-        # The node: its derivative (stage 1 of the next step), signals, history.
-        want = n_rec < record.shape[0] and record[n_rec] == k
-        _locate(times[k], _START, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
-        Th[slot] = times[k]
-        Ch[slot] = node_class[k]
-        _evaluate(
-            nblk, X, S, K, 0, 0, acoef, 0, sig, want, J, slot, Hh, DJm, Li, Lc, net, Pp, Pm,
-            G, past, deg, flags,
-        )  # fmt: skip
-        n_rhs += 1
-        if want:
-            for i in range(N):  # one slab per state row and signal
-                for q in range(n):
-                    for a in range(R):
-                        rec_x[a, n_rec, i, q] = X[i, a, q]
-                    for j in range(sig.shape[1]):
-                        rec_sig[j, n_rec, i, q] = sig[i, j, q]
-            n_rec += 1
-    return n_nodes, -1, n_rhs, n_rec
+                    n_bad = _rk4_update_block(0, N, X_rows, K_rows, h, blowup)
+                if n_bad > 0:
+                    return k, _first_bad(X, blowup), n_rhs, n_rec
+                if node_class[k] >= 0:
+                    # Received jets jump here: the left-hand derivative, and from it the left
+                    # rates of the receivers' jets, kept for the channels of that delay.
+                    _locate(times[k], _END, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
+                    _evaluate(
+                        parallel, nblk, X, S, K, 0, 0, acoef, 4, sig, False, J, -1, Hh, DJm, Li,
+                        Lc, net, Pp, Pm, G, past, deg, flags,
+                    )  # fmt: skip
+                    n_rhs += 1
+                    _left_rates(node_class[k], S, K, 4, DJm, net, receivers, Pm)
+            # The node: its derivative (stage 1 of the next step), signals, history.
+            want = n_rec < record.shape[0] and record[n_rec] == k
+            _locate(times[k], _START, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
+            Th[slot] = times[k]
+            Ch[slot] = node_class[k]
+            _evaluate(
+                parallel, nblk, X, S, K, 0, 0, acoef, 0, sig, want, J, slot, Hh, DJm, Li, Lc,
+                net, Pp, Pm, G, past, deg, flags,
+            )  # fmt: skip
+            n_rhs += 1
+            if want:
+                for i in range(N):  # one slab per state row and signal
+                    for q in range(n):
+                        for a in range(R):
+                            rec_x[a, n_rec, i, q] = X[i, a, q]
+                        for j in range(sig.shape[1]):
+                            rec_sig[j, n_rec, i, q] = sig[i, j, q]
+                n_rec += 1
+        return n_nodes, -1, n_rhs, n_rec
+
+    return compiled.driver(run, "arms-parallel" if parallel else "arms", parallel=parallel)
+
+
+#: The arms' RK4 drivers by ``parallel``.
+_ARMS = {parallel: _arm_driver(parallel) for parallel in (False, True)}
 
 
 # ---------------------------------------------------------------------------
@@ -526,15 +536,16 @@ def integrate(loop: ArmLoop, grid: TimeGrid, *, blowup: float = 1e6, parallel: b
     rec_sig = np.empty((N_SIGNALS, grid.record.size, N, n))
     if parallel is None:
         parallel = N >= PARALLEL_MIN_AGENTS
-    k_end, bad, n_rhs, n_rec = _run_rk4(
-        np.ascontiguousarray(loop.x0, dtype=float), grid.times,
+    nblk = n_blocks(N, parallel)
+    k_end, bad, n_rhs, n_rec = compiled.call(
+        _ARMS[nblk > 1], np.ascontiguousarray(loop.x0, dtype=float), grid.times,
         node_classes(grid, unique, tol), grid.record.astype(np.int64),
         ring_size(grid.times, float(loop.delays.max(initial=0.0))), net,
         loop.receivers.astype(np.int64), np.ascontiguousarray(loop.plant_p),
         np.ascontiguousarray(loop.model_p), gains,
         np.ascontiguousarray(loop.past_jet, dtype=float), loop.in_degree.astype(float),
         (bool(loop.two_state), bool(loop.velocity_damping)), unique.astype(float), tol,
-        float(blowup), rec_x, rec_sig, n_blocks(N, parallel),
+        float(blowup), rec_x, rec_sig, nblk,
     )  # fmt: skip
     status = "success" if bad < 0 else "diverged"
     return (

@@ -68,6 +68,7 @@ from flexsync import closedloop
 from flexsync.channels import ConstantDelay, Sampled, SineDelay, SwitchingDelay
 from flexsync.closedloop import PAPER, closed_loop_dynamics, motor_packets
 from flexsync.robots import link_acceleration, link_jerk, link_jet_rate
+from flexsync.solvers import compiled
 from flexsync.solvers.grid import TimeGrid
 
 __all__ = [
@@ -120,7 +121,7 @@ def n_blocks(n_rows: int, parallel: bool | None) -> int:
 # Lookups in the history ring
 
 
-@register_jitable(inline="always")
+@nb.njit(inline="always", error_model="numpy")
 def _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc):
     """Per delay class: is ``ts - tau`` in the past, now, or between stored nodes.
 
@@ -140,7 +141,7 @@ def _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc):
             _bracket(s, first, last, mask, Th, Ch, Li, Lc, c)
 
 
-@register_jitable(inline="always")
+@nb.njit(inline="always", error_model="numpy")
 def _bracket(s, first, last, mask, Th, Ch, Li, Lc, c):
     """Lookup row ``c`` for sender time ``s`` between the stored nodes ``first..last``
     (:func:`_search`): mode ``_INNER``, the bracketing ring slots, the right node's tag
@@ -157,7 +158,7 @@ def _bracket(s, first, last, mask, Th, Ch, Li, Lc, c):
     Lc[c, 3] = h3
 
 
-@register_jitable(inline="always")
+@nb.njit(inline="always", error_model="numpy")
 def _search(s, first, last, mask, Th, j):
     """The stored interval that holds sender time ``s``, searched from node ``j``:
     ``(j, slot_j, slot_j+1, Hermite weights)``. With one node stored, its slot twice
@@ -180,7 +181,7 @@ def _search(s, first, last, mask, Th, j):
     return j, s0, s1, 2 * t3 - 3 * t2 + 1, (t3 - 2 * t2 + th) * h, -2 * t3 + 3 * t2, (t3 - t2) * h
 
 
-@register_jitable(inline="always")
+@nb.njit(inline="always", error_model="numpy")
 def _received(Hh, Hm, Li, Lc, c, pr):
     """The jet of agent-joint row ``pr`` that lookup row ``c`` (mode ``_INNER``)
     delivers: Hermite interpolation between the bracketing nodes, with the right node's
@@ -208,7 +209,7 @@ def _received(Hh, Hm, Li, Lc, c, pr):
     return z0, z1, z2, z3
 
 
-@register_jitable(inline="always")
+@nb.njit(inline="always", error_model="numpy")
 def _locate_channels_block(lo, hi, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
     """Lookup rows of the non-constant channels ``lo..hi-1`` (channel ``v`` has row
     ``n_classes + v``) at ``at = (ts, side, first, last, tol)``, from the tables of
@@ -298,7 +299,7 @@ def _locate_channels_block(lo, hi, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
 # One stage on a block of agents
 
 
-@register_jitable(inline="always")
+@nb.njit(inline="always", error_model="numpy")
 def _stage_block(
     lo, hi, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
     Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol, atol,
@@ -502,14 +503,14 @@ def _stage_block(
     return acc
 
 
-@register_jitable(inline="always")
+@nb.njit(inline="always", error_model="numpy")
 def _scaled_square(err, x_old, x_new, rtol, atol):
     """``(err / (atol + rtol max(|x_old|, |x_new|)))^2``: one entry of the error norm."""
     err /= atol + rtol * max(abs(x_old), abs(x_new))
     return err * err
 
 
-@register_jitable(inline="always")
+@nb.njit(inline="always", error_model="numpy")
 def _store_node(Hh, slot, p, motor_packed, q1, v1, q2, v2, a1, a2, a1n, j1n, D, Bn, Mgl, K):
     """The packet row ``p`` transmits and the rates of its last three entries."""
     if motor_packed:  # (q2, q2', 0, 0)
@@ -531,7 +532,7 @@ def _store_node(Hh, slot, p, motor_packed, q1, v1, q2, v2, a1, a2, a1n, j1n, D, 
         Hh[slot, p, 6] = rate[3]
 
 
-@register_jitable(inline="always")
+@nb.njit(inline="always", error_model="numpy")
 def _node_block(lo, hi, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
     """Store the history node of agent-joint rows ``lo..hi-1`` from state ``X3[ix]``
     and rate ``K[kk]``; returns the number of state entries beyond ``blowup``."""
@@ -550,7 +551,7 @@ def _node_block(lo, hi, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
     return bad
 
 
-@register_jitable(inline="always")
+@nb.njit(inline="always", error_model="numpy")
 def _rk4_update_block(lo, hi, X3, K, h, blowup):
     """``x += h/6 (k1 + 2 k2 + 2 k3 + k4)`` on rows ``lo..hi-1``; returns bad entries."""
     R = X3.shape[2]
@@ -566,11 +567,13 @@ def _rk4_update_block(lo, hi, X3, K, h, blowup):
     return bad
 
 
-# Parallel builds: one block of agents per thread for a whole pass. The prange bodies
-# call compiled (not inlined) copies of the block functions.
+# Parallel passes: one block of agents per thread for a whole pass. They are inlined
+# into the parallel variants of the drivers (which makes those parallel functions
+# themselves, see :mod:`flexsync.solvers.compiled`); the prange bodies call compiled (not
+# inlined) copies of the block functions.
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(error_model="numpy")
 def _stage_block_call(
     lo, hi, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
     Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol, atol,
@@ -581,22 +584,22 @@ def _stage_block_call(
     )  # fmt: skip
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(error_model="numpy")
 def _node_block_call(lo, hi, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
     return _node_block(lo, hi, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(error_model="numpy")
 def _rk4_update_block_call(lo, hi, X3, K, h, blowup):
     return _rk4_update_block(lo, hi, X3, K, h, blowup)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(error_model="numpy")
 def _locate_channels_block_call(lo, hi, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
     _locate_channels_block(lo, hi, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(inline="always", error_model="numpy")
 def _locate_channels_parallel(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
     V = var[0].shape[0]
     size = (V + nblk - 1) // nblk
@@ -606,7 +609,7 @@ def _locate_channels_parallel(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
         )
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(inline="always", error_model="numpy")
 def _stage_parallel(
     nblk, X3, ib, it, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
     Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol, atol,
@@ -623,7 +626,7 @@ def _stage_parallel(
     return part.sum()
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(inline="always", error_model="numpy")
 def _node_parallel(nblk, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
     Np = X3.shape[1]
     size = (Np + nblk - 1) // nblk
@@ -636,7 +639,7 @@ def _node_parallel(nblk, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
     return part.sum()
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(inline="always", error_model="numpy")
 def _rk4_update_parallel(nblk, X3, K, h, blowup):
     Np = X3.shape[1]
     size = (Np + nblk - 1) // nblk
@@ -697,7 +700,16 @@ def _first_bad(x, blowup):
 # Fixed-step RK4 on a grid
 
 
-@register_jitable(inline="always")
+@nb.njit(inline="always", error_model="numpy")
+def _copy_into(dst, src):
+    """``dst[:] = src`` for 2-d arrays of one shape, as loops (a slice assignment compiles
+    numba's broadcasting checks and their messages: seconds of compile time)."""
+    for p in range(src.shape[0]):
+        for r in range(src.shape[1]):
+            dst[p, r] = src[p, r]
+
+
+@nb.njit(inline="always", error_model="numpy")
 def _record(rec_x, rec_sig, k, X3, ix, sig):
     """Output ``k``: state ``X3[ix]`` and signals ``sig`` into the slabs of the records."""
     for p in range(X3.shape[1]):
@@ -707,118 +719,130 @@ def _record(rec_x, rec_sig, k, X3, ix, sig):
             rec_sig[j, k, p] = sig[p, j]
 
 
-@nb.njit(cache=True, error_model="numpy", nogil=True)
-def _run_rk4(
-    x0, times, jump, record, B, BJ, net, Pr, flags, cls_delay, var, tol, blowup,
-    rec_x, rec_sig, nblk,
-):  # fmt: skip
-    """RK4 on the nodes ``times``; at nodes with ``jump`` the left rates of every packet
-    are kept (in a ring of ``BJ`` jump nodes). Returns ``(k, bad, n_rhs, n_rec)``."""
-    Np, R = x0.shape
-    n_agents = net[0].shape[0] - 1  # a stage block runs over agents, Np over rows
-    mask = B - 1
-    X3 = np.empty((2, Np, R))
-    X3[0] = x0
-    K = np.empty((5, Np, R))  # k1..k4 and the left-hand derivative at a jump node
-    sig = np.empty((Np, rec_sig.shape[0]))
-    jets = np.empty((Np, 2))
-    Hh = np.zeros((B, Np, H_ROWS))
-    Th = np.zeros(B)
-    Ch = np.full(B, -1, dtype=np.int64)
-    Hm = np.zeros((BJ, Np, 3))
-    n_cls = cls_delay.shape[0]
-    n_var = var[0].shape[0]
-    latch = var[8]
-    n_look = n_cls + n_var  # a lookup row per delay class and other channel
-    n = Np // (net[0].shape[0] - 1)
-    Li = np.zeros((n_look, 5), dtype=np.int64)
-    Lc = np.zeros((n_look, 4))
-    acoef = np.zeros(4)
-    no_err = np.zeros(0)
-    n_rhs = 0
-    n_rec = 0
-    n_jump = 0
-    n_nodes = times.shape[0]
-    for k in range(n_nodes):
-        first = max(0, k - B + 2)
-        slot = k & mask
-        h = times[k] - times[k - 1] if k > 0 else 0.0
-        want = n_rec < record.shape[0] and record[n_rec] == k
-        # Evaluations at this node: the three remaining stages of the RK4 step from node
-        # k - 1 (jobs 1-3), the left-hand derivative where received jets jump (job 4),
-        # and the node itself (job 5). One call site keeps the inlined stage single.
-        job = 1 if k > 0 else 4
-        while job <= 5:
-            if job == 4 and not jump[k]:
-                job = 5
-            m0 = 0
-            ns = 0
-            ko = 0
-            node_slot = -1
-            ts = times[k]
-            side = _START
-            if job <= 3:
-                acoef[job - 1] = 0.5 * h if job < 3 else h
-                if job < 3:
-                    ts = times[k - 1] + h / 2
-                    side = _MID
-                else:
+def _rk4_driver(parallel: bool, channels: bool):
+    """The fixed-step RK4 driver: serial or in ``nblk`` blocks of agents (``parallel``),
+    with or without the lookups of non-constant channels (``channels``)."""
+
+    def run(
+        x0, times, jump, record, B, BJ, net, Pr, flags, cls_delay, var, tol, blowup,
+        rec_x, rec_sig, nblk,
+    ):  # fmt: skip
+        """RK4 on the nodes ``times``; at nodes with ``jump`` the left rates of every packet
+        are kept (in a ring of ``BJ`` jump nodes). Returns ``(k, bad, n_rhs, n_rec)``."""
+        Np, R = x0.shape
+        n_agents = net[0].shape[0] - 1  # a stage block runs over agents, Np over rows
+        mask = B - 1
+        X3 = np.empty((2, Np, R))
+        _copy_into(X3[0], x0)
+        K = np.empty((5, Np, R))  # k1..k4 and the left-hand derivative at a jump node
+        sig = np.empty((Np, rec_sig.shape[0]))
+        jets = np.empty((Np, 2))
+        Hh = np.zeros((B, Np, H_ROWS))
+        Th = np.zeros(B)
+        Ch = np.full(B, -1, dtype=np.int64)
+        Hm = np.zeros((BJ, Np, 3))
+        n_cls = cls_delay.shape[0]
+        n_var = var[0].shape[0]
+        latch = var[8]
+        n_look = n_cls + n_var  # a lookup row per delay class and other channel
+        n = Np // (net[0].shape[0] - 1)
+        Li = np.zeros((n_look, 5), dtype=np.int64)
+        Lc = np.zeros((n_look, 4))
+        acoef = np.zeros(4)
+        no_err = np.zeros(0)
+        n_rhs = 0
+        n_rec = 0
+        n_jump = 0
+        n_nodes = times.shape[0]
+        for k in range(n_nodes):
+            first = max(0, k - B + 2)
+            slot = k & mask
+            h = times[k] - times[k - 1] if k > 0 else 0.0
+            want = n_rec < record.shape[0] and record[n_rec] == k
+            # Evaluations at this node: the three remaining stages of the RK4 step from node
+            # k - 1 (jobs 1-3), the left-hand derivative where received jets jump (job 4),
+            # and the node itself (job 5). One call site keeps the inlined stage single.
+            job = 1 if k > 0 else 4
+            while job <= 5:
+                if job == 4 and not jump[k]:
+                    job = 5
+                m0 = 0
+                ns = 0
+                ko = 0
+                node_slot = -1
+                ts = times[k]
+                side = _START
+                if job <= 3:
+                    acoef[job - 1] = 0.5 * h if job < 3 else h
+                    if job < 3:
+                        ts = times[k - 1] + h / 2
+                        side = _MID
+                    else:
+                        side = _END
+                    m0 = job - 1
+                    ns = job
+                    ko = job
+                elif job == 4:
                     side = _END
-                m0 = job - 1
-                ns = job
-                ko = job
-            elif job == 4:
-                side = _END
-                ko = 4
-            else:
-                node_slot = slot
-            _locate(ts, side, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
-            if n_var > 0:  # the other channels' lookups, in blocks of channels
-                at = (ts, side, first, k - 1, tol)
-                if nblk > 1:
-                    _locate_channels_parallel(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
-                else:  # compiled once, called once per stage
-                    _locate_channels_block_call(0, n_var, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
-            if job == 5:
-                Th[slot] = times[k]
-                Ch[slot] = n_jump if jump[k] else -1
-            want_sig = want and job == 5
-            if nblk > 1:  # (dispatched here: a call inside an inlined helper that takes
-                # arrays would keep their reference counting in the loop)
-                _stage_parallel(
-                    nblk, X3, 0, 1, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-                    Hh, Hm, latch, Li, Lc, net, Pr, flags, no_err, 0, 0.0, 0.0,
-                )  # fmt: skip
-            else:
-                _stage_block(
-                    0, n_agents, X3, 0, 1, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
-                    Hh, Hm, latch, Li, Lc, net, Pr, flags, no_err, 0, 0.0, 0.0,
-                )  # fmt: skip
-            n_rhs += 1
-            if job == 3:
-                if nblk > 1:
-                    n_bad = _rk4_update_parallel(nblk, X3, K, h, blowup)
+                    ko = 4
                 else:
-                    n_bad = _rk4_update_block(0, Np, X3, K, h, blowup)
-                if n_bad > 0:
-                    return k, _first_bad(X3[0], blowup), n_rhs, n_rec
-            elif job == 4:
-                # Kept for the lookups whose right node this is.
-                _left_rates(n_jump & (BJ - 1), X3, 1, K, 4, jets, Hm, Pr, flags)
-            job += 1
-        if jump[k]:
-            n_jump += 1
-        if want:
-            _record(rec_x, rec_sig, n_rec, X3, 0, sig)
-            n_rec += 1
-    return n_nodes, -1, n_rhs, n_rec
+                    node_slot = slot
+                _locate(ts, side, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
+                if channels and n_var > 0:  # the other channels' lookups, in blocks
+                    at = (ts, side, first, k - 1, tol)
+                    if parallel:
+                        _locate_channels_parallel(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
+                    else:  # compiled once, called once per stage
+                        _locate_channels_block_call(
+                            0, n_var, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net
+                        )
+                if job == 5:
+                    Th[slot] = times[k]
+                    Ch[slot] = n_jump if jump[k] else -1
+                want_sig = want and job == 5
+                if parallel:  # (dispatched here: a call inside an inlined helper that takes
+                    # arrays would keep their reference counting in the loop)
+                    _stage_parallel(
+                        nblk, X3, 0, 1, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
+                        Hh, Hm, latch, Li, Lc, net, Pr, flags, no_err, 0, 0.0, 0.0,
+                    )  # fmt: skip
+                else:
+                    _stage_block(
+                        0, n_agents, X3, 0, 1, K, m0, ns, acoef, ko, sig, want_sig, jets, node_slot,
+                        Hh, Hm, latch, Li, Lc, net, Pr, flags, no_err, 0, 0.0, 0.0,
+                    )  # fmt: skip
+                n_rhs += 1
+                if job == 3:
+                    if parallel:
+                        n_bad = _rk4_update_parallel(nblk, X3, K, h, blowup)
+                    else:
+                        n_bad = _rk4_update_block(0, Np, X3, K, h, blowup)
+                    if n_bad > 0:
+                        return k, _first_bad(X3[0], blowup), n_rhs, n_rec
+                elif job == 4:
+                    # Kept for the lookups whose right node this is.
+                    _left_rates(n_jump & (BJ - 1), X3, 1, K, 4, jets, Hm, Pr, flags)
+                job += 1
+            if jump[k]:
+                n_jump += 1
+            if want:
+                _record(rec_x, rec_sig, n_rec, X3, 0, sig)
+                n_rec += 1
+        return n_nodes, -1, n_rhs, n_rec
+
+    return compiled.driver(run, "rk4" + ("-parallel" if parallel else "-channels" if channels
+                                         else ""), parallel=parallel)  # fmt: skip
+
+
+#: The RK4 drivers by ``(parallel, channels)``; the parallel one takes every channel.
+_RK4 = {key: _rk4_driver(*key) for key in ((False, False), (False, True), (True, True))}
 
 
 # ---------------------------------------------------------------------------
 # Adaptive embedded pair (FSAL) with dense output
 
 _JOB_NODE0, _JOB_HINIT, _JOB_TRIAL, _JOB_RIGHT, _JOB_OUT = 0, 1, 2, 3, 4
-#: Exit codes of :func:`_run_adaptive`.
+#: Exit codes of the adaptive drivers (:data:`_EXPLICIT`).
 OK, DIVERGED, STEP_TOO_SMALL, TOO_MANY_STEPS = 0, 1, 2, 3
 
 
@@ -938,244 +962,253 @@ def _scaled_rms(a, b, x, rtol, atol, inv_h):
     return np.sqrt(acc / fa.size)
 
 
-@nb.njit(cache=True, error_model="numpy", nogil=True)
-def _run_adaptive(
-    x0, A, c, e, P, expo, beta, order, rtol, atol, h_first, hmax, hmin, max_steps,
-    bps, bp_class, out_times, B, net, Pr, flags, cls_delay, tau_max, tol,
-    blowup, rec_x, rec_sig, nblk,
-):  # fmt: skip
-    """Integrate with the FSAL embedded pair ``(A, c, b = A[-1], e = b - bhat)``.
+def _explicit_driver(parallel: bool):
+    """The driver of the explicit embedded pairs, serial or in ``nblk`` blocks of agents
+    (``parallel``)."""
 
-    Steps land on every breakpoint ``bps`` (the last is ``t_end``); at those equal to a
-    delay (``bp_class >= 0``) the step ending there is evaluated from the left, the
-    left rates are kept and the next step starts from the right-hand derivative.
-    Accepted steps are stored in the history ring (grown when steps shrink); outputs at
-    ``out_times`` use the dense output ``x + h sum_m (sum_p P[m, p] theta^(p+1)) K[m]``
-    and one evaluation each for their signals.
+    def run(
+        x0, A, c, e, P, expo, beta, order, rtol, atol, h_first, hmax, hmin, max_steps,
+        bps, bp_class, out_times, B, net, Pr, flags, cls_delay, tau_max, tol,
+        blowup, rec_x, rec_sig, nblk,
+    ):  # fmt: skip
+        """Integrate with the FSAL embedded pair ``(A, c, b = A[-1], e = b - bhat)``.
 
-    Constant delays only. Returns
-    ``(code, t_fail, index, n_acc, n_rej, n_rhs, n_out, B)``; ``index`` is the entry that
-    left the bound (``DIVERGED``) or the largest entry of the last error estimate (when
-    the step control gave up).
-    """
-    Np, R = x0.shape
-    n_agents = net[0].shape[0] - 1  # a stage block runs over agents, Np over rows
-    S = c.shape[0]
-    M = Np * R
-    KR = S  # right-hand derivative at a jump node
-    KO = S + 1  # derivative at an output time (unused)
-    mask = B - 1
-    X3 = np.empty((3, Np, R))  # x, x_new (alternating) and a scratch stage state
-    X3[0] = x0
-    ix = 0
-    K = np.empty((S + 2, Np, R))
-    sig = np.empty((Np, rec_sig.shape[0]))
-    jets = np.empty((Np, 2))
-    Hh, Th, Ch, Hm, no_latch, Li, Lc = adaptive_history(B, Np, cls_delay.shape[0])
-    acoef = np.zeros(S)
-    ecoef = np.zeros(S)
-    n_out = out_times.shape[0]
-    io = 0
-    t = 0.0
-    first = 0
-    last = -1
-    ib = 0
-    h = h_first
-    h0 = 0.0
-    hh = 0.0
-    t_new = 0.0
-    land = False
-    facold = 1e-4
-    rejected_before = False
-    n_acc = 0
-    n_rej = 0
-    n_rhs = 0
-    s = 1
-    new_slot = 0
-    job = _JOB_NODE0
-    while True:
-        # ---- what to evaluate
-        base = ix
-        target = 2
-        m0 = 0
-        ns = 0
-        ko = 0
-        want = False
-        node_slot = -1
-        use_err = False
-        side = _START
-        ts = t
-        if job == _JOB_NODE0:
-            node_slot = 0
-            want = True
-            Th[0] = 0.0
-            Ch[0] = -1
-        elif job == _JOB_HINIT:
-            ts = h0
-            side = _MID
-            ns = 1
-            acoef[0] = h0
-            ko = KR
-        elif job == _JOB_TRIAL:
-            for m in range(s):
-                acoef[m] = hh * A[s, m]
-            ns = s
-            ko = s
-            if c[s] == 1.0:
-                ts = t_new
-                side = _END
-            else:
-                ts = t + c[s] * hh
+        Steps land on every breakpoint ``bps`` (the last is ``t_end``); at those equal to a
+        delay (``bp_class >= 0``) the step ending there is evaluated from the left, the
+        left rates are kept and the next step starts from the right-hand derivative.
+        Accepted steps are stored in the history ring (grown when steps shrink); outputs at
+        ``out_times`` use the dense output ``x + h sum_m (sum_p P[m, p] theta^(p+1)) K[m]``
+        and one evaluation each for their signals.
+
+        Constant delays only. Returns
+        ``(code, t_fail, index, n_acc, n_rej, n_rhs, n_out, B)``; ``index`` is the entry that
+        left the bound (``DIVERGED``) or the largest entry of the last error estimate (when
+        the step control gave up).
+        """
+        Np, R = x0.shape
+        n_agents = net[0].shape[0] - 1  # a stage block runs over agents, Np over rows
+        S = c.shape[0]
+        M = Np * R
+        KR = S  # right-hand derivative at a jump node
+        KO = S + 1  # derivative at an output time (unused)
+        mask = B - 1
+        X3 = np.empty((3, Np, R))  # x, x_new (alternating) and a scratch stage state
+        _copy_into(X3[0], x0)
+        ix = 0
+        K = np.empty((S + 2, Np, R))
+        sig = np.empty((Np, rec_sig.shape[0]))
+        jets = np.empty((Np, 2))
+        Hh, Th, Ch, Hm, no_latch, Li, Lc = adaptive_history(B, Np, cls_delay.shape[0])
+        acoef = np.zeros(S)
+        ecoef = np.zeros(S)
+        n_out = out_times.shape[0]
+        io = 0
+        t = 0.0
+        first = 0
+        last = -1
+        ib = 0
+        h = h_first
+        h0 = 0.0
+        hh = 0.0
+        t_new = 0.0
+        land = False
+        facold = 1e-4
+        rejected_before = False
+        n_acc = 0
+        n_rej = 0
+        n_rhs = 0
+        s = 1
+        new_slot = 0
+        job = _JOB_NODE0
+        while True:
+            # ---- what to evaluate
+            base = ix
+            target = 2
+            m0 = 0
+            ns = 0
+            ko = 0
+            want = False
+            node_slot = -1
+            use_err = False
+            side = _START
+            ts = t
+            if job == _JOB_NODE0:
+                node_slot = 0
+                want = True
+                Th[0] = 0.0
+                Ch[0] = -1
+            elif job == _JOB_HINIT:
+                ts = h0
                 side = _MID
-            if s == S - 1:
-                target = 1 - ix
-                use_err = True
-                for m in range(S):
-                    ecoef[m] = hh * e[m]
-        elif job == _JOB_RIGHT:
-            ts = t_new
-            base = 1 - ix
-            ko = KR
-            node_slot = new_slot
-        else:  # _JOB_OUT
-            ts = out_times[io]
-            th = (ts - t) / hh
-            for m in range(S):
-                v = 0.0
-                for pp in range(P.shape[1] - 1, -1, -1):
-                    v = (v + P[m, pp]) * th
-                acoef[m] = hh * v
-            ns = S
-            ko = KO
-            want = True
-        _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc)
-        n_err = S if use_err else 0
-        if nblk > 1:  # (dispatched here, as in _run_rk4)
-            acc = _stage_parallel(
-                nblk, X3, base, target, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
-                Hh, Hm, no_latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol, atol,
-            )  # fmt: skip
-        else:
-            acc = _stage_block(
-                0, n_agents, X3, base, target, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
-                Hh, Hm, no_latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol, atol,
-            )  # fmt: skip
-        n_rhs += 1
-        # ---- what follows
-        start_trial = False
-        after_step = False
-        if job == _JOB_NODE0:
-            last = 0
-            if n_out > 0 and out_times[0] <= 0.0:
-                _record(rec_x, rec_sig, 0, X3, 0, sig)
-                io = 1
-            if h_first > 0.0:
-                h = min(h_first, hmax)
-                start_trial = True
-            else:  # Hairer's initial step from |x| and |x'| ...
-                h0 = min(first_guess(X3[0], K[0], rtol, atol), hmax)
-                job = _JOB_HINIT
-                continue
-        elif job == _JOB_HINIT:
-            # ... and the second difference of an explicit Euler step.
-            der2 = _scaled_rms(K[KR], K[0], X3[0], rtol, atol, 1.0 / h0)
-            acc1 = 0.0
-            for p in range(Np):
-                for a in range(R):
-                    acc1 += (K[0, p, a] / (atol + rtol * abs(X3[0, p, a]))) ** 2
-            der1 = np.sqrt(acc1 / M)
-            der12 = max(der2, der1)
-            h1 = max(1e-6, h0 * 1e-3) if der12 <= 1e-15 else (0.01 / der12) ** (1.0 / order)
-            h = min(100.0 * h0, h1, hmax)
-            start_trial = True
-        elif job == _JOB_TRIAL:
-            if s < S - 1:
-                s += 1
-                continue
-            err = np.sqrt(acc / M)
-            if err <= 1.0:
-                n_acc += 1
-                # Store the node, growing the ring if the steps got shorter.
-                if last + 1 - first >= B - 1:
-                    Hh, Th, Ch = grown_ring(Hh, Th, Ch, Li, first, last)
-                    B = Th.shape[0]
-                    mask = B - 1
-                new_slot = (last + 1) & mask
-                Th[new_slot] = t_new
-                cls = bp_class[ib] if land else -1
-                Ch[new_slot] = cls
-                xn = 1 - ix
-                if cls >= 0:
-                    # A delay: the last stage (from the left) gives the left rates.
-                    _left_rates(cls, X3, xn, K, S - 1, jets, Hm, Pr, flags)
-                    n_bad = 0
-                    for p in range(Np):
-                        for a in range(R):
-                            if not (abs(X3[xn, p, a]) <= blowup):
-                                n_bad += 1
-                elif nblk > 1:
-                    n_bad = _node_parallel(
-                        nblk, new_slot, X3, xn, K, S - 1, jets, Hh, Pr, flags, blowup
-                    )
+                ns = 1
+                acoef[0] = h0
+                ko = KR
+            elif job == _JOB_TRIAL:
+                for m in range(s):
+                    acoef[m] = hh * A[s, m]
+                ns = s
+                ko = s
+                if c[s] == 1.0:
+                    ts = t_new
+                    side = _END
                 else:
-                    n_bad = _node_block(
-                        0, Np, new_slot, X3, xn, K, S - 1, jets, Hh, Pr, flags, blowup
-                    )
-                if n_bad > 0:
-                    bad = _first_bad(X3[xn], blowup)
-                    return DIVERGED, t_new, bad, n_acc, n_rej, n_rhs, io, B
-                # Step-size control: Hairer's PI controller; a step shortened to land
-                # on a breakpoint does not shorten the next one.
-                h, facold = next_step(h, hh, err, facold, rejected_before, expo, beta)
-                rejected_before = False
-                if cls >= 0:
-                    job = _JOB_RIGHT  # the right-hand derivative, stored as the node
+                    ts = t + c[s] * hh
+                    side = _MID
+                if s == S - 1:
+                    target = 1 - ix
+                    use_err = True
+                    for m in range(S):
+                        ecoef[m] = hh * e[m]
+            elif job == _JOB_RIGHT:
+                ts = t_new
+                base = 1 - ix
+                ko = KR
+                node_slot = new_slot
+            else:  # _JOB_OUT
+                ts = out_times[io]
+                th = (ts - t) / hh
+                for m in range(S):
+                    v = 0.0
+                    for pp in range(P.shape[1] - 1, -1, -1):
+                        v = (v + P[m, pp]) * th
+                    acoef[m] = hh * v
+                ns = S
+                ko = KO
+                want = True
+            _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc)
+            n_err = S if use_err else 0
+            if parallel:  # (dispatched here, as in the RK4 driver)
+                acc = _stage_parallel(
+                    nblk, X3, base, target, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
+                    Hh, Hm, no_latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol, atol,
+                )  # fmt: skip
+            else:
+                acc = _stage_block(
+                    0, n_agents, X3, base, target, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
+                    Hh, Hm, no_latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol, atol,
+                )  # fmt: skip
+            n_rhs += 1
+            # ---- what follows
+            start_trial = False
+            after_step = False
+            if job == _JOB_NODE0:
+                last = 0
+                if n_out > 0 and out_times[0] <= 0.0:
+                    _record(rec_x, rec_sig, 0, X3, 0, sig)
+                    io = 1
+                if h_first > 0.0:
+                    h = min(h_first, hmax)
+                    start_trial = True
+                else:  # Hairer's initial step from |x| and |x'| ...
+                    h0 = min(first_guess(X3[0], K[0], rtol, atol), hmax)
+                    job = _JOB_HINIT
                     continue
+            elif job == _JOB_HINIT:
+                # ... and the second difference of an explicit Euler step.
+                der2 = _scaled_rms(K[KR], K[0], X3[0], rtol, atol, 1.0 / h0)
+                acc1 = 0.0
+                for p in range(Np):
+                    for a in range(R):
+                        acc1 += (K[0, p, a] / (atol + rtol * abs(X3[0, p, a]))) ** 2
+                der1 = np.sqrt(acc1 / M)
+                der12 = max(der2, der1)
+                h1 = max(1e-6, h0 * 1e-3) if der12 <= 1e-15 else (0.01 / der12) ** (1.0 / order)
+                h = min(100.0 * h0, h1, hmax)
+                start_trial = True
+            elif job == _JOB_TRIAL:
+                if s < S - 1:
+                    s += 1
+                    continue
+                err = np.sqrt(acc / M)
+                if err <= 1.0:
+                    n_acc += 1
+                    # Store the node, growing the ring if the steps got shorter.
+                    if last + 1 - first >= B - 1:
+                        Hh, Th, Ch = grown_ring(Hh, Th, Ch, Li, first, last)
+                        B = Th.shape[0]
+                        mask = B - 1
+                    new_slot = (last + 1) & mask
+                    Th[new_slot] = t_new
+                    cls = bp_class[ib] if land else -1
+                    Ch[new_slot] = cls
+                    xn = 1 - ix
+                    if cls >= 0:
+                        # A delay: the last stage (from the left) gives the left rates.
+                        _left_rates(cls, X3, xn, K, S - 1, jets, Hm, Pr, flags)
+                        n_bad = 0
+                        for p in range(Np):
+                            for a in range(R):
+                                if not (abs(X3[xn, p, a]) <= blowup):
+                                    n_bad += 1
+                    elif parallel:
+                        n_bad = _node_parallel(
+                            nblk, new_slot, X3, xn, K, S - 1, jets, Hh, Pr, flags, blowup
+                        )
+                    else:
+                        n_bad = _node_block(
+                            0, Np, new_slot, X3, xn, K, S - 1, jets, Hh, Pr, flags, blowup
+                        )
+                    if n_bad > 0:
+                        bad = _first_bad(X3[xn], blowup)
+                        return DIVERGED, t_new, bad, n_acc, n_rej, n_rhs, io, B
+                    # Step-size control: Hairer's PI controller; a step shortened to land
+                    # on a breakpoint does not shorten the next one.
+                    h, facold = next_step(h, hh, err, facold, rejected_before, expo, beta)
+                    rejected_before = False
+                    if cls >= 0:
+                        job = _JOB_RIGHT  # the right-hand derivative, stored as the node
+                        continue
+                    last += 1
+                    after_step = True
+                else:
+                    n_rej += 1
+                    h = shorter_step(hh, err, expo)
+                    rejected_before = True
+                    if n_acc + n_rej >= max_steps:
+                        worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
+                        return TOO_MANY_STEPS, t, worst, n_acc, n_rej, n_rhs, io, B
+                    start_trial = True
+            elif job == _JOB_RIGHT:
                 last += 1
                 after_step = True
-            else:
-                n_rej += 1
-                h = shorter_step(hh, err, expo)
-                rejected_before = True
+            else:  # _JOB_OUT
+                _record(rec_x, rec_sig, io, X3, 2, sig)
+                io += 1
+                after_step = True
+            if after_step:
+                if io < n_out and out_times[io] <= t_new:
+                    job = _JOB_OUT
+                    continue
+                # The step is complete.
+                if Ch[new_slot] >= 0:
+                    _copy_into(K[0], K[KR])
+                else:
+                    _copy_into(K[0], K[S - 1])
+                ix = 1 - ix
+                t = t_new
+                if land:
+                    ib += 1
+                first = oldest_needed(first, last, Th, t - tau_max)
+                if ib >= bps.shape[0]:
+                    return OK, t, -1, n_acc, n_rej, n_rhs, io, B
                 if n_acc + n_rej >= max_steps:
                     worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
                     return TOO_MANY_STEPS, t, worst, n_acc, n_rej, n_rhs, io, B
                 start_trial = True
-        elif job == _JOB_RIGHT:
-            last += 1
-            after_step = True
-        else:  # _JOB_OUT
-            _record(rec_x, rec_sig, io, X3, 2, sig)
-            io += 1
-            after_step = True
-        if after_step:
-            if io < n_out and out_times[io] <= t_new:
-                job = _JOB_OUT
-                continue
-            # The step is complete.
-            if Ch[new_slot] >= 0:
-                K[0] = K[KR]
-            else:
-                K[0] = K[S - 1]
-            ix = 1 - ix
-            t = t_new
-            if land:
-                ib += 1
-            first = oldest_needed(first, last, Th, t - tau_max)
-            if ib >= bps.shape[0]:
-                return OK, t, -1, n_acc, n_rej, n_rhs, io, B
-            if n_acc + n_rej >= max_steps:
-                worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
-                return TOO_MANY_STEPS, t, worst, n_acc, n_rej, n_rhs, io, B
-            start_trial = True
-        if start_trial:
-            # The next trial from t, shortened to land on the next breakpoint.
-            s = 1
-            job = _JOB_TRIAL
-            hh, land, t_new = trial_step(t, h, hmax, bps[ib])
-            if hh < hmin:
-                worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
-                return STEP_TOO_SMALL, t, worst, n_acc, n_rej, n_rhs, io, B
+            if start_trial:
+                # The next trial from t, shortened to land on the next breakpoint.
+                s = 1
+                job = _JOB_TRIAL
+                hh, land, t_new = trial_step(t, h, hmax, bps[ib])
+                if hh < hmin:
+                    worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
+                    return STEP_TOO_SMALL, t, worst, n_acc, n_rej, n_rhs, io, B
+
+    return compiled.driver(run, "explicit-parallel" if parallel else "explicit", parallel=parallel)
+
+
+#: The explicit pairs' drivers by ``parallel``.
+_EXPLICIT = {parallel: _explicit_driver(parallel) for parallel in (False, True)}
 
 
 # ---------------------------------------------------------------------------
@@ -1364,10 +1397,12 @@ def integrate(
     BJ = ring_size(jump_times, lookback + grid.dt) if jump_times.size else 1
     N = cl.n_agents
     rec_x, rec_sig = recording(grid.record.size, x0)
-    k_end, bad, n_rhs, n_rec = _run_rk4(
-        x0, grid.times, grid.jump, grid.record.astype(np.int64),
+    nblk = n_blocks(x0.shape[0], parallel)
+    run = _RK4[nblk > 1, nblk > 1 or tables[0].size > 0]
+    k_end, bad, n_rhs, n_rec = compiled.call(
+        run, x0, grid.times, grid.jump, grid.record.astype(np.int64),
         ring_size(grid.times, lookback), BJ, net, Pr, flags, unique, tables,
-        _SNAP * grid.dt, float(blowup), rec_x, rec_sig, n_blocks(x0.shape[0], parallel),
+        _SNAP * grid.dt, float(blowup), rec_x, rec_sig, nblk,
     )  # fmt: skip
     status = "success" if bad < 0 else "diverged"
     failed_time = None if bad < 0 else float(grid.times[k_end])

@@ -36,8 +36,8 @@ from dataclasses import dataclass, field
 
 import numba as nb
 import numpy as np
-from numba.extending import register_jitable
 
+from flexsync.solvers import compiled
 from flexsync.solvers.kernel import (
     _END,
     _JOB_NODE0,
@@ -47,6 +47,7 @@ from flexsync.solvers.kernel import (
     OK,
     STEP_TOO_SMALL,
     TOO_MANY_STEPS,
+    _copy_into,
     _first_bad,
     _left_rates,
     _locate,
@@ -156,7 +157,7 @@ def _rows_solver(F: int):
     experiment at 1e-6: 1.22 ms, against 1.42 ms with ``F`` read from the shape)."""
     R = F + 2
 
-    @register_jitable(inline="always")
+    @nb.njit(inline="always", error_model="numpy")
     def solve(
         lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
         kd, err_rows, rtol, atol, blowup,
@@ -237,7 +238,7 @@ _solve_one_state = _rows_solver(5)  # q1, q1', q2, q2', sigma
 _solve_two_state = _rows_solver(6)  # ... and the paper's (zeta, z)
 
 
-@register_jitable(inline="always")
+@nb.njit(inline="always", error_model="numpy")
 def _solve_block(
     lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
     kd, err_rows, rtol, atol, blowup,
@@ -262,7 +263,7 @@ def _solve_block(
     )  # fmt: skip
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(error_model="numpy")
 def _solve_block_call(
     lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
     kd, err_rows, rtol, atol, blowup,
@@ -273,7 +274,7 @@ def _solve_block_call(
     )  # fmt: skip
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(inline="always", error_model="numpy")
 def _solve_parallel(
     nblk, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
     kd, err_rows, rtol, atol, blowup,
@@ -292,242 +293,251 @@ def _solve_parallel(
 _JOB_JAC, _JOB_STAGE, _JOB_LEFT, _JOB_RIGHT, _JOB_OUT = 1, 2, 3, 4, 5
 
 
-@nb.njit(cache=True, error_model="numpy", nogil=True)
-def _run_w(
-    x0, alpha, A, C, mcoef, ecoef, gamma, expo, beta, rtol, atol, h_first, hmax, hmin,
-    max_steps, bps, bp_class, out_times, B, net, Pr, flags, cls_delay, tau_max, tol,
-    blowup, rec_x, rec_sig, nblk,
-):  # fmt: skip
-    """Integrate with the W-method ``(alpha, A, C, mcoef, ecoef, gamma)``; the arguments
-    and the return value are those of :func:`flexsync.solvers.kernel._run_adaptive`."""
-    Np, R = x0.shape
-    n_agents = net[0].shape[0] - 1
-    S = alpha.shape[0]
-    M = Np * R
-    # Slots of K: the stage increments U_0..U_S-1, then
-    KF = S  # the right-hand side of the current stage
-    K0 = S + 1  # the rate at the step's start (right-hand)
-    KD = S + 2  # the step's increment x_new - x
-    KN = S + 3  # the rate at the new node (right-hand): the next step's K0
-    KL = S + 4  # its left-hand rate, at a jump node
-    KP = S + 5  # a perturbation (W), a stage's right-hand side, or an output's rate
-    mask = B - 1
-    X3 = np.empty((3, Np, R))
-    X3[0] = x0
-    ix = 0
-    K = np.zeros((S + 6, Np, R))
-    W = np.zeros((Np, R, R))
-    LU = np.zeros((Np, R, R))
-    piv = np.zeros((Np, R), dtype=np.int64)
-    sig = np.empty((Np, rec_sig.shape[0]))
-    jets = np.empty((Np, 2))
-    Hh, Th, Ch, Hm, no_latch, Li, Lc = adaptive_history(B, Np, cls_delay.shape[0])
-    acoef = np.zeros(S + 6)
-    ccoef = np.zeros(S)
-    no_err = np.zeros(0)
-    n_out = out_times.shape[0]
-    io = 0
-    t = 0.0
-    first = 0
-    last = -1
-    ib = 0
-    h = h_first
-    hh = 0.0
-    t_new = 0.0
-    land = False
-    jumped = False
-    facold = 1e-4
-    rejected_before = False
-    n_acc = 0
-    n_rej = 0
-    n_rhs = 0
-    s = 1
-    col = 0
-    new_slot = 0
-    err_rows = np.zeros(Np)
-    n_bad = 0
-    h_lu = -1.0  # the step G is factored for (steps held at hmax reuse it)
-    job = _JOB_NODE0
-    while True:
-        # ---- what to evaluate
-        base = ix
-        m0 = 0
-        ns = 0
-        ko = KF
-        want = False
-        node_slot = -1
-        side = _START
-        ts = t
-        if job == _JOB_NODE0:
-            node_slot = 0
-            want = True
-            ko = K0
-            Th[0] = 0.0
-            Ch[0] = -1
-        elif job == _JOB_JAC:
-            m0 = KP
-            ns = KP + 1
-            acoef[KP] = 1.0
-        elif job == _JOB_STAGE:
-            for j in range(s):
-                acoef[j] = A[s, j]
-            ns = s
-            if alpha[s] == 1.0:
+def _w_driver(parallel: bool):
+    """The W-method's driver, serial or in ``nblk`` blocks of agents (``parallel``)."""
+
+    def run(
+        x0, alpha, A, C, mcoef, ecoef, gamma, expo, beta, rtol, atol, h_first, hmax, hmin,
+        max_steps, bps, bp_class, out_times, B, net, Pr, flags, cls_delay, tau_max, tol,
+        blowup, rec_x, rec_sig, nblk,
+    ):  # fmt: skip
+        """Integrate with the W-method ``(alpha, A, C, mcoef, ecoef, gamma)``; the arguments
+        and the return value are those of the explicit pairs' driver
+        (:func:`flexsync.solvers.kernel._explicit_driver`)."""
+        Np, R = x0.shape
+        n_agents = net[0].shape[0] - 1
+        S = alpha.shape[0]
+        M = Np * R
+        # Slots of K: the stage increments U_0..U_S-1, then
+        KF = S  # the right-hand side of the current stage
+        K0 = S + 1  # the rate at the step's start (right-hand)
+        KD = S + 2  # the step's increment x_new - x
+        KN = S + 3  # the rate at the new node (right-hand): the next step's K0
+        KL = S + 4  # its left-hand rate, at a jump node
+        KP = S + 5  # a perturbation (W), a stage's right-hand side, or an output's rate
+        mask = B - 1
+        X3 = np.empty((3, Np, R))
+        _copy_into(X3[0], x0)
+        ix = 0
+        K = np.zeros((S + 6, Np, R))
+        W = np.zeros((Np, R, R))
+        LU = np.zeros((Np, R, R))
+        piv = np.zeros((Np, R), dtype=np.int64)
+        sig = np.empty((Np, rec_sig.shape[0]))
+        jets = np.empty((Np, 2))
+        Hh, Th, Ch, Hm, no_latch, Li, Lc = adaptive_history(B, Np, cls_delay.shape[0])
+        acoef = np.zeros(S + 6)
+        ccoef = np.zeros(S)
+        no_err = np.zeros(0)
+        n_out = out_times.shape[0]
+        io = 0
+        t = 0.0
+        first = 0
+        last = -1
+        ib = 0
+        h = h_first
+        hh = 0.0
+        t_new = 0.0
+        land = False
+        jumped = False
+        facold = 1e-4
+        rejected_before = False
+        n_acc = 0
+        n_rej = 0
+        n_rhs = 0
+        s = 1
+        col = 0
+        new_slot = 0
+        err_rows = np.zeros(Np)
+        n_bad = 0
+        h_lu = -1.0  # the step G is factored for (steps held at hmax reuse it)
+        job = _JOB_NODE0
+        while True:
+            # ---- what to evaluate
+            base = ix
+            m0 = 0
+            ns = 0
+            ko = KF
+            want = False
+            node_slot = -1
+            side = _START
+            ts = t
+            if job == _JOB_NODE0:
+                node_slot = 0
+                want = True
+                ko = K0
+                Th[0] = 0.0
+                Ch[0] = -1
+            elif job == _JOB_JAC:
+                m0 = KP
+                ns = KP + 1
+                acoef[KP] = 1.0
+            elif job == _JOB_STAGE:
+                for j in range(s):
+                    acoef[j] = A[s, j]
+                ns = s
+                if alpha[s] == 1.0:
+                    ts = t_new
+                    side = _END
+                else:
+                    ts = t + alpha[s] * hh
+                    side = _MID
+            elif job == _JOB_LEFT:
+                base = 1 - ix
                 ts = t_new
                 side = _END
+                ko = KL
+            elif job == _JOB_RIGHT:
+                base = 1 - ix
+                ts = t_new
+                ko = KN
+                node_slot = new_slot
+            else:  # _JOB_OUT: cubic Hermite of the step's ends
+                ts = out_times[io]
+                th = (ts - t) / hh
+                t2 = th * th
+                acoef[K0] = hh * (t2 * th - 2.0 * t2 + th)
+                acoef[KD] = 3.0 * t2 - 2.0 * t2 * th
+                end = hh * (t2 * th - t2)
+                acoef[KN] = 0.0 if jumped else end
+                acoef[KL] = end if jumped else 0.0
+                m0 = K0
+                ns = KL + 1
+                ko = KP
+                want = True
+            _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc)
+            if parallel:
+                _stage_parallel(
+                    nblk, X3, base, 2, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
+                    Hh, Hm, no_latch, Li, Lc, net, Pr, flags, no_err, 0, rtol, atol,
+                )  # fmt: skip
             else:
-                ts = t + alpha[s] * hh
-                side = _MID
-        elif job == _JOB_LEFT:
-            base = 1 - ix
-            ts = t_new
-            side = _END
-            ko = KL
-        elif job == _JOB_RIGHT:
-            base = 1 - ix
-            ts = t_new
-            ko = KN
-            node_slot = new_slot
-        else:  # _JOB_OUT: cubic Hermite of the step's ends
-            ts = out_times[io]
-            th = (ts - t) / hh
-            t2 = th * th
-            acoef[K0] = hh * (t2 * th - 2.0 * t2 + th)
-            acoef[KD] = 3.0 * t2 - 2.0 * t2 * th
-            end = hh * (t2 * th - t2)
-            acoef[KN] = 0.0 if jumped else end
-            acoef[KL] = end if jumped else 0.0
-            m0 = K0
-            ns = KL + 1
-            ko = KP
-            want = True
-        _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc)
-        if nblk > 1:
-            _stage_parallel(
-                nblk, X3, base, 2, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
-                Hh, Hm, no_latch, Li, Lc, net, Pr, flags, no_err, 0, rtol, atol,
-            )  # fmt: skip
-        else:
-            _stage_block(
-                0, n_agents, X3, base, 2, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
-                Hh, Hm, no_latch, Li, Lc, net, Pr, flags, no_err, 0, rtol, atol,
-            )  # fmt: skip
-        n_rhs += 1
-        # ---- what follows
-        start_trial = False
-        after_step = False
-        solve = False
-        if job == _JOB_NODE0:
-            last = 0
-            if n_out > 0 and out_times[0] <= 0.0:
-                _record(rec_x, rec_sig, 0, X3, 0, sig)
-                io = 1
-            job = _JOB_JAC
-            col = 0
-        elif job == _JOB_JAC:  # column col - 1 of every block, from this evaluation
-            for p in range(Np):
-                d = K[KP, p, col - 1]
-                for r in range(R):
-                    W[p, r, col - 1] = (K[KF, p, r] - K[K0, p, r]) / d
-                K[KP, p, col - 1] = 0.0
-        elif job == _JOB_STAGE:
-            solve = True
-        elif job == _JOB_LEFT:
-            _left_rates(Ch[new_slot], X3, 1 - ix, K, KL, jets, Hm, Pr, flags)
-            jumped = True
-            job = _JOB_RIGHT
-            continue
-        elif job == _JOB_RIGHT:
-            last += 1
-            after_step = True
-        else:  # _JOB_OUT
-            _record(rec_x, rec_sig, io, X3, 2, sig)
-            io += 1
-            after_step = True
-        if job == _JOB_JAC:
-            if col < R:  # perturb entry col of every row
+                _stage_block(
+                    0, n_agents, X3, base, 2, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
+                    Hh, Hm, no_latch, Li, Lc, net, Pr, flags, no_err, 0, rtol, atol,
+                )  # fmt: skip
+            n_rhs += 1
+            # ---- what follows
+            start_trial = False
+            after_step = False
+            solve = False
+            if job == _JOB_NODE0:
+                last = 0
+                if n_out > 0 and out_times[0] <= 0.0:
+                    _record(rec_x, rec_sig, 0, X3, 0, sig)
+                    io = 1
+                job = _JOB_JAC
+                col = 0
+            elif job == _JOB_JAC:  # column col - 1 of every block, from this evaluation
                 for p in range(Np):
-                    K[KP, p, col] = 1.5e-8 * max(1.0, abs(X3[0, p, col]))
-                col += 1
+                    d = K[KP, p, col - 1]
+                    for r in range(R):
+                        W[p, r, col - 1] = (K[KF, p, r] - K[K0, p, r]) / d
+                    K[KP, p, col - 1] = 0.0
+            elif job == _JOB_STAGE:
+                solve = True
+            elif job == _JOB_LEFT:
+                _left_rates(Ch[new_slot], X3, 1 - ix, K, KL, jets, Hm, Pr, flags)
+                jumped = True
+                job = _JOB_RIGHT
                 continue
-            acoef[KP] = 0.0
-            if h_first > 0.0:
-                h = min(h_first, hmax)
-            else:  # Hairer's first guess, at least 1 us: |x'| is large on a stiff row,
-                # which does not limit this method's step
-                h = min(max(1e-6, first_guess(X3[0], K[K0], rtol, atol)), hmax)
-            start_trial = True
-        if after_step:
-            if io < n_out and out_times[io] <= t_new:
-                job = _JOB_OUT
-                continue
-            # The step is complete.
-            K[K0] = K[KN]
-            ix = 1 - ix
-            t = t_new
-            if land:
-                ib += 1
-            first = oldest_needed(first, last, Th, t - tau_max)
-            if ib >= bps.shape[0]:
-                return OK, t, -1, n_acc, n_rej, n_rhs, io, B
-            if n_acc + n_rej >= max_steps:
-                worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
-                return TOO_MANY_STEPS, t, worst, n_acc, n_rej, n_rhs, io, B
-            start_trial = True
-        if start_trial:
-            s = 0  # the first stage needs no evaluation: its rate is K0
-            solve = True
-        while solve:
-            if s == 0:  # a new trial from t
-                hh, land, t_new = trial_step(t, h, hmax, bps[ib])
-                if hh < hmin:
+            elif job == _JOB_RIGHT:
+                last += 1
+                after_step = True
+            else:  # _JOB_OUT
+                _record(rec_x, rec_sig, io, X3, 2, sig)
+                io += 1
+                after_step = True
+            if job == _JOB_JAC:
+                if col < R:  # perturb entry col of every row
+                    for p in range(Np):
+                        K[KP, p, col] = 1.5e-8 * max(1.0, abs(X3[0, p, col]))
+                    col += 1
+                    continue
+                acoef[KP] = 0.0
+                if h_first > 0.0:
+                    h = min(h_first, hmax)
+                else:  # Hairer's first guess, at least 1 us: |x'| is large on a stiff row,
+                    # which does not limit this method's step
+                    h = min(max(1e-6, first_guess(X3[0], K[K0], rtol, atol)), hmax)
+                start_trial = True
+            if after_step:
+                if io < n_out and out_times[io] <= t_new:
+                    job = _JOB_OUT
+                    continue
+                # The step is complete.
+                _copy_into(K[K0], K[KN])
+                ix = 1 - ix
+                t = t_new
+                if land:
+                    ib += 1
+                first = oldest_needed(first, last, Th, t - tau_max)
+                if ib >= bps.shape[0]:
+                    return OK, t, -1, n_acc, n_rej, n_rhs, io, B
+                if n_acc + n_rej >= max_steps:
                     worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
-                    return STEP_TOO_SMALL, t, worst, n_acc, n_rej, n_rhs, io, B
-            for j in range(s):
-                ccoef[j] = C[s, j] / hh
-            src = K0 if s == 0 else KF
-            inv_hg = 1.0 / (hh * gamma)
-            refactor = s == 0 and hh != h_lu
-            h_lu = hh
-            if nblk > 1:
-                n_bad = _solve_parallel(
-                    nblk, K, s, src, KP, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef,
-                    ecoef, KD, err_rows, rtol, atol, blowup,
-                )  # fmt: skip
-            else:
-                n_bad = _solve_block(
-                    0, Np, K, s, src, KP, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef,
-                    ecoef, KD, err_rows, rtol, atol, blowup,
-                )  # fmt: skip
-            if s < S - 1:  # evaluate the next stage
-                s += 1
-                job = _JOB_STAGE
-                break
-            acc = 0.0
-            for p in range(Np):
-                acc += err_rows[p]
-            err = np.sqrt(acc / M)
-            if err <= 1.0:
-                n_acc += 1
-                if n_bad > 0:
-                    bad = _first_bad(X3[1 - ix], blowup)
-                    return DIVERGED, t_new, bad, n_acc, n_rej, n_rhs, io, B
-                if last + 1 - first >= B - 1:
-                    Hh, Th, Ch = grown_ring(Hh, Th, Ch, Li, first, last)
-                    B = Th.shape[0]
-                    mask = B - 1
-                new_slot = (last + 1) & mask
-                Th[new_slot] = t_new
-                Ch[new_slot] = bp_class[ib] if land else -1
-                h, facold = next_step(h, hh, err, facold, rejected_before, expo, beta)
-                rejected_before = False
-                jumped = False
-                job = _JOB_LEFT if Ch[new_slot] >= 0 else _JOB_RIGHT
-                break
-            n_rej += 1
-            h = shorter_step(hh, err, expo)
-            rejected_before = True
-            if n_acc + n_rej >= max_steps:
-                worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
-                return TOO_MANY_STEPS, t, worst, n_acc, n_rej, n_rhs, io, B
-            s = 0
+                    return TOO_MANY_STEPS, t, worst, n_acc, n_rej, n_rhs, io, B
+                start_trial = True
+            if start_trial:
+                s = 0  # the first stage needs no evaluation: its rate is K0
+                solve = True
+            while solve:
+                if s == 0:  # a new trial from t
+                    hh, land, t_new = trial_step(t, h, hmax, bps[ib])
+                    if hh < hmin:
+                        worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
+                        return STEP_TOO_SMALL, t, worst, n_acc, n_rej, n_rhs, io, B
+                for j in range(s):
+                    ccoef[j] = C[s, j] / hh
+                src = K0 if s == 0 else KF
+                inv_hg = 1.0 / (hh * gamma)
+                refactor = s == 0 and hh != h_lu
+                h_lu = hh
+                if parallel:
+                    n_bad = _solve_parallel(
+                        nblk, K, s, src, KP, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef,
+                        ecoef, KD, err_rows, rtol, atol, blowup,
+                    )  # fmt: skip
+                else:
+                    n_bad = _solve_block(
+                        0, Np, K, s, src, KP, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef,
+                        ecoef, KD, err_rows, rtol, atol, blowup,
+                    )  # fmt: skip
+                if s < S - 1:  # evaluate the next stage
+                    s += 1
+                    job = _JOB_STAGE
+                    break
+                acc = 0.0
+                for p in range(Np):
+                    acc += err_rows[p]
+                err = np.sqrt(acc / M)
+                if err <= 1.0:
+                    n_acc += 1
+                    if n_bad > 0:
+                        bad = _first_bad(X3[1 - ix], blowup)
+                        return DIVERGED, t_new, bad, n_acc, n_rej, n_rhs, io, B
+                    if last + 1 - first >= B - 1:
+                        Hh, Th, Ch = grown_ring(Hh, Th, Ch, Li, first, last)
+                        B = Th.shape[0]
+                        mask = B - 1
+                    new_slot = (last + 1) & mask
+                    Th[new_slot] = t_new
+                    Ch[new_slot] = bp_class[ib] if land else -1
+                    h, facold = next_step(h, hh, err, facold, rejected_before, expo, beta)
+                    rejected_before = False
+                    jumped = False
+                    job = _JOB_LEFT if Ch[new_slot] >= 0 else _JOB_RIGHT
+                    break
+                n_rej += 1
+                h = shorter_step(hh, err, expo)
+                rejected_before = True
+                if n_acc + n_rej >= max_steps:
+                    worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
+                    return TOO_MANY_STEPS, t, worst, n_acc, n_rej, n_rhs, io, B
+                s = 0
+
+    return compiled.driver(run, "w-method-parallel" if parallel else "w-method", parallel=parallel)
+
+
+#: The W-method's drivers by ``parallel``.
+_W_METHOD = {parallel: _w_driver(parallel) for parallel in (False, True)}

@@ -1,0 +1,222 @@
+"""The compiled drivers: built per variant, cached on disk, announced when they compile.
+
+Each driver (fixed-step RK4, the explicit pairs, the W-method, the arms' RK4) is written
+once, as a Python function inside a factory whose arguments (``parallel``,
+``channels``) are compile-time constants: numba prunes the branches they switch off,
+so a small network never compiles or loads parallel code, and a scenario without
+time-varying channels never compiles their lookups. Only the drivers are cached; the
+functions they call are compiled into them.
+
+Why the variants are kept apart:
+
+* numba drops the re-initialisation of its parallel runtime from the cache entry of a
+  serial function that calls a parallel one whose own entry was loaded from the cache
+  (numba issues #4807 and #8578): such an entry crashes every later process. Here only
+  the parallel variants contain parallel code, and they are compiled with
+  ``parallel=True`` themselves (their ``prange`` loops inlined), so their entries
+  always re-launch the threads on load.
+* numba's index file has no lock: two processes that add different entries to one
+  index at once can pair an entry with the other's code. Every variant has its own
+  index (its own name).
+* numba's cache sees edits to the driver's own file only. A variant's name carries a
+  hash of every module compiled into the drivers (:data:`SOURCE`), so an edit or an
+  upgrade of any of them compiles afresh, and :func:`call` removes the old entries.
+
+:func:`call` makes the first call of a driver in a process: it says through
+``logging`` (logger ``flexsync.compile``) when the driver is not in the cache and will
+compile, and if a cached entry fails to load it removes the driver's files and compiles
+once more. :func:`cache_info` and :func:`clear_cache` are ``flexsync cache info`` and
+``flexsync cache clear``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from pathlib import Path
+
+import numba as nb
+
+__all__ = ["driver", "call", "cache_info", "clear_cache", "DRIVERS", "SOURCE"]
+
+log = logging.getLogger("flexsync.compile")
+
+#: Parallel variants turn their ``prange`` loops into parallel regions and nothing else
+#: (no array expression of a driver becomes a parallel loop).
+_PRANGE_ONLY = dict(
+    comprehension=False, reduction=False, inplace_binop=False, setitem=False, numpy=False,
+    stencil=False, fusion=False, prange=True,
+)  # fmt: skip
+
+#: The modules whose code the drivers compile (the physics, the laws, the solvers).
+_COMPILED_SOURCES = ("robots.py", "arms.py", "closedloop.py", "armloop.py", "controllers",
+                     "solvers")  # fmt: skip
+
+
+def _source_hash() -> str:
+    root = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256(nb.__version__.encode())
+    for entry in _COMPILED_SOURCES:
+        path = root / entry
+        for file in sorted(path.rglob("*.py")) if path.is_dir() else [path]:
+            digest.update(file.relative_to(root).as_posix().encode())
+            digest.update(file.read_bytes())
+    return digest.hexdigest()[:12]
+
+
+#: Hash of the sources compiled into the drivers (part of each cache entry's name).
+SOURCE = _source_hash()
+
+#: Every driver variant, by name (``rk4``, ``rk4-channels``, ``rk4-parallel``, ...).
+DRIVERS: dict[str, nb.core.registry.CPUDispatcher] = {}
+
+#: About how long each driver takes to compile with an empty cache on a 2-core machine
+#: [s] (``benchmarks/cold_start.py``).
+COMPILE_SECONDS = {
+    "rk4": 15, "rk4-channels": 20, "rk4-parallel": 40, "explicit": 15,
+    "explicit-parallel": 35, "w-method": 20, "w-method-parallel": 40, "arms": 15,
+    "arms-parallel": 35,
+}  # fmt: skip
+
+
+def driver(pyfunc, name: str, *, parallel: bool):
+    """Compile ``pyfunc`` (a driver variant made by a factory) as the cached driver
+    ``name``; ``parallel``: its ``prange`` loops run on numba's threads."""
+    ident = name.replace("-", "_")
+    pyfunc.__name__ = pyfunc.__qualname__ = f"run_{ident}_{SOURCE}"
+    dispatcher = nb.njit(
+        cache=True, error_model="numpy", nogil=True, parallel=_PRANGE_ONLY if parallel else False
+    )(pyfunc)
+    DRIVERS[name] = dispatcher
+    return dispatcher
+
+
+def _name_of(dispatcher) -> str:
+    return next(name for name, d in DRIVERS.items() if d is dispatcher)
+
+
+def _cache_file(dispatcher):
+    """numba's index-and-data file object of ``dispatcher`` (numba internals)."""
+    return dispatcher._cache._cache_file
+
+
+def _entries(dispatcher) -> int | None:
+    """Entries of ``dispatcher`` in numba's cache (valid for this source and numba), or
+    ``None`` if that cannot be read."""
+    try:
+        return len(_cache_file(dispatcher)._load_index())
+    except Exception:  # numba internals moved: do not announce
+        return None
+
+
+def _files(dispatcher, *, every_source: bool = False) -> list[Path]:
+    """The cache files of ``dispatcher`` (with ``every_source``: of the same driver
+    compiled from any source, so also stale ones), temporary leftovers included."""
+    cache = _cache_file(dispatcher)
+    folder = Path(cache._cache_path)
+    base = cache._index_name[: -len(".nbi")]
+    if every_source:  # kernel.run_rk4_<hash>-<line>.py311: any hash, any line
+        stem, _, _ = base.rpartition(f"_{SOURCE}-")
+        pattern = f"{stem}_{'[0-9a-f]' * len(SOURCE)}-*"
+    else:
+        pattern = f"{base}.*"
+    return sorted(p for p in folder.glob(pattern) if p.is_file()) if folder.is_dir() else []
+
+
+def _remove(paths) -> int:
+    removed = 0
+    for path in paths:
+        try:
+            removed += path.stat().st_size
+            path.unlink()
+        except FileNotFoundError:
+            pass
+    return removed
+
+
+def call(dispatcher, *args):
+    """``dispatcher(*args)`` for a driver made by :func:`driver`.
+
+    The first call in a process says, through the ``flexsync.compile`` logger, when the
+    driver will compile (its record has ``flexsync_compile = "start"`` and the expected
+    ``seconds``; another with ``"done"`` follows). An entry of this driver's cache that
+    fails to load is removed and the driver compiled once more."""
+    if dispatcher.signatures:  # loaded or compiled in this process already
+        return dispatcher(*args)
+    name = _name_of(dispatcher)
+    entries = _entries(dispatcher)
+    if entries == 0:
+        _remove(p for p in _files(dispatcher, every_source=True) if SOURCE not in p.name)
+        return _compile(dispatcher, name, args)
+    try:
+        return dispatcher(*args)
+    except Exception as exc:  # a cached entry that does not load: recompile it
+        if dispatcher.signatures:
+            raise  # it loaded, and the run itself failed
+        log.warning(
+            "the cached %s kernel could not be loaded (%s: %s); removing it and compiling "
+            "again (`flexsync cache clear` removes every cached kernel)",
+            name, type(exc).__name__, exc,
+        )  # fmt: skip
+        _remove(_files(dispatcher))
+        return _compile(dispatcher, name, args)
+
+
+def _compile(dispatcher, name: str, args):
+    seconds = COMPILE_SECONDS.get(name, 30)
+    log.info(
+        "compiling the %s simulation kernel (first run only, about %d s)", name, seconds,
+        extra={"flexsync_compile": "start", "seconds": seconds},
+    )  # fmt: skip
+    start = time.perf_counter()
+    try:
+        return dispatcher(*args)
+    finally:
+        log.info(
+            "compiled the %s kernel in %.1f s", name, time.perf_counter() - start,
+            extra={"flexsync_compile": "done"},
+        )  # fmt: skip
+
+
+def _all_drivers() -> dict:
+    """Every driver, its defining modules imported."""
+    from flexsync.solvers import adaptive, armkernel, kernel, rosenbrock  # noqa: F401
+
+    return DRIVERS
+
+
+def cache_info() -> dict:
+    """Where the compiled kernels are cached and which are compiled.
+
+    Returns
+    -------
+    dict
+        ``folders`` (the cache folders), ``bytes`` (size of flexsync's cache files in
+        them, stale ones included), ``kernels`` (name -> ``compiled``: bool or ``None``
+        where it cannot be told), and the ``flexsync`` and ``numba`` versions and the
+        ``source`` hash the entries are compiled from."""
+    from flexsync import __version__
+
+    drivers = _all_drivers()
+    folders = sorted({str(Path(_cache_file(d)._cache_path)) for d in drivers.values()})
+    files = {p for d in drivers.values() for p in _files(d, every_source=True)}
+    kernels = {}
+    for name, d in drivers.items():
+        n = _entries(d)
+        kernels[name] = None if n is None else n > 0
+    return dict(
+        folders=folders,
+        bytes=sum(p.stat().st_size for p in files if p.exists()),
+        kernels=kernels,
+        flexsync=__version__,
+        numba=nb.__version__,
+        source=SOURCE,
+    )
+
+
+def clear_cache() -> tuple[int, int]:
+    """Remove every cache file of flexsync's kernels (any source, temporary leftovers
+    included); returns ``(files, bytes)`` removed. The next run compiles afresh."""
+    files = {p for d in _all_drivers().values() for p in _files(d, every_source=True)}
+    return len(files), _remove(files)

@@ -1,0 +1,111 @@
+"""No partial, interrupted, concurrent or stale cache of the compiled kernels crashes a
+run: each case in fresh processes with ``NUMBA_CACHE_DIR`` in a temporary folder.
+
+Each ran against the code before :mod:`flexsync.solvers.compiled` (a cached serial
+driver calling cached ``parallel=True`` functions): (a) crashed there with SIGSEGV on
+the second run.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+# The paper experiment for one second: prints the final link angles.
+PAPER = (
+    "import flexsync as fs\n"
+    "r = fs.simulate(fs.paper_scenario(delay=0.5), t_end=1.0, dt=1e-3)\n"
+    "print(repr(float(r.q1[-1].sum())))\n"
+)
+
+# A ring forced onto the parallel driver (one block per numba thread).
+PARALLEL = (
+    "import flexsync as fs\n"
+    "from flexsync.closedloop import ClosedLoop\n"
+    "from flexsync.solvers import kernel\n"
+    "from flexsync.solvers.grid import make_grid\n"
+    "sc = fs.ring_scenario(16, delay=0.1, seed=0)\n"
+    "g = make_grid(0.3, 1e-3, sc.delays)\n"
+    "out = kernel.integrate(ClosedLoop.from_scenario(sc), g, blowup=1e6, parallel=True)\n"
+    "print(repr(float(out[1][-1, :, 0].sum())))\n"
+)
+
+
+def run(code: str, cache: Path, threads: int | None = None, timeout: float = 600):
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
+    if threads is not None:
+        env["NUMBA_NUM_THREADS"] = str(threads)
+    return subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=timeout
+    )
+
+
+def value(proc) -> float:
+    assert proc.returncode == 0, f"exit {proc.returncode}: {proc.stderr[-2000:]}"
+    return float(proc.stdout.split()[-1])
+
+
+def test_deleted_driver_entries_with_callees_kept(tmp_path):
+    """(a) The RK4 driver's cache entries deleted, everything else kept: two more runs."""
+    first = value(run(PAPER, tmp_path))
+    drivers = [p for p in tmp_path.rglob("*") if p.is_file() and "run_rk4" in p.name]
+    assert drivers, sorted(p.name for p in tmp_path.rglob("*"))
+    for p in drivers:
+        p.unlink()
+    assert value(run(PAPER, tmp_path)) == first
+    assert value(run(PAPER, tmp_path)) == first
+
+
+def test_truncated_entry_recompiles(tmp_path):
+    """A cache entry cut short (a full disk, a bad copy) is removed and compiled again."""
+    first = value(run(PAPER, tmp_path))
+    for p in tmp_path.rglob("*.nbc"):
+        p.write_bytes(p.read_bytes()[:100])
+    proc = run(PAPER + "import logging\n", tmp_path)
+    assert value(proc) == first
+    assert value(run(PAPER, tmp_path)) == first
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("after", [5.0, 15.0, 30.0])
+def test_killed_cold_compile(tmp_path, after):
+    """(b) A cold compile killed after ``after`` seconds (SIGKILL), then two runs."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    proc = subprocess.Popen([sys.executable, "-c", PAPER + PARALLEL], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    time.sleep(after)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    for _ in range(2):
+        value(run(PAPER, tmp_path))
+        value(run(PARALLEL, tmp_path))
+
+
+@pytest.mark.slow
+def test_concurrent_cold_compiles(tmp_path):
+    """(c) Two processes compile at once from an empty cache, then a third run."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    code = PAPER + PARALLEL
+    procs = [
+        subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)  # fmt: skip
+        for _ in range(2)
+    ]
+    outs = [p.communicate(timeout=900) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [err[-2000:] for _, err in outs]
+    third = run(code, tmp_path)
+    assert third.returncode == 0, third.stderr[-2000:]
+    assert third.stdout == outs[0][0] == outs[1][0]
+
+
+@pytest.mark.slow
+def test_thread_counts_change_between_runs(tmp_path):
+    """(d) The cache written with one numba thread count and read with others."""
+    values = [value(run(PARALLEL, tmp_path, threads=t)) for t in (2, 1, 3, 2, 1)]
+    assert values == [values[0]] * len(values)
