@@ -45,7 +45,13 @@ def test_tight_tolerance_reaches_the_reference(paper_reference):
     err, res = paper_error("dp54", 1e-11, paper_reference)
     assert err < 2e-11  # the reference itself is accurate to about 5e-12
     assert res.stats["solver"] == "dp54" and res.stats["n_steps"] > 0
-    assert res.stats["n_rejected"] >= 0 and res.stats["rtol"] == 1e-11
+    assert res.stats["rtol"] == 1e-11
+    # Every evaluation accounted for: the first node, Hairer's trial Euler step, 6 new
+    # stages per attempted step (FSAL), one per output after t = 0, and the right-hand
+    # derivative where a step lands on the delay 0.5 s (measured: 4,009 steps, 9 rejected).
+    st = res.stats
+    assert st["n_rhs"] == 2 + 6 * (st["n_steps"] + st["n_rejected"]) + (res.t.size - 1) + 1
+    assert 0 < st["n_rejected"] < 0.01 * st["n_steps"]
 
 
 @pytest.mark.parametrize("method", adaptive.METHODS.values(), ids=lambda m: m.name)
@@ -140,7 +146,12 @@ def test_delays_closer_than_the_smallest_step_are_refused():
     sc = fs.paper_scenario(0.5).replace(delays=[0.5, 0.5 + 2e-11, 0.7])
     with pytest.raises(ValueError, match=r"delays 0\.5 s and 0\.50000000002 s differ by 2e-11 s"):
         fs.simulate(sc, t_end=40.0, dt=0.5, solver="dp54")
-    fs.simulate(sc, t_end=1.0, dt=1e-3)  # RK4 takes the 2e-11 s step
+    # RK4 takes the 2e-11 s step (one node more than with both delays 0.5 s), and the
+    # run stays within 1e-11 rad of that one (measured 2.7e-12 rad).
+    res = fs.simulate(sc, t_end=1.0, dt=1e-3)
+    merged = fs.simulate(sc.replace(delays=[0.5, 0.5, 0.7]), t_end=1.0, dt=1e-3)
+    assert res.stats["n_steps"] == merged.stats["n_steps"] + 1
+    assert np.abs(res.q1 - merged.q1).max() < 1e-11
 
 
 @pytest.mark.parametrize("method", [adaptive.DP54, adaptive.ROS34PW2], ids=lambda m: m.name)

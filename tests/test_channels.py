@@ -368,7 +368,10 @@ def test_held_packets_arriving_within_a_step_are_refused():
     sc = fs.paper_scenario(0.0).replace(channels=(Sampled(rate=50.0, delay=5e-4),) * 3)
     with pytest.raises(ValueError, match=r"dt must be <= the smallest delay of channels\[0\]"):
         fs.simulate(sc, t_end=0.1, dt=1e-3)
-    fs.simulate(sc, t_end=0.1, dt=5e-4)  # a step no longer than the transport delay: exact
+    # A step no longer than the transport delay: the kernel equals the reference.
+    res = fs.simulate(sc, t_end=0.1, dt=5e-4)
+    ref = fs.simulate(sc, t_end=0.1, dt=5e-4, solver="rk4-reference")
+    assert np.array_equal(res.q1, ref.q1) and np.array_equal(res.u, ref.u)
 
 
 @pytest.mark.parametrize(

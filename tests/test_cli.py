@@ -220,20 +220,35 @@ def test_progress_display_on_a_terminal(tmp_path):
     text = b"".join(chunks).decode(errors="replace")
     assert proc.returncode == 0, proc.stderr.read()
     assert "paper, delay 0.5 s: success" in text
+    # What only the display shows (a run off a terminal prints the summary alone).
+    assert "drawing fig_" in text or "writing result" in text, text[:2000]
 
 
-def test_stages_display_in_process(capsys):
+def test_stages_display_in_process():
+    """The display draws each stage, its count and a note beside it; disabled, nothing."""
+    import io
+
+    from rich.console import Console
+
     from flexsync.progress import Stages
 
-    with Stages(3, enabled=True, delay=0.0) as s:
-        time.sleep(0.05)
-        s.stage("one")
-        s.advance()
-        s.stage("two", done=2)
-    with Stages(2, enabled=False) as s:
-        s.stage("hidden")
-        s.advance()
-    capsys.readouterr()
+    def drawn(enabled):
+        out = io.StringIO()
+        console = Console(file=out, force_terminal=True, width=120)
+        with Stages(3, enabled=enabled, delay=0.0, console=console) as s:
+            time.sleep(0.2)
+            s.stage("one")
+            s.advance()
+            time.sleep(0.2)
+            s.stage("two", done=2)
+            s.aside("compiling the kernel")
+            time.sleep(0.2)
+        return out.getvalue()
+
+    text = drawn(True)
+    for part in ("one", "1/3", "two", "2/3", "two (compiling the kernel)"):
+        assert part in text, (part, text[-400:])
+    assert drawn(False) == ""
 
 
 def test_a_diverging_run_is_written_and_exits_1(tmp_path, capsys):

@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import flexsync
 
 PAPER = Path(flexsync.__file__).parent / "examples" / "paper.toml"
@@ -20,7 +22,9 @@ def test_stability_command_writes_the_report(tmp_path):
     done = run_cli("stability", str(PAPER), "--delays", "0:1:0.5", "--out", str(tmp_path))
     assert done.returncode == 0, done.stderr
     report = json.loads((tmp_path / "stability.json").read_text())
-    assert 1.3 < report["report"]["rate_per_s"] < 1.5  # 1.394 1/s at 0.5 s (docs/stability.md)
+    # The decay fitted from a long simulation at 0.5 s is 1.3932 1/s (docs/stability.md;
+    # test_stability checks the fit): the spectrum's 1.3938 is 0.04 % above it.
+    assert report["report"]["rate_per_s"] == pytest.approx(1.3932, rel=1e-3)
     for stem in ("spectrum", "rate_against_delay", "gain_map"):
         assert (tmp_path / f"{stem}.png").exists() and (tmp_path / f"{stem}.pdf").exists()
 
@@ -37,6 +41,18 @@ def test_compare_command_writes_table_and_figure(tmp_path):
     rows = {r["controller"]: r for r in json.loads((tmp_path / "comparison.json").read_text())}
     assert set(rows) == {"paper", "rigid", "pd"}
     assert rows["paper"]["status"] == "success"
+    # The table's numbers are those of the scenario run directly with each controller.
+    from flexsync import compare, files, metrics
+
+    run = files.load(PAPER)
+    sim = dict(run.simulation, t_end=5.0)
+    for name, controller in compare.default_controllers(run.scenario).items():
+        res = flexsync.simulate(run.scenario.replace(controller=controller), **sim)
+        row = rows[name]
+        assert row["final_disagreement_rad"] == float(metrics.disagreement(res)[-1]), name
+        assert row["peak_effort_Nm"] == float(metrics.peak_effort(res).max()), name
+        assert row["rms_effort_Nm"] == float(metrics.rms_effort(res).max()), name
+        assert row["peak_deflection_rad"] == float(metrics.peak_deflection(res).max()), name
     assert (tmp_path / "comparison.png").exists() and (tmp_path / "comparison.md").exists()
     bad = run_cli("compare", str(PAPER), "--controllers", "paper,magic", "--out", str(tmp_path))
     assert bad.returncode == 2 and "magic" in bad.stderr

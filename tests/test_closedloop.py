@@ -1,6 +1,7 @@
 """The paper's controllers in closed loop: identities, realisations, consensus, order."""
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,18 @@ from flexsync.controllers import paper
 from flexsync.controllers.stacked import StackedProposition1
 from flexsync.solvers import kernel
 from flexsync.solvers.grid import make_grid
+
+#: The independent peer's link angles every 0.5 s on [0, 40] s: time, then robots 1-3
+#: for each delay of fs.PAPER_DELAYS (benchmarks/peers/README.md).
+PEER = np.loadtxt(
+    Path(__file__).parents[1] / "benchmarks" / "peers" / "paper_reference_q1.csv", delimiter=","
+)
+
+
+def peer_final(delay: float) -> np.ndarray:
+    """The peer's link angles at 40 s for one of the paper's delays."""
+    k = fs.PAPER_DELAYS.index(delay)
+    return PEER[-1, 1 + 3 * k : 4 + 3 * k]
 
 
 def exact_model(delay, **overrides):
@@ -74,13 +87,16 @@ def test_identity_fails_with_the_papers_literal_lam2_q2dot_term(monkeypatch):
 def test_identity_constant_is_the_design_notes():
     """Motors away from the links: the constant -(K (q1(0) - q2(0)) + u_r(0)) still
     makes the residual vanish, whatever c_hat is (it cancels)."""
+    q2d = []
     for c_hat in (0.0, 0.1):
         sc = exact_model(0.5, q2_0=(0.5, 0.2, 0.1), c_hat=c_hat)
         res = fs.simulate(sc, t_end=3.0)
         # Measured 5.7e-7 (the released springs excite the fast motor mode); the
         # constant itself is of order |u_r(0)| ~ 1 N m.
         assert metrics.identity_residual(res).max() < 2e-6
-        assert np.abs(res.q2d[0] - res.q2d[0, 0]).max() > 0  # c_hat shifts q2d
+        q2d.append(res.q2d[0])
+    # c_hat enters q2d = K^-1 u_r + c_hat - sigma, and sigma(0) = 0: a shift by c_hat.
+    np.testing.assert_allclose(q2d[1] - q2d[0], 0.1, rtol=0, atol=1e-15)
 
 
 # --- the law's derivatives are exact ---------------------------------------------
@@ -197,14 +213,23 @@ def test_consensus_in_the_paper_cases(paper_runs, delay):
     assert d[-1] < 1e-12
     assert np.abs(res.dq1[-1]).max() < 1e-12
     assert np.abs(res.eps[-1]).max() < 1e-12
-    # Consensus value between the initial angles, near their mean.
-    assert 0.0873 < metrics.consensus_value(res)[0] < 0.4363
+    # The consensus value of the independent peer (benchmarks/peers: jitcdde at 1e-11;
+    # without delay SciPy's DOP853, with b1 = 0.5): measured within 1.2e-10 rad.
+    if delay > 0:
+        assert abs(metrics.consensus_value(res)[0] - peer_final(delay).mean()) < 1e-9
+
+
+def test_without_delay_proposition_2_matches_the_peer():
+    res = fs.simulate(fs.paper_scenario(0.0, proposition=2), t_end=40.0, save_every=500)
+    # measured 3.4e-14 rad over [0, 40] s against SciPy's DOP853 at 1e-13
+    assert np.abs(res.q1[:, :, 0] - PEER[:, 1:4]).max() < 1e-12
 
 
 def test_long_delay_still_converges_slowly(paper_runs):
     res = paper_runs[2.5]
     d = metrics.disagreement(res)
-    assert 0.010 < d[-1] < 0.025  # independent solvers: about 0.016 rad at 40 s
+    # The independent peer's 0.0163953 rad at 40 s (measured 2.4e-11 rad apart).
+    assert abs(d[-1] - np.ptp(peer_final(2.5))) < 1e-9
     # Envelope decays: the peak over the last 10 s is below that of 10-20 s.
     late, earlier = d[res.t >= 30].max(), d[(res.t >= 10) & (res.t < 20)].max()
     assert late < 0.6 * earlier
@@ -213,7 +238,11 @@ def test_long_delay_still_converges_slowly(paper_runs):
 def test_long_delay_disagreement_decays_to_about_2e_6_at_200_s():
     res = fs.simulate(fs.paper_scenario(2.5), t_end=200.0, save_every=1000)
     d = metrics.disagreement(res)
-    assert 5e-7 < d[-1] < 6e-6
+    # The design note's independent solver pair: about 1.9e-6 rad at 200 s, the envelope
+    # of an oscillating disagreement (measured here: 1.91e-6 rad, the largest sample
+    # every 1 s over [180, 200] s; 5.16e-7 rad at 200 s itself, a regression value).
+    assert d[res.t >= 180].max() == pytest.approx(1.9e-6, rel=0.02)
+    assert d[-1] == pytest.approx(5.158e-7, rel=1e-3)
 
 
 # --- RK4 keeps its order on the delayed closed loop --------------------------------

@@ -17,8 +17,9 @@ from pathlib import Path
 
 import pytest
 
-# The paper experiment for one second: prints the final link angles.
+# The paper experiment for one second: prints the final link angles (log to stderr).
 PAPER = (
+    "import logging; logging.basicConfig(level=logging.INFO)\n"
     "import flexsync as fs\n"
     "r = fs.simulate(fs.paper_scenario(delay=0.5), t_end=1.0, dt=1e-3)\n"
     "print(repr(float(r.q1[-1].sum())))\n"
@@ -52,14 +53,48 @@ def value(proc) -> float:
 
 
 def test_deleted_driver_entries_with_callees_kept(tmp_path):
-    """(a) The RK4 driver's cache entries deleted, everything else kept: two more runs."""
-    first = value(run(PAPER, tmp_path))
+    """(a) The RK4 driver's cache entries deleted, everything else kept: two more runs.
+    A run that compiles says so through logging (stderr here), never on stdout."""
+    cold = run(PAPER, tmp_path)
+    first = value(cold)
+    notice = "compiling the rk4 simulation kernel (first run only, about"
+    assert notice in cold.stderr and notice not in cold.stdout
     drivers = [p for p in tmp_path.rglob("*") if p.is_file() and "run_rk4" in p.name]
     assert drivers, sorted(p.name for p in tmp_path.rglob("*"))
     for p in drivers:
         p.unlink()
     assert value(run(PAPER, tmp_path)) == first
-    assert value(run(PAPER, tmp_path)) == first
+    warm = run(PAPER, tmp_path)
+    assert value(warm) == first
+    assert "compiling" not in warm.stderr
+
+
+def test_first_run_says_it_compiles_on_a_terminal(tmp_path):
+    """On a terminal, ``flexsync run`` shows the compile beside its stage, once."""
+    pty = pytest.importorskip("pty")
+    import select
+
+    paper = Path(__file__).parents[1] / "examples" / "paper.toml"
+    master, slave = pty.openpty()
+    cmd = [sys.executable, "-m", "flexsync.cli", "run", str(paper), "--out",
+           str(tmp_path / "out"), "--set", "simulation.t_end=1"]  # fmt: skip
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), COLUMNS="160")
+    proc = subprocess.Popen(cmd, stdout=slave, stderr=subprocess.PIPE, env=env)
+    os.close(slave)
+    chunks = []
+    while select.select([master], [], [], 300)[0]:
+        try:
+            data = os.read(master, 4096)
+        except OSError:
+            break
+        if not data:
+            break
+        chunks.append(data)
+    proc.wait(timeout=300)
+    os.close(master)
+    text = b"".join(chunks).decode(errors="replace")
+    assert proc.returncode == 0, proc.stderr.read()
+    assert "(compiling the rk4 simulation kernel (first run only, about" in text, text[:3000]
 
 
 def test_truncated_entry_recompiles(tmp_path):
@@ -93,8 +128,13 @@ def test_concurrent_cold_compiles(tmp_path):
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
     code = PAPER + PARALLEL
     procs = [
-        subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)  # fmt: skip
+        subprocess.Popen(
+            [sys.executable, "-c", code],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
         for _ in range(2)
     ]
     outs = [p.communicate(timeout=900) for p in procs]

@@ -264,7 +264,8 @@ def test_delays_too_close_for_the_adaptive_solvers_are_refused_by_validation():
     with pytest.raises(files.ScenarioFileError, match=r"delays: delays 0\.5 s and 0\.50000000002"):
         files.from_document(doc)
     doc["simulation"]["solver"] = "rk4"
-    files.from_document(doc)  # RK4 takes the 2e-11 s step
+    kept = files.from_document(doc).scenario  # RK4 takes the 2e-11 s step
+    assert np.array_equal(np.unique(kept.delays), [0.5, 0.5 + 2e-11, 0.7])
 
 
 @pytest.mark.parametrize(
@@ -348,8 +349,12 @@ def test_random_delays(spec, check):
     assert spec["distribution"] == "choice" or not np.array_equal(a, b)
     doc["delays"]["random"]["seed"] = 3
     c = files.from_document(doc).scenario.delays
-    dist = {k: v for k, v in spec.items() if k != "distribution"}
-    assert c.shape == (3,) and np.all(np.isfinite(c)) and dist
+    assert c.shape == (3,) and check(c)
+    doc["seed"] = 11  # the table's own seed, not the file's, draws its delays
+    assert np.array_equal(c, files.from_document(doc).scenario.delays)
+    doc["delays"]["random"]["seed"] = 4
+    d = files.from_document(doc).scenario.delays
+    assert spec["distribution"] == "choice" or not np.array_equal(c, d)
 
 
 def test_model_table_relative_error_and_base():
@@ -435,14 +440,19 @@ def test_derive_for_sweeps():
 # Schema, docs, result attributes
 
 
-def test_json_schema_checks_the_examples_and_documents_every_key():
-    jsonschema = pytest.importorskip("jsonschema")
+def test_json_schema_is_valid_and_accepts_the_examples():
+    import jsonschema  # declared in the [test] extra
+
     schema = files.json_schema()
     jsonschema.Draft202012Validator.check_schema(schema)
     validator = jsonschema.Draft202012Validator(schema)
     for path in scenario_examples():
         validator.validate(tomllib.loads(path.read_text()))
     assert list(validator.iter_errors({"robots": {}, "netwrk": {}}))
+
+
+def test_docs_describe_every_schema_key():
+    schema = files.json_schema()
     text = DOCS.read_text()
     keys = set()
 
@@ -728,8 +738,7 @@ MALFORMED = [
 ]
 
 
-def test_malformed_table_is_large_enough():
-    assert len(MALFORMED) >= 30
+def test_malformed_cases_have_distinct_names():
     assert len({case[0] for case in MALFORMED}) == len(MALFORMED)
 
 

@@ -2,13 +2,14 @@
 
 from pathlib import Path
 
+import numba as nb
 import numpy as np
 import pytest
 
 import flexsync as fs
 from flexsync.closedloop import ClosedLoop
 from flexsync.controllers import PaperController
-from flexsync.solvers import kernel
+from flexsync.solvers import compiled, kernel
 from flexsync.solvers.grid import make_grid
 from flexsync.sweeps import load_sweep
 
@@ -90,6 +91,8 @@ def test_kernel_agrees_with_the_reference_on_a_random_heterogeneous_network(opti
     grid = make_grid(0.6, 0.01, sc.delays)
     serial = kernel.integrate(cl, grid, blowup=1e6, parallel=False)
     par = kernel.integrate(cl, grid, blowup=1e6, parallel=True)
+    if nb.get_num_threads() > 1:  # it ran on the parallel driver
+        assert compiled.DRIVERS["rk4-parallel"].signatures
     np.testing.assert_array_equal(par[1], serial[1])
     for name in serial[2]:
         np.testing.assert_array_equal(par[2][name], serial[2][name])
@@ -153,9 +156,14 @@ def test_divergence_is_located_in_agent_row_and_joint():
 
 
 def test_parallel_blocks_default_to_large_networks_only():
+    """Serial below PARALLEL_MIN_AGENTS agent-joints; from there (or forced) one block
+    per numba thread."""
+    threads = nb.get_num_threads()
     assert kernel.n_blocks(3, None) == 1
+    assert kernel.n_blocks(kernel.PARALLEL_MIN_AGENTS - 1, None) == 1
     assert kernel.n_blocks(10, False) == 1
-    assert kernel.n_blocks(kernel.PARALLEL_MIN_AGENTS, None) >= 1
+    assert kernel.n_blocks(kernel.PARALLEL_MIN_AGENTS, None) == threads
+    assert kernel.n_blocks(10, True) == threads
 
 
 def test_many_distinct_delays_land_rk4_on_the_sums_of_two():

@@ -36,8 +36,11 @@ def test_gravity_jet_is_the_time_derivative_of_gravity():
         return robots.gravity_torque(np.sin(t))
 
     _, dg, ddg = robots.gravity_jet(np.sin(t), np.cos(t), -np.sin(t))
-    assert np.allclose((g(t + h) - g(t - h)) / (2 * h), dg, atol=1e-8)
-    assert np.allclose((g(t + h) - 2 * g(t) + g(t - h)) / h**2, ddg, atol=1e-4)
+    # Central differences: measured errors 5.3e-11 (first, h = 1e-5) and 3.2e-8 (second,
+    # h = 1e-4, where its truncation h^2/12 |g^(4)| and rounding 4 eps |g| / h^2 balance).
+    assert np.allclose((g(t + h) - g(t - h)) / (2 * h), dg, rtol=0, atol=1e-9)
+    h = 1e-4
+    assert np.allclose((g(t + h) - 2 * g(t) + g(t - h)) / h**2, ddg, rtol=0, atol=1e-7)
 
 
 def test_robots_are_immutable_and_validated():

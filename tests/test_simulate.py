@@ -54,7 +54,9 @@ def test_netcdf_and_csv_round_trip(tmp_path):
     assert table.size == res.t.size * 3
     assert {"time", "agent", "joint", "q1", "u", "eps_link", "eps_motor"} <= set(table.dtype.names)
     assert not list(tmp_path.glob("*.part"))
-    assert isinstance(xr.open_dataset(path, engine="netcdf4"), xr.Dataset)
+    with xr.open_dataset(path, engine="netcdf4") as ds:  # a plain NetCDF reader sees it too
+        assert ds["q1"].dims == ("time", "agent", "joint")
+        assert np.array_equal(ds["q1"].values, res.q1) and ds["q1"].attrs["units"] == "rad"
 
 
 def test_load_result_refuses_files_that_are_not_results(tmp_path):

@@ -113,11 +113,11 @@ def test_rate_matches_simulated_disagreement(delay):
     assert run.t[window][-1] - run.t[window][0] > 10.0
     fitted = -np.polyfit(run.t[window], np.log(spread[window]), 1)[0]
     report = stability.analyse(scenario)
-    assert report.rate == pytest.approx(fitted, rel=0.05)
-    assert report.rate == pytest.approx(fitted, rel=2e-3)  # what is measured: < 0.08 %
-    independent = {0.0: 1.2, 0.05: None, 0.5: 1.4, 2.5: 0.065, 5.0: 0.012}[delay]
-    if independent is not None:
-        assert report.rate == pytest.approx(independent, rel=0.05)
+    # The simulation is the independent route (time stepping, not the spectrum):
+    # measured within 0.08 %.
+    assert report.rate == pytest.approx(fitted, rel=2e-3)
+    if delay == 2.5:  # the design note's independent solver pair: "about 0.065 1/s"
+        assert report.rate == pytest.approx(0.065, rel=0.01)
     assert report.settling_time == pytest.approx(np.log(50.0) / report.rate)
 
 

@@ -409,11 +409,14 @@ def test_kill_9_of_the_driver_then_resume_gives_the_uninterrupted_result(
                             stderr=subprocess.PIPE)  # fmt: skip
     try:
         wait_for_parts(out, 3, proc)
+        # Frozen at once, so that the parts counted are those it had when it was killed,
+        # however fast this machine stores the next ones.
+        os.kill(proc.pid, signal.SIGSTOP)
+        n_before = len(list((out / "parts").glob("part-*.parquet")))
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.kill()
         proc.communicate(timeout=30)
-    n_before = len(list((out / "parts").glob("part-*.parquet")))
     assert 3 <= n_before < 12, "the kill came too late to test anything"
     p = flexsync("sweep", kill_sweep, "--out", out, "--workers", "2", "--json")
     assert p.returncode == 0, p.stderr
@@ -454,8 +457,12 @@ def test_external_scheduler_and_a_worker_killed_mid_sweep(reference, kill_sweep,
             )  # fmt: skip
             procs.append(sweep_proc)
             wait_for_parts(out, 2, sweep_proc)
-            pids = c.run(os.getpid)
-            os.kill(next(iter(pids.values())), signal.SIGKILL)  # the nanny starts a new one
+            # A worker that is running a batch now (the nanny starts a new one).
+            busy = []
+            while not busy and sweep_proc.poll() is None:
+                busy = [w for w, tasks in c.processing().items() if tasks]
+            assert busy, "the sweep ended before a busy worker was seen"
+            os.kill(c.run(os.getpid, workers=busy[:1])[busy[0]], signal.SIGKILL)
             stdout, stderr = sweep_proc.communicate(timeout=120)
         assert sweep_proc.returncode == 0, stderr
         stats = json.loads(stdout)
@@ -506,3 +513,43 @@ def test_sweep_arguments_are_checked_before_any_run(base, axes, kwargs, error, m
     kwargs.setdefault("simulation", {"t_end": 0.1})
     with pytest.raises(error, match=re.escape(message)):
         fs.sweep(base, axes, **kwargs)
+
+
+def test_sweep_report_axes_and_formats(failing, tmp_path, monkeypatch):
+    """--x and --y choose the heatmap's columns (the default would be the axes in order),
+    --formats the files written."""
+    from matplotlib.figure import Figure
+
+    from flexsync import sweep_report
+
+    labels = []
+    save = Figure.savefig
+
+    def record(fig, path, *args, **kwargs):  # written atomically: .NAME.svg.PID, renamed
+        name = Path(path).name.lstrip(".").split(".")[0]
+        labels.extend((name, ax.get_xlabel(), ax.get_ylabel()) for ax in fig.axes[:1])
+        return save(fig, path, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", record)
+    out, _ = failing
+    args = ["sweep-report", str(out), "--out", str(tmp_path), "--x", "controller.lam1",
+            "--y", "simulation.dt", "--formats", "svg"]  # fmt: skip
+    assert cli.main(args) == 0
+    figures = [p.name for p in tmp_path.iterdir() if p.suffix in (".png", ".pdf", ".svg")]
+    assert figures and all(name.endswith(".svg") for name in figures)
+    expected = (sweep_report._label("controller.lam1"), sweep_report._label("simulation.dt"))
+    assert ("heatmap_settling", *expected) in labels, labels
+
+
+def test_sweep_batch_size_sets_the_runs_per_part(tmp_path):
+    path = tmp_path / "four.toml"
+    path.write_text(
+        f'name = "four"\nbase = "{PAPER}"\n[overrides]\n"simulation.t_end" = 0.5\n'
+        '[[axes]]\npath = "delays"\nvalues = [0.1, 0.2, 0.3, 0.4]\n'
+    )
+    for size, parts in ((1, 4), (2, 2)):
+        out = tmp_path / f"b{size}"
+        p = flexsync("sweep", path, "--out", out, "--workers", "1", "--batch-size", size, "--json")
+        assert p.returncode == 0, p.stderr
+        assert json.loads(p.stdout)["done"] == 4
+        assert len(list((out / "parts").glob("part-*.parquet"))) == parts

@@ -33,12 +33,15 @@ class Stages:
         Show anything at all (the caller passes ``not quiet and stdout is a terminal``).
     delay : float
         Seconds before the display appears, so that short runs stay silent [s].
+    console : rich.console.Console, optional
+        Where to draw it (default: standard output).
     """
 
-    def __init__(self, total: int, *, enabled: bool = True, delay: float = 1.0):
+    def __init__(self, total: int, *, enabled: bool = True, delay: float = 1.0, console=None):
         self.total = total
         self.enabled = enabled
         self.delay = delay
+        self.console = console
         self._progress = None
         self._task = None
         self._timer = None
@@ -66,7 +69,7 @@ class Stages:
             BarColumn(),
             MofNCompleteColumn(),
             TimeElapsedColumn(),
-            console=Console(file=sys.stdout),
+            console=self.console or Console(file=sys.stdout),
             transient=True,
         )
         self._task = self._progress.add_task(self._description, total=self.total)

@@ -941,7 +941,7 @@ def grown_ring(Hh, Th, Ch, Li, first, last):
     Th2 = np.zeros(B2)
     Ch2 = np.full(B2, -1, dtype=np.int64)
     for j in range(first, last + 1):
-        Hh2[j & (B2 - 1)] = Hh[j & (B - 1)]
+        _copy_into(Hh2[j & (B2 - 1)], Hh[j & (B - 1)])
         Th2[j & (B2 - 1)] = Th[j & (B - 1)]
         Ch2[j & (B2 - 1)] = Ch[j & (B - 1)]
     for cc in range(Li.shape[0]):

@@ -1,0 +1,62 @@
+"""Figures checked by their properties: units in the labels, one curve per robot and
+joint, legends inside the figure."""
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import pytest  # noqa: E402
+
+import flexsync as fs  # noqa: E402
+from flexsync import plots  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def paper_run():
+    return fs.simulate(fs.paper_scenario(0.5), t_end=4.0, save_every=10)
+
+
+def inside(fig, artist) -> bool:
+    fig.canvas.draw()
+    box = artist.get_window_extent(fig.canvas.get_renderer())
+    width, height = fig.canvas.get_width_height()
+    return box.x0 >= 0 and box.y0 >= 0 and box.x1 <= width and box.y1 <= height
+
+
+@pytest.mark.parametrize("name", sorted(plots.SIGNALS))
+def test_each_signal_has_its_unit_and_a_curve_per_robot(paper_run, name):
+    fig, ax = plt.subplots()
+    plots.plot_signal(paper_run, name, ax)
+    unit = plots.SIGNALS[name][1]
+    assert f"[{unit}]" in ax.get_ylabel() and "[s]" in ax.get_xlabel()
+    lines = ax.get_lines()
+    assert len(lines) == paper_run.q1.shape[1] * paper_run.q1.shape[2]
+    assert [line.get_label() for line in lines] == ["robot 1", "robot 2", "robot 3"]
+    assert len({line.get_color() for line in lines}) == len(lines)  # no shared style
+    plt.close(fig)
+
+
+def test_panels_have_a_legend_inside_the_figure(paper_run):
+    fig = plots.panels([(paper_run, "q1", "a"), (paper_run, "e1", "b")], degrees=True)
+    legend = fig.axes[0].get_legend()
+    assert legend is not None and len(legend.get_texts()) == 3 and inside(fig, legend)
+    plt.close(fig)
+
+
+def test_degrees_where_asked(paper_run):
+    fig, ax = plt.subplots()
+    plots.plot_signal(paper_run, "q1", ax, degrees=True)
+    assert "[deg]" in ax.get_ylabel()
+    lines = ax.get_lines()
+    assert lines[0].get_ydata()[0] == pytest.approx(25.0, abs=0.01)  # 0.4363 rad
+    plt.close(fig)
+
+
+def test_standard_figure_labels_every_axis_with_a_unit(paper_run):
+    fig = plots.standard_figure(paper_run)
+    for ax in fig.axes:
+        assert "[" in ax.get_ylabel() and "]" in ax.get_ylabel(), ax.get_ylabel()
+    legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+    assert legends and all(inside(fig, legend) for legend in legends)
+    plt.close(fig)
