@@ -344,3 +344,22 @@ def test_validate_checks_sweep_files_too(tmp_path, capsys):
     assert 'path = "delays"' in text
     assert cli.main(["validate", str(bad)]) == 2
     assert "valus" in capsys.readouterr().err
+
+
+def test_output_cut_short_by_the_reader_exits_quietly():
+    """`flexsync schema | head`: the reader closes the pipe early (a wide indent makes the
+    schema larger than the pipe's buffer)."""
+    cmd = [sys.executable, "-m", "flexsync.cli", "schema", "--indent", "60"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.read(100)
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 0 and err == ""
+
+
+def test_run_on_a_sweep_file_points_to_sweep(capsys):
+    sweep_file = EXAMPLES / "delay-sweep.toml"
+    assert cli.main(["run", str(sweep_file)]) == 2
+    err = capsys.readouterr().err
+    assert f"is a sweep file: run it with `flexsync sweep {sweep_file}`" in err
+    assert err.count("\n") == 1  # one line, not the schema errors of a scenario file

@@ -33,6 +33,10 @@ def test_stability_command_rejects_bad_delays(tmp_path):
     done = run_cli("stability", str(PAPER), "--delays", "5:0:x", "--out", str(tmp_path))
     assert done.returncode == 2
     assert "delays" in done.stderr and "Traceback" not in done.stderr
+    # A range too large to chart is refused before any work (it used to need 6.9 EiB).
+    huge = run_cli("stability", str(PAPER), "--delays", "0:1e9:1e-9", "--out", str(tmp_path))
+    assert huge.returncode == 2 and "Traceback" not in huge.stderr
+    assert "give 1e+18 delays, more than 10,000" in huge.stderr
 
 
 def test_compare_command_writes_table_and_figure(tmp_path):

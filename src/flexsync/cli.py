@@ -96,6 +96,8 @@ def _run(args: argparse.Namespace) -> int:
     from flexsync import files
     from flexsync.progress import Stages
 
+    if Path(args.file).is_file() and _is_sweep(files.load_document(args.file)):
+        raise UsageError(f"{args.file} is a sweep file: run it with `flexsync sweep {args.file}`")
     run = _load(args)
     out = Path(args.out) if args.out else Path("results") / Path(args.file).stem
     _check_out_dir(out)
@@ -958,6 +960,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # the reader went away (flexsync schema | head): stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
     except Exception as exc:
         from flexsync.files import ScenarioFileError
 

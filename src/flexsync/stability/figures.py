@@ -95,6 +95,10 @@ def plot_gain_map(values_a, values_b, rates, gain_a: str, gain_b: str, ax=None, 
     return ax
 
 
+#: The most delays a chart may take (each is one analysis, 0.1-10 s).
+MAX_CHART_DELAYS = 10_000
+
+
 def parse_delays(text: str) -> np.ndarray:
     """Delays from a command-line string [s]: ``"0:5:0.05"`` (start:stop:step, stop
     included), ``"0,0.5,2.5"`` or ``"2.5"``."""
@@ -108,10 +112,17 @@ def parse_delays(text: str) -> np.ndarray:
             start, stop, step = parts
             if not step > 0 or stop < start:
                 raise ValueError
-            count = int(math.floor((stop - start) / step + 1e-9)) + 1
+            count = math.floor((stop - start) / step + 1e-9) + 1
+            if count > MAX_CHART_DELAYS:
+                raise OverflowError(count)
             values = start + step * np.arange(count)
         else:
             values = np.array([float(p) for p in text.split(",")])
+    except OverflowError as exc:
+        raise ValueError(
+            f"delays {text!r} give {exc.args[0]:.3g} delays, more than {MAX_CHART_DELAYS:,} "
+            "(each is one spectral analysis): use a larger step"
+        ) from None
     except ValueError:
         raise ValueError(
             f"delays must be 'start:stop:step' (step > 0, stop >= start), 'a,b,c' or a "
