@@ -553,3 +553,19 @@ def test_sweep_batch_size_sets_the_runs_per_part(tmp_path):
         assert p.returncode == 0, p.stderr
         assert json.loads(p.stdout)["done"] == 4
         assert len(list((out / "parts").glob("part-*.parquet"))) == parts
+
+
+@pytest.mark.parametrize(
+    "address, message",
+    [
+        ("not a url", "scheduler 'not a url': expected an address like tcp://HOST:PORT"),
+        ("tcp://127.0.0.1:1", "cannot reach the Dask scheduler at tcp://127.0.0.1:1"),
+    ],
+)
+def test_a_bad_scheduler_is_refused_before_anything_is_written(
+    kill_sweep, tmp_path, capsys, address, message
+):
+    out = tmp_path / "s"
+    assert cli.main(["sweep", str(kill_sweep), "--out", str(out), "--scheduler", address]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()

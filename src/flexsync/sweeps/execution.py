@@ -179,6 +179,10 @@ def _connect(client=None, scheduler=None, workers=None):
     if scheduler is not None:
         try:
             c = Client(scheduler, timeout="20s")
+        except ValueError as exc:
+            raise SweepError(
+                f"scheduler {scheduler!r}: expected an address like tcp://HOST:PORT ({exc})"
+            ) from exc
         except (OSError, TimeoutError) as exc:
             raise SweepError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from exc
         try:
@@ -233,14 +237,21 @@ def run(
         int_at_least(workers, "workers")
     if batch_size is not None:
         int_at_least(batch_size, "batch_size")
-    store = Store(Path(out), plan)
+    with contextlib.ExitStack() as connection:
+        if client is None and scheduler is not None:  # reached before anything is written
+            client = connection.enter_context(_connect(scheduler=scheduler))
+        return _run_into(plan, Path(out), client, workers, batch_size, progress)
+
+
+def _run_into(plan, out: Path, client, workers, batch_size, progress) -> SweepStats:
+    store = Store(out, plan)
     done_before = store.open()
     stats = SweepStats(n_runs=plan.n_runs, skipped=int(done_before.size))
     started = time.time()
     try:
         pending = np.setdiff1d(np.arange(plan.n_runs), done_before)
         if pending.size:
-            with _connect(client, scheduler, workers) as c:
+            with _connect(client, None, workers) as c:
                 _execute(plan, store, c, pending, stats, batch_size, progress)
     finally:
         try:
