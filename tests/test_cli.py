@@ -363,3 +363,17 @@ def test_run_on_a_sweep_file_points_to_sweep(capsys):
     err = capsys.readouterr().err
     assert f"is a sweep file: run it with `flexsync sweep {sweep_file}`" in err
     assert err.count("\n") == 1  # one line, not the schema errors of a scenario file
+
+
+@pytest.mark.parametrize(
+    "command", [["run", str(PAPER)], ["reproduce"], ["compare", str(PAPER), "--t-end", "1"]]
+)
+def test_an_unwritable_out_is_refused_before_any_work(command, tmp_path, capsys):
+    """A folder that cannot be created (under /proc, or a 300-character name) exits 2
+    naming it, before the simulation; nothing is left behind."""
+    for out in (Path("/proc/flexsync-test"), tmp_path / ("x" * 300)):
+        assert cli.main([*command, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert f"--out {out}: cannot write there" in err
+        assert not os.path.exists(out)  # (Path.exists raises for a name too long)
+    assert list(tmp_path.iterdir()) == []

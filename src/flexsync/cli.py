@@ -9,9 +9,11 @@ Exit status: 0 success; 1 the simulation diverged or an unexpected error; 2 bad 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 from flexsync._atomic import atomic_write
@@ -32,6 +34,7 @@ class UsageError(Exception):
 def _reproduce(args: argparse.Namespace) -> int:
     from flexsync.reproduce import reproduce_paper
 
+    _check_out_dir(Path(args.out))
     out = reproduce_paper(args.out, t_end=args.t_end, dt=args.dt)
     print(f"Section V reproduced in {args.out}:")
     for path in out["files"]:
@@ -78,11 +81,26 @@ def _refuse_overwrite(paths: list[Path], force: bool) -> None:
 
 
 def _check_out_dir(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a folder")
-    above = next((p for p in out.parents if p.exists()), None)
-    if above is not None and not above.is_dir():
-        raise UsageError(f"--out {out}: {above} is a file, not a folder")
+    """Refuse an output folder that cannot hold files, before any work is done: it
+    exists as a file, lies below a file, or cannot be created or written (no leftovers:
+    folders made for the check are removed again)."""
+    missing = []
+    try:
+        if out.exists() and not out.is_dir():
+            raise UsageError(f"--out {out}: exists and is not a folder")
+        above = next((p for p in out.parents if p.exists()), None)
+        if above is not None and not above.is_dir():
+            raise UsageError(f"--out {out}: {above} is a file, not a folder")
+        missing = [p for p in (out, *out.parents) if not p.exists()]  # innermost first
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot write there ({exc.strerror or exc})") from exc
+    finally:
+        for p in missing:
+            with contextlib.suppress(OSError):
+                p.rmdir()
 
 
 def _check_positive(**options) -> None:
@@ -694,12 +712,12 @@ def _compare(args: argparse.Namespace) -> int:
     if unknown or not names:
         raise UsageError(f"--controllers: expected names from {sorted(known)}, got {unknown}")
     _check_positive(t_end=args.t_end)
+    out = Path(args.out or f"results/{Path(args.file).stem}-compare")
+    _check_out_dir(out)
     sim = dict(run.simulation)  # the file's solver and tolerances too
     if args.t_end is not None:
         sim["t_end"] = args.t_end
     runs = compare.compare(run.scenario, {n: known[n] for n in names}, **sim)
-    out = Path(args.out or f"results/{Path(args.file).stem}-compare")
-    _check_out_dir(out)
     written = compare.write_comparison(runs, out, title=run.scenario.name)
     print(compare.markdown_table(compare.comparison_table(runs), run.scenario.name))
     for p in written:
