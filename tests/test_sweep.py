@@ -4,6 +4,7 @@ lost workers, failure isolation, determinism, and the report."""
 from __future__ import annotations
 
 import json
+import shutil
 import math
 import os
 import re
@@ -569,3 +570,16 @@ def test_a_bad_scheduler_is_refused_before_anything_is_written(
     assert cli.main(["sweep", str(kill_sweep), "--out", str(out), "--scheduler", address]) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_damaged_part_is_named_with_the_remedy(failing, tmp_path, capsys):
+    """sweep-report (like sweep) on a folder with a truncated part: exit 2, one message
+    naming the part and what to do."""
+    out, _ = failing
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    part = sorted((copy / "parts").glob("part-*.parquet"))[0]
+    part.write_bytes(part.read_bytes()[:50])
+    assert cli.main(["sweep-report", str(copy), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert f"{part}: unreadable part" in err and "delete it to redo its runs" in err

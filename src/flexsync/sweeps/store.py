@@ -147,8 +147,6 @@ class Store:
         return self._clean_and_scan()
 
     def _clean_and_scan(self) -> np.ndarray:
-        import pyarrow.parquet as pq
-
         parts = self.out / PARTS
         for folder in (parts, self.out / _TRAJ):
             if folder.is_dir():
@@ -158,13 +156,7 @@ class Store:
         names = set()
         done = []
         for p in sorted(parts.glob("part-*.parquet")):
-            try:
-                runs = pq.read_table(p, columns=["run"]).column("run").to_numpy()
-            except Exception as exc:  # noqa: BLE001
-                raise SweepError(
-                    f"{p}: unreadable part ({type(exc).__name__}: {exc}); delete it to redo "
-                    "its runs"
-                ) from exc
+            runs = _read_part(p, columns=["run"]).column("run").to_numpy()
             names.add(p.name)
             done.append(runs)
         traj = self.out / _TRAJ
@@ -210,15 +202,27 @@ def _atomic(path: Path, write) -> Path:
     return path
 
 
+def _read_part(path: Path, **options):
+    """A stored part (``pyarrow.parquet.read_table`` options); a damaged one raises a
+    :class:`SweepError` that names it and the remedy."""
+    import pyarrow.parquet as pq
+
+    try:
+        return pq.read_table(path, **options)
+    except Exception as exc:  # noqa: BLE001 - any reader failure: a damaged part
+        raise SweepError(
+            f"{path}: unreadable part ({type(exc).__name__}: {exc}); delete it to redo its runs"
+        ) from exc
+
+
 def read_rows(out: str | os.PathLike):
     """One row per finished run, sorted by run: a :class:`pandas.DataFrame`."""
     import pandas as pd
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
     out = Path(out)
     read_manifest(out)
-    tables = [pq.read_table(p) for p in sorted((out / PARTS).glob("part-*.parquet"))]
+    tables = [_read_part(p) for p in sorted((out / PARTS).glob("part-*.parquet"))]
     if not tables:
         return pd.DataFrame(columns=["run", "status", "message", *METRICS])
     df = pa.concat_tables(tables).to_pandas()
@@ -228,7 +232,6 @@ def read_rows(out: str | os.PathLike):
 def read_trajectories(out: str | os.PathLike, runs: Sequence[int] | None = None):
     """The decimated trajectories (long format: run, t, agent, joint, signals)."""
     import pandas as pd
-    import pyarrow.parquet as pq
 
     out = Path(out)
     committed = {p.name for p in (out / PARTS).glob("part-*.parquet")}
@@ -236,7 +239,7 @@ def read_trajectories(out: str | os.PathLike, runs: Sequence[int] | None = None)
     for p in sorted((out / _TRAJ).glob("part-*.parquet")):
         if p.name in committed:
             filters = [("run", "in", list(runs))] if runs is not None else None
-            frames.append(pq.read_table(p, filters=filters).to_pandas())
+            frames.append(_read_part(p, filters=filters).to_pandas())
     if not frames:
         return pd.DataFrame(columns=["run", "t", "agent", "joint"])
     df = pd.concat(frames, ignore_index=True)
