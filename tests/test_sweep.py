@@ -4,10 +4,10 @@ lost workers, failure isolation, determinism, and the report."""
 from __future__ import annotations
 
 import json
-import shutil
 import math
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
