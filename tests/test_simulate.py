@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -299,3 +300,14 @@ def test_disagreement_is_the_largest_spread_over_joints():
     expected = np.ptp(twice["q1"], axis=1).max(axis=-1)
     np.testing.assert_array_equal(metrics.disagreement(two), expected)
     np.testing.assert_allclose(metrics.disagreement(two), 3 * metrics.disagreement(res))
+
+
+def test_the_api_and_scenario_files_share_one_step_limit():
+    """1.5e8 steps: refused by simulate and by file validation, each naming 1e+08."""
+    from flexsync import files
+
+    with pytest.raises(ValueError, match=r"1\.5e\+08 steps, more than 1e\+08"):
+        fs.simulate(fs.paper_scenario(0.5), t_end=1.5e5, dt=1e-3)
+    with pytest.raises(files.ScenarioFileError, match=r"1\.5e\+08 steps; at most 1e\+08"):
+        files.load(Path(fs.__file__).parent / "examples" / "paper.toml",
+                   overrides=["simulation.t_end=1.5e5"])  # fmt: skip

@@ -25,7 +25,6 @@ from flexsync.files.schema import (
     MAX_BREAKPOINT_WORK,
     MAX_JOINTS,
     MAX_RECORD_BYTES,
-    MAX_STEPS,
     PRESETS,
     RK4_LIMIT,
     ROBOT_KINDS,
@@ -40,7 +39,7 @@ from flexsync.files.schema import (
 from flexsync.network import Graph, resolve_delays
 from flexsync.scenario import Scenario
 from flexsync.simulate import default_discontinuity_order
-from flexsync.solvers.grid import check_output_times
+from flexsync.solvers.grid import MAX_STEPS, check_output_times
 
 
 class Problems:

@@ -31,7 +31,6 @@ FORMAT_VERSION = 1
 #: Limits that keep a valid file from asking for more than a machine has.
 MAX_AGENTS = 10_000
 MAX_JOINTS = 64
-MAX_STEPS = 100_000_000
 MAX_RECORD_BYTES = 8 * 2**30
 MAX_BREAKPOINT_WORK = 20_000_000
 #: ``dt * sqrt(K (1/I + 1/J))`` (the joint's spring mode) above this lies outside RK4's

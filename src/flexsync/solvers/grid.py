@@ -16,8 +16,9 @@ import numpy as np
 
 from flexsync._validation import int_at_least, positive_float
 
-#: Most steps (``t_end / dt``) a grid may have: 1.6 GB for its times alone.
-MAX_STEPS = 200_000_000
+#: Most steps (``t_end / dt``) a run may have (a grid's times alone take 0.8 GB): the
+#: API and scenario files share this one limit.
+MAX_STEPS = 100_000_000
 
 __all__ = ["TimeGrid", "make_grid", "breakpoints", "capped_breakpoints", "check_output_times"]
 
