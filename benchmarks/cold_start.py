@@ -56,18 +56,19 @@ FIRST_USE = {
     ),
 }
 
-# Speed cases: best wall time of ``repeat`` calls after one warm-up call.
+# Speed cases: the median wall time of ``repeat`` calls after one warm-up call (on a
+# shared machine the fastest of a few calls varies by 30 %, the median by a few).
 _SPEED = """
-import json, time, sys
+import json, statistics, time, sys
 sys.path.insert(0, {bench!r})
 import flexsync as fs
 from benchmarks import cases
 sc = {scenario}
 run = lambda: fs.simulate(sc, {kwargs})
 run()
-best = min((lambda t: (run(), time.perf_counter() - t)[1])(time.perf_counter())
-           for _ in range({repeat}))
-print(json.dumps(dict(best=best)))
+times = [(lambda t: (run(), time.perf_counter() - t)[1])(time.perf_counter())
+         for _ in range({repeat})]
+print(json.dumps(dict(median=statistics.median(times))))
 """
 
 SPEED = {
