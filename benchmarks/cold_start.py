@@ -2,14 +2,15 @@
 
     python benchmarks/cold_start.py                     # cold-start table (about 3 minutes)
     python benchmarks/cold_start.py --baseline 02f4410  # and speed against that commit
+    python benchmarks/cold_start.py --baseline 02f4410 --no-cold  # speed only (~6 min)
 
 Every measurement runs in a fresh process. Cold figures use a new, empty numba cache
 (``NUMBA_CACHE_DIR`` in a temporary folder): ``flexsync reproduce`` from nothing (the
 kernels compile), then in that cache the first use of each other driver, as the
 seconds its first call takes beyond the same call warm. With ``--baseline REV`` the
 same speed cases run on this tree and on a ``git worktree`` of ``REV`` (each with its
-own cache, warmed first), in the same run, best of several repeats, and the table gives
-the ratios. Prints a Markdown table; installs nothing.
+own cache, warmed first), in the same run, the median of many repeats, and the table
+gives the ratios. Prints a Markdown table; installs nothing.
 """
 
 from __future__ import annotations
@@ -72,21 +73,21 @@ print(json.dumps(dict(median=statistics.median(times))))
 """
 
 SPEED = {
-    "paper, RK4 dt = 1 ms, 40 s": ("fs.paper_scenario(0.5)", "t_end=40.0, dt=1e-3", 7),
+    "paper, RK4 dt = 1 ms, 40 s": ("fs.paper_scenario(0.5)", "t_end=40.0, dt=1e-3", 41),
     "paper, ros34pw2 1e-6, 40 s": (
         "fs.paper_scenario(0.5)",
         "t_end=40.0, dt=0.5, solver='ros34pw2'",
-        15,
+        301,
     ),
     "ring N = 100, dp54 3e-6, 20 s": (
         "cases.ring_scenario(100)",
         "t_end=20.0, dt=1.0, solver='dp54', rtol=3e-6, atol=3e-6",
-        5,
+        41,
     ),
     "ring N = 10^5, dp54 1e-6, 20 s": (
         "cases.ring_scenario(100_000)",
         "t_end=20.0, dt=1.0, solver='dp54'",
-        2,
+        3,
     ),
 }
 
@@ -115,12 +116,12 @@ def cold(cache: Path) -> list[tuple[str, float, float]]:
 
 
 def speed(src: Path, cache: Path) -> dict[str, float]:
-    """Best run time [s] of each speed case with the flexsync of ``src``."""
+    """Median run time [s] of each speed case with the flexsync of ``src``."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), PYTHONPATH=str(src))
     times = {}
     for label, (scenario, kwargs, repeat) in SPEED.items():
         code = _SPEED.format(bench=str(ROOT), scenario=scenario, kwargs=kwargs, repeat=repeat)
-        times[label] = _python(code, env)[0]["best"]
+        times[label] = _python(code, env)[0]["median"]
         print(f"  {src}: {label}: {times[label]:.4g} s", file=sys.stderr, flush=True)
     return times
 
@@ -128,12 +129,14 @@ def speed(src: Path, cache: Path) -> dict[str, float]:
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--baseline", help="a commit to compare run speed against")
+    parser.add_argument("--no-cold", action="store_true", help="only the speed comparison")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        print("| cold start | s | warm s |\n|---|---|---|")
-        for what, s, warm in cold(tmp / "cold"):
-            print(f"| {what} | {s:.1f} | {warm:.3g} |")
+        if not args.no_cold:
+            print("| cold start | s | warm s |\n|---|---|---|")
+            for what, s, warm in cold(tmp / "cold"):
+                print(f"| {what} | {s:.1f} | {warm:.3g} |")
         if not args.baseline:
             return
         base = tmp / "baseline"
