@@ -6,8 +6,10 @@ as ``examples/arms.toml``): six two-link arms with their own parameters (+-20 %)
 nominal model with +-20 % errors in the link and motor inertias, per-agent Lambda_2,
 on a random strongly connected digraph with a random delay in [0.1, 1] s on each
 channel, under Proposition 2. The compiled arm kernel runs the default T_END = 12 s in
-under a second. Writes OUT (default docs/images/arms_consensus.png), an animation GIF
-(default docs/images/arms_consensus.gif) and prints the figures.
+under a second. Writes OUT (default results/arms/arms_consensus.png), an animation GIF
+(default results/arms/arms_consensus.gif) and prints the figures;
+``python examples/arms_demo.py 12 docs/images/arms_consensus.png
+docs/images/arms_consensus.gif`` refreshes the documentation's.
 """
 
 import sys
@@ -27,8 +29,8 @@ from flexsync.presets import arm_scenario  # noqa: E402
 
 def main(
     t_end: float = 12.0,
-    out: str = "docs/images/arms_consensus.png",
-    gif: str = "docs/images/arms_consensus.gif",
+    out: str = "results/arms/arms_consensus.png",
+    gif: str = "results/arms/arms_consensus.gif",
 ) -> dict:
     sc = arm_scenario(model_error=0.2, lam1=1.5)
     res = fs.simulate(sc, t_end=t_end, dt=1e-3, save_every=20)

@@ -2,7 +2,8 @@
 
 Run: python examples/compare_baselines.py [OUT]
 Delays 0, 0.05, 0.5 and 2.5 s, with Table I's stiffness and with K ten times smaller;
-40 s per run. Writes OUT/comparison.md (default docs/comparison.md) and prints it.
+40 s per run. Writes OUT/comparison.md (default results/comparison/comparison.md) and
+prints it; ``python examples/compare_baselines.py docs`` refreshes docs/comparison.md.
 """
 
 import sys
@@ -40,7 +41,7 @@ def study():
 
 
 if __name__ == "__main__":
-    out = Path(sys.argv[1] if len(sys.argv) > 1 else "docs")
+    out = Path(sys.argv[1] if len(sys.argv) > 1 else "results/comparison")
     out.mkdir(parents=True, exist_ok=True)
     text = study()
     (out / "comparison.md").write_text("# The paper's controller against baselines\n\n" + text)

@@ -158,6 +158,9 @@ def test_plot_and_info(tmp_path, capsys):
     assert "--force" in capsys.readouterr().err
     assert cli.main(["plot", str(out / "result.nc")]) == 0
     assert (out / "fig_standard.png").is_file()
+    # Right after run, plot redraws the figures beside the result (the first thing a
+    # user tries), with other signals or units.
+    assert cli.main(["plot", str(out / "result.nc"), "--radians"]) == 0
     p = flexsync("info", out / "result.nc")
     assert p.returncode == 0 and "paper, delay 0.5 s" in p.stdout and "success" in p.stdout
     capsys.readouterr()

@@ -89,3 +89,16 @@ def test_stability_command_can_skip_the_gain_map(tmp_path):
     )
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "spectrum.png").exists() and not list(tmp_path.glob("gain_map.*"))
+
+
+def test_comparison_table_says_not_settled_instead_of_nan():
+    from flexsync import compare
+
+    nan = float("nan")
+    row = dict(controller="pd", status="success", final_disagreement_rad=0.149,
+               settling_time_2pct_s=nan, peak_effort_Nm=0.5, rms_effort_Nm=0.1,
+               peak_deflection_rad=0.01)  # fmt: skip
+    failed = dict(row, controller="rigid", status="diverged", final_disagreement_rad=nan)
+    text = compare.markdown_table([row, failed])
+    assert "| pd | success | 0.149 | not settled | 0.5 | 0.1 | 0.01 |" in text
+    assert "| rigid | diverged | - | - |" in text and "nan" not in text

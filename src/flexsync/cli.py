@@ -431,7 +431,8 @@ def _plot(args: argparse.Namespace) -> int:
     result, _ = _open_result(args.result)
     out = Path(args.out) if args.out else Path(args.result).parent
     _check_out_dir(out)
-    _refuse_overwrite(_figure_paths(out, names, formats), args.force)
+    # Beside the result, its figures are made from it: drawn again, nothing is lost.
+    _refuse_overwrite(_figure_paths(out, names, formats), args.force or args.out is None)
     out.mkdir(parents=True, exist_ok=True)
     paths = _figures(result, out, names, formats, not args.radians)
     for p in paths:
@@ -828,7 +829,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--formats", default="png", help="comma-separated: png, pdf, svg (default: png)"
     )
     plo.add_argument("--radians", action="store_true", help="angles in radians (default: degrees)")
-    plo.add_argument("--force", action="store_true", help="overwrite existing figures")
+    plo.add_argument(
+        "--force",
+        action="store_true",
+        help="overwrite existing figures in --out (beside the result they are always redrawn)",
+    )
     plo.set_defaults(func=_plot)
 
     ani = sub.add_parser(

@@ -104,9 +104,17 @@ def markdown_table(rows: list[dict], title: str = "") -> str:
     lines = [f"### {title}", ""] if title else []
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        lines.append(
-            f"| {r['controller']} | {r['status']} | {r['final_disagreement_rad']:.3g} | "
-            f"{r['settling_time_2pct_s']:.3g} | {r['peak_effort_Nm']:.3g} | "
-            f"{r['rms_effort_Nm']:.3g} | {r['peak_deflection_rad']:.3g} |"
-        )
+        settling = r["settling_time_2pct_s"]
+        cells = [
+            r["controller"], r["status"], _number(r["final_disagreement_rad"]),
+            "not settled" if r["status"] == "success" and np.isnan(settling) else _number(settling),
+            _number(r["peak_effort_Nm"]), _number(r["rms_effort_Nm"]),
+            _number(r["peak_deflection_rad"]),
+        ]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _number(value: float) -> str:
+    """A table cell: three significant digits, or a dash where there is no value."""
+    return "-" if np.isnan(value) else f"{value:.3g}"
