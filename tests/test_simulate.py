@@ -311,3 +311,17 @@ def test_the_api_and_scenario_files_share_one_step_limit():
     with pytest.raises(files.ScenarioFileError, match=r"1\.5e\+08 steps; at most 1e\+08"):
         files.load(Path(fs.__file__).parent / "examples" / "paper.toml",
                    overrides=["simulation.t_end=1.5e5"])  # fmt: skip
+
+
+def test_absurd_magnitudes_are_refused():
+    """blowup above 1e15 would let a diverging run end as 'success' (a loop grew to
+    6e179 rad under blowup = 1e308); an initial state beyond blowup cannot start."""
+    from flexsync import files
+
+    with pytest.raises(ValueError, match=r"blowup must be <= 1e\+15 .* got 1e\+308"):
+        fs.simulate(fs.paper_scenario(0.5), t_end=1.0, blowup=1e308)
+    with pytest.raises(ValueError, match=r"scenario\.q1_0: 1e\+300 lies beyond blowup = 1e\+06"):
+        fs.simulate(fs.paper_scenario(0.5, q1_0=[1e300, 0.0, 0.0]), t_end=1.0)
+    paper = Path(fs.__file__).parent / "examples" / "paper.toml"
+    with pytest.raises(files.ScenarioFileError, match="simulation.blowup"):
+        files.load(paper, overrides=["simulation.blowup=1e308"])

@@ -32,6 +32,9 @@ ADAPTIVE = ("bs32", "dp54", "ros34pw2")
 #: adaptive solvers.
 SOLVERS = ("rk4", "rk4-reference") + ADAPTIVE
 _ROW_NAMES = ("q1", "dq1", "q2", "dq2")
+#: The largest ``blowup`` (rad, rad/s): beyond it a diverging run could overflow to
+#: infinity between two checks and still end, so "success" would not mean "bounded".
+MAX_BLOWUP = 1e15
 
 
 def simulate(
@@ -86,7 +89,7 @@ def simulate(
         says which).
     blowup : float
         A state entry (angle, velocity, controller state) beyond this magnitude stops
-        the run as diverged.
+        the run as diverged; at most :data:`MAX_BLOWUP`, and above the initial state.
     throw : bool
         Raise :class:`~flexsync.result.SimulationError` on divergence (default);
         with ``False`` return the partial result with ``status="diverged"``.
@@ -100,6 +103,18 @@ def simulate(
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
     blowup = positive_float(blowup, "blowup")
+    if blowup > MAX_BLOWUP:
+        raise ValueError(
+            f"blowup must be <= {MAX_BLOWUP:g} (no robot's state is larger; beyond it a "
+            f"diverging run can overflow and still end), got {blowup:g}"
+        )
+    for name in ("q1_0", "q2_0", "dq1_0", "dq2_0"):
+        value = getattr(scenario, name)
+        if value is not None and not np.abs(value).max() <= blowup:
+            raise ValueError(
+                f"scenario.{name}: {np.abs(value).max():g} lies beyond blowup = {blowup:g}, "
+                "where a run stops as diverged"
+            )
     problem = solver_problem(scenario, solver)
     if problem is not None:
         raise ValueError(problem)

@@ -719,8 +719,9 @@ class SimulationSpec(_Section):
     discontinuity_order: Annotated[StrictInt, Field(ge=0, le=10)] | None = None
     """Steps land on sums of up to this many delays; default 3 for RK4 (keeps its fourth
     order), the method's order for the adaptive solvers (as flexsync.simulate)."""
-    blowup: Positive = 1e6
-    """A state entry beyond this magnitude stops the run as diverged."""
+    blowup: _number(gt=0, le=1e15) = 1e6
+    """A state entry beyond this magnitude stops the run as diverged (at most 1e15, as
+    flexsync.simulate)."""
     rtol: NonNegative = 1e-6
     """Relative tolerance of the adaptive solvers bs32, dp54, ros34pw2 (RK4 ignores it)."""
     atol: Positive = 1e-6
