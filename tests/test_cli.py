@@ -51,7 +51,13 @@ def test_run_writes_everything_and_repeats_bit_for_bit(tmp_path, capsys):
         "fig_e1.png",
         "fig_tracking.png",
     }
-    assert {f.name for f in out.iterdir()} == names
+    assert {f.name for f in out.iterdir() if not f.name.startswith(".")} == names
+    # hidden: the folder's lock and the record of what the run wrote
+    assert {f.name for f in out.iterdir() if f.name.startswith(".")} == {
+        ".lock",
+        ".flexsync-run.json",
+    }
+    assert set(json.loads((out / ".flexsync-run.json").read_text())) == names
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["final_disagreement_rad"] == summary["final_disagreement_rad"]
     with xr.open_dataset(out / "result.nc") as ds:
@@ -380,3 +386,54 @@ def test_an_unwritable_out_is_refused_before_any_work(command, tmp_path, capsys)
         assert f"--out {out}: cannot write there" in err
         assert not os.path.exists(out)  # (Path.exists raises for a name too long)
     assert list(tmp_path.iterdir()) == []
+
+
+def run_args(out, *extra):
+    return ["run", str(PAPER), "--out", str(out), "--quiet", "--set", "simulation.t_end=0.3",
+            *extra]  # fmt: skip
+
+
+def test_a_second_command_writing_to_the_same_folder_is_refused(tmp_path, capsys):
+    from flexsync._atomic import FolderLock
+
+    out = tmp_path / "run"
+    out.mkdir()
+    with FolderLock(out):  # as a run (or a sweep) in another process holds it
+        assert cli.main(run_args(out)) == 2
+        assert "another flexsync command is writing there" in capsys.readouterr().err
+    assert [p.name for p in out.iterdir()] == [".lock"]
+    assert cli.main(run_args(out)) == 0
+
+
+def test_temporaries_of_a_killed_writer_are_removed_by_the_next_run(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    out.mkdir()
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()  # a pid that no longer runs
+    stale = out / f".result.csv.{dead.pid}.part"
+    stale.write_bytes(b"x" * 1000)
+    live = out / f".notes.txt.{os.getpid()}.part"  # a writer still running: kept
+    live.write_text("busy")
+    renamed = []
+    replace = os.replace
+
+    def record(src, dst):
+        renamed.append(Path(src).name)
+        return replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", record)
+    assert cli.main(run_args(out, "--set", "output.csv=true", "--set", "output.figures=[]")) == 0
+    assert not stale.exists() and live.exists()
+    # each output written under one temporary name (result.csv's was doubled before)
+    assert ".result.csv" in {name.split(".part")[0].rsplit(".", 1)[0] for name in renamed}
+    assert all(name.count(".part") == 1 for name in renamed), renamed
+
+
+def test_force_replaces_exactly_what_the_previous_run_wrote(tmp_path):
+    out = tmp_path / "run"
+    assert cli.main(run_args(out, "--set", 'output.figures=["q1", "e1"]')) == 0
+    (out / "notes.txt").write_text("mine")
+    assert (out / "fig_e1.png").exists()
+    assert cli.main(run_args(out, "--set", 'output.figures=["q1"]', "--force")) == 0
+    assert not (out / "fig_e1.png").exists()  # the previous run's, no longer asked for
+    assert (out / "fig_q1.png").exists() and (out / "notes.txt").read_text() == "mine"

@@ -12,11 +12,12 @@ import argparse
 import contextlib
 import json
 import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
 
-from flexsync._atomic import atomic_write
+from flexsync._atomic import FolderLock, atomic_write, remove_leftovers
 
 __all__ = ["main", "build_parser", "UsageError"]
 
@@ -112,13 +113,34 @@ def _check_positive(**options) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from flexsync import files
-    from flexsync.progress import Stages
 
     if Path(args.file).is_file() and _is_sweep(files.load_document(args.file)):
         raise UsageError(f"{args.file} is a sweep file: run it with `flexsync sweep {args.file}`")
     run = _load(args)
     out = Path(args.out) if args.out else Path("results") / Path(args.file).stem
     _check_out_dir(out)
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        with FolderLock(out):
+            return _run_into(args, run, out)
+    except BlockingIOError:
+        raise UsageError(f"--out {out}: another flexsync command is writing there") from None
+    finally:  # a folder made for a run that wrote nothing goes again
+        if created and {p.name for p in out.iterdir()} <= {FolderLock.NAME}:
+            shutil.rmtree(out)
+
+
+#: The files a run wrote into its folder, by name (what --force may replace).
+_WRITTEN = ".flexsync-run.json"
+
+
+def _run_into(args: argparse.Namespace, run, out: Path) -> int:
+    """``flexsync run`` into ``out``, which this process has locked."""
+    from flexsync import files
+    from flexsync.progress import Stages
+
+    remove_leftovers(out)
     planned = _planned(out, run.output)
     _refuse_overwrite(planned, args.force)
     show = not (args.quiet or args.json) and sys.stdout.isatty()
@@ -137,6 +159,7 @@ def _run(args: argparse.Namespace) -> int:
             ) from exc
         progress.advance()
         written = _write_outputs(result, run, out, args.set or [], progress)
+    _record_outputs(out, written, replace=args.force)
     summary = _summary(result, run, written)
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -149,17 +172,24 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _write_outputs(result, run, out: Path, overrides, progress) -> list[Path]:
-    output = run.output
-    created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
     written = []
-    try:
-        _write_each(result, run, out, overrides, progress, output, written)
-    except BaseException:
-        if created and not any(out.iterdir()):
-            out.rmdir()
-        raise
+    _write_each(result, run, out, overrides, progress, run.output, written)
     return written
+
+
+def _record_outputs(out: Path, written: list[Path], *, replace: bool) -> None:
+    """Record the files of ``out`` that runs wrote. With ``replace`` (``--force``) the
+    outputs of the runs before that this one did not write again (a figure no longer
+    asked for) are removed, and never another file; else they are kept."""
+    record = out / _WRITTEN
+    names = {p.name for p in written}
+    before = set(json.loads(record.read_text())) if record.exists() else set()
+    if replace:
+        for name in before - names:
+            (out / name).unlink(missing_ok=True)
+    else:
+        names |= {name for name in before if (out / name).exists()}
+    atomic_write(record, lambda tmp: tmp.write_text(json.dumps(sorted(names))))
 
 
 def _write_each(result, run, out, overrides, progress, output, written) -> None:
@@ -185,7 +215,7 @@ def _write_each(result, run, out, overrides, progress, output, written) -> None:
         progress.advance()
     if output.csv:
         progress.stage("writing result.csv")
-        written.append(atomic_write(out / "result.csv", lambda tmp: _csv(result, tmp)))
+        written.append(result.to_csv(out / "result.csv"))
         progress.advance()
     if output.figures:
         written += _figures(
@@ -202,10 +232,6 @@ def _header(run, overrides) -> str:
             f"From {run.source}" + (f" with --set {' '.join(overrides)}" if overrides else "")
         )
     return "\n".join(lines)
-
-
-def _csv(result, tmp: Path) -> None:
-    result.to_csv(tmp)
 
 
 def _figures(result, out: Path, figures, formats, degrees: bool, *, progress=None) -> list[Path]:

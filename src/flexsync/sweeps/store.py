@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from flexsync import files
+from flexsync._atomic import FolderLock
 from flexsync.sweeps.definition import Sweep, canonical_json, infer_type
 from flexsync.sweeps.errors import SweepError
 from flexsync.sweeps.spec import FORMAT_VERSION, METRICS, SCENARIO_COLUMNS
@@ -109,8 +110,6 @@ class Store:
 
     def open(self) -> np.ndarray:
         """Lock the folder, check or write the manifest, clean up; the finished runs."""
-        import fcntl
-
         out = self.out
         if out.exists() and not out.is_dir():
             raise SweepError(f"--out {out}: exists and is not a folder")
@@ -120,13 +119,10 @@ class Store:
                 "choose a new or empty folder"
             )
         out.mkdir(parents=True, exist_ok=True)
-        self._lock = open(out / ".lock", "a+")  # noqa: SIM115 - held until close()
         try:
-            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            self._lock = FolderLock(out).acquire()
         except BlockingIOError:
-            self._lock.close()
-            self._lock = None
-            raise SweepError(f"{out}: another flexsync sweep is writing to this folder") from None
+            raise SweepError(f"{out}: another flexsync command is writing to this folder") from None
         manifest = out / _MANIFEST
         if manifest.exists():
             old = json.loads(manifest.read_text(encoding="utf-8"))
@@ -186,7 +182,7 @@ class Store:
 
     def close(self) -> None:
         if self._lock is not None:
-            self._lock.close()
+            self._lock.release()
             self._lock = None
 
 
