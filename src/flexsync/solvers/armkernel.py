@@ -31,8 +31,9 @@ forms of those functions: each block keeps one work array of its own
 and reads the results from its rows, with no allocation and two array arguments per
 call; the loops over agents hand no helper the shared arrays, whose reference counts
 all threads would otherwise fight over. (With the array-taking forms a step was
-1.4-1.6x slower.) numba's cache does not see edits in those modules:
-after changing them delete ``src/flexsync/**/__pycache__/*.nbi`` and ``*.nbc``.
+1.4-1.6x slower.) The driver is compiled serial or parallel and cached as
+:mod:`flexsync.solvers.compiled` describes; its cache entries carry a hash of those
+modules' sources, so an edit there compiles afresh.
 """
 
 from __future__ import annotations
@@ -415,50 +416,58 @@ def _arm_driver(parallel: bool):
         for k in range(n_nodes):
             first = max(0, k - B + 2)
             slot = k & mask
-            if k > 0:
-                # Stages 2-4 of the step from node k - 1 (stage 1 is that node's derivative).
-                h = times[k] - times[k - 1]
-                acoef[0] = 0.5 * h
-                acoef[1] = 0.5 * h
-                acoef[2] = h
-                for m in range(1, 4):
-                    if m < 3:
-                        _locate(times[k - 1] + h / 2, _MID, first, k - 1, mask, Th, Ch,
-                                cls_delay, tol, Li, Lc)  # fmt: skip
-                    else:
-                        _locate(times[k], _END, first, k - 1, mask, Th, Ch, cls_delay, tol, Li,
-                                Lc)  # fmt: skip
-                    _evaluate(
-                        parallel, nblk, X, S, K, m - 1, m, acoef, m, sig, False, J, -1, Hh, DJm,
-                        Li, Lc, net, Pp, Pm, G, past, deg, flags,
-                    )  # fmt: skip
-                n_rhs += 3
-                if parallel:
-                    n_bad = _rk4_update_parallel(nblk, X_rows, K_rows, h, blowup)
-                else:
-                    n_bad = _rk4_update_block(0, N, X_rows, K_rows, h, blowup)
-                if n_bad > 0:
-                    return k, _first_bad(X, blowup), n_rhs, n_rec
-                if node_class[k] >= 0:
-                    # Received jets jump here: the left-hand derivative, and from it the left
-                    # rates of the receivers' jets, kept for the channels of that delay.
-                    _locate(times[k], _END, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
-                    _evaluate(
-                        parallel, nblk, X, S, K, 0, 0, acoef, 4, sig, False, J, -1, Hh, DJm, Li,
-                        Lc, net, Pp, Pm, G, past, deg, flags,
-                    )  # fmt: skip
-                    n_rhs += 1
-                    _left_rates(node_class[k], S, K, 4, DJm, net, receivers, Pm)
-            # The node: its derivative (stage 1 of the next step), signals, history.
+            h = times[k] - times[k - 1] if k > 0 else 0.0
             want = n_rec < record.shape[0] and record[n_rec] == k
-            _locate(times[k], _START, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
-            Th[slot] = times[k]
-            Ch[slot] = node_class[k]
-            _evaluate(
-                parallel, nblk, X, S, K, 0, 0, acoef, 0, sig, want, J, slot, Hh, DJm, Li, Lc,
-                net, Pp, Pm, G, past, deg, flags,
-            )  # fmt: skip
-            n_rhs += 1
+            # Evaluations at this node: stages 2-4 of the step from node k - 1 (jobs 1-3;
+            # stage 1 is that node's derivative), the left-hand derivative where received
+            # jets jump (job 4), the node itself (job 5). One call site keeps the inlined
+            # evaluation, and the parallel variant's regions, single.
+            job = 1 if k > 0 else 5
+            while job <= 5:
+                if job == 4 and node_class[k] < 0:
+                    job = 5
+                m0 = 0
+                ns = 0
+                ko = 0
+                node_slot = -1
+                ts = times[k]
+                side = _START
+                if job <= 3:
+                    acoef[job - 1] = 0.5 * h if job < 3 else h
+                    if job < 3:
+                        ts = times[k - 1] + h / 2
+                        side = _MID
+                    else:
+                        side = _END
+                    m0 = job - 1
+                    ns = job
+                    ko = job
+                elif job == 4:
+                    side = _END
+                    ko = 4
+                else:
+                    node_slot = slot
+                _locate(ts, side, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
+                if job == 5:
+                    Th[slot] = times[k]
+                    Ch[slot] = node_class[k]
+                _evaluate(
+                    parallel, nblk, X, S, K, m0, ns, acoef, ko, sig, want and job == 5, J,
+                    node_slot, Hh, DJm, Li, Lc, net, Pp, Pm, G, past, deg, flags,
+                )  # fmt: skip
+                n_rhs += 1
+                if job == 3:
+                    if parallel:
+                        n_bad = _rk4_update_parallel(nblk, X_rows, K_rows, h, blowup)
+                    else:
+                        n_bad = _rk4_update_block(0, N, X_rows, K_rows, h, blowup)
+                    if n_bad > 0:
+                        return k, _first_bad(X, blowup), n_rhs, n_rec
+                elif job == 4:
+                    # The left rates of the receivers' jets, kept for the channels of that
+                    # delay.
+                    _left_rates(node_class[k], S, K, 4, DJm, net, receivers, Pm)
+                job += 1
             if want:
                 for i in range(N):  # one slab per state row and signal
                     for q in range(n):

@@ -74,9 +74,9 @@ DRIVERS: dict[str, nb.core.registry.CPUDispatcher] = {}
 #: About how long each driver takes to compile with an empty cache on a 2-core machine
 #: [s] (``benchmarks/cold_start.py``).
 COMPILE_SECONDS = {
-    "rk4": 15, "rk4-channels": 20, "rk4-parallel": 40, "explicit": 15,
-    "explicit-parallel": 35, "w-method": 20, "w-method-parallel": 40, "arms": 15,
-    "arms-parallel": 35,
+    "rk4": 15, "rk4-channels": 13, "rk4-parallel": 17, "explicit": 17,
+    "explicit-parallel": 15, "w-method": 25, "w-method-parallel": 29, "arms": 28,
+    "arms-parallel": 60,
 }  # fmt: skip
 
 

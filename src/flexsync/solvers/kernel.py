@@ -36,26 +36,29 @@ derivatives, its parameters (true plant, nominal model, gains, past jet, in-degr
 One stage function, :func:`_stage_block`, evaluates the right-hand side of a block of
 agents at the stage state ``x + sum_m a_m K[m]`` (formed on the fly), optionally
 stores the history node and accumulates the embedded error estimate. The fixed-step
-RK4 driver :func:`_run_rk4` and the adaptive embedded-pair driver
-:func:`_run_adaptive` (tableaux in :mod:`flexsync.solvers.adaptive`) call it once per
-stage on all agents or, for large networks, through :func:`_stage_parallel`, which
-gives each thread one block of agents for the whole stage. The adaptive driver takes
-constant delays only; so does the Rosenbrock-W driver of
-:mod:`flexsync.solvers.rosenbrock`, which uses the same stage function and shares the
-adaptive drivers' step control and history helpers defined here. Every compiled
-function is a distinct module-level function, so serial and parallel builds have
-separate cache entries. ``error_model="numpy"`` (no
+RK4 driver (:func:`_rk4_driver`) and the adaptive embedded-pair driver
+(:func:`_explicit_driver`, tableaux in :mod:`flexsync.solvers.adaptive`) call it once
+per stage on all agents or, in their parallel variants, through
+:func:`_stage_parallel`, which gives each thread one block of agents for the whole
+stage. The adaptive driver takes constant delays only; so does the Rosenbrock-W driver
+of :mod:`flexsync.solvers.rosenbrock`, which uses the same stage function and shares
+the adaptive drivers' step control and history helpers defined here. Each driver is
+compiled per variant (serial or parallel; RK4 with or without the lookups of
+non-constant channels), and only the drivers are cached
+(:mod:`flexsync.solvers.compiled`). The helpers are inlined before typing
+(``njit(inline="always")``): typed only where they are used, which made the first
+compile of the paper experiment six times faster. ``error_model="numpy"`` (no
 division checks) lets numba prune reference counting from the inner loops. numba also
 prunes the counting of the arrays an inlined stage function is handed only if every
 call in its body is inlined too: so the drivers, not inline wrappers, dispatch to the
-parallel builds, and the physics is inlined (calls with fewer than 30 arguments; more
+parallel passes, and the physics is inlined (calls with fewer than 30 arguments; more
 would be passed as ``*args``, which numba does not inline). A stray call there costs
 32 atomic operations per stage (39 % of the paper experiment's time, measured).
 
 The physics is the elementwise code of :mod:`flexsync.robots`,
 :mod:`flexsync.controllers.paper` and :func:`flexsync.closedloop.agent_dynamics`,
-compiled here, never rewritten. numba's cache does not see edits in those modules:
-after changing them delete ``src/flexsync/**/__pycache__/*.nbi`` and ``*.nbc``.
+compiled here, never rewritten. The drivers' cache entries carry a hash of those
+modules' sources, so an edit there compiles afresh.
 """
 
 from __future__ import annotations
