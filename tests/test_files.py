@@ -888,3 +888,15 @@ def test_controller_and_channel_errors(changes, path, words):
     with pytest.raises(files.ScenarioFileError) as info:
         files.derive(base, changes)
     assert any(i.path == path and words in i.message for i in info.value.issues), info.value
+
+
+def test_an_empty_override_and_a_byte_order_mark_are_named(tmp_path):
+    """--set '' is blamed on the override (not the file); a BOM on itself, not as an
+    'Invalid statement'."""
+    with pytest.raises(files.ScenarioFileError) as info:
+        files.load(EXAMPLES / "paper.toml", overrides=[""])
+    assert info.value.report().splitlines()[-1].strip().startswith("--set '': expected KEY=VALUE")
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b"\xef\xbb\xbf" + (EXAMPLES / "paper.toml").read_bytes())
+    with pytest.raises(files.ScenarioFileError, match="byte-order mark"):
+        files.load(bom)

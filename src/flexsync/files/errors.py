@@ -32,8 +32,8 @@ class Issue:
 
     def format(self, source: str | None = None) -> str:
         """``source:line: path: message``, as compilers print it."""
-        if self.origin:
-            where = f"--set {self.origin}"
+        if self.origin is not None:  # an override, even an empty one
+            where = f"--set {self.origin!r}" if not self.origin else f"--set {self.origin}"
         else:
             where = source or "<scenario>"
             if self.line is not None:
