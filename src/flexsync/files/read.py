@@ -241,10 +241,8 @@ def _read_text(path) -> str:
             [Issue("", f"cannot read the file: {exc.strerror or exc}")], str(path)
         ) from None
     if data.startswith(b"\xef\xbb\xbf"):
-        raise ScenarioFileError(
-            [Issue("", "starts with a UTF-8 byte-order mark (BOM), which TOML does not "
-                   "allow: save the file as UTF-8 without BOM")], str(path),
-        ) from None  # fmt: skip
+        bom = "starts with a UTF-8 byte-order mark (BOM), which TOML does not allow"
+        raise ScenarioFileError([Issue("", f"{bom}: save it as UTF-8 without BOM")], str(path))
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
