@@ -188,7 +188,9 @@ def test_in_process_errors_of_plot_info_and_examples(tmp_path, capsys):
     assert cli.main(["run", str(PAPER), "--out", str(junk)]) == 2
     assert cli.main(["run", str(PAPER), "--set", "no-equals-sign"]) == 2
     err = capsys.readouterr().err
-    assert "not a flexsync result" in err and "speed" in err and "gif" in err
+    assert f"{junk}: not a NetCDF file (a result is the result.nc of flexsync run)" in err
+    assert "engine" not in err  # no backend hint of xarray's
+    assert "speed" in err and "gif" in err
     assert "no bundled example nope" in err and "not a folder" in err and "KEY=VALUE" in err
     assert "Traceback" not in err
     assert sorted(f.name for f in tmp_path.iterdir()) == ["junk.nc"]

@@ -427,6 +427,10 @@ def _open_result(path: str):
         raise UsageError(f"{path}: a folder, not a result file (result.nc)")
     if not p.is_file():
         raise UsageError(f"{path}: no such file")
+    with open(p, "rb") as f:
+        signature = f.read(8)
+    if not signature.startswith((b"CDF\x01", b"CDF\x02", b"\x89HDF\r\n\x1a\n")):
+        raise UsageError(f"{path}: not a NetCDF file (a result is the result.nc of flexsync run)")
     try:
         with xr.open_dataset(p) as ds:
             attrs = dict(ds.attrs)
