@@ -471,3 +471,24 @@ def test_consensus_modes_and_common_motion_carry_no_disagreement():
     assert mode_disagreement(v.ravel(), v.shape) == 0.0
     v[:, 0, 0] = [1.0, -1.0, 0.0]
     assert np.isclose(mode_disagreement(v.ravel(), v.shape), np.sqrt(2.0) / np.linalg.norm(v))
+
+
+def test_the_default_gain_map_is_centred_on_the_scenarios_gains():
+    """Its grid holds the scenario's own lam1 and b1 (b1 = 0.5 fell on a cell border)
+    and its axes read as the paper writes them."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from flexsync.stability import figures
+
+    sc = flexsync.paper_scenario(0.5)
+    gain_a, values_a, gain_b, values_b = figures._resolve_gain_grid(sc, None)
+    assert (gain_a, gain_b) == ("lam1", "b1") and values_a.size * values_b.size >= 30
+    assert np.isclose(values_a, 1.5, rtol=0, atol=1e-12).sum() == 1
+    assert np.isclose(values_b, 0.5, rtol=0, atol=1e-12).sum() == 1
+    fig, ax = plt.subplots()
+    figures.plot_gain_map(values_a, values_b, np.ones((6, 5)), gain_a, gain_b, ax)
+    assert (ax.get_ylabel(), ax.get_xlabel()) == (r"$\lambda_1$", r"$b_1$")
+    plt.close(fig)

@@ -90,9 +90,16 @@ def plot_gain_map(values_a, values_b, rates, gain_a: str, gain_b: str, ax=None, 
     if mark is not None:
         ax.plot([mark[1]], [mark[0]], "r+", ms=14, mew=2, label="scenario's gains")
         ax.legend(fontsize="small")
-    ax.set_xlabel(gain_b)
-    ax.set_ylabel(gain_a)
+    ax.set_xlabel(GAIN_LABELS.get(gain_b, gain_b))
+    ax.set_ylabel(GAIN_LABELS.get(gain_a, gain_a))
     return ax
+
+
+#: How the paper writes each gain, for axis labels.
+GAIN_LABELS = {
+    "lam1": r"$\lambda_1$", "lam2": r"$\Lambda_2$", "kd1": r"$K_{d1}$", "kd2": r"$K_{d2}$",
+    "b1": r"$b_1$", "b2": r"$b_2$", "c_hat": r"$\hat c$",
+}  # fmt: skip
 
 
 #: The most delays a chart may take (each is one analysis, 0.1-10 s).
@@ -144,7 +151,14 @@ def _resolve_gain_grid(scenario: Scenario, gains):
         if "lam1" not in scenario.gains:  # not the paper's law: no default map
             return False
         second = "b1" if getattr(scenario.controller, "proposition", 2) == 2 else "kd1"
-        return ("lam1", np.linspace(0.5, 3.0, 6), second, np.linspace(0.0, 1.0, 6))
+        # Grids through the scenario's own gains (a cell centred on them): lam1 from a
+        # third to twice its value, the second gain from 0 to twice.
+        lam1 = float(np.mean(scenario.gains["lam1"]))
+        own = float(np.mean(scenario.gains[second]))
+        return (
+            "lam1", lam1 * np.linspace(1 / 3, 2.0, 6),
+            second, (own if own > 0 else 0.5) * np.linspace(0.0, 2.0, 5),
+        )  # fmt: skip
     if not (isinstance(gains, tuple | list) and len(gains) == 4):
         raise ValueError(
             f"gains must be (gain_a, values_a, gain_b, values_b), None or False, got {gains!r}"
