@@ -583,3 +583,15 @@ def test_a_damaged_part_is_named_with_the_remedy(failing, tmp_path, capsys):
     assert cli.main(["sweep-report", str(copy), "--out", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err
     assert f"{part}: unreadable part" in err and "delete it to redo its runs" in err
+
+
+def test_settling_medians_count_unsettled_runs_as_longer():
+    """Three of five runs settled at 150, 180 and 190 s, two never within 200 s: the
+    median is 190 s (the runs that did not settle are longer), not 180 s; with three of
+    five unsettled it is 'not settled'."""
+    from flexsync.sweep_report import censored_median
+
+    nan = float("nan")
+    assert censored_median([150.0, nan, 180.0, nan, 190.0]) == 190.0
+    assert censored_median([150.0, nan, nan, nan, 190.0]) == float("inf")
+    assert np.isnan(censored_median([]))

@@ -58,6 +58,14 @@ def _numeric_columns(rows, manifest) -> list[str]:
     return cols
 
 
+def censored_median(settling) -> float:
+    """Median settling time [s] with the runs that never settled counted as longer than
+    any that did (censored at the end of their run): ``inf`` when more than half never
+    settled, ``nan`` for no run."""
+    values = np.asarray(settling, float)
+    return float(np.median(np.where(np.isnan(values), np.inf, values))) if values.size else np.nan
+
+
 def _delay_column(rows, manifest, numeric) -> str | None:
     params = manifest["parameters"]
     for c in ("delays", "delays.value"):
@@ -88,10 +96,15 @@ def summary_text(rows, manifest) -> tuple[str, dict]:
         for m in ("settling_time_s", "final_disagreement_rad", "peak_effort_Nm", "wall_s"):
             v = ok[m].dropna()
             if len(v):
+                med = censored_median(ok[m]) if m == "settling_time_s" else v.median()
+                shown = "not settled" if math.isinf(med) else f"{med:.4g}"
                 table.append(
-                    f"  {m:<24} min {v.min():<10.4g} median {v.median():<10.4g} "
-                    f"max {v.max():<10.4g}"
+                    f"  {m:<24} min {v.min():<10.4g} median {shown:<10} max {v.max():<10.4g}"
                 )
+        lines.append(
+            "  (the settling median counts the runs that did not settle as longer than "
+            "any that did)"
+        )
         lines += ["metrics of the successful runs:"] + table
     bad = rows[rows["status"] != "success"]
     if len(bad):
@@ -112,7 +125,7 @@ def summary_text(rows, manifest) -> tuple[str, dict]:
                 "runs": g.size(),
                 "success": g["status"].apply(lambda s: int((s == "success").sum())),
                 "settled": g["settling_time_s"].apply(lambda s: int(s.notna().sum())),
-                "settling_median_s": g["settling_time_s"].median(),
+                "settling_median_s": g["settling_time_s"].apply(censored_median),
                 "settling_max_s": g["settling_time_s"].max(),
                 "final_disagreement_median_rad": g["final_disagreement_rad"].median(),
             }
@@ -209,11 +222,14 @@ def _delay_figure(rows, delay, group, plt):
         else:
             ax.scatter(ok[delay], ok[metric], s=8, alpha=0.5, color="tab:blue", label="runs")
             centres, idx, _ = _cells(ok[delay], max_cells=25)
-            med = [
-                np.nanmedian(ok[metric].to_numpy(float)[idx == i]) if np.any(idx == i) else np.nan
-                for i in range(centres.size)
-            ]
-            ax.plot(centres, med, color="black", lw=2, label="median")
+            values = ok[metric].to_numpy(float)
+            middle = censored_median if metric == "settling_time_s" else np.nanmedian
+            med = np.array(
+                [middle(values[idx == i]) if np.any(idx == i) else np.nan
+                 for i in range(centres.size)]
+            )  # fmt: skip
+            ax.plot(centres, np.where(np.isinf(med), np.nan, med), color="black", lw=2,
+                    label="median (unsettled: longer)")  # fmt: skip
             ax.legend(fontsize=8)
         ax.set_xlabel(_label(delay))
         ax.set_ylabel(_label(metric))
