@@ -192,10 +192,12 @@ def test_without_delays_and_with_a_long_delay(solver):
 
 @pytest.mark.parametrize("solver", ["bs32", "ros34pw2"])
 def test_divergence_names_time_and_agent(solver):
+    """A bound just above the initial angles (0.4363 rad): the motors' first swing leaves
+    it."""
     sc = fs.paper_scenario(0.5)
     with pytest.raises(fs.SimulationError, match=r"diverged at t = [\d.e-]+ s: agent \d"):
-        fs.simulate(sc, t_end=5.0, dt=0.1, solver=solver, blowup=0.3)
-    res = fs.simulate(sc, t_end=5.0, dt=0.1, solver=solver, blowup=0.3, throw=False)
+        fs.simulate(sc, t_end=5.0, dt=0.1, solver=solver, blowup=0.5)
+    res = fs.simulate(sc, t_end=5.0, dt=0.1, solver=solver, blowup=0.5, throw=False)
     assert res.status == "diverged" and res.t[-1] < 5.0
     assert "dt too large" not in res.message  # the solver chose its steps
 
