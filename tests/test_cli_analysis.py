@@ -21,6 +21,12 @@ def run_cli(*args):
 def test_stability_command_writes_the_report(tmp_path):
     done = run_cli("stability", str(PAPER), "--delays", "0:1:0.5", "--out", str(tmp_path))
     assert done.returncode == 0, done.stderr
+    # what matters, printed before the file names
+    assert (
+        "delays 0.5 s: stable; convergence rate 1.394 1/s (2 % in 2.81 s), dominant root "
+        "-1.394 +- 0.3994i" in done.stdout
+    )
+    assert "delay margin" in done.stdout
     report = json.loads((tmp_path / "stability.json").read_text())
     # The decay fitted from a long simulation at 0.5 s is 1.3932 1/s (docs/stability.md;
     # test_stability checks the fit): the spectrum's 1.3938 is 0.04 % above it.

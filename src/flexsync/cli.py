@@ -726,10 +726,30 @@ def _stability(args: argparse.Namespace) -> int:
     if args.json:
         print(Path(paths["summary_json"]).read_text())
     else:
+        print(_stability_text(json.loads(Path(paths["summary_json"]).read_text())))
         print(f"stability of {run.scenario.name} written to {out}:")
         for p in paths.values():
             print(f"  {p}")
     return EXIT_OK
+
+
+def _stability_text(summary: dict) -> str:
+    """The figures that matter of a stability summary, in three lines."""
+    r = summary["report"]
+    delays = ", ".join(f"{d:g}" for d in r["delays_s"]) or "none"
+    re, im = r["dominant_root"]
+    lines = [
+        f"delays {delays} s: {'stable' if r['stable'] else 'NOT stable'}; convergence rate "
+        f"{r['rate_per_s']:.4g} 1/s (2 % in {r['settling_time_2pct_s']:.3g} s), dominant "
+        f"root {re:.4g} {'+-' if im else '+'} {abs(im):.4g}i",
+    ]
+    margin = summary.get("delay_margin_s")
+    searched = summary.get("delay_margin_searched_up_to_s")
+    if margin is not None:
+        lines.append(f"delay margin (one delay on every channel): {margin:.4g} s")
+    elif searched is not None:
+        lines.append(f"delay margin: none found up to {searched:g} s")
+    return "\n".join(lines)
 
 
 def _compare(args: argparse.Namespace) -> int:
