@@ -45,9 +45,12 @@ def paper_run():
 
 
 def test_gif_of_the_paper_network(paper_run, tmp_path):
-    path = animation.animate(paper_run, tmp_path / "run.gif", fps=10, speed=1.0)
+    calls = []
+    path = animation.animate(paper_run, tmp_path / "run.gif", fps=10, speed=1.0,
+                             progress=lambda done, total: calls.append((done, total)))  # fmt: skip
     with Image.open(path) as im:
         assert im.n_frames == 11  # t = 0, 0.1, ..., 1.0 s
+    assert calls[-1] == (11, 11) and len(calls) >= 11  # one report per frame drawn
     assert [p.name for p in tmp_path.iterdir()] == ["run.gif"]  # no temporary file left
 
 

@@ -92,6 +92,7 @@ def animate(
     fps: float = 20.0,
     speed: float = 1.0,
     dpi: int = 80,
+    progress=None,
 ) -> Path:
     """Write an animation of ``result`` to ``path`` (``.gif`` or ``.mp4``).
 
@@ -110,6 +111,8 @@ def animate(
         Seconds of simulation per second of video.
     dpi : int
         Resolution of the frames.
+    progress : callable, optional
+        ``progress(done, total)`` after each frame drawn.
 
     Returns
     -------
@@ -171,7 +174,10 @@ def animate(
     movie = mpl_animation.FuncAnimation(fig, draw, frames=idx.size, blit=False)
 
     def write(tmp: Path) -> None:
-        movie.save(tmp, writer=writers[path.suffix], fps=fps, dpi=dpi)
+        movie.save(
+            tmp, writer=writers[path.suffix], fps=fps, dpi=dpi,
+            progress_callback=None if progress is None else lambda i, n: progress(i + 1, n),
+        )  # fmt: skip
 
     try:
         atomic_write(path, _with_suffix(write, path.suffix))

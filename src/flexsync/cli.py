@@ -485,7 +485,14 @@ def _animate(args: argparse.Namespace) -> int:
     if text and str(text).lstrip().startswith("#"):
         plant = files.loads(str(text)).scenario.plant  # the geometry of arms
     out.parent.mkdir(parents=True, exist_ok=True)
-    print(animation.animate(result, out, plant=plant, fps=args.fps, speed=args.speed))
+    from flexsync.progress import Stages
+
+    with Stages(1, enabled=sys.stdout.isatty()) as shown:
+        written = animation.animate(
+            result, out, plant=plant, fps=args.fps, speed=args.speed,
+            progress=lambda done, total: shown.stage("drawing frames", done=done, total=total),
+        )  # fmt: skip
+    print(written)
     return EXIT_OK
 
 
