@@ -900,3 +900,13 @@ def test_an_empty_override_and_a_byte_order_mark_are_named(tmp_path):
     bom.write_bytes(b"\xef\xbb\xbf" + (EXAMPLES / "paper.toml").read_bytes())
     with pytest.raises(files.ScenarioFileError, match="byte-order mark"):
         files.load(bom)
+
+
+def test_a_step_count_from_an_override_names_the_override():
+    """t_end = 1e12 from --set: the step count is reported at simulation.dt (where the
+    remedy is) but blamed on the override, not on a line of the file."""
+    with pytest.raises(files.ScenarioFileError) as info:
+        files.load(EXAMPLES / "paper.toml", overrides=["simulation.t_end=1e12"])
+    (issue,) = info.value.issues
+    assert issue.path == "simulation.dt" and issue.origin == "simulation.t_end=1e12"
+    assert issue.line is None and "1e+15 steps" in issue.message

@@ -22,6 +22,9 @@ class Issue:
         Where in the file, when known (1-based).
     origin : str or None
         The ``--set`` override that supplied the value, when one did.
+    related : tuple of str
+        Other fields the problem depends on (``t_end`` for a step count reported at
+        ``dt``): an override of one of them is named as its origin too.
     """
 
     path: str
@@ -29,6 +32,7 @@ class Issue:
     line: int | None = None
     column: int | None = None
     origin: str | None = None
+    related: tuple[str, ...] = ()
 
     def format(self, source: str | None = None) -> str:
         """``source:line: path: message``, as compilers print it."""

@@ -156,11 +156,13 @@ def from_document(
     lines = LineIndex(text) if text is not None else None
 
     def locate(issue: Issue) -> Issue:
+        fields = (issue.path, *issue.related)
         origin = next(
             (
                 o
                 for p, o in reversed(origins)
-                if issue.path == p or issue.path.startswith((p + ".", p + "["))
+                for f in fields
+                if f == p or f.startswith((p + ".", p + "["))
             ),
             None,
         )

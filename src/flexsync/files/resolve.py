@@ -48,8 +48,8 @@ class Problems:
         self.agents_from = "robots.n_agents"  # where the sizes came from, for messages
         self.joints_from = "robots.n_joints"
 
-    def add(self, path: str, message: str) -> None:
-        self.issues.append(Issue(path, message))
+    def add(self, path: str, message: str, related: tuple[str, ...] = ()) -> None:
+        self.issues.append(Issue(path, message, related=related))
 
     def stop_if_any(self) -> None:
         if self.issues:
@@ -769,6 +769,7 @@ def _check_simulation(sim: dict, scenario: Scenario, problems: Problems) -> None
         problems.add(
             "simulation.dt",
             f"t_end / dt = {steps:.3g} steps; at most {MAX_STEPS:.0e} (raise dt or lower t_end)",
+            related=("simulation.t_end",),
         )
         raise StopResolving
     records = steps / sim["save_every"] + 1 if times is None else len(times)
