@@ -195,7 +195,7 @@ def test_divergence_names_time_and_agent(solver):
     """A bound just above the initial angles (0.4363 rad): the motors' first swing leaves
     it."""
     sc = fs.paper_scenario(0.5)
-    with pytest.raises(fs.SimulationError, match=r"diverged at t = [\d.e-]+ s: agent \d"):
+    with pytest.raises(fs.SimulationError, match=r"diverged at t = [\d.e-]+ s: robot \d"):
         fs.simulate(sc, t_end=5.0, dt=0.1, solver=solver, blowup=0.5)
     res = fs.simulate(sc, t_end=5.0, dt=0.1, solver=solver, blowup=0.5, throw=False)
     assert res.status == "diverged" and res.t[-1] < 5.0
@@ -269,4 +269,5 @@ def test_a_solver_that_gives_up_names_where_the_error_is_largest(solver):
     assert res.status == "diverged"
     assert res.message.startswith("simulation stopped at t = ")
     assert "step size fell below its minimum" in res.message
-    assert res.message.endswith("the error estimate is largest at agent 1, joint 0, dq2)")
+    # robot 2 (index 1) is the stiff one; people count robots from 1
+    assert res.message.endswith("the error estimate is largest at robot 2, joint 1, dq2)")

@@ -153,7 +153,7 @@ def test_divergence_stops_like_the_reference(n_joints, delays, t_end, dt, blowup
     grid = _grid(sc, t_end, dt, 3, 1, "rk4")
     message = _to_result(sc, loop, grid, compiled, "rk4", 0.0).message
     assert message == _to_result(sc, loop, grid, reference, "rk4", 0.0).message
-    assert message.startswith(f"simulation diverged at t = {compiled[4]:.6g} s: agent ")
+    assert message.startswith(f"simulation diverged at t = {compiled[4]:.6g} s: robot ")
 
 
 def test_shapes_and_signals():

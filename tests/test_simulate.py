@@ -136,7 +136,7 @@ def test_bad_output_times_are_named(times, message, solver):
 def test_divergence_names_time_and_agent():
     # dt = 0.05 s is beyond RK4's stability for the stiffest joint (spring mode 93.5 rad/s).
     sc = fs.paper_scenario(0.0)
-    with pytest.raises(fs.SimulationError, match=r"diverged at t = [\d.]+ s: agent \d, joint 0"):
+    with pytest.raises(fs.SimulationError, match=r"diverged at t = [\d.]+ s: robot \d, joint 1"):
         fs.simulate(sc, t_end=10.0, dt=0.05)
     res = fs.simulate(sc, t_end=10.0, dt=0.05, throw=False)
     assert res.status == "diverged" and not res.ok

@@ -309,7 +309,7 @@ def _summary_text(s: dict, result, out: Path, written) -> str:
         ),
         (f"settling ({pct} %)", "not settled" if settle is None else f"{settle:.3g} s"),
         ("consensus value", f"{consensus} rad"),
-        ("peak |u|", f"{peaks[worst]:.3g} N m (agent {worst})"),
+        ("peak |u|", f"{peaks[worst]:.3g} N m (robot {worst + 1})"),
         ("final |eps|", f"{s['final_eps_norm']:.3g}"),
     ]
     width = max(len(k) for k, _ in rows)

@@ -341,12 +341,13 @@ def _integrate_reference(
 
 
 def _component(index: int, cl) -> str:
-    """``"agent a, joint j, dq2"``: an entry of the flat ``(N, rows, n)`` state."""
+    """``"robot i, joint j, dq2"`` (counted from 1, as the paper and the figures count
+    them): an entry of the flat ``(N, rows, n)`` state."""
     _, rows, joints = cl.x0.shape
     agent, rest = divmod(index, rows * joints)
     row, joint = divmod(rest, joints)
     what = _ROW_NAMES[row] if row < PLANT_ROWS else "controller state"
-    return f"agent {agent}, joint {joint}, {what}"
+    return f"robot {agent + 1}, joint {joint + 1}, {what}"
 
 
 def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
