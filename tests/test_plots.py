@@ -60,3 +60,25 @@ def test_standard_figure_labels_every_axis_with_a_unit(paper_run):
     legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
     assert legends and all(inside(fig, legend) for legend in legends)
     plt.close(fig)
+
+
+def test_many_robots_share_a_colour_map_not_a_legend():
+    """Twelve robots: no legend spilling below the axes, no colour used twice (robot 1
+    and robot 11 were both blue), a colour bar instead."""
+    res = fs.simulate(fs.ring_scenario(12, delay=0.5, seed=0), t_end=1.0, save_every=10)
+    fig = plots.panels([(res, "q1", "ring")])
+    ax = fig.axes[0]
+    colours = [tuple(line.get_color()) for line in ax.get_lines()]
+    assert len(colours) == 12 and len(set(colours)) == 12
+    assert ax.get_legend() is None
+    assert any(other.get_ylabel() == "robot" for other in fig.axes[1:])  # the colour bar
+    plt.close(fig)
+
+
+def test_joints_of_one_robot_differ_in_line_style():
+    res = fs.simulate(fs.arm_scenario(model_error=0.2, lam1=1.5), t_end=0.2, save_every=20)
+    fig, ax = plt.subplots()
+    plots.plot_signal(res, "q1", ax)
+    styles = {(line.get_color(), line.get_linestyle()) for line in ax.get_lines()}
+    assert len(styles) == len(ax.get_lines()) == res.n_agents * 2
+    plt.close(fig)

@@ -36,18 +36,35 @@ def signal(result: Result, name: str) -> np.ndarray:
     return SIGNALS[name][2](result)
 
 
+#: Robots up to which each gets a colour of its own and a legend entry; more share a
+#: colour map with a colour bar.
+LEGEND_ROBOTS = 10
+#: Line styles of the joints of one robot.
+_JOINT_STYLES = ("-", "--", ":", "-.")
+
+
 def plot_signal(result: Result, name: str, ax=None, *, degrees: bool = False):
-    """Plot one signal of every robot (and joint) against time on ``ax``."""
+    """Plot one signal of every robot (and joint) against time on ``ax``: a colour per
+    robot (from a colour map with a colour bar beyond :data:`LEGEND_ROBOTS` robots), a
+    line style per joint."""
     ax = ax or plt.gca()
     label, unit, _ = SIGNALS[name]
     values = signal(result, name)
     if degrees and unit == "rad":
         values, unit = np.degrees(values), "deg"
-    n_joints = values.shape[2]
-    for i in range(values.shape[1]):
+    n_robots, n_joints = values.shape[1], values.shape[2]
+    many = n_robots > LEGEND_ROBOTS
+    cmap = plt.get_cmap("viridis")
+    for i in range(n_robots):
+        color = cmap(i / (n_robots - 1)) if many else f"C{i}"
         for k in range(n_joints):
             suffix = f", joint {k + 1}" if n_joints > 1 else ""
-            ax.plot(result.t, values[:, i, k], lw=1.2, label=f"robot {i + 1}{suffix}")
+            style = _JOINT_STYLES[k % len(_JOINT_STYLES)]
+            ax.plot(result.t, values[:, i, k], lw=0.8 if many else 1.2, color=color, ls=style,
+                    label=f"robot {i + 1}{suffix}")  # fmt: skip
+    if many:
+        scale = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(1, n_robots))
+        ax.figure.colorbar(scale, ax=ax, label="robot")
     ax.set_xlabel("time [s]")
     ax.set_ylabel(f"{label} [{unit}]")
     ax.grid(alpha=0.3)
@@ -65,7 +82,8 @@ def panels(
     for ax, (res, name, title) in zip(axes[:, 0], items, strict=True):
         plot_signal(res, name, ax, degrees=degrees)
         ax.set_title(title, fontsize=10)
-    axes[0, 0].legend(fontsize=8, loc="best")
+    if items[0][0].n_agents <= LEGEND_ROBOTS:
+        axes[0, 0].legend(fontsize=8, loc="best")
     if suptitle:
         fig.suptitle(suptitle)
     fig.tight_layout()
@@ -83,7 +101,7 @@ def standard_figure(result: Result, *, degrees: bool = True):
     axes[1, 1].set_xlabel("time [s]")
     axes[1, 1].set_ylabel(r"disagreement $\max_{ij}|q_{i1}-q_{j1}|$ [rad]")
     axes[1, 1].grid(alpha=0.3, which="both")
-    if result.n_agents <= 10:
+    if result.n_agents <= LEGEND_ROBOTS:
         axes[0, 0].legend(fontsize=8)
     fig.tight_layout()
     return fig
