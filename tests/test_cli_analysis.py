@@ -102,9 +102,12 @@ def test_comparison_table_says_not_settled_instead_of_nan():
 
     nan = float("nan")
     row = dict(controller="pd", status="success", final_disagreement_rad=0.149,
-               settling_time_2pct_s=nan, peak_effort_Nm=0.5, rms_effort_Nm=0.1,
-               peak_deflection_rad=0.01)  # fmt: skip
+               settling_time_2pct_s=nan, consensus_drift_rad_s=1e-5, peak_effort_Nm=0.5,
+               rms_effort_Nm=0.1, peak_deflection_rad=0.01)  # fmt: skip
     failed = dict(row, controller="rigid", status="diverged", final_disagreement_rad=nan)
-    text = compare.markdown_table([row, failed])
-    assert "| pd | success | 0.149 | not settled | 0.5 | 0.1 | 0.01 |" in text
+    drifting = dict(row, controller="rigid (motor)", settling_time_2pct_s=13.8,
+                    consensus_drift_rad_s=0.0146)  # fmt: skip
+    text = compare.markdown_table([row, failed, drifting])
+    assert "| pd | success | 0.149 | not settled | 1e-05 | 0.5 | 0.1 | 0.01 |" in text
     assert "| rigid | diverged | - | - |" in text and "nan" not in text
+    assert "| rigid (motor) | success | 0.149 | drifting (13.8) | 0.0146 |" in text

@@ -47,3 +47,30 @@ def test_disagreement_consensus_and_settling_by_hand():
     summary = metrics.summary(res)
     assert summary["peak_effort_Nm"] == [3.0, 4.0]
     assert summary["final_eps_norm"] == pytest.approx(5.0)
+
+
+def link_result(t, q1) -> fs.Result:
+    """A result with these link angles (T, N, 1), everything else at rest or zero."""
+    T, N, _ = q1.shape
+    zeros = np.zeros_like(q1)
+    return fs.Result(t=t, q1=q1, dq1=zeros, q2=q1, dq2=zeros, q2d=q1, u=zeros, e1=zeros,
+                     eps=np.zeros((T, N, 2, 1)), controller_state=np.zeros((T, N, 1, 1)),
+                     identity=np.zeros((T, N, 2, 1)))  # fmt: skip
+
+
+def test_consensus_drift_by_hand_and_on_the_rigid_baseline():
+    """The slope of the mean link angle over the last tenth of the run: 0.02 rad/s for
+    robots that agree while moving; the rigid-joint baseline on the paper's network
+    drifts (measured 0.0146 rad/s at T = 0.5 s), the paper's design does not (2e-18)."""
+    t = np.linspace(0.0, 10.0, 101)
+    offsets = np.array([0.0, 1e-3])[None, :, None]
+    moving = link_result(t, (0.3 + 0.02 * t)[:, None, None] + offsets)
+    np.testing.assert_allclose(metrics.consensus_drift(moving), [0.02], rtol=1e-12)
+    assert metrics.drifting(moving)
+    assert not metrics.drifting(link_result(t, 0.3 + 0 * t[:, None, None] + offsets))
+    sc = fs.paper_scenario(0.5)
+    rigid = fs.simulate(sc.replace(controller=fs.RigidConsensus(kp=1.0, kd=0.5)), t_end=40.0,
+                        save_every=10)  # fmt: skip
+    assert metrics.consensus_drift(rigid)[0] == pytest.approx(0.0146, rel=0.02)
+    assert metrics.drifting(rigid)
+    assert not metrics.drifting(fs.simulate(sc, t_end=40.0, save_every=10))

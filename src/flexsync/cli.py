@@ -289,6 +289,16 @@ def _json_safe(value):
     return value
 
 
+def _drift_text(drift) -> str:
+    from flexsync.metrics import DRIFT_TOL
+
+    if drift is None:
+        return "-"
+    worst = max(abs(v) for v in drift)
+    verdict = "drifting: the robots agree but move together" if worst > DRIFT_TOL else "none"
+    return f"{worst:.3g} rad/s at the end ({verdict})"
+
+
 def _summary_text(s: dict, result, out: Path, written) -> str:
     settle_key = next(k for k in s if k.startswith("settling_time_"))
     pct = settle_key.removeprefix("settling_time_").removesuffix("pct_s")
@@ -309,6 +319,7 @@ def _summary_text(s: dict, result, out: Path, written) -> str:
         ),
         (f"settling ({pct} %)", "not settled" if settle is None else f"{settle:.3g} s"),
         ("consensus value", f"{consensus} rad"),
+        ("drift", _drift_text(s.get("consensus_drift_rad_s"))),
         ("peak |u|", f"{peaks[worst]:.3g} N m (robot {worst + 1})"),
         ("final |eps|", f"{s['final_eps_norm']:.3g}"),
     ]

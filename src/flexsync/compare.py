@@ -22,6 +22,7 @@ COLUMNS = (
     "status",
     "final_disagreement_rad",
     "settling_time_2pct_s",
+    "consensus_drift_rad_s",
     "peak_effort_Nm",
     "rms_effort_Nm",
     "peak_deflection_rad",
@@ -75,6 +76,9 @@ def comparison_table(runs: Mapping[str, Result]) -> list[dict]:
                 if res.ok
                 else float("nan"),
                 "settling_time_2pct_s": metrics.settling_time(res) if res.ok else float("nan"),
+                "consensus_drift_rad_s": float(np.abs(metrics.consensus_drift(res)).max())
+                if finite
+                else np.nan,
                 "peak_effort_Nm": float(metrics.peak_effort(res).max()) if finite else np.nan,
                 "rms_effort_Nm": float(metrics.rms_effort(res).max()) if finite else np.nan,
                 "peak_deflection_rad": float(metrics.peak_deflection(res).max())
@@ -100,15 +104,24 @@ def write_comparison(runs: Mapping[str, Result], out: str | Path, *, title: str 
 def markdown_table(rows: list[dict], title: str = "") -> str:
     """The comparison rows as a Markdown table."""
     head = ["controller", "status", "final disagreement [rad]", "settling 2 % [s]",
-            "peak abs(u) [N m]", "RMS u [N m]", "peak abs(q1 - q2) [rad]"]  # fmt: skip
+            "drift [rad/s]", "peak abs(u) [N m]", "RMS u [N m]",
+            "peak abs(q1 - q2) [rad]"]  # fmt: skip
     lines = [f"### {title}", ""] if title else []
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        settling = r["settling_time_2pct_s"]
+        settling, drift = r["settling_time_2pct_s"], r["consensus_drift_rad_s"]
+        if r["status"] == "success" and drift > metrics.DRIFT_TOL:
+            # agreed (or not), but the common angle still moves
+            settled = (
+                "drifting, not settled" if np.isnan(settling) else f"drifting ({settling:.3g})"
+            )
+        elif r["status"] == "success" and np.isnan(settling):
+            settled = "not settled"
+        else:
+            settled = _number(settling)
         cells = [
-            r["controller"], r["status"], _number(r["final_disagreement_rad"]),
-            "not settled" if r["status"] == "success" and np.isnan(settling) else _number(settling),
-            _number(r["peak_effort_Nm"]), _number(r["rms_effort_Nm"]),
+            r["controller"], r["status"], _number(r["final_disagreement_rad"]), settled,
+            _number(drift), _number(r["peak_effort_Nm"]), _number(r["rms_effort_Nm"]),
             _number(r["peak_deflection_rad"]),
         ]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")

@@ -12,6 +12,9 @@ from flexsync.result import Result
 __all__ = [
     "disagreement",
     "consensus_value",
+    "consensus_drift",
+    "drifting",
+    "DRIFT_TOL",
     "settling_time",
     "peak_effort",
     "rms_effort",
@@ -51,6 +54,30 @@ def disagreement(result: Result) -> np.ndarray:
 def consensus_value(result: Result) -> np.ndarray:
     """Mean final link angle over agents [rad], shape (n,)."""
     return result.q1[-1].mean(axis=0)
+
+
+#: A common link angle moving faster than this at the end of a run [rad/s] is a drift,
+#: not a consensus (0.057 deg/s: the rigid-joint baseline drifts at 3e-3 to 2e-2 rad/s
+#: on the paper's network, the converging designs at most 1e-4).
+DRIFT_TOL = 1e-3
+
+
+@_measure
+def consensus_drift(result: Result) -> np.ndarray:
+    """Rate of the common link angle (the mean over agents) over the last tenth of the
+    run [rad/s], shape (n,): zero for a consensus, not for robots that agree while they
+    move together (a least-squares slope; at least two samples)."""
+    tail = result.t >= result.t[-1] - 0.1 * (result.t[-1] - result.t[0])
+    if tail.sum() < 2:
+        tail[-2:] = True
+    mean = result.q1[tail].mean(axis=1)
+    t = result.t[tail] - result.t[tail].mean()
+    return (t[:, None] * (mean - mean.mean(axis=0))).sum(axis=0) / (t**2).sum()
+
+
+def drifting(result: Result) -> bool:
+    """Whether the common link angle still moves at the end (:data:`DRIFT_TOL`)."""
+    return result.t.size > 1 and bool(np.abs(consensus_drift(result)).max() > DRIFT_TOL)
 
 
 @_measure
@@ -111,6 +138,7 @@ def summary(result: Result, *, tol: float = 0.02) -> dict:
         "initial_disagreement_rad": float(d[0]),
         "final_disagreement_rad": float(d[-1]),
         "consensus_value_rad": consensus_value(result).tolist(),
+        "consensus_drift_rad_s": consensus_drift(result).tolist() if result.t.size > 1 else None,
         f"settling_time_{round(tol * 100)}pct_s": settling,
         "peak_effort_Nm": peak_effort(result).tolist(),
         "final_eps_norm": float(control_error_norm(result)[-1]),
