@@ -161,7 +161,7 @@ def test_divergence_names_time_and_agent():
         (dict(t_end=1.0, blowup=-1.0), ValueError, "blowup must be a finite number > 0"),
         (dict(t_end=1.0, blowup=np.nan), ValueError, "blowup must be a finite number > 0"),
         (dict(t_end=1.0, blowup="big"), TypeError, "blowup must be a number, got 'big'"),
-        (dict(t_end=1.0, dt=1e-12), ValueError, r"1e\+12 steps, more than 2e\+08"),
+        (dict(t_end=1.0, dt=1e-12), ValueError, r"1e\+12 steps, more than 1e\+08"),
         (dict(t_end=1.0, dt=1e-12, solver="dp54"), ValueError, r"1e\+12 steps, more than"),
         (
             dict(t_end=1.0, solver="dp54", discontinuity_order=-1),
