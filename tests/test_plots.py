@@ -82,3 +82,17 @@ def test_joints_of_one_robot_differ_in_line_style():
     styles = {(line.get_color(), line.get_linestyle()) for line in ax.get_lines()}
     assert len(styles) == len(ax.get_lines()) == res.n_agents * 2
     plt.close(fig)
+
+
+def test_one_unit_per_quantity(paper_run):
+    """Angles may be drawn in degrees (as the paper's Figures 2 and 4); the consensus and
+    tracking errors stay in radians in every figure (fig_e1 showed degrees where the
+    standard figure showed radians)."""
+    for name, unit in (("q1", "[deg]"), ("q2", "[deg]"), ("e1", "[rad]"), ("tracking", "[rad]")):
+        fig, ax = plt.subplots()
+        plots.plot_signal(paper_run, name, ax, degrees=True)
+        assert unit in ax.get_ylabel(), (name, ax.get_ylabel())
+        plt.close(fig)
+    fig = plots.standard_figure(paper_run, degrees=True)
+    assert "[rad]" in fig.axes[1].get_ylabel()  # e1 there as in fig_e1
+    plt.close(fig)

@@ -36,6 +36,9 @@ def signal(result: Result, name: str) -> np.ndarray:
     return SIGNALS[name][2](result)
 
 
+#: The signals drawn in degrees when asked (the paper's Figures 2 and 4 give the link
+#: angles so); errors stay in radians everywhere, as in every table and summary.
+ANGLES = ("q1", "q2")
 #: Robots up to which each gets a colour of its own and a legend entry; more share a
 #: colour map with a colour bar.
 LEGEND_ROBOTS = 10
@@ -46,11 +49,11 @@ _JOINT_STYLES = ("-", "--", ":", "-.")
 def plot_signal(result: Result, name: str, ax=None, *, degrees: bool = False):
     """Plot one signal of every robot (and joint) against time on ``ax``: a colour per
     robot (from a colour map with a colour bar beyond :data:`LEGEND_ROBOTS` robots), a
-    line style per joint."""
+    line style per joint. ``degrees``: angles (:data:`ANGLES`) in degrees."""
     ax = ax or plt.gca()
     label, unit, _ = SIGNALS[name]
     values = signal(result, name)
-    if degrees and unit == "rad":
+    if degrees and name in ANGLES:
         values, unit = np.degrees(values), "deg"
     n_robots, n_joints = values.shape[1], values.shape[2]
     many = n_robots > LEGEND_ROBOTS

@@ -744,7 +744,7 @@ class OutputSpec(_Section):
     formats: list[FigureFormat] = ["png"]
     """Figure file formats."""
     degrees: bool = True
-    """Angles in degrees in figures."""
+    """Link and motor angles in degrees in figures (errors stay in radians)."""
     settling_tol: Annotated[float, Field(gt=0, lt=1)] = 0.02
     """Settling tolerance of the summary, a fraction of the initial disagreement."""
 
