@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import xarray as xr
+from conftest import on_a_terminal
 from PIL import Image
 
 import flexsync
@@ -205,31 +206,10 @@ def test_reproduce_keeps_its_interface():
 
 
 def test_progress_display_on_a_terminal(tmp_path):
-    pty = pytest.importorskip("pty")
-    import select
-
-    master, slave = pty.openpty()
-    cmd = [sys.executable, "-m", "flexsync.cli", "run", str(PAPER), "--out", str(tmp_path),
-           "--set", "simulation.t_end=2", "--set", 'output.formats=["png", "pdf"]']  # fmt: skip
-    env = dict(os.environ, COLUMNS="100")
-    proc = subprocess.Popen(cmd, stdout=slave, stderr=subprocess.PIPE, env=env)
-    os.close(slave)
-    chunks = []
-    while True:
-        ready, _, _ = select.select([master], [], [], 60)
-        if not ready:
-            break
-        try:
-            data = os.read(master, 4096)
-        except OSError:
-            break
-        if not data:
-            break
-        chunks.append(data)
-    proc.wait(timeout=60)
-    os.close(master)
-    text = b"".join(chunks).decode(errors="replace")
-    assert proc.returncode == 0, proc.stderr.read()
+    args = ["run", PAPER, "--out", tmp_path, "--set", "simulation.t_end=2",
+            "--set", 'output.formats=["png", "pdf"]']  # fmt: skip
+    status, text, err = on_a_terminal(args, env=dict(os.environ, COLUMNS="100"), timeout=60)
+    assert status == 0, err
     assert "paper, delay 0.5 s: success" in text
     # What only the display shows (a run off a terminal prints the summary alone).
     assert "drawing fig_" in text or "writing result" in text, text[:2000]

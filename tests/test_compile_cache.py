@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import on_a_terminal
 
 # The paper experiment for one second: prints the final link angles (log to stderr).
 PAPER = (
@@ -71,29 +72,11 @@ def test_deleted_driver_entries_with_callees_kept(tmp_path):
 
 def test_first_run_says_it_compiles_on_a_terminal(tmp_path):
     """On a terminal, ``flexsync run`` shows the compile beside its stage, once."""
-    pty = pytest.importorskip("pty")
-    import select
-
     paper = Path(__file__).parents[1] / "examples" / "paper.toml"
-    master, slave = pty.openpty()
-    cmd = [sys.executable, "-m", "flexsync.cli", "run", str(paper), "--out",
-           str(tmp_path / "out"), "--set", "simulation.t_end=1"]  # fmt: skip
+    args = ["run", paper, "--out", tmp_path / "out", "--set", "simulation.t_end=1"]
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), COLUMNS="160")
-    proc = subprocess.Popen(cmd, stdout=slave, stderr=subprocess.PIPE, env=env)
-    os.close(slave)
-    chunks = []
-    while select.select([master], [], [], 300)[0]:
-        try:
-            data = os.read(master, 4096)
-        except OSError:
-            break
-        if not data:
-            break
-        chunks.append(data)
-    proc.wait(timeout=300)
-    os.close(master)
-    text = b"".join(chunks).decode(errors="replace")
-    assert proc.returncode == 0, proc.stderr.read()
+    status, text, err = on_a_terminal(args, env=env)
+    assert status == 0, err
     assert "(compiling the rk4 simulation kernel (first run only, about" in text, text[:3000]
 
 

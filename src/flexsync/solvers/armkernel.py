@@ -72,21 +72,19 @@ from flexsync.controllers.paper import (
 from flexsync.solvers import compiled
 from flexsync.solvers.grid import TimeGrid
 from flexsync.solvers.kernel import (
-    _END,
     _INNER,
     _L_JUMP,
     _L_MODE,
     _L_S0,
     _L_S1,
-    _MID,
     _PAST,
-    _START,
     _first_bad,
     _locate,
     _rk4_update_block,
     _rk4_update_parallel,
     n_blocks,
     ring_size,
+    rk4_evaluation,
 )
 from flexsync.solvers.reference import _SNAP
 
@@ -426,27 +424,7 @@ def _arm_driver(parallel: bool):
             while job <= 5:
                 if job == 4 and node_class[k] < 0:
                     job = 5
-                m0 = 0
-                ns = 0
-                ko = 0
-                node_slot = -1
-                ts = times[k]
-                side = _START
-                if job <= 3:
-                    acoef[job - 1] = 0.5 * h if job < 3 else h
-                    if job < 3:
-                        ts = times[k - 1] + h / 2
-                        side = _MID
-                    else:
-                        side = _END
-                    m0 = job - 1
-                    ns = job
-                    ko = job
-                elif job == 4:
-                    side = _END
-                    ko = 4
-                else:
-                    node_slot = slot
+                ts, side, m0, ns, ko, node_slot = rk4_evaluation(job, k, times, h, acoef, slot)
                 _locate(ts, side, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
                 if job == 5:
                     Th[slot] = times[k]

@@ -704,6 +704,24 @@ def _first_bad(x, blowup):
 
 
 @nb.njit(inline="always", error_model="numpy")
+def rk4_evaluation(job, k, times, h, acoef, slot):
+    """Evaluation ``job`` at node ``k`` of an RK4 driver: 1-3 the remaining stages of the
+    step from node ``k - 1`` (``h`` long; their weight is set in ``acoef``), 4 the
+    left-hand derivative where received jets jump, 5 the node itself. Returns ``(ts,
+    side, m0, ns, ko, node_slot)``: the time and side of the lookups, the stage
+    combination ``K[m0:ns]``, the slot of ``K`` written and the history slot stored
+    (-1: none)."""
+    if job <= 3:
+        acoef[job - 1] = 0.5 * h if job < 3 else h
+        if job < 3:
+            return times[k - 1] + h / 2, _MID, job - 1, job, job, -1
+        return times[k], _END, job - 1, job, job, -1
+    if job == 4:
+        return times[k], _END, 0, 0, 4, -1
+    return times[k], _START, 0, 0, 0, slot
+
+
+@nb.njit(inline="always", error_model="numpy")
 def _copy_into(dst, src):
     """``dst[:] = src`` for 2-d arrays of one shape, as loops (a slice assignment compiles
     numba's broadcasting checks and their messages: seconds of compile time)."""
@@ -769,27 +787,7 @@ def _rk4_driver(parallel: bool, channels: bool):
             while job <= 5:
                 if job == 4 and not jump[k]:
                     job = 5
-                m0 = 0
-                ns = 0
-                ko = 0
-                node_slot = -1
-                ts = times[k]
-                side = _START
-                if job <= 3:
-                    acoef[job - 1] = 0.5 * h if job < 3 else h
-                    if job < 3:
-                        ts = times[k - 1] + h / 2
-                        side = _MID
-                    else:
-                        side = _END
-                    m0 = job - 1
-                    ns = job
-                    ko = job
-                elif job == 4:
-                    side = _END
-                    ko = 4
-                else:
-                    node_slot = slot
+                ts, side, m0, ns, ko, node_slot = rk4_evaluation(job, k, times, h, acoef, slot)
                 _locate(ts, side, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
                 if channels and n_var > 0:  # the other channels' lookups, in blocks
                     at = (ts, side, first, k - 1, tol)
