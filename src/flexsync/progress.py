@@ -35,9 +35,19 @@ class Stages:
         Seconds before the display appears, so that short runs stay silent [s].
     console : rich.console.Console, optional
         Where to draw it (default: standard output).
+    description : str
+        What the first stage is doing.
     """
 
-    def __init__(self, total: int, *, enabled: bool = True, delay: float = 1.0, console=None):
+    def __init__(
+        self,
+        total: int,
+        *,
+        enabled: bool = True,
+        delay: float = 1.0,
+        console=None,
+        description: str = "starting",
+    ):
         self.total = total
         self.enabled = enabled
         self.delay = delay
@@ -47,7 +57,7 @@ class Stages:
         self._timer = None
         self._lock = threading.Lock()
         self._shown = False
-        self._description = "starting"
+        self._description = description
         self._aside = None
 
     def __enter__(self) -> Stages:
@@ -140,8 +150,7 @@ class CompileNotice(logging.Handler):
             if shown is not None:
                 shown.aside(record.getMessage())
             else:
-                self._own = Stages(1, delay=0.0).__enter__()
-                self._own.stage(record.getMessage())
+                self._own = Stages(1, delay=0.0, description=record.getMessage()).__enter__()
         elif what == "done":
             if self._own is not None:
                 own, self._own = self._own, None
