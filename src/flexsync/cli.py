@@ -752,7 +752,7 @@ def _stability(args: argparse.Namespace) -> int:
 
 
 def _stability_text(summary: dict) -> str:
-    """The figures that matter of a stability summary, in three lines."""
+    """The figures that matter of a stability summary: stability, rate, root; margin."""
     r = summary["report"]
     delays = ", ".join(f"{d:g}" for d in r["delays_s"]) or "none"
     re, im = r["dominant_root"]
