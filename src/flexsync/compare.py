@@ -77,7 +77,7 @@ def comparison_table(runs: Mapping[str, Result]) -> list[dict]:
                 else float("nan"),
                 "settling_time_2pct_s": metrics.settling_time(res) if res.ok else float("nan"),
                 "consensus_drift_rad_s": float(np.abs(metrics.consensus_drift(res)).max())
-                if finite
+                if res.ok and finite
                 else np.nan,
                 "peak_effort_Nm": float(metrics.peak_effort(res).max()) if finite else np.nan,
                 "rms_effort_Nm": float(metrics.rms_effort(res).max()) if finite else np.nan,
