@@ -20,7 +20,24 @@ from flexsync._validation import as_float_array, check_finite, number, seed_valu
 if TYPE_CHECKING:  # networkx is imported by the conversions only (0.1 s at import)
     import networkx as nx
 
-__all__ = ["Graph", "resolve_delays"]
+__all__ = ["Graph", "resolve_delays", "MAX_CHANNELS", "check_channel_count"]
+
+#: Peak memory of a run per channel [bytes], measured on complete digraphs of 1,000
+#: and 2,000 robots (the graph, its delays, the closed loop's and the kernel's copies).
+BYTES_PER_CHANNEL = 400
+#: Most channels a network may have (about 8 GB of channel data in a run).
+MAX_CHANNELS = 20_000_000
+
+
+def check_channel_count(count: float, what: str = "the network") -> None:
+    """Refuse a network of more than :data:`MAX_CHANNELS` channels before it is built,
+    naming the count and the memory it would take."""
+    if count > MAX_CHANNELS:
+        raise ValueError(
+            f"{what} has {count:,.0f} channels, more than {MAX_CHANNELS:,}: a run would "
+            f"need about {count * BYTES_PER_CHANNEL / 2**30:.0f} GiB for them "
+            f"({BYTES_PER_CHANNEL} bytes per channel); use a sparser graph"
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,6 +77,7 @@ class Graph:
             listed = edges if isinstance(edges, np.ndarray) else list(edges)
         except TypeError:
             raise TypeError(f"edges must be (sender, receiver) pairs, got {edges!r}") from None
+        check_channel_count(len(listed), "edges")
         pairs = as_float_array(listed, "edges")
         if pairs.size == 0:
             pairs = pairs.reshape(0, 2)
@@ -105,6 +123,7 @@ class Graph:
         a = np.array(adjacency, dtype=float)
         if a.ndim != 2 or a.shape[0] != a.shape[1]:
             raise ValueError(f"adjacency must be a square matrix, got shape {a.shape}")
+        check_channel_count(np.count_nonzero(a), "adjacency")
         check_finite(a, "adjacency")
         if np.any(a < 0):
             i, j = np.argwhere(a < 0)[0]
@@ -153,8 +172,9 @@ class Graph:
 
     @classmethod
     def complete(cls, n_agents: int) -> Graph:
-        """Every robot hears every other robot."""
+        """Every robot hears every other robot (``N (N - 1)`` channels)."""
         n = _node_count(n_agents)
+        check_channel_count(n * (n - 1), f"a complete digraph of {n} robots")
         return cls.from_adjacency(np.ones((n, n)) - np.eye(n))
 
     @classmethod
@@ -174,6 +194,8 @@ class Graph:
             raise ValueError(f"p must be in [0, 1], got {p!r}")
         if not (seed is None or isinstance(seed, np.random.Generator)):
             seed = seed_value(seed)
+        expected = n + p * n * (n - 2)
+        check_channel_count(expected, f"a random digraph of {n} robots with p = {p:g}")
         rng = np.random.default_rng(seed)
         order = rng.permutation(n)
         a = (rng.random((n, n)) < p).astype(float)

@@ -82,8 +82,8 @@ def simulate(
         says what runs where).
     discontinuity_order : int, optional
         How many delays a landed breakpoint may sum; default 3 for RK4 (keeps its
-        fourth order), lowered to 2 where many distinct delays would give more
-        breakpoints than steps; the method's order for the adaptive solvers, lowered
+        fourth order), lowered (to 2, then 1: the delays themselves) while many
+        distinct delays would give more breakpoints than steps; the method's order for the adaptive solvers, lowered
         where they would give more than 1,000 breakpoints and 4 per smallest delay
         (:func:`default_discontinuity_order`; ``Result.stats["discontinuity_order"]``
         says which).
@@ -159,8 +159,8 @@ def simulate(
 
 def default_discontinuity_order(solver: str, delays, t_end: float, dt: float) -> int:
     """How many delays a landed breakpoint may sum by default, for ``delays`` [s] over
-    ``[0, t_end]``: for RK4 3 (keeps its fourth order), lowered to 2 where there would
-    be more breakpoints than steps of ``dt``; for the adaptive solvers the method's
+    ``[0, t_end]``: for RK4 3 (keeps its fourth order), lowered (to 2, then 1) while
+    there would be more breakpoints than steps of ``dt``; for the adaptive solvers the method's
     order, lowered where there would be too many breakpoints
     (:func:`flexsync.solvers.adaptive.default_order`). Many distinct delays have many
     sums: 73 delays over 40 s have 2,774 sums of up to two, 70,226 of up to three."""
@@ -168,7 +168,7 @@ def default_discontinuity_order(solver: str, delays, t_end: float, dt: float) ->
         from flexsync.solvers import adaptive
 
         return adaptive.default_order(adaptive.METHODS[solver], delays, t_end)
-    return capped_breakpoints(delays, t_end, 3, t_end / dt, min_order=2)[1]
+    return capped_breakpoints(delays, t_end, 3, t_end / dt)[1]
 
 
 def solver_problem(scenario: Scenario, solver: str) -> str | None:

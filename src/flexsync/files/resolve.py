@@ -726,6 +726,20 @@ def resolved_simulation(spec: SimulationSpec, scenario: Scenario) -> dict:
     return {key: value for key, value in sim.items() if value is not None}
 
 
+def _history_bytes(scenario: Scenario, t_end: float, dt: float, distinct: np.ndarray) -> float:
+    """Memory of the kernels' history ring [bytes], estimated without the grid: the
+    nodes within the longest delay (steps of ``dt``, ``inf`` for the adaptive solvers,
+    and the delays themselves, landed on),
+    rounded up to a power of two, 7 floats per agent-joint each, and 3 more per jump
+    node (:func:`flexsync.solvers.kernel.ring_size`)."""
+    if distinct.size == 0:
+        return 0.0
+    landed = np.count_nonzero(distinct <= t_end)
+    nodes = min(distinct[-1], t_end) / dt + landed + 3
+    rows = scenario.n_agents * scenario.n_joints
+    return (2.0 ** math.ceil(math.log2(nodes)) * 7 + landed * 3) * rows * 8
+
+
 def _check_simulation(sim: dict, scenario: Scenario, problems: Problems) -> None:
     """The checks of flexsync.solvers.grid.make_grid, and the size of the run, without
     building the grid."""
@@ -741,7 +755,19 @@ def _check_simulation(sim: dict, scenario: Scenario, problems: Problems) -> None
     if problem is not None:
         problems.add("simulation.solver", problem)
         return
-    if not sim["solver"].startswith("rk4"):  # the fixed-step checks below are RK4's
+    distinct = np.unique(scenario.delays[scenario.delays > 0])
+    fixed = sim["solver"].startswith("rk4")
+    history = _history_bytes(scenario, t_end, dt if fixed else np.inf, distinct)
+    if history > MAX_RECORD_BYTES:
+        problems.add(
+            "delays",
+            f"{distinct.size:,} distinct delays up to {distinct[-1]:g} s: the delayed history "
+            f"the run keeps (every node within the longest delay, each delay a node) would "
+            f"take about {history / 2**30:.1f} GiB (at most {MAX_RECORD_BYTES / 2**30:.0f} "
+            "GiB); use fewer distinct delays, a larger dt or fewer robots",
+            related=("simulation.dt",),
+        )
+    if not fixed:  # the fixed-step checks below are RK4's
         from flexsync.solvers import adaptive
 
         problem = adaptive.close_delays(scenario.delays, t_end)
@@ -781,8 +807,8 @@ def _check_simulation(sim: dict, scenario: Scenario, problems: Problems) -> None
             f"the run would record about {size / 2**30:.1f} GiB (at most "
             f"{MAX_RECORD_BYTES / 2**30:.0f} GiB); raise save_every or lower t_end",
         )
-    order = sim["discontinuity_order"]
     distinct = np.unique(positive)
+    order = sim["discontinuity_order"]
     if distinct.size and order:
         reach = int(min(order, t_end / distinct[0] + 1))
         work = max(

@@ -63,22 +63,49 @@ def capped_breakpoints(
     ``max_points`` of them (a network with ``D`` distinct delays has about
     ``D^k / k!`` sums of ``k``), but not below ``min_order``: at least the delays
     themselves, where the right-hand side jumps, are kept. Returns the points and the
-    order they go up to."""
+    order they go up to.
+
+    The sums of each order are formed in blocks of at most :data:`SUM_BLOCK` and given
+    up as soon as the budget is passed, so a budget bounds the work and memory too."""
     lags = np.unique(np.asarray(delays, dtype=float))
     lags = lags[lags > 0]
     points = np.zeros(1)
     found = [np.zeros(0)]
+    total = 0
     reached = order
     for k in range(order):
-        points = np.unique((points[:, None] + lags[None, :]).ravel())
-        points = points[points <= t_end * (1 + 1e-12)]
-        if points.size == 0:  # no sum of more delays is reached either
-            break
-        if k >= min_order and sum(f.size for f in found) + points.size > max_points:
+        room = np.inf if k < min_order else max_points - total
+        points = _sums(points, lags, t_end * (1 + 1e-12), room)
+        if points is None:
             reached = k
             break
+        if points.size == 0:  # no sum of more delays is reached either
+            break
         found.append(points)
+        total += points.size
     return merge_close(np.unique(np.concatenate(found)), 1e-12), reached
+
+
+#: Most pairwise sums formed at once while enumerating breakpoints (32 MB of floats).
+SUM_BLOCK = 4_000_000
+
+
+def _sums(points: np.ndarray, lags: np.ndarray, t_end: float, room: float) -> np.ndarray | None:
+    """The distinct ``p + lag <= t_end`` of sorted ``points`` and ``lags``, or ``None``
+    as soon as there are more than ``room`` of them."""
+    if lags.size == 0:
+        return np.zeros(0)
+    points = points[points + lags[0] <= t_end]
+    if points.size > room:  # each point plus the shortest delay is a distinct sum already
+        return None
+    rows = max(1, SUM_BLOCK // lags.size)
+    out = np.zeros(0)
+    for start in range(0, points.size, rows):
+        block = (points[start : start + rows, None] + lags[None, :]).ravel()
+        out = np.union1d(out, block[block <= t_end])
+        if out.size > room:
+            return None
+    return out
 
 
 def check_output_times(times, t_end: float, save_every: int = 1) -> np.ndarray:

@@ -1,0 +1,142 @@
+"""Scenarios that ask for a lot: they run within bounded memory, or are refused up front
+(exit 2) with the count and the estimate, never after minutes or with a MemoryError."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import flexsync as fs
+from flexsync.solvers.grid import capped_breakpoints
+
+GiB = 2**30
+
+#: Runs the CLI and prints its peak resident memory [bytes] on the last line of stderr.
+_MEASURED = textwrap.dedent(
+    """
+    import resource, sys
+    from flexsync import cli
+    try:
+        code = cli.main(sys.argv[1:])
+    finally:
+        print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, file=sys.stderr)
+    sys.exit(code)
+    """
+)
+
+
+def measured(*args) -> tuple[subprocess.CompletedProcess, int]:
+    """``flexsync ARGS`` in a fresh process: the process and its peak memory [bytes]."""
+    cmd = [sys.executable, "-c", _MEASURED, *map(str, args)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    return proc, int(proc.stderr.strip().splitlines()[-1])
+
+
+def complete_network(tmp_path, n_agents: int, t_end: float = 10.0, solver: str = "rk4"):
+    """A complete digraph of identical robots, each channel with its own random delay
+    in [0.05, 1.5] s: ``N (N - 1)`` distinct delays."""
+    path = tmp_path / f"complete{n_agents}.toml"
+    path.write_text(
+        textwrap.dedent(
+            f"""
+            format_version = 1
+            seed = 3
+            [robots]
+            n_agents = {n_agents}
+            [robots.plant]
+            inertia = 0.05
+            link_damping = 0.0105
+            gravity = 1.2
+            motor_inertia = 0.006
+            stiffness = 46.5
+            [network]
+            generator = "complete"
+            [delays.random]
+            distribution = "uniform"
+            low = 0.05
+            high = 1.5
+            [controller]
+            proposition = 2
+            lam1 = 1.0
+            lam2 = 3.0
+            kd1 = 0.25
+            kd2 = 0.5
+            b1 = 0.5
+            [initial]
+            q1_0 = {{ distribution = "uniform", low = -0.5, high = 0.5 }}
+            [simulation]
+            t_end = {t_end}
+            dt = 0.001
+            save_every = 10
+            solver = "{solver}"
+            """
+        )
+    )
+    return path
+
+
+def test_breakpoints_of_many_delays_stop_at_the_budget_without_forming_the_sums():
+    """9,900 distinct delays have 4.9e7 sums of two and 1.6e11 of three: with a budget
+    of 10^4 points the order falls to 1 (the delays) at once, not after the sums."""
+    lags = np.random.default_rng(0).uniform(0.05, 1.5, 9900)
+    points, order = capped_breakpoints(lags, 10.0, 3, 1e4)
+    assert order == 1 and points.size == 9900
+    # A budget that takes the pairs but not the triples: order 2, every pair found.
+    few = np.array([0.3, 0.5, 0.7])
+    points, order = capped_breakpoints(few, 1.2, 3, 8)
+    assert order == 2 and np.allclose(points, [0.3, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2])
+
+
+def test_a_complete_digraph_of_100_with_per_edge_delays_validates_in_bounded_memory(tmp_path):
+    """Used to raise MemoryError (3.5 TiB for the sums of three of 9,900 delays)."""
+    proc, peak = measured("validate", complete_network(tmp_path, 100))
+    assert proc.returncode == 0, proc.stderr
+    assert "9900 channels" in proc.stdout
+    assert peak < 1 * GiB
+
+
+@pytest.mark.parametrize("solver", ["rk4", "dp54"])
+def test_a_complete_digraph_of_30_with_per_edge_delays_runs_in_bounded_memory(tmp_path, solver):
+    """870 distinct delays, 10 s: took 144 s and 6.4 GiB on RK4 before (the sums of
+    three of every delay were landed on)."""
+    path = complete_network(tmp_path, 30, solver=solver)
+    proc, peak = measured("run", path, "--out", tmp_path / "out")
+    assert proc.returncode == 0, proc.stderr
+    assert peak < 1 * GiB
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("solver", ["rk4", "dp54"])
+def test_a_complete_digraph_of_100_with_per_edge_delays_runs_within_2_gib(tmp_path, solver):
+    path = complete_network(tmp_path, 100, solver=solver)
+    proc, peak = measured("run", path, "--out", tmp_path / "out")
+    assert proc.returncode == 0, proc.stderr
+    assert peak < 2 * GiB
+
+
+def test_a_network_beyond_the_channel_limit_is_refused_before_it_is_built(tmp_path):
+    """A complete digraph of 10^4 robots (99,990,000 channels) validated as 'valid'
+    after 25 s at 5.7 GiB."""
+    proc, peak = measured("validate", complete_network(tmp_path, 10_000))
+    assert proc.returncode == 2
+    assert "network: a complete digraph of 10000 robots has 99,990,000 channels" in proc.stderr
+    assert "37 GiB" in proc.stderr
+    assert peak < 1 * GiB
+    with pytest.raises(ValueError, match="99,990,000 channels, more than 20,000,000"):
+        fs.Graph.complete(10_000)
+    with pytest.raises(ValueError, match="a random digraph of 10000 robots with p = 0.5"):
+        fs.Graph.random_strongly_connected(10_000, 0.5)
+
+
+def test_a_history_beyond_the_machine_is_refused_with_its_estimate(tmp_path):
+    """3,998,000 distinct delays within the longest one: every one is a node of the
+    history that every robot keeps."""
+    proc, peak = measured("validate", complete_network(tmp_path, 2000))
+    assert proc.returncode == 2
+    assert "delays: 3,998,000 distinct delays up to 1.5 s" in proc.stderr
+    assert "616.2 GiB (at most 8 GiB)" in proc.stderr
+    assert peak < 1 * GiB
