@@ -83,8 +83,9 @@ def simulate(
     discontinuity_order : int, optional
         How many delays a landed breakpoint may sum; default 3 for RK4 (keeps its
         fourth order), lowered (to 2, then 1: the delays themselves) while many
-        distinct delays would give more breakpoints than steps; the method's order for the adaptive solvers, lowered
-        where they would give more than 1,000 breakpoints and 4 per smallest delay
+        distinct delays would give more breakpoints than steps; the method's order
+        for the adaptive solvers, lowered where they would give more than 1,000
+        breakpoints and 4 per smallest delay
         (:func:`default_discontinuity_order`; ``Result.stats["discontinuity_order"]``
         says which).
     blowup : float
