@@ -481,6 +481,87 @@ def test_external_scheduler_and_a_worker_killed_mid_sweep(reference, kill_sweep,
                 p.wait()
 
 
+def test_ctrl_c_stops_a_sweep_with_one_line_and_the_same_command_resumes(
+    reference, kill_sweep, tmp_path
+):
+    """Ctrl-C on a terminal reaches the whole process group, the Dask workers too: each
+    printed a traceback before "interrupted"."""
+    out = tmp_path / "s"
+    cmd = [sys.executable, "-m", "flexsync.cli", "sweep", str(kill_sweep), "--out", str(out),
+           "--workers", "2"]  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as a terminal has it
+    )  # fmt: skip
+    try:
+        wait_for_parts(out, 2, proc)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr
+    last = stderr.strip().splitlines()[-1]
+    stored = int(last.split()[1])
+    assert last == (
+        f"interrupted: {stored} of 24 runs are stored in {out}; the same command resumes from there"
+    )
+    assert stored == len(read_rows(out)) and 4 <= stored < 24
+    p = flexsync(*cmd[3:], "--json")
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["skipped"] == stored
+    same_results(read_rows(out), reference)
+
+
+def test_a_lost_scheduler_is_one_message_and_the_sweep_resumes(reference, kill_sweep, tmp_path):
+    procs = []
+    sched_file = tmp_path / "scheduler.json"
+    try:
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
+             "--no-dashboard", "--scheduler-file", str(sched_file)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        ))  # fmt: skip
+        deadline = time.monotonic() + 60
+        while not sched_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        address = json.loads(sched_file.read_text())["address"]
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "dask", "worker", address, "--nworkers", "2", "--nthreads",
+             "1", "--host", "127.0.0.1", "--no-dashboard"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        ))  # fmt: skip
+        out = tmp_path / "s"
+        sweep_proc = subprocess.Popen(
+            [sys.executable, "-m", "flexsync.cli", "sweep", str(kill_sweep), "--out", str(out),
+             "--scheduler", address],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        procs.append(sweep_proc)
+        wait_for_parts(out, 2, sweep_proc)
+        procs[0].kill()
+        _, stderr = sweep_proc.communicate(timeout=120)
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+    assert sweep_proc.returncode == 1
+    assert "Traceback" not in stderr and "ERROR" not in stderr, stderr
+    last = stderr.strip().splitlines()[-1]
+    assert last.startswith("error: lost the connection to the Dask scheduler after ")
+    assert last.endswith("runs were stored; the finished batches are kept: run the same "
+                         "command again to resume")  # fmt: skip
+    p = flexsync("sweep", kill_sweep, "--out", out, "--workers", "2", "--json")
+    assert p.returncode == 0, p.stderr
+    same_results(read_rows(out), reference)
+
+
 @pytest.mark.slow
 def test_bundled_delay_sweep_settles_slower_with_longer_delays(tmp_path):
     p = flexsync("sweep", EXAMPLES / "delay-sweep.toml", "--out", tmp_path, timeout=900)

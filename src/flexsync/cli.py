@@ -679,6 +679,17 @@ def _sweep(args: argparse.Namespace) -> int:
         return EXIT_FAILED
     except SweepError as exc:
         raise UsageError(str(exc)) from exc
+    except KeyboardInterrupt:
+        try:
+            stored = len(read_rows(out))
+        except Exception:  # noqa: BLE001 - interrupted before the first batch was written
+            stored = 0
+        print(
+            f"interrupted: {stored} of {plan.n_runs} runs are stored in {out}; the same "
+            "command resumes from there",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
     if args.json:
         print(json.dumps(_json_safe({"out": str(out), **stats.to_dict()}), indent=2))
     elif not args.quiet:

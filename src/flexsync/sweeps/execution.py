@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import contextlib
+import logging
 import json
 import math
 import os
@@ -153,8 +154,6 @@ def local_cluster(n_workers: int | None = None):
     fresh pages, so every run's output arrays page-fault anew (20 % fewer runs per
     minute on the paper scenario, ``benchmarks/sweep_throughput.py``).
     """
-    import logging
-
     import dask
     from distributed import LocalCluster
 
@@ -166,6 +165,7 @@ def local_cluster(n_workers: int | None = None):
             host="127.0.0.1",
             dashboard_address=None,
             silence_logs=logging.ERROR,
+            preload=["flexsync.sweeps.worker"],  # its dask_setup: Ctrl-C is the client's
         )
 
 
@@ -185,10 +185,14 @@ def _connect(client=None, scheduler=None, workers=None):
             ) from exc
         except (OSError, TimeoutError) as exc:
             raise SweepError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from exc
+        quiet = logging.getLogger("distributed.client")
+        level = quiet.level
+        quiet.setLevel(logging.CRITICAL)  # a lost scheduler is reported once, by _execute
         try:
             yield c
         finally:
             c.close()
+            quiet.setLevel(level)
         return
     with warnings.catch_warnings():  # its HTTP server moves off a busy port 8787: fine
         warnings.filterwarnings("ignore", message="Port .* is already in use")
@@ -302,6 +306,14 @@ def _execute(plan, store, client, pending, stats, batch_size, progress) -> None:
         progress(stats.skipped, stats.n_runs, 0)
     todo = as_completed(futures)
     for fut in todo:
+        if fut.status == "cancelled":  # by the scheduler: it went away
+            for f in futures:
+                f.cancel()
+            raise SweepExecutionError(
+                f"lost the connection to the Dask scheduler after {stats.skipped + stats.done} "
+                f"of {stats.n_runs} runs were stored; the finished batches are kept: run the "
+                "same command again to resume"
+            )
         if fut.status == "error":
             exc = fut.exception()
             runs = _runs_of(fut.key)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import signal
 import time
 import warnings
 from typing import Any
@@ -15,6 +16,13 @@ from flexsync.sweeps.definition import Sweep, canonical_json
 from flexsync.sweeps.spec import METRICS, SCENARIO_COLUMNS, Trajectories
 
 _WARM: dict[str, float] = {}
+
+
+def dask_setup(worker) -> None:
+    """Preload hook of the local cluster's workers (Dask calls it at their start):
+    Ctrl-C on a terminal reaches the whole process group, and the client, not each
+    worker, stops the sweep, so a worker ignores it (else each prints a traceback)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _warm_up() -> float:
