@@ -6,11 +6,13 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import flexsync as fs
+from flexsync import metrics
 from flexsync.solvers.grid import capped_breakpoints
 
 GiB = 2**30
@@ -140,3 +142,81 @@ def test_a_history_beyond_the_machine_is_refused_with_its_estimate(tmp_path):
     assert "delays: 3,998,000 distinct delays up to 1.5 s" in proc.stderr
     assert "616.2 GiB (at most 8 GiB)" in proc.stderr
     assert peak < 1 * GiB
+
+
+# ---------------------------------------------------------------------------
+# Recording: what a run keeps
+
+
+@pytest.mark.parametrize("solver", ["rk4", "rk4-reference", "dp54", "ros34pw2"])
+def test_recorded_variables_are_those_of_the_full_run_and_the_rest_is_none(solver):
+    sc = fs.paper_scenario(0.5)
+    full = fs.simulate(sc, t_end=3.0, solver=solver, save_every=10)
+    some = fs.simulate(sc, t_end=3.0, solver=solver, save_every=10,
+                       record=("dq2", "controller_state", "identity"))  # fmt: skip
+    assert some.recorded == ("q1", "dq2", "controller_state", "identity")
+    for name in some.recorded:
+        assert np.array_equal(getattr(some, name), getattr(full, name)), name
+    assert some.u is None and some.eps is None and some.q2 is None
+    states = fs.simulate(sc, t_end=3.0, solver=solver, save_every=10, record=("q1", "q2"))
+    assert np.array_equal(states.q2, full.q2)
+    if solver in ("dp54", "ros34pw2"):  # outputs of states only cost no evaluation
+        outputs = full.t.size - 1
+        assert states.stats["n_rhs"] == full.stats["n_rhs"] - outputs
+
+
+def test_arms_record_what_is_asked():
+    sc = fs.arm_scenario()
+    full = fs.simulate(sc, t_end=0.5)
+    some = fs.simulate(sc, t_end=0.5, record=("q2", "u"))
+    assert some.recorded == ("q1", "q2", "u")
+    assert np.array_equal(some.q2, full.q2) and np.array_equal(some.u, full.u)
+
+
+def test_a_measure_of_a_variable_left_out_says_so():
+    r = fs.simulate(fs.paper_scenario(0.5), t_end=2.0, record=["q1"])
+    with pytest.raises(ValueError, match=r"metrics.peak_effort needs u, which this result did "
+                       r"not record \(it holds q1\)"):  # fmt: skip
+        metrics.peak_effort(r)
+    s = metrics.summary(r)
+    assert s["peak_effort_Nm"] is None and s["final_eps_norm"] is None
+    assert s["final_disagreement_rad"] > 0
+    with pytest.raises(ValueError, match="record: 'x' is not a recorded variable"):
+        fs.simulate(fs.paper_scenario(0.5), t_end=2.0, record=["q1", "x"])
+
+
+def test_recording_q1_only_holds_a_tenth_of_the_records():
+    """Every output held every variable of every robot: 3.8 GB for a ring of 10^4
+    over 20 s at 10 ms outputs (benchmarks/recording.py: 0.38 GB with q1 only)."""
+    sc = fs.ring_scenario(500)
+    full = fs.simulate(sc, t_end=5.0, dt=0.01, solver="dp54", rtol=3e-6, atol=3e-6)
+    q1 = fs.simulate(sc, t_end=5.0, dt=0.01, solver="dp54", rtol=3e-6, atol=3e-6,
+                     record=["q1"])  # fmt: skip
+
+    def held(r):
+        return sum(getattr(r, v).nbytes for v in r.recorded)
+
+    assert held(q1) == q1.q1.nbytes and held(full) > 10 * held(q1)
+    assert np.array_equal(q1.q1, full.q1)
+
+
+def test_record_and_float32_in_files(tmp_path):
+    from flexsync import cli
+
+    path = tmp_path / "paper.toml"
+    path.write_text(
+        (Path(fs.__file__).parent / "examples" / "paper.toml").read_text()
+        .replace('figures = ["standard", "q1", "e1", "tracking"]', 'figures = ["q1", "u"]')
+        + 'record = ["q1", "u"]\nprecision = "float32"\n'
+    )  # fmt: skip
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    r = fs.load_result(tmp_path / "out" / "result.nc")
+    assert r.recorded == ("q1", "u")
+    full = fs.simulate(fs.paper_scenario(0.5), t_end=40.0)
+    assert np.allclose(r.q1, full.q1, rtol=6e-8, atol=0) and not np.array_equal(r.q1, full.q1)
+    bad = path.read_text().replace('figures = ["q1", "u"]', 'figures = ["standard"]')
+    path.write_text(bad)
+    proc, _ = measured("validate", path)
+    assert proc.returncode == 2
+    assert ("output.figures[0]: the 'standard' figure needs e1, which output.record leaves "
+            "out") in proc.stderr  # fmt: skip

@@ -128,7 +128,7 @@ def animate(
     lengths, zero = _geometry(result, plant)
     idx = frame_indices(result.t, fps, speed)
     pts = chain_points(result.q1[idx], lengths, zero)
-    motor = chain_points(result.q2[idx], lengths, zero)
+    motor = chain_points(result.need("q2", "an animation (its motors)")[idx], lengths, zero)
     reach = lengths.sum(axis=1)
     spacing = 2.2 * reach.max()
     n_agents = lengths.shape[0]

@@ -194,11 +194,12 @@ def _record_outputs(out: Path, written: list[Path], *, replace: bool) -> None:
 
 def _write_each(result, run, out, overrides, progress, output, written) -> None:
     from flexsync import files
+    from flexsync.result import write_netcdf
 
     if output.result:
         progress.stage("writing result.nc")
         ds = files.result_dataset(result, run, overrides=overrides)
-        written.append(atomic_write(out / "result.nc", lambda tmp: ds.to_netcdf(tmp)))
+        written.append(write_netcdf(ds, out / "result.nc", output.precision))
         progress.advance()
     if output.scenario:
         progress.stage("writing scenario.toml")
@@ -304,7 +305,13 @@ def _summary_text(s: dict, result, out: Path, written) -> str:
     pct = settle_key.removeprefix("settling_time_").removesuffix("pct_s")
     settle = s[settle_key]
     peaks = s["peak_effort_Nm"]
-    worst = max(range(len(peaks)), key=peaks.__getitem__)
+    not_recorded = "not recorded (output.record)"
+    if peaks is None:
+        peak = not_recorded
+    else:
+        worst = max(range(len(peaks)), key=peaks.__getitem__)
+        peak = f"{peaks[worst]:.3g} N m (robot {worst + 1})"
+    eps = s["final_eps_norm"]
     consensus = ", ".join(f"{v:.6g}" for v in s["consensus_value_rad"])
     rows = [
         ("robots", f"{_robots_text(s)}, {s['n_channels']} channels"),
@@ -320,8 +327,8 @@ def _summary_text(s: dict, result, out: Path, written) -> str:
         (f"settling ({pct} %)", "not settled" if settle is None else f"{settle:.3g} s"),
         ("consensus value", f"{consensus} rad"),
         ("drift", _drift_text(s.get("consensus_drift_rad_s"))),
-        ("peak |u|", f"{peaks[worst]:.3g} N m (robot {worst + 1})"),
-        ("final |eps|", f"{s['final_eps_norm']:.3g}"),
+        ("peak |u|", peak),
+        ("final |eps|", not_recorded if eps is None else f"{eps:.3g}"),
     ]
     width = max(len(k) for k, _ in rows)
     lines = [f"{s['scenario']}: {s['status']}" + ("" if result.ok else f" ({s['message']})")]
@@ -470,6 +477,7 @@ def _plot(args: argparse.Namespace) -> int:
             f"--formats: expected some of {', '.join(files.FIGURE_FORMATS)}, got {args.formats!r}"
         )
     result, _ = _open_result(args.result)
+    names = _drawable(result, names, explicit=bool(args.signals))
     out = Path(args.out) if args.out else Path(args.result).parent
     _check_out_dir(out)
     # Beside the result, its figures are made from it: drawn again, nothing is lost.
@@ -481,10 +489,34 @@ def _plot(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _drawable(result, names: list[str], *, explicit: bool) -> list[str]:
+    """The figures ``names`` that ``result`` holds the variables for. Asked for by name,
+    one it cannot draw is an error; the default (the standard figure) falls back to
+    the signals it recorded."""
+    from flexsync.plots import NEEDS
+
+    held = set(result.recorded)
+    missing = {n: [v for v in NEEDS[n] if v not in held] for n in names}
+    if explicit:
+        bad = [f"{n!r} needs {' and '.join(v)}" for n, v in missing.items() if v]
+        if bad:
+            raise UsageError(
+                f"--signals: {'; '.join(bad)}, which the run did not record (the result "
+                f"holds {', '.join(result.recorded)})"
+            )
+        return names
+    if not any(missing.values()):
+        return names
+    return [n for n, needs in NEEDS.items() if n != "standard" and held.issuperset(needs)]
+
+
 def _animate(args: argparse.Namespace) -> int:
     from flexsync import animation, files
 
     result, attrs = _open_result(args.result)
+    if result.q2 is None:
+        raise UsageError(f"{args.result}: an animation draws the motors too, but the run did not "
+                         "record q2 (output.record)")  # fmt: skip
     out = Path(args.out) if args.out else Path(args.result).with_name("animation.gif")
     if out.suffix not in (".gif", ".mp4"):
         raise UsageError(f"--out: expected a .gif or .mp4 file, got {str(out)!r}")
@@ -557,7 +589,7 @@ def _info(args: argparse.Namespace) -> int:
         f"{meta['stats'].get('dt', float('nan')):g} s, {meta['stats'].get('n_steps', '?')} steps",
         f"  disagreement      {s['final_disagreement_rad']:.3g} rad at the end "
         f"(initial {s['initial_disagreement_rad']:.3g})",
-        "  variables         " + ", ".join(["q1", "dq1", "q2", "dq2", "q2d", "u", "e1", "eps"]),
+        "  variables         " + ", ".join(result.recorded),
         f"  (flexsync info {args.result} --scenario prints the resolved scenario)",
     ]
     print("\n".join(lines))

@@ -25,8 +25,11 @@ __all__ = [
 ]
 
 
-def _measure(func):
-    """A metric of a :class:`Result`: refuse anything else, and a result without samples."""
+def _measure(func=None, *, needs: tuple[str, ...] = ()):
+    """A metric of a :class:`Result`: refuse anything else, a result without samples,
+    and one that did not record the variables ``needs`` (``simulate(record=...)``)."""
+    if func is None:
+        return functools.partial(_measure, needs=needs)
 
     @functools.wraps(func)
     def checked(result, *args, **kwargs):
@@ -36,8 +39,11 @@ def _measure(func):
             )
         if result.t.size == 0:
             raise ValueError(f"metrics.{func.__name__}: the result holds no samples")
+        for name in needs:
+            result.need(name, f"metrics.{func.__name__}")
         return func(result, *args, **kwargs)
 
+    checked.needs = needs
     return checked
 
 
@@ -95,31 +101,31 @@ def _settling_time(t: np.ndarray, d: np.ndarray, tol: float) -> float:
     return float(t[last + 1]) if last + 1 < d.size else float("nan")
 
 
-@_measure
+@_measure(needs=("u",))
 def peak_effort(result: Result) -> np.ndarray:
     """``max_t |u_i|`` per robot (largest over joints) [N m], shape (N,)."""
     return np.abs(result.u).max(axis=(0, 2))
 
 
-@_measure
+@_measure(needs=("u",))
 def rms_effort(result: Result) -> np.ndarray:
     """Root-mean-square motor torque per robot over the run [N m], shape (N,)."""
     return np.sqrt(np.mean(result.u**2, axis=(0, 2)))
 
 
-@_measure
+@_measure(needs=("q2",))
 def peak_deflection(result: Result) -> np.ndarray:
     """``max_t |q1_i - q2_i|`` per robot, the largest spring deflection [rad], (N,)."""
     return np.abs(result.q1 - result.q2).max(axis=(0, 2))
 
 
-@_measure
+@_measure(needs=("eps",))
 def control_error_norm(result: Result) -> np.ndarray:
     """Euclidean norm of all control errors ``eps`` [rad/s], shape (T,)."""
     return np.sqrt(np.sum(result.eps**2, axis=(1, 2, 3)))
 
 
-@_measure
+@_measure(needs=("identity",))
 def identity_residual(result: Result) -> np.ndarray:
     """Largest residual of the closed-loop identity (20) over agents, rows and joints
     [N m], shape (T,). Zero up to integration error when the nominal model equals the
@@ -129,9 +135,12 @@ def identity_residual(result: Result) -> np.ndarray:
 
 @_measure
 def summary(result: Result, *, tol: float = 0.02) -> dict:
-    """The figures a results table shows for one run (plain Python types)."""
+    """The figures a results table shows for one run (plain Python types); ``None``
+    for those whose variable the run did not record (effort: ``u``, control error:
+    ``eps``, link speed: ``dq1``)."""
     d = disagreement(result)
     settling = _settling_time(result.t, d, positive_float(tol, "tol"))
+    held = set(result.recorded)
     return {
         "t_end_s": float(result.t[-1]),
         "status": result.status,
@@ -140,7 +149,7 @@ def summary(result: Result, *, tol: float = 0.02) -> dict:
         "consensus_value_rad": consensus_value(result).tolist(),
         "consensus_drift_rad_s": consensus_drift(result).tolist() if result.t.size > 1 else None,
         f"settling_time_{round(tol * 100)}pct_s": settling,
-        "peak_effort_Nm": peak_effort(result).tolist(),
-        "final_eps_norm": float(control_error_norm(result)[-1]),
-        "final_link_speed_rad_s": float(np.abs(result.dq1[-1]).max()),
+        "peak_effort_Nm": peak_effort(result).tolist() if "u" in held else None,
+        "final_eps_norm": float(control_error_norm(result)[-1]) if "eps" in held else None,
+        "final_link_speed_rad_s": (float(np.abs(result.dq1[-1]).max()) if "dq1" in held else None),
     }

@@ -15,7 +15,9 @@ from flexsync import metrics  # noqa: E402
 from flexsync._atomic import atomic_write  # noqa: E402
 from flexsync.result import Result  # noqa: E402
 
-__all__ = ["SIGNALS", "signal", "plot_signal", "panels", "standard_figure", "overlay", "save"]
+__all__ = [
+    "SIGNALS", "NEEDS", "signal", "plot_signal", "panels", "standard_figure", "overlay", "save",
+]  # fmt: skip
 
 #: Plottable signals: name -> (label, unit, function of a Result giving (T, N, n)).
 SIGNALS = {
@@ -29,10 +31,30 @@ SIGNALS = {
 }
 
 
+#: The recorded variables (``simulate(record=...)``) each figure draws.
+NEEDS = {
+    "q1": ("q1",),
+    "q2": ("q2",),
+    "e1": ("e1",),
+    "tracking": ("q2", "q2d"),
+    "eps1": ("eps",),
+    "eps2": ("eps",),
+    "u": ("u",),
+    "standard": ("q1", "e1", "u"),
+}
+
+
+def check_recorded(result: Result, figure: str) -> None:
+    """Refuse to draw ``figure`` from a result that did not record what it needs."""
+    for name in NEEDS[figure]:
+        result.need(name, f"the {figure!r} figure")
+
+
 def signal(result: Result, name: str) -> np.ndarray:
     """The named signal of ``result``, shape (T, N, n)."""
     if name not in SIGNALS:
         raise ValueError(f"signal must be one of {sorted(SIGNALS)}, got {name!r}")
+    check_recorded(result, name)
     return SIGNALS[name][2](result)
 
 
@@ -95,6 +117,7 @@ def panels(
 
 def standard_figure(result: Result, *, degrees: bool = True):
     """Link angles, consensus errors, torques and the disagreement (log scale)."""
+    check_recorded(result, "standard")
     fig, axes = plt.subplots(2, 2, figsize=(11, 6.5))
     plot_signal(result, "q1", axes[0, 0], degrees=degrees)
     plot_signal(result, "e1", axes[0, 1])
@@ -114,6 +137,7 @@ def overlay(runs: dict[str, Result]):
     """Disagreement (log scale) and largest torque of several runs of one scenario."""
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
     for name, res in runs.items():
+        res.need("u", "the overlay figure")
         d = metrics.disagreement(res)
         axes[0].semilogy(res.t, np.maximum(d, 1e-16), label=f"{name} ({res.status})")
         axes[1].plot(res.t, np.abs(res.u).max(axis=(1, 2)), label=name)

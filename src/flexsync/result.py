@@ -9,7 +9,7 @@ import numpy as np
 
 from flexsync._atomic import atomic_write
 
-__all__ = ["Result", "SimulationError", "load_result"]
+__all__ = ["Result", "SimulationError", "load_result", "RECORDABLE", "check_record", "PRECISIONS"]
 
 #: (name, dims after time, unit, description) of every array a Result holds.
 VARIABLES = (
@@ -24,6 +24,28 @@ VARIABLES = (
     ("controller_state", ("agent", "state", "joint"), "rad", "controller states"),
     ("identity", ("agent", "side", "joint"), "N m", "residual of the closed-loop identity (20)"),
 )
+
+
+#: What a run can record (``simulate(record=...)``, ``[output] record``); ``q1`` always.
+RECORDABLE = tuple(v[0] for v in VARIABLES)
+#: Float types a result can be stored in (``Result.to_netcdf(precision=...)``).
+PRECISIONS = ("float64", "float32")
+
+
+def check_record(record) -> tuple[str, ...]:
+    """``record`` as the tuple of recorded variables in :data:`RECORDABLE` order, ``q1``
+    included (every consensus measure reads it); ``None`` records everything."""
+    if record is None:
+        return RECORDABLE
+    if isinstance(record, str) or not all(isinstance(r, str) for r in record):
+        raise TypeError(f"record must be a list of variable names, got {record!r}")
+    unknown = [r for r in record if r not in RECORDABLE]
+    if unknown:
+        raise ValueError(
+            f"record: {', '.join(map(repr, unknown))} is not a recorded variable; "
+            f"expected some of {', '.join(RECORDABLE)}"
+        )
+    return tuple(r for r in RECORDABLE if r in record or r == "q1")
 
 
 #: ``Result.status``: reached ``t_end``, or stopped early (left the bound, or the
@@ -51,7 +73,9 @@ class Result:
     t : ndarray, shape (T,)
         Output times [s].
     q1, dq1, q2, dq2 : ndarray
-        Link and motor angles [rad] and velocities [rad/s].
+        Link and motor angles [rad] and velocities [rad/s]. Every variable but ``t``
+        and ``q1`` is ``None`` where the run did not record it (``simulate(record=...)``;
+        :attr:`recorded` lists those it holds).
     q2d : ndarray
         Desired motor angle [rad]; ``q2 - q2d`` is the motor tracking error.
     u : ndarray
@@ -84,15 +108,15 @@ class Result:
 
     t: np.ndarray
     q1: np.ndarray
-    dq1: np.ndarray
-    q2: np.ndarray
-    dq2: np.ndarray
-    q2d: np.ndarray
-    u: np.ndarray
-    e1: np.ndarray
-    eps: np.ndarray
-    controller_state: np.ndarray
-    identity: np.ndarray
+    dq1: np.ndarray | None = None
+    q2: np.ndarray | None = None
+    dq2: np.ndarray | None = None
+    q2d: np.ndarray | None = None
+    u: np.ndarray | None = None
+    e1: np.ndarray | None = None
+    eps: np.ndarray | None = None
+    controller_state: np.ndarray | None = None
+    identity: np.ndarray | None = None
     scenario: object = None
     status: str = "success"
     message: str = "completed"
@@ -101,8 +125,10 @@ class Result:
     copy: InitVar[bool] = True
 
     def __post_init__(self, copy: bool) -> None:
-        for name in ("t",) + tuple(v[0] for v in VARIABLES):
+        for name in ("t",) + RECORDABLE:
             value = getattr(self, name)
+            if value is None and name != "q1":
+                continue
             arr = np.array(value, dtype=float) if copy else np.require(value, float, "C")
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
@@ -115,6 +141,8 @@ class Result:
             raise ValueError(f"Result.t must be 1-D (time,), got shape {self.t.shape}")
         sizes = {"time": self.t.size}
         for name, dims, *_ in VARIABLES:
+            if getattr(self, name) is None:
+                continue
             shape = getattr(self, name).shape
             names = ("time",) + dims
             if len(shape) != len(names) or any(
@@ -135,12 +163,31 @@ class Result:
     def n_agents(self) -> int:
         return self.q1.shape[1]
 
+    @property
+    def recorded(self) -> tuple[str, ...]:
+        """The variables this result holds, in :data:`RECORDABLE` order."""
+        return tuple(name for name in RECORDABLE if getattr(self, name) is not None)
+
+    def need(self, name: str, what: str) -> np.ndarray:
+        """Variable ``name``, or a ``ValueError`` saying that ``what`` needs it and the
+        run did not record it."""
+        value = getattr(self, name)
+        if value is None:
+            raise ValueError(
+                f"{what} needs {name}, which this result did not record (it holds "
+                f"{', '.join(self.recorded)}); simulate with record=(..., {name!r}) or "
+                f"[output] record = [..., {name!r}]"
+            )
+        return value
+
     def to_xarray(self):
         """A labelled :class:`xarray.Dataset` with dims time, agent, joint; units in attrs."""
         import xarray as xr
 
         data = {}
         for name, dims, unit, description in VARIABLES:
+            if getattr(self, name) is None:
+                continue
             data[name] = xr.Variable(
                 ("time",) + dims, getattr(self, name), {"units": unit, "long_name": description}
             )
@@ -157,23 +204,38 @@ class Result:
         attrs.update(self.attrs)
         return xr.Dataset(data, coords=coords, attrs=attrs)
 
-    def to_netcdf(self, path: str | Path, *, attrs: dict | None = None) -> Path:
+    def to_netcdf(
+        self, path: str | Path, *, attrs: dict | None = None, precision: str = "float64"
+    ) -> Path:
         """Write the dataset to NetCDF (netCDF4 engine), atomically; returns the path.
 
-        ``attrs`` are added to the file's global attributes (provenance).
+        ``attrs`` are added to the file's global attributes (provenance). ``precision =
+        "float32"`` stores the variables (not the times) in half the space, to about 7
+        significant digits (a relative error below 6e-8).
         """
         ds = self.to_xarray()
         ds.attrs.update(attrs or {})
-        return atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4"))
+        return write_netcdf(ds, path, precision)
 
     def to_csv(self, path: str | Path) -> Path:
-        """Write a long-format CSV: time, agent, joint and one column per signal."""
+        """Write a long-format CSV: time, agent, joint and one column per recorded signal."""
         path = Path(path)
         ds = self.to_xarray()
-        flat = ds[["q1", "dq1", "q2", "dq2", "q2d", "u", "e1"]].to_dataframe()
-        for side in ("link", "motor"):
-            flat[f"eps_{side}"] = ds["eps"].sel(side=side).to_dataframe()["eps"]
+        columns = [v for v in ("q1", "dq1", "q2", "dq2", "q2d", "u", "e1") if v in ds]
+        flat = ds[columns].to_dataframe()
+        if "eps" in ds:
+            for side in ("link", "motor"):
+                flat[f"eps_{side}"] = ds["eps"].sel(side=side).to_dataframe()["eps"]
         return atomic_write(path, lambda tmp: flat.reset_index().to_csv(tmp, index=False))
+
+
+def write_netcdf(ds, path: str | Path, precision: str = "float64") -> Path:
+    """Write the dataset of a result (:meth:`Result.to_xarray`) to NetCDF atomically,
+    its variables as ``precision`` (:data:`PRECISIONS`); returns the path."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    encoding = {name: {"dtype": precision} for name in ds.data_vars}
+    return atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4", encoding=encoding))
 
 
 def load_result(path: str | Path) -> Result:
@@ -182,14 +244,15 @@ def load_result(path: str | Path) -> Result:
 
     with xr.open_dataset(path, engine="netcdf4") as ds:
         ds = ds.load()
-    missing = [name for name in ("time", *(v[0] for v in VARIABLES)) if name not in ds.variables]
+    missing = [name for name in ("time", "q1") if name not in ds.variables]
     if missing:
         raise ValueError(
             f"{path}: not a flexsync result (written by Result.to_netcdf); it lacks "
             f"{', '.join(missing)}"
         )
+    held = [name for name in RECORDABLE if name in ds.variables]
     for name, dims, *_ in VARIABLES:
-        if ds[name].dims != ("time",) + dims:
+        if name in held and ds[name].dims != ("time",) + dims:
             raise ValueError(
                 f"{path}: variable {name} has dims {ds[name].dims}, a flexsync result has "
                 f"{('time',) + dims}"
@@ -202,7 +265,7 @@ def load_result(path: str | Path) -> Result:
     }
     return Result(
         t=ds["time"].values,
-        **{name: ds[name].values for name, *_ in VARIABLES},
+        **{name: ds[name].values for name in held},
         status=str(ds.attrs.get("status", "success")),
         message=str(ds.attrs.get("message", "")),
         stats=stats,

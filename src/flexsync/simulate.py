@@ -10,13 +10,14 @@ from flexsync import armloop
 from flexsync._validation import positive_float
 from flexsync.closedloop import (
     PLANT_ROWS,
+    SIGNALS,
     ClosedLoop,
     derivatives,
     transmitted,
     transmitted_rate,
 )
 from flexsync.controllers.custom import CustomController
-from flexsync.result import Result, SimulationError
+from flexsync.result import RECORDABLE, Result, SimulationError, check_record
 from flexsync.scenario import Scenario
 from flexsync.solvers import reference
 from flexsync.solvers.grid import TimeGrid, capped_breakpoints, check_output_times, make_grid
@@ -50,6 +51,7 @@ def simulate(
     throw: bool = True,
     rtol: float = 1e-6,
     atol: float = 1e-6,
+    record=None,
 ) -> Result:
     """Simulate the delayed closed loop of ``scenario`` from ``t = 0`` to ``t_end``.
 
@@ -96,6 +98,12 @@ def simulate(
         with ``False`` return the partial result with ``status="diverged"``.
     rtol, atol : float
         Relative and absolute tolerances of the adaptive solvers (ignored by RK4).
+    record : sequence of str, optional
+        The variables to record (:data:`flexsync.result.RECORDABLE`; ``q1`` always),
+        e.g. ``("q1", "u")``; default all. The others are ``None`` in the result, and
+        the measures that need them say so. Memory falls with each variable left out;
+        the adaptive solvers record states without an extra evaluation when no signal
+        (``q2d``, ``u``, ``e1``, ``eps``, ``identity``) is recorded.
 
     Returns
     -------
@@ -119,11 +127,12 @@ def simulate(
     problem = solver_problem(scenario, solver)
     if problem is not None:
         raise ValueError(problem)
+    record = check_record(record)
     arm = armloop.is_arm_scenario(scenario)
     if solver in ADAPTIVE:
         return _simulate_adaptive(
             scenario, solver, t_end, dt, save_every, times, discontinuity_order, blowup,
-            throw, rtol, atol,
+            throw, rtol, atol, record,
         )  # fmt: skip
     order = (
         default_discontinuity_order(
@@ -134,11 +143,12 @@ def simulate(
     )
     grid = _grid(scenario, t_end, dt, order, save_every, solver, times)
     cl = armloop.ArmLoop.from_scenario(scenario) if arm else ClosedLoop.from_scenario(scenario)
+    rows, cols = record_plan(record, cl.x0.shape[1])
     start = time.perf_counter()
     if arm and solver == "rk4":
         from flexsync.solvers import armkernel
 
-        traj = armkernel.integrate(cl, grid, blowup=blowup)
+        traj = armkernel.integrate(cl, grid, blowup=blowup, rows=rows, cols=cols)
     elif arm:
         traj = _integrate_reference(
             cl, grid, blowup, armloop.arm_derivatives, armloop.arm_transmitted,
@@ -147,11 +157,14 @@ def simulate(
     elif solver == "rk4":
         from flexsync.solvers import kernel
 
-        traj = kernel.integrate(cl, grid, blowup=blowup)
+        traj = kernel.integrate(cl, grid, blowup=blowup, rows=rows, cols=cols)
     else:
         traj = _integrate_reference(cl, grid, blowup)
+    if solver == "rk4-reference":  # it records everything: keep what was asked for
+        traj = (traj[0], traj[1][:, :, rows], {SIGNALS[c]: traj[2][SIGNALS[c]] for c in cols},
+                *traj[3:])  # fmt: skip
     wall = time.perf_counter() - start
-    result = _to_result(scenario, cl, grid, traj, solver, wall)
+    result = _to_result(scenario, cl, grid, traj, solver, wall, record, rows)
     result.stats["discontinuity_order"] = order
     if throw and not result.ok:
         raise SimulationError(result.message, result)
@@ -231,7 +244,7 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
 
 def _simulate_adaptive(
     scenario, solver, t_end, dt, save_every, times, discontinuity_order, blowup, throw, rtol,
-    atol,
+    atol, record,
 ) -> Result:  # fmt: skip
     from flexsync.solvers import adaptive
 
@@ -241,15 +254,17 @@ def _simulate_adaptive(
         times = check_output_times(times, positive_float(t_end, "t_end"), save_every)
     rtol, atol = adaptive.check_tolerances(rtol, atol)
     cl = ClosedLoop.from_scenario(scenario)
+    rows, cols = record_plan(record, cl.x0.shape[1])
     start = time.perf_counter()
     traj, info = adaptive.integrate(
         cl, adaptive.METHODS[solver], t_end=float(t_end), times=times, rtol=rtol,
-        atol=atol, discontinuity_order=discontinuity_order, blowup=blowup,
+        atol=atol, discontinuity_order=discontinuity_order, blowup=blowup, rows=rows,
+        cols=cols,
     )  # fmt: skip
     wall = time.perf_counter() - start
     grid = TimeGrid(times=times, jump=np.zeros(times.shape, bool), record=np.arange(times.size),
                     dt=float(times[1] - times[0]) if times.size > 1 else float(t_end))  # fmt: skip
-    result = _to_result(scenario, cl, grid, traj, solver, wall)
+    result = _to_result(scenario, cl, grid, traj, solver, wall, record, rows)
     result.stats.update(
         n_steps=info["n_steps"], n_rejected=info["n_rejected"], rtol=rtol, atol=atol,
         t_end=float(t_end), discontinuity_order=info["discontinuity_order"],
@@ -351,13 +366,43 @@ def _component(index: int, cl) -> str:
     return f"robot {agent + 1}, joint {joint + 1}, {what}"
 
 
-def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
+#: The closed loop's signals (:data:`flexsync.closedloop.SIGNALS`) each recorded
+#: variable is made of; the states are rows of the closed loop's state.
+_SIGNALS_OF = {
+    "q2d": ("q2d",),
+    "u": ("u",),
+    "e1": ("e1",),
+    "eps": ("eps1", "eps2"),
+    "identity": ("identity_link", "identity_motor", "ur"),
+}
+
+
+def record_plan(record: tuple[str, ...], n_rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """The state rows and signal columns (indices into :data:`SIGNALS`) that the kernels
+    record for the variables ``record`` of a closed loop of ``n_rows`` state rows
+    (``q1, q1', q2, q2'``, the controller's states, ``s1, s2``)."""
+    rows = [_ROW_NAMES.index(v) for v in _ROW_NAMES if v in record]
+    if "controller_state" in record:
+        rows += list(range(PLANT_ROWS, n_rows - 2))
+    names = {name for v in record for name in _SIGNALS_OF.get(v, ())}
+    cols = [c for c, name in enumerate(SIGNALS) if name in names]
+    return np.array(rows, dtype=np.int64), np.array(cols, dtype=np.int64)
+
+
+def _to_result(scenario, cl, grid, traj, solver, wall, record=RECORDABLE, rows=None) -> Result:
+    """The :class:`Result` of a solver's trajectory that recorded the variables
+    ``record``: the state ``rows`` (default all) and their signals."""
     times, states, signals, status, failed_time, failed_index, n_rhs = traj
-    K = cl.model[4]
-    c_link = -(K * (cl.x0[:, 0] - cl.x0[:, 2]) + signals["ur"][0])
-    identity = np.empty(signals["u"].shape[:2] + (2,) + signals["u"].shape[2:])
-    np.subtract(signals["identity_link"], c_link, out=identity[:, :, 0])
-    np.add(signals["identity_motor"], c_link, out=identity[:, :, 1])
+    rows = range(cl.x0.shape[1]) if rows is None else rows
+    row = {int(r): states[:, :, j] for j, r in enumerate(rows)}
+    identity = None
+    if "identity" in record:
+        K = cl.model[4]
+        c_link = -(K * (cl.x0[:, 0] - cl.x0[:, 2]) + signals["ur"][0])
+        ur = signals["ur"]
+        identity = np.empty(ur.shape[:2] + (2,) + ur.shape[2:])
+        np.subtract(signals["identity_link"], c_link, out=identity[:, :, 0])
+        np.add(signals["identity_motor"], c_link, out=identity[:, :, 1])
     message = "completed"
     n_steps = grid.n_steps
     if status != "success":  # the steps taken up to the failure
@@ -378,17 +423,21 @@ def _to_result(scenario, cl, grid, traj, solver, wall) -> Result:
             "proposition's conditions, or a delay the loop cannot tolerate with this nominal "
             "model."
         )
+    kept = {name: signals[name].copy() for name in ("q2d", "u", "e1") if name in record}
     return Result(
         t=times,
-        q1=states[:, :, 0],
-        dq1=states[:, :, 1],
-        q2=states[:, :, 2],
-        dq2=states[:, :, 3],
-        q2d=signals["q2d"].copy(),  # copies, so that the rest of the signals' record
-        u=signals["u"].copy(),  # is freed; the states' record is kept as it is
-        e1=signals["e1"].copy(),
-        eps=np.stack([signals["eps1"], signals["eps2"]], axis=2),
-        controller_state=states[:, :, PLANT_ROWS:-2],
+        q1=row[0],
+        dq1=row.get(1),
+        q2=row.get(2),
+        dq2=row.get(3),
+        **kept,  # copies, so that the rest of the signals' record is freed; the states'
+        # record is kept as it is
+        eps=np.stack([signals["eps1"], signals["eps2"]], axis=2) if "eps" in record else None,
+        controller_state=(  # the last rows recorded
+            states[:, :, len(rows) - (cl.x0.shape[1] - PLANT_ROWS - 2) :]
+            if "controller_state" in record
+            else None
+        ),
         identity=identity,
         scenario=scenario,
         status=status,

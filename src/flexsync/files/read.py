@@ -62,14 +62,15 @@ class ScenarioRun:
         """Run :func:`flexsync.simulate` with the file's settings (``changes`` win)."""
         from flexsync.simulate import simulate
 
-        return simulate(self.scenario, **{**self.simulation, **changes})
+        return simulate(self.scenario, **{"record": self.output.record, **self.simulation,
+                                          **changes})  # fmt: skip
 
     def to_toml(self, *, header: str | None = None) -> str:
         """The resolved file: every value explicit (see :func:`dumps`)."""
         return dumps(
             self.scenario,
             simulation=self.simulation,
-            output=self.output.model_dump(),
+            output=self.output.model_dump(exclude_none=True),
             seed=self.seed,
             description=self.description,
             header=header,
@@ -81,7 +82,7 @@ class ScenarioRun:
         return scenario_document(
             self.scenario,
             simulation=self.simulation,
-            output=self.output.model_dump(),
+            output=self.output.model_dump(exclude_none=True),
             seed=self.seed,
             description=self.description,
             channels=self._channel_table(),

@@ -37,6 +37,7 @@ from flexsync.files.schema import (
     SimulationSpec,
 )
 from flexsync.network import Graph, resolve_delays
+from flexsync.result import check_record
 from flexsync.scenario import Scenario
 from flexsync.simulate import default_discontinuity_order
 from flexsync.solvers.grid import MAX_STEPS, check_output_times
@@ -95,6 +96,7 @@ def resolve(spec: ScenarioSpec, problems: Problems, default_name: str) -> tuple[
             'arms (robots.type = "arm") run the paper\'s controller only (flexsync.armloop); '
             f'got controller.type = {json.dumps(spec.controller.type)}; use type = "paper"',
         )
+    _check_output(spec.output, problems)
     problems.stop_if_any()
     shape = (n_agents, n_joints)
     plant, model = _robots(spec.robots, shape, problems)
@@ -150,6 +152,24 @@ def resolve(spec: ScenarioSpec, problems: Problems, default_name: str) -> tuple[
     sim = resolved_simulation(spec.simulation, scenario)
     _check_simulation(sim, scenario, problems)
     return scenario, sim
+
+
+def _check_output(output, problems: Problems) -> None:
+    """Figures that need a variable ``[output] record`` leaves out are refused."""
+    if output.record is None:
+        return
+    from flexsync.plots import NEEDS
+
+    kept = check_record(output.record)
+    for k, figure in enumerate(output.figures):
+        missing = [v for v in NEEDS[figure] if v not in kept]
+        if missing:
+            problems.add(
+                f"output.figures[{k}]",
+                f"the {figure!r} figure needs {' and '.join(missing)}, which output.record "
+                f"leaves out (it records {', '.join(kept)}); record them or drop the figure",
+                related=("output.record",),
+            )
 
 
 def _shape(value) -> tuple[int | None, int | None]:

@@ -23,6 +23,7 @@ from flexsync.arms import PlanarArms, two_link_arm
 from flexsync.controllers.baselines import RigidConsensus
 from flexsync.controllers.paper import PaperController
 from flexsync.files.errors import show_value
+from flexsync.result import PRECISIONS, RECORDABLE
 from flexsync.robots import Robots, paper_robots
 from flexsync.simulate import SOLVERS
 
@@ -747,6 +748,12 @@ class OutputSpec(_Section):
     """Link and motor angles in degrees in figures (errors stay in radians)."""
     settling_tol: Annotated[float, Field(gt=0, lt=1)] = 0.02
     """Settling tolerance of the summary, a fraction of the initial disagreement."""
+    record: list[Literal[RECORDABLE]] | None = None
+    """Variables the run records (and result.nc holds), e.g. ["q1", "u"]; default all,
+    q1 always. Memory and file size fall with each left out; figures and summary
+    entries that need one left out are refused or empty."""
+    precision: Literal[PRECISIONS] = "float64"
+    """Float type of result.nc's variables: "float32" halves the file (7 digits)."""
 
 
 class ScenarioSpec(_Section):

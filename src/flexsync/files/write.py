@@ -77,7 +77,7 @@ def scenario_document(
     if "t_end" not in sim:
         raise ValueError("simulation must give t_end, the final time [s]")
     sim = resolved_simulation(_validated(SimulationSpec, sim, "simulation"), scenario)
-    out = _validated(OutputSpec, output or {}, "output").model_dump()
+    out = _validated(OutputSpec, output or {}, "output").model_dump(exclude_none=True)
     sc = scenario
     if not isinstance(sc.controller, PaperController | RigidConsensus | MotorPD):
         raise TypeError(

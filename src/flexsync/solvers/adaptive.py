@@ -317,6 +317,8 @@ def integrate(
     first_step: float | None = None,
     max_step: float | None = None,
     max_steps: int = 10_000_000,
+    rows=None,
+    cols=None,
     parallel: bool | None = None,
 ):
     """Integrate ``cl`` on ``[0, t_end]`` with ``method``, recording at ``times``.
@@ -342,6 +344,9 @@ def integrate(
         most: the smallest positive delay).
     max_steps : int
         Give up after this many step attempts.
+    rows, cols : array of int, optional
+        The state rows and signal columns recorded (default: all). Without signals an
+        output costs no evaluation (the states come from the dense output).
     parallel : bool, optional
         Split every stage over the numba threads (default: large networks).
 
@@ -371,7 +376,8 @@ def integrate(
     bps, bp_class, order = _landings(unique, t_end, order, budget)
     times = np.asarray(times, dtype=float)
     N = cl.n_agents
-    rec_x, rec_sig = kernel.recording(times.size, x0)
+    rows, cols = kernel.all_records(x0.shape[1], rows, cols)
+    rec_x, rec_sig = kernel.recording(times.size, x0, rows, cols)
     # Ring: about the nodes in one largest delay at a stability-limited step (the
     # driver doubles it when steps get shorter).
     B0 = 16
@@ -384,7 +390,7 @@ def integrate(
         float(rtol), float(atol), -1.0 if first_step is None else float(first_step),
         float(hmax), hmin, int(max_steps), bps, bp_class, times, int(B0),
         net, Pr, flags, unique, tau_max, 1e-12 * max(1.0, tau_max), float(blowup), rec_x,
-        rec_sig, kernel.n_blocks(x0.shape[0], parallel),
+        rec_sig, rows, cols, kernel.n_blocks(x0.shape[0], parallel),
     )  # fmt: skip
     parallel = common[-1] > 1
     if isinstance(method, WMethod):
@@ -408,7 +414,7 @@ def integrate(
     traj = (
         times[:n_out],
         kernel.unflatten_states(rec_x[:, :n_out], N),
-        kernel.unflatten_signals(rec_sig[:, :n_out], N),
+        kernel.unflatten_signals(rec_sig[:, :n_out], N, cols),
         "success" if ok else "diverged",
         None if ok else float(t_fail),
         kernel._unflatten_index(int(bad), cl) if code == kernel.DIVERGED else None,

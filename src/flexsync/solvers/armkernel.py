@@ -82,6 +82,7 @@ from flexsync.solvers.kernel import (
     _locate,
     _rk4_update_block,
     _rk4_update_parallel,
+    all_records,
     n_blocks,
     ring_size,
     rk4_evaluation,
@@ -385,9 +386,10 @@ def _arm_driver(parallel: bool):
 
     def run(
         x0, times, node_class, record, B, net, receivers, Pp, Pm, G, past, deg, flags,
-        cls_delay, tol, blowup, rec_x, rec_sig, nblk,
+        cls_delay, tol, blowup, rec_x, rec_sig, rows, cols, nblk,
     ):  # fmt: skip
-        """Returns ``(k_end, bad, n_rhs, n_rec)``: the last node reached, the flat index of
+        """Records the state ``rows`` and signal ``cols``. Returns
+        ``(k_end, bad, n_rhs, n_rec)``: the last node reached, the flat index of
         the first entry beyond ``blowup`` (-1: none), evaluations and recorded nodes."""
         N, R, n = x0.shape
         E = net[3].shape[0]
@@ -399,7 +401,7 @@ def _arm_driver(parallel: bool):
         X_rows = X.reshape((1, N, R * n))
         K_rows = K.reshape((5, N, R * n))
         J = np.empty((N, 2, n))
-        sig = np.empty((N, rec_sig.shape[0], n))
+        sig = np.empty((N, N_SIGNALS, n))
         Hh = np.zeros((B, N, H_ROWS, n))
         Th = np.zeros(B)
         Ch = np.full(B, -1, dtype=np.int64)
@@ -430,7 +432,8 @@ def _arm_driver(parallel: bool):
                     Th[slot] = times[k]
                     Ch[slot] = node_class[k]
                 _evaluate(
-                    parallel, nblk, X, S, K, m0, ns, acoef, ko, sig, want and job == 5, J,
+                    parallel, nblk, X, S, K, m0, ns, acoef, ko, sig,
+                    want and job == 5 and cols.shape[0] > 0, J,
                     node_slot, Hh, DJm, Li, Lc, net, Pp, Pm, G, past, deg, flags,
                 )  # fmt: skip
                 n_rhs += 1
@@ -447,12 +450,12 @@ def _arm_driver(parallel: bool):
                     _left_rates(node_class[k], S, K, 4, DJm, net, receivers, Pm)
                 job += 1
             if want:
-                for i in range(N):  # one slab per state row and signal
+                for i in range(N):  # one slab per recorded state row and signal
                     for q in range(n):
-                        for a in range(R):
-                            rec_x[a, n_rec, i, q] = X[i, a, q]
-                        for j in range(sig.shape[1]):
-                            rec_sig[j, n_rec, i, q] = sig[i, j, q]
+                        for a in range(rows.shape[0]):
+                            rec_x[a, n_rec, i, q] = X[i, rows[a], q]
+                        for j in range(cols.shape[0]):
+                            rec_sig[j, n_rec, i, q] = sig[i, cols[j], q]
                 n_rec += 1
         return n_nodes, -1, n_rhs, n_rec
 
@@ -478,7 +481,15 @@ def node_classes(grid: TimeGrid, delays: np.ndarray, tol: float) -> np.ndarray:
     return out
 
 
-def integrate(loop: ArmLoop, grid: TimeGrid, *, blowup: float = 1e6, parallel: bool | None = None):
+def integrate(
+    loop: ArmLoop,
+    grid: TimeGrid,
+    *,
+    blowup: float = 1e6,
+    rows=None,
+    cols=None,
+    parallel: bool | None = None,
+):
     """Run the compiled RK4 of the arm closed loop on ``grid``.
 
     Parameters
@@ -489,6 +500,8 @@ def integrate(loop: ArmLoop, grid: TimeGrid, *, blowup: float = 1e6, parallel: b
         Step nodes (:func:`flexsync.solvers.grid.make_grid`).
     blowup : float
         A state entry beyond this magnitude stops the run as diverged.
+    rows, cols : array of int, optional
+        The state rows and signal columns recorded (default: all).
     parallel : bool, optional
         Split every pass over the numba threads; default: for networks of at least
         :data:`PARALLEL_MIN_AGENTS` arms.
@@ -519,8 +532,9 @@ def integrate(loop: ArmLoop, grid: TimeGrid, *, blowup: float = 1e6, parallel: b
     )
     tol = _SNAP * grid.dt
     gains = np.ascontiguousarray(np.stack([loop.gains[k] for k in GAIN_NAMES], axis=1))
-    rec_x = np.empty((R, grid.record.size, N, n))
-    rec_sig = np.empty((N_SIGNALS, grid.record.size, N, n))
+    rows, cols = all_records(R, rows, cols)
+    rec_x = np.empty((rows.size, grid.record.size, N, n))
+    rec_sig = np.empty((cols.size, grid.record.size, N, n))
     if parallel is None:
         parallel = N >= PARALLEL_MIN_AGENTS
     nblk = n_blocks(N, parallel)
@@ -532,13 +546,13 @@ def integrate(loop: ArmLoop, grid: TimeGrid, *, blowup: float = 1e6, parallel: b
         np.ascontiguousarray(loop.model_p), gains,
         np.ascontiguousarray(loop.past_jet, dtype=float), loop.in_degree.astype(float),
         (bool(loop.two_state), bool(loop.velocity_damping)), unique.astype(float), tol,
-        float(blowup), rec_x, rec_sig, nblk,
+        float(blowup), rec_x, rec_sig, rows, cols, nblk,
     )  # fmt: skip
     status = "success" if bad < 0 else "diverged"
     return (
         grid.times[grid.record[:n_rec]],
         np.moveaxis(rec_x[:, :n_rec], 0, 2),
-        {name: rec_sig[j, :n_rec] for j, name in enumerate(SIGNALS)},
+        {SIGNALS[c]: rec_sig[j, :n_rec] for j, c in enumerate(cols)},
         status,
         None if bad < 0 else float(grid.times[k_end]),
         None if bad < 0 else int(bad),

@@ -731,13 +731,59 @@ def _copy_into(dst, src):
 
 
 @nb.njit(inline="always", error_model="numpy")
-def _record(rec_x, rec_sig, k, X3, ix, sig):
-    """Output ``k``: state ``X3[ix]`` and signals ``sig`` into the slabs of the records."""
-    for p in range(X3.shape[1]):
-        for r in range(X3.shape[2]):
-            rec_x[r, k, p] = X3[ix, p, r]
-        for j in range(sig.shape[1]):
-            rec_sig[j, k, p] = sig[p, j]
+def _record(lo, hi, rec_x, rec_sig, k, X3, ix, sig, rows, cols):
+    """Output ``k`` of agent-joints ``lo..hi-1``: the state rows ``rows`` of ``X3[ix]``
+    and the signal columns ``cols`` of ``sig`` into the slabs of the records (one per
+    recorded row and signal)."""
+    for p in range(lo, hi):
+        for a in range(rows.shape[0]):
+            rec_x[a, k, p] = X3[ix, p, rows[a]]
+        for j in range(cols.shape[0]):
+            rec_sig[j, k, p] = sig[p, cols[j]]
+
+
+@nb.njit(inline="always", error_model="numpy")
+def _record_dense(lo, hi, rec_x, k, X3, ib, K, m0, ns, acoef, rows):
+    """Output ``k`` of the state rows ``rows`` only, of agent-joints ``lo..hi-1``, from
+    the dense output ``X3[ib] + sum_{m0 <= m < ns} acoef[m] K[m]``: no evaluation (no
+    signal is recorded)."""
+    for p in range(lo, hi):
+        for a in range(rows.shape[0]):
+            r = rows[a]
+            v = X3[ib, p, r]
+            for m in range(m0, ns):
+                v += acoef[m] * K[m, p, r]
+            rec_x[a, k, p] = v
+
+
+@nb.njit(error_model="numpy")
+def _record_call(lo, hi, rec_x, rec_sig, k, X3, ix, sig, rows, cols):
+    _record(lo, hi, rec_x, rec_sig, k, X3, ix, sig, rows, cols)
+
+
+@nb.njit(error_model="numpy")
+def _record_dense_call(lo, hi, rec_x, k, X3, ib, K, m0, ns, acoef, rows):
+    _record_dense(lo, hi, rec_x, k, X3, ib, K, m0, ns, acoef, rows)
+
+
+@nb.njit(inline="always", error_model="numpy")
+def _record_parallel(nblk, rec_x, rec_sig, k, X3, ix, sig, rows, cols):
+    """:func:`_record` in ``nblk`` blocks of agent-joints, one per thread."""
+    Np = X3.shape[1]
+    size = (Np + nblk - 1) // nblk
+    for b in nb.prange(nblk):
+        _record_call(b * size, min(Np, (b + 1) * size), rec_x, rec_sig, k, X3, ix, sig, rows,
+                     cols)  # fmt: skip
+
+
+@nb.njit(inline="always", error_model="numpy")
+def _record_dense_parallel(nblk, rec_x, k, X3, ib, K, m0, ns, acoef, rows):
+    """:func:`_record_dense` in ``nblk`` blocks of agent-joints, one per thread."""
+    Np = X3.shape[1]
+    size = (Np + nblk - 1) // nblk
+    for b in nb.prange(nblk):
+        _record_dense_call(b * size, min(Np, (b + 1) * size), rec_x, k, X3, ib, K, m0, ns,
+                           acoef, rows)  # fmt: skip
 
 
 def _rk4_driver(parallel: bool, channels: bool):
@@ -746,17 +792,18 @@ def _rk4_driver(parallel: bool, channels: bool):
 
     def run(
         x0, times, jump, record, B, BJ, net, Pr, flags, cls_delay, var, tol, blowup,
-        rec_x, rec_sig, nblk,
+        rec_x, rec_sig, rows, cols, nblk,
     ):  # fmt: skip
         """RK4 on the nodes ``times``; at nodes with ``jump`` the left rates of every packet
-        are kept (in a ring of ``BJ`` jump nodes). Returns ``(k, bad, n_rhs, n_rec)``."""
+        are kept (in a ring of ``BJ`` jump nodes); the state ``rows`` and signal ``cols``
+        are recorded. Returns ``(k, bad, n_rhs, n_rec)``."""
         Np, R = x0.shape
         n_agents = net[0].shape[0] - 1  # a stage block runs over agents, Np over rows
         mask = B - 1
         X3 = np.empty((2, Np, R))
         _copy_into(X3[0], x0)
         K = np.empty((5, Np, R))  # k1..k4 and the left-hand derivative at a jump node
-        sig = np.empty((Np, rec_sig.shape[0]))
+        sig = np.empty((Np, N_SIGNALS))
         jets = np.empty((Np, 2))
         Hh = np.zeros((B, Np, H_ROWS))
         Th = np.zeros(B)
@@ -800,7 +847,7 @@ def _rk4_driver(parallel: bool, channels: bool):
                 if job == 5:
                     Th[slot] = times[k]
                     Ch[slot] = n_jump if jump[k] else -1
-                want_sig = want and job == 5
+                want_sig = want and job == 5 and cols.shape[0] > 0
                 if parallel:  # (dispatched here: a call inside an inlined helper that takes
                     # arrays would keep their reference counting in the loop)
                     _stage_parallel(
@@ -827,7 +874,10 @@ def _rk4_driver(parallel: bool, channels: bool):
             if jump[k]:
                 n_jump += 1
             if want:
-                _record(rec_x, rec_sig, n_rec, X3, 0, sig)
+                if parallel:
+                    _record_parallel(nblk, rec_x, rec_sig, n_rec, X3, 0, sig, rows, cols)
+                else:
+                    _record(0, Np, rec_x, rec_sig, n_rec, X3, 0, sig, rows, cols)
                 n_rec += 1
         return n_nodes, -1, n_rhs, n_rec
 
@@ -970,7 +1020,7 @@ def _explicit_driver(parallel: bool):
     def run(
         x0, A, c, e, P, expo, beta, order, rtol, atol, h_first, hmax, hmin, max_steps,
         bps, bp_class, out_times, B, net, Pr, flags, cls_delay, tau_max, tol,
-        blowup, rec_x, rec_sig, nblk,
+        blowup, rec_x, rec_sig, rows, cols, nblk,
     ):  # fmt: skip
         """Integrate with the FSAL embedded pair ``(A, c, b = A[-1], e = b - bhat)``.
 
@@ -997,7 +1047,7 @@ def _explicit_driver(parallel: bool):
         _copy_into(X3[0], x0)
         ix = 0
         K = np.empty((S + 2, Np, R))
-        sig = np.empty((Np, rec_sig.shape[0]))
+        sig = np.empty((Np, N_SIGNALS))
         jets = np.empty((Np, 2))
         Hh, Th, Ch, Hm, no_latch, Li, Lc = adaptive_history(B, Np, cls_delay.shape[0])
         acoef = np.zeros(S)
@@ -1076,26 +1126,30 @@ def _explicit_driver(parallel: bool):
                 ns = S
                 ko = KO
                 want = True
-            _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc)
             n_err = S if use_err else 0
-            if parallel:  # (dispatched here, as in the RK4 driver)
-                acc = _stage_parallel(
-                    nblk, X3, base, target, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
-                    Hh, Hm, no_latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol, atol,
-                )  # fmt: skip
-            else:
-                acc = _stage_block(
-                    0, n_agents, X3, base, target, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
-                    Hh, Hm, no_latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol, atol,
-                )  # fmt: skip
-            n_rhs += 1
+            acc = 0.0
+            if job != _JOB_OUT or cols.shape[0] > 0:  # an output of states only: no call
+                _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc)
+                if parallel:  # (dispatched here, as in the RK4 driver)
+                    acc = _stage_parallel(
+                        nblk, X3, base, target, K, m0, ns, acoef, ko, sig, want, jets,
+                        node_slot, Hh, Hm, no_latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol,
+                        atol,
+                    )  # fmt: skip
+                else:
+                    acc = _stage_block(
+                        0, n_agents, X3, base, target, K, m0, ns, acoef, ko, sig, want, jets,
+                        node_slot, Hh, Hm, no_latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol,
+                        atol,
+                    )  # fmt: skip
+                n_rhs += 1
             # ---- what follows
             start_trial = False
             after_step = False
             if job == _JOB_NODE0:
                 last = 0
                 if n_out > 0 and out_times[0] <= 0.0:
-                    _record(rec_x, rec_sig, 0, X3, 0, sig)
+                    _record(0, Np, rec_x, rec_sig, 0, X3, 0, sig, rows, cols)
                     io = 1
                 if h_first > 0.0:
                     h = min(h_first, hmax)
@@ -1173,7 +1227,14 @@ def _explicit_driver(parallel: bool):
                 last += 1
                 after_step = True
             else:  # _JOB_OUT
-                _record(rec_x, rec_sig, io, X3, 2, sig)
+                if cols.shape[0] > 0 and parallel:
+                    _record_parallel(nblk, rec_x, rec_sig, io, X3, 2, sig, rows, cols)
+                elif cols.shape[0] > 0:
+                    _record(0, Np, rec_x, rec_sig, io, X3, 2, sig, rows, cols)
+                elif parallel:  # the states from the dense output, without an evaluation
+                    _record_dense_parallel(nblk, rec_x, io, X3, ix, K, 0, S, acoef, rows)
+                else:
+                    _record_dense(0, Np, rec_x, io, X3, ix, K, 0, S, acoef, rows)
                 io += 1
                 after_step = True
             if after_step:
@@ -1359,12 +1420,12 @@ def channel_tables(cl: closedloop.ClosedLoop, t_end: float, dt: float):
     return tables, lookback
 
 
-def recording(n_out: int, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Empty records of states ``(rows, T, N n)`` and signals ``(signals, T, N n)`` for
-    ``n_out`` output times of the kernel state ``x0`` (``(N n, rows)``): one contiguous
-    slab per row and signal, so that each recorded variable is copied out in one pass."""
-    Np, R = x0.shape
-    return np.empty((R, n_out, Np)), np.empty((N_SIGNALS, n_out, Np))
+def recording(n_out: int, x0: np.ndarray, rows, cols) -> tuple[np.ndarray, np.ndarray]:
+    """Empty records of the state ``rows`` ``(rows, T, N n)`` and the signal ``cols``
+    ``(cols, T, N n)`` for ``n_out`` output times of the kernel state ``x0``
+    (``(N n, rows)``): one contiguous slab per row and signal, so that each recorded
+    variable is copied out in one pass."""
+    return np.empty((len(rows), n_out, x0.shape[0])), np.empty((len(cols), n_out, x0.shape[0]))
 
 
 def unflatten_states(rec: np.ndarray, n_agents: int) -> np.ndarray:
@@ -1373,21 +1434,29 @@ def unflatten_states(rec: np.ndarray, n_agents: int) -> np.ndarray:
     return rec.reshape(R, T, n_agents, Np // n_agents).transpose(1, 2, 0, 3)
 
 
-def unflatten_signals(rec: np.ndarray, n_agents: int) -> dict:
-    """``(signals, T, N n)`` records to a dict of contiguous ``(T, N, n)`` arrays."""
+def unflatten_signals(rec: np.ndarray, n_agents: int, cols) -> dict:
+    """``(cols, T, N n)`` records to a dict of contiguous ``(T, N, n)`` arrays, by the
+    names of the signal columns ``cols`` (:data:`flexsync.closedloop.SIGNALS`)."""
     S, T, Np = rec.shape
     rec = rec.reshape(S, T, n_agents, Np // n_agents)
-    return {name: rec[j] for j, name in enumerate(closedloop.SIGNALS)}
+    return {closedloop.SIGNALS[c]: rec[j] for j, c in enumerate(cols)}
 
 
 def integrate(
-    cl: closedloop.ClosedLoop, grid: TimeGrid, *, blowup: float, parallel: bool | None = None
+    cl: closedloop.ClosedLoop,
+    grid: TimeGrid,
+    *,
+    blowup: float,
+    rows=None,
+    cols=None,
+    parallel: bool | None = None,
 ):
     """Run the RK4 kernel on ``grid``; returns the tuple ``simulate`` turns into a Result.
 
     ``grid`` must land on the jumps and releases of ``cl``'s channels
-    (``simulate._grid``). ``parallel``: split every stage over the numba threads
-    (default: for networks of at least :data:`PARALLEL_MIN_AGENTS` agent-joints).
+    (``simulate._grid``). ``rows``, ``cols``: the state rows and signal columns recorded
+    (default: all). ``parallel``: split every stage over the numba threads (default: for
+    networks of at least :data:`PARALLEL_MIN_AGENTS` agent-joints).
     """
     x0, net, Pr, flags, unique = flatten(cl, channels=True)
     t_end = float(grid.times[-1])
@@ -1397,25 +1466,34 @@ def integrate(
     jump_times = grid.times[grid.jump]
     BJ = ring_size(jump_times, lookback + grid.dt) if jump_times.size else 1
     N = cl.n_agents
-    rec_x, rec_sig = recording(grid.record.size, x0)
+    rows, cols = all_records(x0.shape[1], rows, cols)
+    rec_x, rec_sig = recording(grid.record.size, x0, rows, cols)
     nblk = n_blocks(x0.shape[0], parallel)
     run = _RK4[nblk > 1, nblk > 1 or tables[0].size > 0]
     k_end, bad, n_rhs, n_rec = compiled.call(
         run, x0, grid.times, grid.jump, grid.record.astype(np.int64),
         ring_size(grid.times, lookback), BJ, net, Pr, flags, unique, tables,
-        _SNAP * grid.dt, float(blowup), rec_x, rec_sig, nblk,
+        _SNAP * grid.dt, float(blowup), rec_x, rec_sig, rows, cols, nblk,
     )  # fmt: skip
     status = "success" if bad < 0 else "diverged"
     failed_time = None if bad < 0 else float(grid.times[k_end])
     return (
         grid.times[grid.record[:n_rec]],
         unflatten_states(rec_x[:, :n_rec], N),
-        unflatten_signals(rec_sig[:, :n_rec], N),
+        unflatten_signals(rec_sig[:, :n_rec], N, cols),
         status,
         failed_time,
         None if bad < 0 else _unflatten_index(int(bad), cl),
         n_rhs,
     )
+
+
+def all_records(n_rows: int, rows=None, cols=None) -> tuple[np.ndarray, np.ndarray]:
+    """The state rows and signal columns to record as int64 arrays (default: all
+    ``n_rows`` rows, all :data:`flexsync.closedloop.SIGNALS`)."""
+    rows = np.arange(n_rows) if rows is None else rows
+    cols = np.arange(N_SIGNALS) if cols is None else cols
+    return np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
 
 
 def _unflatten_index(flat: int, cl: closedloop.ClosedLoop) -> int:

@@ -44,6 +44,7 @@ from flexsync.solvers.kernel import (
     _MID,
     _START,
     DIVERGED,
+    N_SIGNALS,
     OK,
     STEP_TOO_SMALL,
     TOO_MANY_STEPS,
@@ -52,6 +53,9 @@ from flexsync.solvers.kernel import (
     _left_rates,
     _locate,
     _record,
+    _record_dense,
+    _record_dense_parallel,
+    _record_parallel,
     _scaled_square,
     _stage_block,
     _stage_parallel,
@@ -299,7 +303,7 @@ def _w_driver(parallel: bool):
     def run(
         x0, alpha, A, C, mcoef, ecoef, gamma, expo, beta, rtol, atol, h_first, hmax, hmin,
         max_steps, bps, bp_class, out_times, B, net, Pr, flags, cls_delay, tau_max, tol,
-        blowup, rec_x, rec_sig, nblk,
+        blowup, rec_x, rec_sig, rows, cols, nblk,
     ):  # fmt: skip
         """Integrate with the W-method ``(alpha, A, C, mcoef, ecoef, gamma)``; the arguments
         and the return value are those of the explicit pairs' driver
@@ -323,7 +327,7 @@ def _w_driver(parallel: bool):
         W = np.zeros((Np, R, R))
         LU = np.zeros((Np, R, R))
         piv = np.zeros((Np, R), dtype=np.int64)
-        sig = np.empty((Np, rec_sig.shape[0]))
+        sig = np.empty((Np, N_SIGNALS))
         jets = np.empty((Np, 2))
         Hh, Th, Ch, Hm, no_latch, Li, Lc = adaptive_history(B, Np, cls_delay.shape[0])
         acoef = np.zeros(S + 6)
@@ -405,18 +409,20 @@ def _w_driver(parallel: bool):
                 ns = KL + 1
                 ko = KP
                 want = True
-            _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc)
-            if parallel:
-                _stage_parallel(
-                    nblk, X3, base, 2, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
-                    Hh, Hm, no_latch, Li, Lc, net, Pr, flags, no_err, 0, rtol, atol,
-                )  # fmt: skip
-            else:
-                _stage_block(
-                    0, n_agents, X3, base, 2, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
-                    Hh, Hm, no_latch, Li, Lc, net, Pr, flags, no_err, 0, rtol, atol,
-                )  # fmt: skip
-            n_rhs += 1
+            if job != _JOB_OUT or cols.shape[0] > 0:  # an output of states only: no call
+                _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc)
+                if parallel:
+                    _stage_parallel(
+                        nblk, X3, base, 2, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
+                        Hh, Hm, no_latch, Li, Lc, net, Pr, flags, no_err, 0, rtol, atol,
+                    )  # fmt: skip
+                else:
+                    _stage_block(
+                        0, n_agents, X3, base, 2, K, m0, ns, acoef, ko, sig, want, jets,
+                        node_slot, Hh, Hm, no_latch, Li, Lc, net, Pr, flags, no_err, 0, rtol,
+                        atol,
+                    )  # fmt: skip
+                n_rhs += 1
             # ---- what follows
             start_trial = False
             after_step = False
@@ -424,7 +430,7 @@ def _w_driver(parallel: bool):
             if job == _JOB_NODE0:
                 last = 0
                 if n_out > 0 and out_times[0] <= 0.0:
-                    _record(rec_x, rec_sig, 0, X3, 0, sig)
+                    _record(0, Np, rec_x, rec_sig, 0, X3, 0, sig, rows, cols)
                     io = 1
                 job = _JOB_JAC
                 col = 0
@@ -445,7 +451,14 @@ def _w_driver(parallel: bool):
                 last += 1
                 after_step = True
             else:  # _JOB_OUT
-                _record(rec_x, rec_sig, io, X3, 2, sig)
+                if cols.shape[0] > 0 and parallel:
+                    _record_parallel(nblk, rec_x, rec_sig, io, X3, 2, sig, rows, cols)
+                elif cols.shape[0] > 0:
+                    _record(0, Np, rec_x, rec_sig, io, X3, 2, sig, rows, cols)
+                elif parallel:  # the states from the dense output, without an evaluation
+                    _record_dense_parallel(nblk, rec_x, io, X3, ix, K, K0, KL + 1, acoef, rows)
+                else:
+                    _record_dense(0, Np, rec_x, io, X3, ix, K, K0, KL + 1, acoef, rows)
                 io += 1
                 after_step = True
             if job == _JOB_JAC:
