@@ -63,6 +63,19 @@ class Channel:
         """When a streaming channel's ``s`` first reaches 0 (within ``(0, t_end]``)."""
         return np.zeros(0)
 
+    def kinks(self, t_end: float) -> np.ndarray:
+        """Receiver times in ``(0, t_end]`` where ``s`` is continuous but its slope
+        jumps (the received jet's rate jumps there)."""
+        return np.zeros(0)
+
+    def arrivals(self, points, t_end: float) -> np.ndarray:
+        """Receiver times ``t`` in ``(0, t_end]`` with ``s(t)`` in ``points``: where the
+        sender's times ``points`` arrive, sorted, unique. A sender that is not smooth
+        at a point makes the receiver not smooth when it arrives (one derivative
+        higher): the breakpoints of a delayed solution propagate so. A channel that
+        holds packets (``held``) receives values, not a stream: none propagate."""
+        return np.zeros(0)
+
     def max_delay(self, t_end: float) -> float:
         """Largest ``t - s(t)`` on ``[0, t_end]`` [s] (sizes the history)."""
         raise NotImplementedError
@@ -108,6 +121,10 @@ class ConstantDelay(Channel):
 
     def release(self, t_end):
         return np.array([self.delay]) if 0 < self.delay <= t_end else np.zeros(0)
+
+    def arrivals(self, points, t_end):
+        t = np.unique(np.asarray(points, dtype=float) + self.delay)
+        return t[(t > 0) & (t <= t_end)]
 
     def max_delay(self, t_end):
         return self.delay
@@ -160,6 +177,19 @@ class SineDelay(Channel):
         lo, hi = self.mean - self.amplitude, self.mean + self.amplitude
         root = lo if lo > 0 and self.timestamps(lo) >= 0 else brentq(self.timestamps, 0.0, hi)
         return np.array([root]) if 0 < root <= t_end else np.zeros(0)
+
+    def arrivals(self, points, t_end):
+        # s increases (2 pi f A < 1): one root of t - T(t) = p in [p + T_min, p + T_max],
+        # by bisection to the last bit (64 halvings of a bracket below a few seconds).
+        p = np.asarray(points, dtype=float)
+        p = p[p + self.min_delay(t_end) <= t_end]
+        lo, hi = p + self.min_delay(t_end), p + self.max_delay(t_end)
+        for _ in range(64):
+            mid = 0.5 * (lo + hi)
+            below = self.timestamps(mid) < p
+            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+        t = np.unique(hi)
+        return t[(t > 0) & (t <= t_end)]
 
     def max_delay(self, t_end):
         return self.mean + self.amplitude
@@ -271,6 +301,35 @@ class SwitchingDelay(Channel):
         if not self.in_order:
             jumps = np.concatenate([jumps, times[down]])
         return np.unique(jumps)
+
+    def kinks(self, t_end):
+        # In order, a switch to a longer delay holds s at the newest sender time seen
+        # (slope 0 from the switch) until t - values[k] catches up with it (slope 1).
+        if not self.in_order:
+            return np.zeros(0)
+        times, values, newest = self.pieces()
+        ends = np.append(times[1:], np.inf)
+        catch = newest + values
+        held = catch > times
+        t = np.concatenate([times[held], catch[held & (catch < ends)]])
+        return np.unique(t[(t > 0) & (t <= t_end)])
+
+    def arrivals(self, points, t_end):
+        # On piece k, s(t) = t - values[k] where that is at least newest[k]: the sender
+        # time p arrives at p + values[k] if that lies within the piece.
+        times, values, newest = self.pieces()
+        keep = times <= t_end
+        times, values, newest = times[keep], values[keep], newest[keep]
+        ends = np.append(times[1:], np.inf)
+        p = np.asarray(points, dtype=float)
+        found = [np.zeros(0)]
+        rows = max(1, 4_000_000 // max(times.size, 1))
+        for start in range(0, p.size, rows):
+            block = p[start : start + rows, None]
+            t = block + values[None, :]
+            hit = (t >= times) & (t < ends) & (block >= newest) & (t <= t_end) & (t > 0)
+            found.append(t[hit])
+        return np.unique(np.concatenate(found))
 
     def max_delay(self, t_end):
         return float(max(v for t, v in zip(self.times, self.values, strict=True) if t <= t_end))

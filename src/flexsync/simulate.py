@@ -279,15 +279,17 @@ def _simulate_adaptive(
 
 
 def _grid(scenario: Scenario, t_end, dt, order, save_every, solver, times=None) -> TimeGrid:
-    """The RK4 step grid: constant delays propagate their breakpoints; other channels
-    add the times where what they deliver jumps; ``times`` are landed on and recorded."""
+    """The RK4 step grid: the breakpoints of the constant delays and of the other
+    channels (where what they deliver jumps, or its rate, and where those points and
+    the start arrive through every channel's sender-time map, up to ``order``);
+    ``times`` are landed on and recorded."""
     if scenario.channels is None:
         return make_grid(
             t_end, dt, scenario.delays, order=order, save_every=save_every, outputs=times
         )
     t_end = float(t_end)
     plain = [c is None for c in scenario.channels]
-    jumps = [np.zeros(0)]
+    jumps, kinks = [np.zeros(0)], [np.zeros(0)]
     for k, ch in enumerate(scenario.channels):
         if ch is None:
             continue
@@ -307,9 +309,12 @@ def _grid(scenario: Scenario, t_end, dt, order, save_every, solver, times=None) 
                 + f", got {dt:g} s"
             )
         jumps += [ch.jumps(t_end), ch.release(t_end)]
+        kinks.append(ch.kinks(t_end))
+    varying = [c for c in scenario.channels if c is not None]
     return make_grid(
         t_end, dt, scenario.delays[plain], order=order, save_every=save_every,
-        jumps=np.concatenate(jumps), outputs=times,
+        jumps=np.concatenate(jumps), outputs=times, channels=varying,
+        starts=np.concatenate(jumps + kinks),
     )  # fmt: skip
 
 

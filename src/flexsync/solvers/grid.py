@@ -51,13 +51,20 @@ class TimeGrid:
         return self.times.shape[0] - 1
 
 
-def breakpoints(delays, t_end: float, order: int) -> np.ndarray:
-    """Sums of 1 to ``order`` positive delays that are ``<= t_end``, sorted, unique."""
-    return capped_breakpoints(delays, t_end, order)[0]
+def breakpoints(delays, t_end: float, order: int, channels=(), starts=()) -> np.ndarray:
+    """Sums of 1 to ``order`` positive delays that are ``<= t_end``, sorted, unique; with
+    ``channels``, their propagations too (:func:`capped_breakpoints`)."""
+    return capped_breakpoints(delays, t_end, order, channels=channels, starts=starts)[0]
 
 
 def capped_breakpoints(
-    delays, t_end: float, order: int, max_points: float = np.inf, min_order: int = 1
+    delays,
+    t_end: float,
+    order: int,
+    max_points: float = np.inf,
+    min_order: int = 1,
+    channels=(),
+    starts=(),
 ) -> tuple[np.ndarray, int]:
     """:func:`breakpoints` with the order lowered while there would be more than
     ``max_points`` of them (a network with ``D`` distinct delays has about
@@ -65,17 +72,27 @@ def capped_breakpoints(
     themselves, where the right-hand side jumps, are kept. Returns the points and the
     order they go up to.
 
+    ``channels`` (:mod:`flexsync.channels`, beside the constant ``delays``) propagate
+    the points through their sender-time maps (:meth:`~flexsync.channels.Channel.
+    arrivals`), and ``starts`` (their jumps, releases and kinks, where a receiver's
+    solution first loses smoothness) join the points of order 1. Order ``k`` is where
+    a solution that was not smooth at 0 or at a start has passed ``k`` channels.
+
     The sums of each order are formed in blocks of at most :data:`SUM_BLOCK` and given
     up as soon as the budget is passed, so a budget bounds the work and memory too."""
     lags = np.unique(np.asarray(delays, dtype=float))
     lags = lags[lags > 0]
+    channels = tuple(dict.fromkeys(channels))  # the same channel propagates once
     points = np.zeros(1)
     found = [np.zeros(0)]
     total = 0
     reached = order
     for k in range(order):
         room = np.inf if k < min_order else max_points - total
-        points = _sums(points, lags, t_end * (1 + 1e-12), room)
+        points = _propagate(points, lags, channels, t_end * (1 + 1e-12), room)
+        if points is not None and k == 0 and len(starts):
+            points = np.union1d(points, np.asarray(starts, dtype=float))
+            points = None if points.size > room else points
         if points is None:
             reached = k
             break
@@ -84,6 +101,18 @@ def capped_breakpoints(
         found.append(points)
         total += points.size
     return merge_close(np.unique(np.concatenate(found)), 1e-12), reached
+
+
+def _propagate(points, lags, channels, t_end: float, room: float) -> np.ndarray | None:
+    """Where ``points`` arrive through the constant delays ``lags`` and ``channels``,
+    or ``None`` as soon as there are more than ``room`` of them."""
+    out = _sums(points, lags, t_end, room)
+    for ch in channels:
+        if out is None:
+            return None
+        out = np.union1d(out, ch.arrivals(points, t_end))
+        out = None if out.size > room else out
+    return out
 
 
 #: Most pairwise sums formed at once while enumerating breakpoints (32 MB of floats).
@@ -153,6 +182,8 @@ def make_grid(
     save_every: int = 1,
     jumps=(),
     outputs=None,
+    channels=(),
+    starts=(),
 ) -> TimeGrid:
     """Uniform nodes ``k dt`` merged with the breakpoints of ``delays``.
 
@@ -176,6 +207,9 @@ def make_grid(
     outputs : array, optional
         Output times [s] (:func:`check_output_times`): landed on and recorded, instead
         of every ``save_every``-th node (which must then be 1).
+    channels, starts : optional
+        Time-varying channels whose sender-time maps propagate the breakpoints, and
+        further times where a solution first loses smoothness (:func:`breakpoints`).
     """
     t_end = positive_float(t_end, "t_end")
     dt = positive_float(dt, "dt")
@@ -197,7 +231,7 @@ def make_grid(
     uniform = np.arange(n + 1) * h
     uniform[-1] = t_end
     extra = np.asarray(jumps, dtype=float).ravel()
-    points = np.union1d(breakpoints(lags, t_end, order), extra)
+    points = np.union1d(breakpoints(lags, t_end, order, channels, starts), extra)
     if outputs is not None:
         points = np.union1d(points, outputs)
     points = merge_close(points[(points > 0) & (points < t_end)], 1e-12)
