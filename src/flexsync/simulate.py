@@ -136,8 +136,12 @@ def simulate(
         )  # fmt: skip
     order = (
         default_discontinuity_order(
-            solver, scenario.delays, positive_float(t_end, "t_end"), positive_float(dt, "dt")
-        )
+            solver,
+            scenario.delays,
+            positive_float(t_end, "t_end"),
+            positive_float(dt, "dt"),
+            scenario.channels,
+        )  # fmt: skip
         if discontinuity_order is None
         else discontinuity_order
     )
@@ -171,18 +175,36 @@ def simulate(
     return result
 
 
-def default_discontinuity_order(solver: str, delays, t_end: float, dt: float) -> int:
-    """How many delays a landed breakpoint may sum by default, for ``delays`` [s] over
+def default_discontinuity_order(solver: str, delays, t_end: float, dt: float, channels=None) -> int:
+    """How many delays a landed breakpoint may sum by default, for ``delays`` [s] (and
+    the time-varying ``channels`` where given, one per channel or ``None``) over
     ``[0, t_end]``: for RK4 3 (keeps its fourth order), lowered (to 2, then 1) while
-    there would be more breakpoints than steps of ``dt``; for the adaptive solvers the method's
-    order, lowered where there would be too many breakpoints
+    there would be more breakpoints than steps of ``dt``; for the adaptive solvers the
+    method's order, lowered where there would be too many breakpoints
     (:func:`flexsync.solvers.adaptive.default_order`). Many distinct delays have many
     sums: 73 delays over 40 s have 2,774 sums of up to two, 70,226 of up to three."""
     if solver in ADAPTIVE:
         from flexsync.solvers import adaptive
 
         return adaptive.default_order(adaptive.METHODS[solver], delays, t_end)
-    return capped_breakpoints(delays, t_end, 3, t_end / dt)[1]
+    plain, varying, _, starts = channel_breaks(delays, channels, t_end)
+    return capped_breakpoints(plain, t_end, 3, t_end / dt, channels=varying, starts=starts)[1]
+
+
+def channel_breaks(delays, channels, t_end: float):
+    """``(plain delays, time-varying channels, jumps, starts)``: the constant delays of
+    the channels that are ``None``, the others, the times where what they deliver jumps
+    (and their releases: both one-sided rates are kept there) and where a receiver's
+    solution first loses smoothness (jumps and kinks: the breakpoints of order 1)."""
+    delays = np.asarray(delays, dtype=float)
+    if channels is None:
+        return delays, [], np.zeros(0), np.zeros(0)
+    varying = [c for c in channels if c is not None]
+    plain = delays[[c is None for c in channels]]
+    jumps = [np.zeros(0)] + [c.jumps(t_end) for c in varying]
+    releases = [c.release(t_end) for c in varying]
+    kinks = [c.kinks(t_end) for c in varying]
+    return plain, varying, np.concatenate(jumps + releases), np.concatenate(jumps + kinks)
 
 
 def solver_problem(scenario: Scenario, solver: str) -> str | None:
@@ -288,8 +310,6 @@ def _grid(scenario: Scenario, t_end, dt, order, save_every, solver, times=None) 
             t_end, dt, scenario.delays, order=order, save_every=save_every, outputs=times
         )
     t_end = float(t_end)
-    plain = [c is None for c in scenario.channels]
-    jumps, kinks = [np.zeros(0)], [np.zeros(0)]
     for k, ch in enumerate(scenario.channels):
         if ch is None:
             continue
@@ -308,13 +328,10 @@ def _grid(scenario: Scenario, t_end, dt, order, save_every, solver, times=None) 
                 + (" or the transport delay 0" if ch.held else "")
                 + f", got {dt:g} s"
             )
-        jumps += [ch.jumps(t_end), ch.release(t_end)]
-        kinks.append(ch.kinks(t_end))
-    varying = [c for c in scenario.channels if c is not None]
+    plain, varying, jumps, starts = channel_breaks(scenario.delays, scenario.channels, t_end)
     return make_grid(
-        t_end, dt, scenario.delays[plain], order=order, save_every=save_every,
-        jumps=np.concatenate(jumps), outputs=times, channels=varying,
-        starts=np.concatenate(jumps + kinks),
+        t_end, dt, plain, order=order, save_every=save_every, jumps=jumps, outputs=times,
+        channels=varying, starts=starts,
     )  # fmt: skip
 
 

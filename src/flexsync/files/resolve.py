@@ -741,7 +741,7 @@ def resolved_simulation(spec: SimulationSpec, scenario: Scenario) -> dict:
     sim = spec.model_dump()
     if sim["discontinuity_order"] is None:
         sim["discontinuity_order"] = default_discontinuity_order(
-            sim["solver"], scenario.delays, sim["t_end"], sim["dt"]
+            sim["solver"], scenario.delays, sim["t_end"], sim["dt"], scenario.channels
         )
     return {key: value for key, value in sim.items() if value is not None}
 
