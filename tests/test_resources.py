@@ -220,3 +220,60 @@ def test_record_and_float32_in_files(tmp_path):
     assert proc.returncode == 2
     assert ("output.figures[0]: the 'standard' figure needs e1, which output.record leaves "
             "out") in proc.stderr  # fmt: skip
+
+
+_ANON = textwrap.dedent(
+    """
+    import sys, tempfile
+    import numpy as np
+    import flexsync as fs
+
+    def anon():  # resident anonymous memory [bytes]: what is held in memory, not on disk
+        for line in open("/proc/self/status"):
+            if line.startswith("RssAnon"):
+                return int(line.split()[1]) * 1024
+
+    sc = fs.ring_scenario(1000)
+    fs.simulate(sc, t_end=0.01, solver=sys.argv[1])  # the kernels loaded
+    before = anon()
+    with tempfile.TemporaryDirectory() as folder:
+        spill = folder if sys.argv[2] == "1" else None
+        r = fs.simulate(sc, t_end=3.0, solver=sys.argv[1], spill=spill)
+        held = sum(getattr(r, v).nbytes for v in r.recorded)
+        np.save(sys.argv[3], r.q1[-1])
+        print(anon() - before, held)
+    """
+)
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads /proc (Linux)")
+@pytest.mark.parametrize("solver", ["rk4", "dp54"])
+def test_spilled_records_are_not_held_in_memory(tmp_path, solver):
+    """Every record was held in memory: a run larger than memory could not be run."""
+    grown = {}
+    for spill in ("0", "1"):
+        out = tmp_path / f"q1-{spill}.npy"
+        proc = subprocess.run([sys.executable, "-c", _ANON, solver, spill, str(out)],
+                              capture_output=True, text=True, timeout=300)  # fmt: skip
+        assert proc.returncode == 0, proc.stderr
+        grown[spill], held = map(int, proc.stdout.split())
+    assert held > 200e6  # the records of the run
+    assert grown["0"] > 0.9 * held and grown["1"] < 0.1 * held
+    assert np.array_equal(np.load(tmp_path / "q1-0.npy"), np.load(tmp_path / "q1-1.npy"))
+
+
+def test_a_spilled_run_writes_the_same_result_and_leaves_no_records(tmp_path):
+    from flexsync import cli
+
+    paper = Path(fs.__file__).parent / "examples" / "paper.toml"
+    for name, extra in (("memory", []), ("disk", ["--set", "output.spill=true"])):
+        args = ["run", str(paper), "--out", str(tmp_path / name), "--quiet", *extra]
+        assert cli.main([*args, "--set", "output.figures=[]"]) == 0
+    a, b = (fs.load_result(tmp_path / n / "result.nc") for n in ("memory", "disk"))
+    for v in a.recorded:
+        assert np.array_equal(getattr(a, v), getattr(b, v)), v
+    assert not (tmp_path / "disk" / ".flexsync-records").exists()
+    with pytest.raises(ValueError, match="spill must be an existing folder"):
+        fs.simulate(fs.paper_scenario(0.5), t_end=1.0, spill=tmp_path / "nowhere")
+    with pytest.raises(ValueError, match="the reference solver keeps its records in memory"):
+        fs.simulate(fs.paper_scenario(0.5), t_end=1.0, solver="rk4-reference", spill=tmp_path)

@@ -133,6 +133,8 @@ def _run(args: argparse.Namespace) -> int:
 
 #: The files a run wrote into its folder, by name (what --force may replace).
 _WRITTEN = ".flexsync-run.json"
+#: Where a run with ``[output] spill`` keeps its records while it writes its outputs.
+_RECORDS = ".flexsync-records"
 
 
 def _run_into(args: argparse.Namespace, run, out: Path) -> int:
@@ -151,14 +153,22 @@ def _run_into(args: argparse.Namespace, run, out: Path) -> int:
             f"simulating {sc.n_agents} robots, {sc.graph.n_edges} channels to "
             f"t = {run.simulation['t_end']:g} s"
         )
+        shutil.rmtree(out / _RECORDS, ignore_errors=True)  # a killed run's records
+        spill = out / _RECORDS if run.output.spill else None
+        if spill is not None:
+            spill.mkdir()
         try:
-            result = run.simulate(throw=False)
-        except (ValueError, TypeError) as exc:
-            raise files.ScenarioFileError(
-                [files.Issue("simulation", str(exc))], run.source
-            ) from exc
-        progress.advance()
-        written = _write_outputs(result, run, out, args.set or [], progress)
+            try:
+                result = run.simulate(throw=False, spill=spill)
+            except (ValueError, TypeError) as exc:
+                raise files.ScenarioFileError(
+                    [files.Issue("simulation", str(exc))], run.source
+                ) from exc
+            progress.advance()
+            written = _write_outputs(result, run, out, args.set or [], progress)
+        finally:
+            if spill is not None:
+                shutil.rmtree(spill, ignore_errors=True)
     _record_outputs(out, written, replace=args.force)
     summary = _summary(result, run, written)
     if args.json:

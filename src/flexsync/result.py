@@ -9,7 +9,10 @@ import numpy as np
 
 from flexsync._atomic import atomic_write
 
-__all__ = ["Result", "SimulationError", "load_result", "RECORDABLE", "check_record", "PRECISIONS"]
+__all__ = [
+    "Result", "SimulationError", "load_result", "RECORDABLE", "check_record", "PRECISIONS",
+    "empty_record",
+]  # fmt: skip
 
 #: (name, dims after time, unit, description) of every array a Result holds.
 VARIABLES = (
@@ -46,6 +49,18 @@ def check_record(record) -> tuple[str, ...]:
             f"expected some of {', '.join(RECORDABLE)}"
         )
     return tuple(r for r in RECORDABLE if r in record or r == "q1")
+
+
+def empty_record(shape: tuple, spill=None, name: str = "record") -> np.ndarray:
+    """An uninitialised float64 array for a run's records: in memory, or with ``spill``
+    (a folder) backed by the file ``NAME.npy`` there, memory-mapped: the operating
+    system writes it to disk as the run fills it and keeps in memory only what it has
+    room for. (A plain ``ndarray`` view of the map, so that the compiled kernels take
+    it as any array.)"""
+    if spill is None:
+        return np.empty(shape)
+    path = Path(spill) / f"{name}.npy"
+    return np.asarray(np.lib.format.open_memmap(path, mode="w+", dtype=float, shape=shape))
 
 
 #: ``Result.status``: reached ``t_end``, or stopped early (left the bound, or the

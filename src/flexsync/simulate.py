@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -17,7 +18,7 @@ from flexsync.closedloop import (
     transmitted_rate,
 )
 from flexsync.controllers.custom import CustomController
-from flexsync.result import RECORDABLE, Result, SimulationError, check_record
+from flexsync.result import RECORDABLE, Result, SimulationError, check_record, empty_record
 from flexsync.scenario import Scenario
 from flexsync.solvers import reference
 from flexsync.solvers.grid import TimeGrid, capped_breakpoints, check_output_times, make_grid
@@ -52,6 +53,7 @@ def simulate(
     rtol: float = 1e-6,
     atol: float = 1e-6,
     record=None,
+    spill=None,
 ) -> Result:
     """Simulate the delayed closed loop of ``scenario`` from ``t = 0`` to ``t_end``.
 
@@ -104,6 +106,11 @@ def simulate(
         the measures that need them say so. Memory falls with each variable left out;
         the adaptive solvers record states without an extra evaluation when no signal
         (``q2d``, ``u``, ``e1``, ``eps``, ``identity``) is recorded.
+    spill : path, optional
+        An existing folder for the records of a run larger than memory (compiled
+        solvers): they are memory-mapped files there (``*.npy``) that the operating
+        system writes to disk as the run goes, and the result's arrays are views of
+        them (keep the folder while the result is used; remove it after).
 
     Returns
     -------
@@ -128,11 +135,12 @@ def simulate(
     if problem is not None:
         raise ValueError(problem)
     record = check_record(record)
+    spill = _spill_folder(spill, solver)
     arm = armloop.is_arm_scenario(scenario)
     if solver in ADAPTIVE:
         return _simulate_adaptive(
             scenario, solver, t_end, dt, save_every, times, discontinuity_order, blowup,
-            throw, rtol, atol, record,
+            throw, rtol, atol, record, spill,
         )  # fmt: skip
     order = (
         default_discontinuity_order(
@@ -152,7 +160,7 @@ def simulate(
     if arm and solver == "rk4":
         from flexsync.solvers import armkernel
 
-        traj = armkernel.integrate(cl, grid, blowup=blowup, rows=rows, cols=cols)
+        traj = armkernel.integrate(cl, grid, blowup=blowup, rows=rows, cols=cols, spill=spill)
     elif arm:
         traj = _integrate_reference(
             cl, grid, blowup, armloop.arm_derivatives, armloop.arm_transmitted,
@@ -161,14 +169,14 @@ def simulate(
     elif solver == "rk4":
         from flexsync.solvers import kernel
 
-        traj = kernel.integrate(cl, grid, blowup=blowup, rows=rows, cols=cols)
+        traj = kernel.integrate(cl, grid, blowup=blowup, rows=rows, cols=cols, spill=spill)
     else:
         traj = _integrate_reference(cl, grid, blowup)
     if solver == "rk4-reference":  # it records everything: keep what was asked for
         traj = (traj[0], traj[1][:, :, rows], {SIGNALS[c]: traj[2][SIGNALS[c]] for c in cols},
                 *traj[3:])  # fmt: skip
     wall = time.perf_counter() - start
-    result = _to_result(scenario, cl, grid, traj, solver, wall, record, rows)
+    result = _to_result(scenario, cl, grid, traj, solver, wall, record, rows, spill)
     result.stats["discontinuity_order"] = order
     if throw and not result.ok:
         raise SimulationError(result.message, result)
@@ -266,7 +274,7 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
 
 def _simulate_adaptive(
     scenario, solver, t_end, dt, save_every, times, discontinuity_order, blowup, throw, rtol,
-    atol, record,
+    atol, record, spill,
 ) -> Result:  # fmt: skip
     from flexsync.solvers import adaptive
 
@@ -281,12 +289,12 @@ def _simulate_adaptive(
     traj, info = adaptive.integrate(
         cl, adaptive.METHODS[solver], t_end=float(t_end), times=times, rtol=rtol,
         atol=atol, discontinuity_order=discontinuity_order, blowup=blowup, rows=rows,
-        cols=cols,
+        cols=cols, spill=spill,
     )  # fmt: skip
     wall = time.perf_counter() - start
     grid = TimeGrid(times=times, jump=np.zeros(times.shape, bool), record=np.arange(times.size),
                     dt=float(times[1] - times[0]) if times.size > 1 else float(t_end))  # fmt: skip
-    result = _to_result(scenario, cl, grid, traj, solver, wall, record, rows)
+    result = _to_result(scenario, cl, grid, traj, solver, wall, record, rows, spill)
     result.stats.update(
         n_steps=info["n_steps"], n_rejected=info["n_rejected"], rtol=rtol, atol=atol,
         t_end=float(t_end), discontinuity_order=info["discontinuity_order"],
@@ -411,18 +419,39 @@ def record_plan(record: tuple[str, ...], n_rows: int) -> tuple[np.ndarray, np.nd
     return np.array(rows, dtype=np.int64), np.array(cols, dtype=np.int64)
 
 
-def _to_result(scenario, cl, grid, traj, solver, wall, record=RECORDABLE, rows=None) -> Result:
+def _spill_folder(spill, solver: str):
+    """``spill`` as an existing folder, or ``None``."""
+    if spill is None:
+        return None
+    if solver == "rk4-reference":
+        raise ValueError("spill: the reference solver keeps its records in memory; use a "
+                         "compiled solver (rk4, bs32, dp54, ros34pw2)")  # fmt: skip
+    folder = Path(spill)
+    if not folder.is_dir():
+        raise ValueError(f"spill must be an existing folder, got {str(spill)!r}")
+    return folder
+
+
+def _to_result(
+    scenario, cl, grid, traj, solver, wall, record=RECORDABLE, rows=None, spill=None
+) -> Result:
     """The :class:`Result` of a solver's trajectory that recorded the variables
-    ``record``: the state ``rows`` (default all) and their signals."""
+    ``record``: the state ``rows`` (default all) and their signals; the arrays it
+    makes (``eps``, ``identity``) go where the records are (``spill``)."""
     times, states, signals, status, failed_time, failed_index, n_rhs = traj
     rows = range(cl.x0.shape[1]) if rows is None else rows
     row = {int(r): states[:, :, j] for j, r in enumerate(rows)}
-    identity = None
+    identity = eps = None
+    if "eps" in record:
+        link = signals["eps1"]
+        eps = empty_record(link.shape[:2] + (2,) + link.shape[2:], spill, "eps")
+        eps[:, :, 0] = link
+        eps[:, :, 1] = signals["eps2"]
     if "identity" in record:
         K = cl.model[4]
         c_link = -(K * (cl.x0[:, 0] - cl.x0[:, 2]) + signals["ur"][0])
         ur = signals["ur"]
-        identity = np.empty(ur.shape[:2] + (2,) + ur.shape[2:])
+        identity = empty_record(ur.shape[:2] + (2,) + ur.shape[2:], spill, "identity")
         np.subtract(signals["identity_link"], c_link, out=identity[:, :, 0])
         np.add(signals["identity_motor"], c_link, out=identity[:, :, 1])
     message = "completed"
@@ -445,16 +474,21 @@ def _to_result(scenario, cl, grid, traj, solver, wall, record=RECORDABLE, rows=N
             "proposition's conditions, or a delay the loop cannot tolerate with this nominal "
             "model."
         )
-    kept = {name: signals[name].copy() for name in ("q2d", "u", "e1") if name in record}
+    # Copies in memory, so that the rest of the signals' record is freed; views of
+    # records on disk.
+    kept = {
+        name: signals[name] if spill is not None else signals[name].copy()
+        for name in ("q2d", "u", "e1")
+        if name in record
+    }
     return Result(
         t=times,
         q1=row[0],
         dq1=row.get(1),
         q2=row.get(2),
         dq2=row.get(3),
-        **kept,  # copies, so that the rest of the signals' record is freed; the states'
-        # record is kept as it is
-        eps=np.stack([signals["eps1"], signals["eps2"]], axis=2) if "eps" in record else None,
+        **kept,
+        eps=eps,
         controller_state=(  # the last rows recorded
             states[:, :, len(rows) - (cl.x0.shape[1] - PLANT_ROWS - 2) :]
             if "controller_state" in record

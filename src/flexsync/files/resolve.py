@@ -150,7 +150,7 @@ def resolve(spec: ScenarioSpec, problems: Problems, default_name: str) -> tuple[
         )
     problems.stop_if_any()
     sim = resolved_simulation(spec.simulation, scenario)
-    _check_simulation(sim, scenario, problems)
+    _check_simulation(sim, scenario, spec.output, problems)
     return scenario, sim
 
 
@@ -760,7 +760,14 @@ def _history_bytes(scenario: Scenario, t_end: float, dt: float, distinct: np.nda
     return (2.0 ** math.ceil(math.log2(nodes)) * 7 + landed * 3) * rows * 8
 
 
-def _check_simulation(sim: dict, scenario: Scenario, problems: Problems) -> None:
+def _record_floats(record) -> int:
+    """Floats a run keeps per output time, agent and joint for the variables ``record``
+    (``None``: all): each recorded and copied once, and the time."""
+    wide = ("eps", "controller_state", "identity")  # two rows each
+    return 2 * sum(2 if v in wide else 1 for v in check_record(record)) + 4
+
+
+def _check_simulation(sim: dict, scenario: Scenario, output, problems: Problems) -> None:
     """The checks of flexsync.solvers.grid.make_grid, and the size of the run, without
     building the grid."""
     t_end, dt, times = sim["t_end"], sim["dt"], sim.get("times")
@@ -819,13 +826,23 @@ def _check_simulation(sim: dict, scenario: Scenario, problems: Problems) -> None
         )
         raise StopResolving
     records = steps / sim["save_every"] + 1 if times is None else len(times)
-    rows = 30  # floats kept per output time, agent and joint (states, signals, copies)
-    size = records * scenario.n_agents * scenario.n_joints * rows * 8
-    if size > MAX_RECORD_BYTES:
+    size = records * scenario.n_agents * scenario.n_joints * _record_floats(output.record) * 8
+    if output.spill:
+        import shutil
+
+        free = shutil.disk_usage(".").free
+        if size > free:
+            problems.add(
+                "output.spill",
+                f"the run would record about {size / 2**30:.1f} GiB on disk, which has "
+                f"{free / 2**30:.1f} GiB free; raise save_every, record less or lower t_end",
+            )
+    elif size > MAX_RECORD_BYTES:
         problems.add(
             "simulation.save_every",
             f"the run would record about {size / 2**30:.1f} GiB (at most "
-            f"{MAX_RECORD_BYTES / 2**30:.0f} GiB); raise save_every or lower t_end",
+            f"{MAX_RECORD_BYTES / 2**30:.0f} GiB in memory); raise save_every, record less "
+            "(output.record), keep the records on disk (output.spill = true) or lower t_end",
         )
     distinct = np.unique(positive)
     order = sim["discontinuity_order"]

@@ -754,6 +754,9 @@ class OutputSpec(_Section):
     entries that need one left out are refused or empty."""
     precision: Literal[PRECISIONS] = "float64"
     """Float type of result.nc's variables: "float32" halves the file (7 digits)."""
+    spill: bool = False
+    """Keep the records on disk while the run fills them (memory-mapped files in the
+    output folder, removed once result.nc is written): for runs larger than memory."""
 
 
 class ScenarioSpec(_Section):

@@ -319,6 +319,7 @@ def integrate(
     max_steps: int = 10_000_000,
     rows=None,
     cols=None,
+    spill=None,
     parallel: bool | None = None,
 ):
     """Integrate ``cl`` on ``[0, t_end]`` with ``method``, recording at ``times``.
@@ -347,6 +348,8 @@ def integrate(
     rows, cols : array of int, optional
         The state rows and signal columns recorded (default: all). Without signals an
         output costs no evaluation (the states come from the dense output).
+    spill : path, optional
+        A folder for the records (memory-mapped files, :func:`kernel.recording`).
     parallel : bool, optional
         Split every stage over the numba threads (default: large networks).
 
@@ -377,7 +380,7 @@ def integrate(
     times = np.asarray(times, dtype=float)
     N = cl.n_agents
     rows, cols = kernel.all_records(x0.shape[1], rows, cols)
-    rec_x, rec_sig = kernel.recording(times.size, x0, rows, cols)
+    rec_x, rec_sig = kernel.recording(times.size, x0, rows, cols, spill)
     # Ring: about the nodes in one largest delay at a stability-limited step (the
     # driver doubles it when steps get shorter).
     B0 = 16

@@ -69,6 +69,7 @@ from flexsync.controllers.paper import (
     desired_motor_two_state,
     motor_torque,
 )
+from flexsync.result import empty_record
 from flexsync.solvers import compiled
 from flexsync.solvers.grid import TimeGrid
 from flexsync.solvers.kernel import (
@@ -488,6 +489,7 @@ def integrate(
     blowup: float = 1e6,
     rows=None,
     cols=None,
+    spill=None,
     parallel: bool | None = None,
 ):
     """Run the compiled RK4 of the arm closed loop on ``grid``.
@@ -502,6 +504,9 @@ def integrate(
         A state entry beyond this magnitude stops the run as diverged.
     rows, cols : array of int, optional
         The state rows and signal columns recorded (default: all).
+    spill : path, optional
+        A folder for the records (memory-mapped files,
+        :func:`flexsync.result.empty_record`).
     parallel : bool, optional
         Split every pass over the numba threads; default: for networks of at least
         :data:`PARALLEL_MIN_AGENTS` arms.
@@ -533,8 +538,8 @@ def integrate(
     tol = _SNAP * grid.dt
     gains = np.ascontiguousarray(np.stack([loop.gains[k] for k in GAIN_NAMES], axis=1))
     rows, cols = all_records(R, rows, cols)
-    rec_x = np.empty((rows.size, grid.record.size, N, n))
-    rec_sig = np.empty((cols.size, grid.record.size, N, n))
+    rec_x = empty_record((rows.size, grid.record.size, N, n), spill, "states")
+    rec_sig = empty_record((cols.size, grid.record.size, N, n), spill, "signals")
     if parallel is None:
         parallel = N >= PARALLEL_MIN_AGENTS
     nblk = n_blocks(N, parallel)

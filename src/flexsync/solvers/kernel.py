@@ -70,6 +70,7 @@ from numba.extending import register_jitable
 from flexsync import closedloop
 from flexsync.channels import ConstantDelay, Sampled, SineDelay, SwitchingDelay
 from flexsync.closedloop import PAPER, closed_loop_dynamics, motor_packets
+from flexsync.result import empty_record
 from flexsync.robots import link_acceleration, link_jerk, link_jet_rate
 from flexsync.solvers import compiled
 from flexsync.solvers.grid import TimeGrid
@@ -1420,12 +1421,17 @@ def channel_tables(cl: closedloop.ClosedLoop, t_end: float, dt: float):
     return tables, lookback
 
 
-def recording(n_out: int, x0: np.ndarray, rows, cols) -> tuple[np.ndarray, np.ndarray]:
+def recording(n_out: int, x0: np.ndarray, rows, cols, spill=None) -> tuple[np.ndarray, np.ndarray]:
     """Empty records of the state ``rows`` ``(rows, T, N n)`` and the signal ``cols``
     ``(cols, T, N n)`` for ``n_out`` output times of the kernel state ``x0``
     (``(N n, rows)``): one contiguous slab per row and signal, so that each recorded
-    variable is copied out in one pass."""
-    return np.empty((len(rows), n_out, x0.shape[0])), np.empty((len(cols), n_out, x0.shape[0]))
+    variable is copied out in one pass; with ``spill`` (a folder) memory-mapped files
+    there (:func:`flexsync.result.empty_record`)."""
+    Np = x0.shape[0]
+    return (
+        empty_record((len(rows), n_out, Np), spill, "states"),
+        empty_record((len(cols), n_out, Np), spill, "signals"),
+    )
 
 
 def unflatten_states(rec: np.ndarray, n_agents: int) -> np.ndarray:
@@ -1449,14 +1455,16 @@ def integrate(
     blowup: float,
     rows=None,
     cols=None,
+    spill=None,
     parallel: bool | None = None,
 ):
     """Run the RK4 kernel on ``grid``; returns the tuple ``simulate`` turns into a Result.
 
     ``grid`` must land on the jumps and releases of ``cl``'s channels
     (``simulate._grid``). ``rows``, ``cols``: the state rows and signal columns recorded
-    (default: all). ``parallel``: split every stage over the numba threads (default: for
-    networks of at least :data:`PARALLEL_MIN_AGENTS` agent-joints).
+    (default: all); ``spill``: a folder for the records (:func:`recording`).
+    ``parallel``: split every stage over the numba threads (default: for networks of at
+    least :data:`PARALLEL_MIN_AGENTS` agent-joints).
     """
     x0, net, Pr, flags, unique = flatten(cl, channels=True)
     t_end = float(grid.times[-1])
@@ -1467,7 +1475,7 @@ def integrate(
     BJ = ring_size(jump_times, lookback + grid.dt) if jump_times.size else 1
     N = cl.n_agents
     rows, cols = all_records(x0.shape[1], rows, cols)
-    rec_x, rec_sig = recording(grid.record.size, x0, rows, cols)
+    rec_x, rec_sig = recording(grid.record.size, x0, rows, cols, spill)
     nblk = n_blocks(x0.shape[0], parallel)
     run = _RK4[nblk > 1, nblk > 1 or tables[0].size > 0]
     k_end, bad, n_rhs, n_rec = compiled.call(
