@@ -44,8 +44,9 @@ def _preimages(channel, point: float, t_end: float) -> list[float]:
 def reference_solution(scenario) -> np.ndarray:
     """q1 at :data:`OUTPUTS` by the method of steps (see the module's docstring)."""
     cl = ClosedLoop.from_scenario(scenario)
+    given = scenario.channels or (None,) * scenario.delays.size
     channels = [c if c is not None else fs.ConstantDelay(d) for c, d in
-                zip(scenario.channels, scenario.delays, strict=True)]  # fmt: skip
+                zip(given, scenario.delays, strict=True)]  # fmt: skip
     level = [0.0]
     for ch in channels:
         if isinstance(ch, fs.SwitchingDelay):  # s jumps or stops at a switch, and a
@@ -78,7 +79,8 @@ def reference_solution(scenario) -> np.ndarray:
         for e, ch in enumerate(channels):
             s = float(ch.timestamps(np.array([t]))[0])
             sender = cl.senders[e]
-            received[e] = cl.past_jet[sender] if s < 0 else transmitted(cl, state_at(s))[sender]
+            past = s < 0 or not sols  # s = 0 at the end of the first segment: from the left
+            received[e] = cl.past_jet[sender] if past else transmitted(cl, state_at(s))[sender]
         return derivatives(cl, y.reshape(shape), received)[0].reshape(-1)
 
     y = cl.x0.reshape(-1).astype(float)

@@ -9,6 +9,7 @@ from flexsync.controllers import (
     proposition1,
     proposition2,
 )
+from flexsync.history import PastState
 from flexsync.network import Graph
 from flexsync.presets import PAPER_DELAYS, arm_scenario, paper_scenario, ring_scenario
 from flexsync.result import Result, SimulationError, load_result
@@ -38,6 +39,7 @@ __all__ = [
     "SwitchingDelay",
     "sweep",
     "Graph",
+    "PastState",
     "PlanarArms",
     "arm_scenario",
     "two_link_arm",

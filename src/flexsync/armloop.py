@@ -50,7 +50,16 @@ from flexsync.arms import (
     arms_plant_accelerations,
     arms_reference_torque_jet,
 )
-from flexsync.closedloop import PLANT_ROWS, Q1, Q2, V1, V2, LoopShape, shared_arrays
+from flexsync.closedloop import (
+    PLANT_ROWS,
+    Q1,
+    Q2,
+    V1,
+    V2,
+    LoopShape,
+    shared_arrays,
+    with_history,
+)
 from flexsync.controllers.paper import (
     GAIN_NAMES,
     PaperController,
@@ -129,7 +138,7 @@ class ArmLoop(LoopShape):
             (g.weights, (g.receivers, np.arange(n_edges))), shape=(sc.n_agents, n_edges)
         )
         deg = np.bincount(g.receivers, weights=g.weights, minlength=sc.n_agents)
-        return cls(
+        loop = cls(
             plant_p=sc.plant.pack(),
             model_p=sc.nominal.pack(),
             gains={k: np.array(sc.gains[k], dtype=float) for k in GAIN_NAMES},
@@ -139,6 +148,7 @@ class ArmLoop(LoopShape):
             in_degree=deg,
             **shared_arrays(sc, ctrl.n_states),
         )
+        return with_history(loop, sc, arm_transmitted)
 
     def _slice(self, packed: np.ndarray, k: int) -> np.ndarray:
         n = self.n_joints

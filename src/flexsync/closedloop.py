@@ -16,7 +16,7 @@ the constant past ``(q1(0), 0, 0, 0)``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba.extending import register_jitable
@@ -31,6 +31,7 @@ from flexsync.controllers.paper import (
     motor_torque,
     reference_torque_jet,
 )
+from flexsync.history import past_states
 from flexsync.robots import (
     PARAMETERS,
     link_acceleration,
@@ -66,12 +67,12 @@ PARAMS = PARAMETERS
 
 def shared_arrays(sc: Scenario, n_ctrl: int) -> dict:
     """What every compiled closed loop holds alike: the initial state ``x0`` (rows
-    ``q1, q1', q2, q2'``, ``n_ctrl`` controller states, ``s1, s2``), the constant past
-    jet ``(q1(0), 0, 0, 0)`` and the channels by receiver with their delays."""
+    ``q1, q1', q2, q2'``, ``n_ctrl`` controller states, ``s1, s2``), a place for the
+    past jet (:func:`with_history` fills it) and the channels by receiver with their
+    delays."""
     x0 = np.zeros((sc.n_agents, PLANT_ROWS + n_ctrl + 2, sc.n_joints))
     x0[:, Q1], x0[:, V1], x0[:, Q2], x0[:, V2] = sc.q1_0, sc.dq1_0, sc.q2_0, sc.dq2_0
     past = np.zeros((sc.n_agents, 4, sc.n_joints))
-    past[:, 0] = sc.q1_0
     g = sc.graph
     return dict(
         indptr=g.indptr,
@@ -83,6 +84,19 @@ def shared_arrays(sc: Scenario, n_ctrl: int) -> dict:
         x0=x0,
         past_jet=past,
     )
+
+
+def with_history(loop, sc: Scenario, transmit):
+    """``loop`` with the jet each robot sent before ``t = 0`` under ``sc.history``
+    (:mod:`flexsync.history`): ``transmit(loop, x)`` of the past state, only its angle
+    for the resting reading."""
+    state, angle_only = past_states(sc)
+    x = np.zeros(loop.x0.shape)
+    x[:, :PLANT_ROWS] = state
+    jet = np.array(transmit(loop, x), dtype=float)
+    if angle_only:
+        jet[:, 1:] = 0.0
+    return replace(loop, past_jet=jet)
 
 
 class LoopShape:
@@ -150,7 +164,7 @@ class ClosedLoop(LoopShape):
         sc = scenario
         ctrl = sc.controller
         law = law_code(ctrl)
-        return cls(
+        loop = cls(
             plant=np.stack([getattr(sc.plant, p) for p in PARAMS]),
             model=np.stack([getattr(sc.nominal, p) for p in PARAMS]),
             gains=_gain_slots(sc.gains, sc.q1_0.shape),
@@ -160,6 +174,7 @@ class ClosedLoop(LoopShape):
             velocity_damping=getattr(ctrl, "motor_damping", "tracking") == "velocity",
             **shared_arrays(sc, max(ctrl.n_states, 1)),
         )
+        return with_history(loop, sc, transmitted)
 
     @property
     def in_degree(self) -> np.ndarray:

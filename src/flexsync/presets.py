@@ -62,7 +62,7 @@ def paper_scenario(delay: float = 0.0, *, proposition: int | None = None, **over
         delays=delay,
         name=f"paper, delay {delay:g} s",
     )
-    allowed = set(fields) | {"q2_0", "dq1_0", "dq2_0", "channels"}
+    allowed = set(fields) | {"q2_0", "dq1_0", "dq2_0", "channels", "history"}
     unknown = sorted(set(overrides) - allowed)
     if unknown:
         raise TypeError(

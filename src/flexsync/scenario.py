@@ -12,6 +12,7 @@ from flexsync.channels import Channel
 from flexsync.controllers.baselines import MotorPD, RigidConsensus
 from flexsync.controllers.custom import CustomController
 from flexsync.controllers.paper import PaperController
+from flexsync.history import PastState, check_history
 from flexsync.network import Graph, resolve_delays
 from flexsync.robots import Robots
 
@@ -51,13 +52,14 @@ class Scenario:
         Channels other than a constant delay (:mod:`flexsync.channels`): one for every
         channel, a mapping ``{(sender, receiver): Channel}`` for some, or one per
         channel (``None`` entries keep the constant delay). Stored per channel.
+    history : {"rest", "model"} or PastState
+        What the robots sent before ``t = 0`` (:mod:`flexsync.history`): by default
+        they rested at their initial link angles and sent ``(q1(0), 0, 0, 0)``;
+        ``"model"`` takes the jet's last two entries from the nominal model at that
+        resting state; a :class:`~flexsync.history.PastState` gives a constant past
+        state per robot.
     name : str
         A label carried into results.
-
-    Notes
-    -----
-    Before ``t = 0`` every robot is taken to have rested at its initial link angle:
-    the link jet it sent then is ``(q1(0), 0, 0, 0)``.
     """
 
     plant: Robots | PlanarArms
@@ -70,6 +72,7 @@ class Scenario:
     dq1_0: np.ndarray | None = None
     dq2_0: np.ndarray | None = None
     channels: tuple | None = None
+    history: str | PastState = "rest"
     name: str = "scenario"
     gains: dict[str, np.ndarray] = field(init=False, repr=False)
 
@@ -127,6 +130,8 @@ class Scenario:
         delays.setflags(write=False)
         object.__setattr__(self, "delays", delays)
         object.__setattr__(self, "channels", resolve_channels(self.channels, self.graph))
+        if isinstance(check_history(self.history), PastState):
+            self.history.rows(shape)  # its shapes, now
         object.__setattr__(self, "gains", self.controller.resolve(*shape))
 
     @property

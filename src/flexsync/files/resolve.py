@@ -36,6 +36,7 @@ from flexsync.files.schema import (
     ScenarioSpec,
     SimulationSpec,
 )
+from flexsync.history import PastState
 from flexsync.network import Graph, resolve_delays
 from flexsync.result import check_record
 from flexsync.scenario import Scenario
@@ -557,19 +558,29 @@ def _controller(spec, shape, problems: Problems):
 
 
 def _initial(spec: InitialSpec, shape, seed: int, problems: Problems) -> dict:
-    out = {}
-    for name in INITIAL_FIELDS:
-        value = getattr(spec, name)
-        path = f"initial.{name}"
-        if value is None:
-            continue
-        if isinstance(value, BaseModel):
-            out[name] = _random(value, shape, seed, path, problems)
-        else:
-            out[name] = _array(value, shape, path, problems)
+    out = {
+        name: _values(getattr(spec, name), shape, seed, f"initial.{name}", problems)
+        for name in INITIAL_FIELDS
+        if getattr(spec, name) is not None
+    }
     if "q2_0" not in out and out.get("q1_0") is not None:
         out["q2_0"] = out["q1_0"]
+    out["history"] = spec.history
+    if isinstance(spec.history, BaseModel):
+        past = {
+            name: _values(value, shape, seed, f"initial.history.{name}", problems)
+            for name, value in spec.history
+            if value is not None
+        }
+        out["history"] = PastState(**past)
     return out
+
+
+def _values(value, shape, seed: int, path: str, problems: Problems):
+    """Per-agent(-joint) values of a file: given, or drawn from a distribution."""
+    if isinstance(value, BaseModel):
+        return _random(value, shape, seed, path, problems)
+    return _array(value, shape, path, problems)
 
 
 def _delays(delays, network: NetworkSpec, graph: Graph, seed: int, problems: Problems):

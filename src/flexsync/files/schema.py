@@ -686,6 +686,19 @@ ChannelsField = Annotated[
 ]
 
 
+class PastStateSpec(_Section):
+    """A constant past state per robot and joint [rad, rad/s] (flexsync.PastState)."""
+
+    q1: RandomValues
+    """Link angles before t = 0 [rad]."""
+    dq1: RandomValues = 0.0
+    """Link velocities before t = 0 [rad/s]."""
+    q2: RandomValues | None = None
+    """Motor angles before t = 0 [rad] (default: q1)."""
+    dq2: RandomValues = 0.0
+    """Motor velocities before t = 0 [rad/s]."""
+
+
 class InitialSpec(_Section):
     """Initial state [rad, rad/s]: numbers, per-agent lists, per-joint lists or a
     seeded distribution."""
@@ -698,8 +711,16 @@ class InitialSpec(_Section):
     """Initial link velocities [rad/s]."""
     dq2_0: RandomValues = 0.0
     """Initial motor velocities [rad/s]."""
-    history: Literal["rest"] = "rest"
-    """Before t = 0 every robot rested at its initial link angle (the only history)."""
+    history: Annotated[
+        Union[  # noqa: UP007
+            Annotated[Literal["rest", "model"], Tag("<reading>")],
+            Annotated[PastStateSpec, Tag("<past-state>")],
+        ],
+        Discriminator(lambda v: "<past-state>" if isinstance(v, dict | BaseModel) else "<reading>"),
+    ] = "rest"
+    """What the robots sent before t = 0: "rest" (at the initial link angle, jet
+    (q1(0), 0, 0, 0)), "model" (at rest, the jet's last two entries from the nominal
+    model there), or a table [initial.history] of a constant past state."""
 
 
 class SimulationSpec(_Section):
@@ -807,7 +828,10 @@ TAGGED = (
     | {f"<robots:{k}>": cls for k, cls in _ROBOT_MODELS.items()}
     | {f"<channels:{k}>": cls for k, cls in _CHANNEL_MODELS.items()}
 )
-TAGS = set(TAGGED) | {"<number>", "<per-agent>", "<per-agent-joint>", "<integer>", "<float>"}
+TAGS = set(TAGGED) | {
+    "<number>", "<per-agent>", "<per-agent-joint>", "<integer>", "<float>", "<reading>",
+    "<past-state>",
+}  # fmt: skip
 
 
 def json_schema() -> dict:

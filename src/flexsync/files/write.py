@@ -120,7 +120,7 @@ def scenario_document(
         controller = {"type": ctrl.name} | {k: _compact(sc.gains[k]) for k in BASELINE_GAINS}
         if isinstance(ctrl, RigidConsensus):
             controller["measure"] = ctrl.measure
-    initial = {k: _compact(getattr(sc, k)) for k in INITIAL_FIELDS} | {"history": "rest"}
+    initial = {k: _compact(getattr(sc, k)) for k in INITIAL_FIELDS} | {"history": _history(sc)}
     doc = {
         "format_version": FORMAT_VERSION,
         "name": sc.name,
@@ -287,6 +287,14 @@ def atomic_write_text(path: Path, text: str) -> None:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def _history(sc) -> str | dict:
+    """``initial.history`` of ``sc``: a reading, or the table of its past state."""
+    if isinstance(sc.history, str):
+        return sc.history
+    rows = sc.history.rows((sc.n_agents, sc.n_joints))
+    return {k: _compact(rows[:, j]) for j, k in enumerate(("q1", "dq1", "q2", "dq2"))}
 
 
 def _uniform(arr: np.ndarray) -> bool:
