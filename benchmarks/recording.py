@@ -3,12 +3,12 @@
     python benchmarks/recording.py            # about 2 minutes
     python benchmarks/recording.py --repeat 5
 
-Each case runs in a fresh process (its peak resident memory is the process's), the
-cases interleaved ``--repeat`` times; the table gives the median simulation time
-(``Result.stats["wall_s"]``), the ratio to the run with outputs every second, the
-median peak memory and the size of ``result.nc`` (float64 and float32). Prints a
-Markdown table; the kernels must be compiled already (run it twice if the first
-reports compile time).
+Each case runs in a fresh process (its peak resident memory, ``VmHWM``, is the
+process's own; Linux), the cases interleaved ``--repeat`` times; the table gives the
+median simulation time (``Result.stats["wall_s"]``), the ratio to the run with
+outputs every second, the median peak memory and the size of ``result.nc`` (float64
+and float32). Prints a Markdown table; the kernels must be compiled already (run it
+twice if the first reports compile time).
 """
 
 from __future__ import annotations
@@ -21,12 +21,13 @@ import sys
 import tempfile
 
 _CASE = """
-import json, os, resource, sys
+import json, os, sys
 import flexsync as fs
 every, record, path = float(sys.argv[1]), json.loads(sys.argv[2]), sys.argv[3]
 r = fs.simulate(fs.ring_scenario(10_000), t_end=20.0, dt=every, solver="dp54", rtol=3e-6,
                 atol=3e-6, record=record)
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+# VmHWM: this process's own peak (ru_maxrss would keep the parent's across fork and exec)
+peak = int(next(x for x in open("/proc/self/status") if x.startswith("VmHWM")).split()[1]) * 1024
 sizes = {}
 for precision in ("float64", "float32"):
     r.to_netcdf(path, precision=precision)

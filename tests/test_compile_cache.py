@@ -90,14 +90,28 @@ def test_truncated_entry_recompiles(tmp_path):
     assert value(run(PAPER, tmp_path)) == first
 
 
+def _first_entry(cache: Path, proc, limit: float = 600.0) -> None:
+    """Wait until the first cache entry is written (or ``proc`` ends)."""
+    deadline = time.monotonic() + limit
+    while time.monotonic() < deadline and proc.poll() is None:
+        if any(cache.rglob("*.nbc")):
+            return
+        time.sleep(0.01)
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("after", [5.0, 15.0, 30.0])
+@pytest.mark.parametrize("after", ["first entry", 5.0, 15.0, 30.0])
 def test_killed_cold_compile(tmp_path, after):
-    """(b) A cold compile killed after ``after`` seconds (SIGKILL), then two runs."""
+    """(b) A cold compile killed (SIGKILL) the moment its first cache entry is written
+    (where a cached caller of cached ``parallel=True`` functions left callees without
+    their caller), or after ``after`` seconds; then two runs."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
     proc = subprocess.Popen([sys.executable, "-c", PAPER + PARALLEL], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
-    time.sleep(after)
+    if after == "first entry":
+        _first_entry(tmp_path, proc)
+    else:
+        time.sleep(after)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     for _ in range(2):

@@ -16,16 +16,21 @@ from flexsync import metrics
 from flexsync.solvers.grid import capped_breakpoints
 
 GiB = 2**30
+pytestmark = pytest.mark.skipif(
+    not Path("/proc/self/status").exists(), reason="reads peak memory from /proc (Linux)"
+)
 
-#: Runs the CLI and prints its peak resident memory [bytes] on the last line of stderr.
+#: Runs the CLI and prints its peak resident memory [bytes] on the last line of stderr
+#: (VmHWM, the process's own: ru_maxrss keeps the parent's across fork and exec).
 _MEASURED = textwrap.dedent(
     """
-    import resource, sys
+    import sys
     from flexsync import cli
     try:
         code = cli.main(sys.argv[1:])
     finally:
-        print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, file=sys.stderr)
+        peak = next(line for line in open("/proc/self/status") if line.startswith("VmHWM"))
+        print(int(peak.split()[1]) * 1024, file=sys.stderr)
     sys.exit(code)
     """
 )
@@ -246,7 +251,6 @@ _ANON = textwrap.dedent(
 )
 
 
-@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads /proc (Linux)")
 @pytest.mark.parametrize("solver", ["rk4", "dp54"])
 def test_spilled_records_are_not_held_in_memory(tmp_path, solver):
     """Every record was held in memory: a run larger than memory could not be run."""

@@ -65,7 +65,7 @@ def test_load_result_refuses_files_that_are_not_results(tmp_path):
     ds = res.to_xarray()
     other = tmp_path / "other.nc"
     xr.Dataset({"x": ("time", np.arange(3.0))}).to_netcdf(other)
-    with pytest.raises(ValueError, match="not a flexsync result .* it lacks .*q1, dq1"):
+    with pytest.raises(ValueError, match="not a flexsync result .* it lacks time, q1"):
         fs.load_result(other)
     swapped = tmp_path / "swapped.nc"
     ds.assign(q1=ds["q1"].transpose("agent", "time", "joint")).to_netcdf(swapped)
