@@ -3,6 +3,7 @@ lost workers, failure isolation, determinism, and the report."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -427,9 +428,11 @@ def test_kill_9_of_the_driver_then_resume_gives_the_uninterrupted_result(
     no_temporaries(out)
 
 
-def test_external_scheduler_and_a_worker_killed_mid_sweep(reference, kill_sweep, tmp_path):
-    from distributed import Client
-
+@contextlib.contextmanager
+def external_cluster(tmp_path):
+    """A ``dask scheduler`` and a ``dask worker`` of two processes on loopback, each in
+    its own process: yields ``(address, processes)``; every process in the list
+    (callers add theirs) is stopped after."""
     procs = []
     sched_file = tmp_path / "scheduler.json"
     try:
@@ -448,6 +451,23 @@ def test_external_scheduler_and_a_worker_killed_mid_sweep(reference, kill_sweep,
              "1", "--host", "127.0.0.1", "--no-dashboard"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         ))  # fmt: skip
+        yield address, procs
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def test_external_scheduler_and_a_worker_killed_mid_sweep(reference, kill_sweep, tmp_path):
+    from distributed import Client
+
+    with external_cluster(tmp_path) as (address, procs):
         with Client(address, timeout="30s") as c:
             c.wait_for_workers(2, timeout=60)
             out = tmp_path / "s"
@@ -465,20 +485,10 @@ def test_external_scheduler_and_a_worker_killed_mid_sweep(reference, kill_sweep,
             assert busy, "the sweep ended before a busy worker was seen"
             os.kill(c.run(os.getpid, workers=busy[:1])[busy[0]], signal.SIGKILL)
             stdout, stderr = sweep_proc.communicate(timeout=120)
-        assert sweep_proc.returncode == 0, stderr
-        stats = json.loads(stdout)
-        assert stats["complete"] and stats["rescheduled_tasks"] >= 1
-        same_results(read_rows(out), reference)
-    finally:
-        for p in reversed(procs):
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in reversed(procs):
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+    assert sweep_proc.returncode == 0, stderr
+    stats = json.loads(stdout)
+    assert stats["complete"] and stats["rescheduled_tasks"] >= 1
+    same_results(read_rows(out), reference)
 
 
 def test_ctrl_c_stops_a_sweep_with_one_line_and_the_same_command_resumes(
@@ -514,23 +524,7 @@ def test_ctrl_c_stops_a_sweep_with_one_line_and_the_same_command_resumes(
 
 
 def test_a_lost_scheduler_is_one_message_and_the_sweep_resumes(reference, kill_sweep, tmp_path):
-    procs = []
-    sched_file = tmp_path / "scheduler.json"
-    try:
-        procs.append(subprocess.Popen(
-            [sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
-             "--no-dashboard", "--scheduler-file", str(sched_file)],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        ))  # fmt: skip
-        deadline = time.monotonic() + 60
-        while not sched_file.exists() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        address = json.loads(sched_file.read_text())["address"]
-        procs.append(subprocess.Popen(
-            [sys.executable, "-m", "dask", "worker", address, "--nworkers", "2", "--nthreads",
-             "1", "--host", "127.0.0.1", "--no-dashboard"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        ))  # fmt: skip
+    with external_cluster(tmp_path) as (address, procs):
         out = tmp_path / "s"
         sweep_proc = subprocess.Popen(
             [sys.executable, "-m", "flexsync.cli", "sweep", str(kill_sweep), "--out", str(out),
@@ -539,18 +533,8 @@ def test_a_lost_scheduler_is_one_message_and_the_sweep_resumes(reference, kill_s
         )  # fmt: skip
         procs.append(sweep_proc)
         wait_for_parts(out, 2, sweep_proc)
-        procs[0].kill()
+        procs[0].kill()  # the scheduler
         _, stderr = sweep_proc.communicate(timeout=120)
-    finally:
-        for p in reversed(procs):
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in reversed(procs):
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
     assert sweep_proc.returncode == 1
     assert "Traceback" not in stderr and "ERROR" not in stderr, stderr
     last = stderr.strip().splitlines()[-1]
