@@ -538,7 +538,7 @@ def test_a_lost_scheduler_is_one_message_and_the_sweep_resumes(reference, kill_s
     assert sweep_proc.returncode == 1
     assert "Traceback" not in stderr and "ERROR" not in stderr, stderr
     last = stderr.strip().splitlines()[-1]
-    assert last.startswith("error: lost the connection to the Dask scheduler after ")
+    assert last.startswith("error: lost the connection to the Dask scheduler after "), stderr
     assert last.endswith("runs were stored; the finished batches are kept: run the same "
                          "command again to resume")  # fmt: skip
     p = flexsync("sweep", kill_sweep, "--out", out, "--workers", "2", "--json")

@@ -284,6 +284,7 @@ def _status_counts(out: Path) -> dict:
 
 def _execute(plan, store, client, pending, stats, batch_size, progress) -> None:
     from distributed import as_completed
+    from distributed.comm.core import CommClosedError
     from distributed.scheduler import KilledWorker
 
     n_workers = len(client.scheduler_info().get("workers", {})) or 1
@@ -305,47 +306,54 @@ def _execute(plan, store, client, pending, stats, batch_size, progress) -> None:
     if progress is not None:
         progress(stats.skipped, stats.n_runs, 0)
     todo = as_completed(futures)
-    for fut in todo:
-        if fut.status == "cancelled":  # by the scheduler: it went away
-            for f in futures:
-                f.cancel()
-            raise SweepExecutionError(
-                f"lost the connection to the Dask scheduler after {stats.skipped + stats.done} "
-                f"of {stats.n_runs} runs were stored; the finished batches are kept: run the "
-                "same command again to resume"
-            )
-        if fut.status == "error":
-            exc = fut.exception()
-            runs = _runs_of(fut.key)
-            if isinstance(exc, KilledWorker):
-                if len(runs) > 1:  # isolate the run that kills its workers
-                    half = len(runs) // 2
-                    for part in (runs[:half], runs[half:]):
-                        new = submit(np.asarray(part))
-                        todo.add(new)
-                        stats.n_tasks += 1
-                else:
-                    stats.lost_runs += 1
-                fut.release()
-                continue
-            for f in futures:
-                f.cancel()
-            raise SweepExecutionError(
-                f"a task failed outside the runs ({type(exc).__name__}: {exc}); is flexsync "
-                "installed on the workers? Finished batches are kept: run again to resume"
-            ) from exc
-        out = fut.result()
-        fut.release()
-        store.write(out["rows"], out["trajectories"])
-        stats.done += len(out["rows"])
-        failed_now += sum(r["status"] != "success" for r in out["rows"])
-        stats.run_wall_s += sum(r["wall_s"] for r in out["rows"])
-        stats.warmup_s += out["warmup_s"]
-        stats.elapsed_s = time.perf_counter() - t0
-        if progress is not None:
-            progress(stats.skipped + stats.done, stats.n_runs, failed_now)
+    try:
+        for fut in todo:
+            if fut.status == "cancelled":  # by the scheduler: it went away
+                for f in futures:
+                    f.cancel()
+                raise _lost_scheduler(stats)
+            if fut.status == "error":
+                exc = fut.exception()
+                runs = _runs_of(fut.key)
+                if isinstance(exc, KilledWorker):
+                    if len(runs) > 1:  # isolate the run that kills its workers
+                        half = len(runs) // 2
+                        for part in (runs[:half], runs[half:]):
+                            new = submit(np.asarray(part))
+                            todo.add(new)
+                            stats.n_tasks += 1
+                    else:
+                        stats.lost_runs += 1
+                    fut.release()
+                    continue
+                for f in futures:
+                    f.cancel()
+                raise SweepExecutionError(
+                    f"a task failed outside the runs ({type(exc).__name__}: {exc}); is flexsync "
+                    "installed on the workers? Finished batches are kept: run again to resume"
+                ) from exc
+            out = fut.result()
+            fut.release()
+            store.write(out["rows"], out["trajectories"])
+            stats.done += len(out["rows"])
+            failed_now += sum(r["status"] != "success" for r in out["rows"])
+            stats.run_wall_s += sum(r["wall_s"] for r in out["rows"])
+            stats.warmup_s += out["warmup_s"]
+            stats.elapsed_s = time.perf_counter() - t0
+            if progress is not None:
+                progress(stats.skipped + stats.done, stats.n_runs, failed_now)
+    except CommClosedError as exc:  # the scheduler went away mid-transfer
+        raise _lost_scheduler(stats) from exc
     stats.elapsed_s = time.perf_counter() - t0
     stats.rescheduled_tasks = _rescheduled(client, prefix, since)
+
+
+def _lost_scheduler(stats: SweepStats) -> SweepExecutionError:
+    return SweepExecutionError(
+        f"lost the connection to the Dask scheduler after {stats.skipped + stats.done} of "
+        f"{stats.n_runs} runs were stored; the finished batches are kept: run the same "
+        "command again to resume"
+    )
 
 
 def _runs_of(key: str) -> list[int]:
