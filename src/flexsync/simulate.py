@@ -313,12 +313,8 @@ def _grid(scenario: Scenario, t_end, dt, order, save_every, solver, times=None) 
     channels (where what they deliver jumps, or its rate, and where those points and
     the start arrive through every channel's sender-time map, up to ``order``);
     ``times`` are landed on and recorded."""
-    if scenario.channels is None:
-        return make_grid(
-            t_end, dt, scenario.delays, order=order, save_every=save_every, outputs=times
-        )
     t_end = float(t_end)
-    for k, ch in enumerate(scenario.channels):
+    for k, ch in enumerate(scenario.channels or ()):
         if ch is None:
             continue
         least = ch.min_delay(t_end)
@@ -411,7 +407,7 @@ def record_plan(record: tuple[str, ...], n_rows: int) -> tuple[np.ndarray, np.nd
     """The state rows and signal columns (indices into :data:`SIGNALS`) that the kernels
     record for the variables ``record`` of a closed loop of ``n_rows`` state rows
     (``q1, q1', q2, q2'``, the controller's states, ``s1, s2``)."""
-    rows = [_ROW_NAMES.index(v) for v in _ROW_NAMES if v in record]
+    rows = [k for k, v in enumerate(_ROW_NAMES) if v in record]
     if "controller_state" in record:
         rows += list(range(PLANT_ROWS, n_rows - 2))
     names = {name for v in record for name in _SIGNALS_OF.get(v, ())}

@@ -760,9 +760,8 @@ def resolved_simulation(spec: SimulationSpec, scenario: Scenario) -> dict:
 def _history_bytes(scenario: Scenario, t_end: float, dt: float, distinct: np.ndarray) -> float:
     """Memory of the kernels' history ring [bytes], estimated without the grid: the
     nodes within the longest delay (steps of ``dt``, ``inf`` for the adaptive solvers,
-    and the delays themselves, landed on),
-    rounded up to a power of two, 7 floats per agent-joint each, and 3 more per jump
-    node (:func:`flexsync.solvers.kernel.ring_size`)."""
+    and the delays themselves, landed on), rounded up to a power of two, 7 floats per
+    agent-joint each, and 3 more per jump node (:func:`flexsync.solvers.kernel.ring_size`)."""
     if distinct.size == 0:
         return 0.0
     landed = np.count_nonzero(distinct <= t_end)
