@@ -478,7 +478,7 @@ def test_signal_names_match_plots():
 
 def test_result_dataset_keeps_the_resolved_scenario():
     run = files.load(EXAMPLES / "paper.toml", overrides=["simulation.t_end=0.3"])
-    ds = files.result_dataset(run.simulate(), run, overrides=["simulation.t_end=0.3"])
+    ds = files.result_dataset(run.simulate(), overrides=["simulation.t_end=0.3"])
     assert ds.attrs["flexsync_version"] == fs.__version__
     assert ds.attrs["seed"] == 0
     assert json.loads(ds.attrs["overrides"]) == ["simulation.t_end=0.3"]

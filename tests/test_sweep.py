@@ -654,9 +654,28 @@ def test_settling_medians_count_unsettled_runs_as_longer():
     """Three of five runs settled at 150, 180 and 190 s, two never within 200 s: the
     median is 190 s (the runs that did not settle are longer), not 180 s; with three of
     five unsettled it is 'not settled'."""
-    from flexsync.sweep_report import censored_median
+    from flexsync.sweeps.table import censored_median
 
     nan = float("nan")
     assert censored_median([150.0, nan, 180.0, nan, 190.0]) == 190.0
     assert censored_median([150.0, nan, nan, nan, 190.0]) == float("inf")
     assert np.isnan(censored_median([]))
+
+
+def test_the_sweep_table_summarises_plots_and_displays_itself(failing):
+    _, ds = failing
+    table = ds.flexsync
+    assert table.status_counts() == {"diverged": 1, "invalid": 4, "success": 1}
+    summary = table.summary()
+    assert list(summary.index) == ["settling_time_s", "final_disagreement_rad",
+                                   "peak_effort_Nm", "wall_s"]  # fmt: skip
+    assert summary.loc["settling_time_s", "runs"] == 1  # the one success settles
+    ok = ds["status"].values == "success"
+    assert summary.loc["settling_time_s", "median"] == float(ds["settling_time_s"].values[ok][0])
+    fig = table.plot("final_disagreement_rad")
+    (ax,) = fig.axes
+    assert ax.get_xlabel() == "simulation.dt" and len(ax.lines) == 2  # a line per lam1
+    with pytest.raises(ValueError, match="metric must be one of"):
+        table.plot("no such metric")
+    html = table._repr_html_()
+    assert "diverged 1" in html and "invalid 4" in html and "<svg" in html

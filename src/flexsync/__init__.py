@@ -2,6 +2,7 @@
 
 from flexsync.arms import PlanarArms, two_link_arm
 from flexsync.channels import ConstantDelay, Sampled, SineDelay, SwitchingDelay
+from flexsync.citations import cite
 from flexsync.controllers import (
     MotorPD,
     PaperController,
@@ -42,6 +43,7 @@ __all__ = [
     "PastState",
     "PlanarArms",
     "arm_scenario",
+    "cite",
     "two_link_arm",
     "PAPER_DELAYS",
     "PaperController",

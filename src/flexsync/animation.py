@@ -13,16 +13,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib import animation as mpl_animation
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib import animation as mpl_animation  # noqa: E402
-
-from flexsync._atomic import atomic_write  # noqa: E402
-from flexsync.arms import PlanarArms  # noqa: E402
-from flexsync.result import Result  # noqa: E402
+from flexsync._atomic import atomic_write
+from flexsync.arms import PlanarArms
+from flexsync.result import Result
 
 __all__ = ["chain_points", "frame_indices", "animate"]
 

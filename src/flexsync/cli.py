@@ -48,9 +48,30 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 
 def _load(args: argparse.Namespace):
+    """The scenario file ``args.file``, or the one a result file keeps (a rerun)."""
     from flexsync import files
 
-    return files.load(args.file, overrides=args.set or None)
+    if not _is_netcdf(args.file):
+        return files.load(args.file, overrides=args.set or None)
+    from flexsync.provenance import rerun_text
+
+    _, attrs = _open_result(args.file)
+    try:
+        text = rerun_text(attrs, args.file)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    return files.loads(text, overrides=args.set or None, source=args.file,
+                       default_name=Path(args.file).stem)  # fmt: skip
+
+
+def _is_netcdf(path: str) -> bool:
+    """Whether ``path`` is a file that starts as NetCDF 3 or 4 (HDF5) files do."""
+    try:
+        with open(path, "rb") as f:
+            signature = f.read(8)
+    except OSError:
+        return False
+    return signature.startswith((b"CDF\x01", b"CDF\x02", b"\x89HDF\r\n\x1a\n"))
 
 
 def _planned(out: Path, output) -> list[Path]:
@@ -114,7 +135,8 @@ def _check_positive(**options) -> None:
 def _run(args: argparse.Namespace) -> int:
     from flexsync import files
 
-    if Path(args.file).is_file() and _is_sweep(files.load_document(args.file)):
+    is_file = Path(args.file).is_file() and not _is_netcdf(args.file)
+    if is_file and _is_sweep(files.load_document(args.file)):
         raise UsageError(f"{args.file} is a sweep file: run it with `flexsync sweep {args.file}`")
     run = _load(args)
     out = Path(args.out) if args.out else Path("results") / Path(args.file).stem
@@ -208,7 +230,7 @@ def _write_each(result, run, out, overrides, progress, output, written) -> None:
 
     if output.result:
         progress.stage("writing result.nc")
-        ds = files.result_dataset(result, run, overrides=overrides)
+        ds = files.result_dataset(result, overrides=overrides)
         written.append(write_netcdf(ds, out / "result.nc", output.precision))
         progress.advance()
     if output.scenario:
@@ -455,9 +477,7 @@ def _open_result(path: str):
         raise UsageError(f"{path}: a folder, not a result file (result.nc)")
     if not p.is_file():
         raise UsageError(f"{path}: no such file")
-    with open(p, "rb") as f:
-        signature = f.read(8)
-    if not signature.startswith((b"CDF\x01", b"CDF\x02", b"\x89HDF\r\n\x1a\n")):
+    if not _is_netcdf(path):
         raise UsageError(f"{path}: not a NetCDF file (a result is the result.nc of flexsync run)")
     try:
         with xr.open_dataset(p) as ds:
@@ -551,14 +571,23 @@ def _animate(args: argparse.Namespace) -> int:
 
 def _info(args: argparse.Namespace) -> int:
     from flexsync import metrics
+    from flexsync.citations import cite
+    from flexsync.provenance import rerun_text
 
+    if args.result is None:
+        if not args.cite:
+            raise UsageError("flexsync info needs a result file (or --cite alone)")
+        cite()
+        return EXIT_OK
     result, attrs = _open_result(args.result)
+    if args.cite:
+        cite(result)
+        return EXIT_OK
     if args.scenario:
-        text = attrs.get("scenario")
-        if not text or not str(text).lstrip().startswith("#"):
-            raise UsageError(
-                f"{args.result}: holds no resolved scenario (not written by flexsync run)"
-            )
+        try:
+            text = rerun_text(attrs, args.result)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
         print(text, end="" if str(text).endswith("\n") else "\n")
         return EXIT_OK
     T, N, n = result.q1.shape
@@ -569,6 +598,9 @@ def _info(args: argparse.Namespace) -> int:
         "status": result.status,
         "message": result.message,
         "flexsync_version": attrs.get("flexsync_version"),
+        "versions": {k: attrs.get(f"{k}_version") for k in ("numba", "numpy", "python")},
+        "platform": attrs.get("platform"),
+        "created": attrs.get("created"),
         "seed": _plain_attr(attrs.get("seed")),
         "source_file": attrs.get("source_file"),
         "overrides": json.loads(attrs.get("overrides", "[]") or "[]"),
@@ -589,7 +621,11 @@ def _info(args: argparse.Namespace) -> int:
         f"{args.result}",
         f"  scenario          {meta['scenario']}",
         f"  status            {meta['status']} ({meta['message']})",
-        f"  written by        flexsync {meta['flexsync_version']}, seed {meta['seed']}",
+        f"  written by        flexsync {meta['flexsync_version']}, seed {meta['seed']}"
+        + (f", {meta['created']}" if meta["created"] else ""),
+        "  with              "
+        + ", ".join(f"{k} {v}" for k, v in meta["versions"].items() if v)
+        + (f" on {meta['platform']}" if meta["platform"] else ""),
         f"  source            {meta['source_file'] or '-'}"
         + (f" with --set {' '.join(meta['overrides'])}" if meta["overrides"] else ""),
         f"  shape             {T} times x "
@@ -600,7 +636,8 @@ def _info(args: argparse.Namespace) -> int:
         f"  disagreement      {s['final_disagreement_rad']:.3g} rad at the end "
         f"(initial {s['initial_disagreement_rad']:.3g})",
         "  variables         " + ", ".join(result.recorded),
-        f"  (flexsync info {args.result} --scenario prints the resolved scenario)",
+        f"  (flexsync info {args.result} --scenario prints the resolved scenario, "
+        "--cite the references; flexsync run it --out DIR reruns it)",
     ]
     print("\n".join(lines))
     return EXIT_OK
@@ -911,12 +948,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run = sub.add_parser(
         "run",
-        help="run a scenario file: result.nc, summary.json, figures",
+        help="run a scenario file (or rerun a result.nc): result.nc, summary.json, figures",
         parents=[common, overrides],
         description="Validate and simulate a scenario file; write result.nc (with the "
-        "resolved scenario), scenario.toml, summary.json and the figures to --out.",
+        "resolved scenario), scenario.toml, summary.json and the figures to --out. Given "
+        "a result file (result.nc, or one written by Result.to_netcdf), rerun the "
+        "scenario it keeps: bit-identical on the same machine.",
     )
-    run.add_argument("file", help="scenario file (TOML)")
+    run.add_argument("file", help="scenario file (TOML), or a result file to rerun")
     run.add_argument("--out", help="output folder (default: results/<file name>)")
     run.add_argument("--force", action="store_true", help="overwrite existing outputs")
     run.add_argument("--quiet", action="store_true", help="no progress display, no summary")
@@ -970,10 +1009,17 @@ def build_parser() -> argparse.ArgumentParser:
     ani.set_defaults(func=_animate)
 
     inf = sub.add_parser("info", help="describe a result.nc", parents=[common])
-    inf.add_argument("result", help="a result.nc written by flexsync run")
+    inf.add_argument(
+        "result", nargs="?", help="a result.nc written by flexsync run or Result.to_netcdf"
+    )
     inf.add_argument("--json", action="store_true", help="print as JSON")
     inf.add_argument(
         "--scenario", action="store_true", help="print the resolved scenario it was run from"
+    )
+    inf.add_argument(
+        "--cite",
+        action="store_true",
+        help="print the references the result depends on (every one without a result)",
     )
     inf.set_defaults(func=_info)
 
@@ -1085,6 +1131,7 @@ def _announce_compiles() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``flexsync`` console script; returns the exit status."""
+    os.environ.setdefault("MPLBACKEND", "Agg")  # it writes figures to files, never shows one
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.version:

@@ -5,15 +5,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from flexsync import metrics  # noqa: E402
-from flexsync._atomic import atomic_write  # noqa: E402
-from flexsync.result import Result  # noqa: E402
+from flexsync import metrics
+from flexsync._atomic import atomic_write
+from flexsync.result import Result
 
 __all__ = [
     "SIGNALS", "NEEDS", "signal", "plot_signal", "panels", "standard_figure", "overlay", "save",

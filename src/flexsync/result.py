@@ -112,8 +112,13 @@ class Result:
         Human-readable account of ``status``.
     stats : dict
         Steps, right-hand-side evaluations, wall time [s], solver name.
+    settings : dict
+        The arguments of :func:`flexsync.simulate` that made it (``t_end``, ``dt``,
+        ``solver``, ... : a scenario file's ``[simulation]`` table); empty for a result
+        built by hand.
     attrs : dict
-        Provenance kept with the result in files (scenario text, version, seed, ...).
+        Provenance kept with the result in files (scenario text, versions, seed, ...;
+        see :mod:`flexsync.provenance`).
     copy : bool
         Copy the arrays (default). ``False`` takes each as it is when it is already a
         C-contiguous float64 array (copying only those that are not) and makes it
@@ -136,6 +141,7 @@ class Result:
     status: str = "success"
     message: str = "completed"
     stats: dict = field(default_factory=dict)
+    settings: dict = field(default_factory=dict)
     attrs: dict = field(default_factory=dict)
     copy: InitVar[bool] = True
 
@@ -195,9 +201,101 @@ class Result:
             )
         return value
 
+    def plot(self, kind: str = "standard", *, degrees: bool = True):
+        """Draw a standard figure and return it (a :class:`matplotlib.figure.Figure`).
+
+        Parameters
+        ----------
+        kind : str
+            ``"standard"`` (link angles, consensus errors, torques, disagreement), or one
+            signal of :data:`flexsync.plots.SIGNALS` (``"q1"``, ``"e1"``, ``"u"``, ...).
+        degrees : bool
+            Link and motor angles in degrees (errors stay in radians).
+        """
+        import matplotlib.pyplot as plt
+
+        from flexsync import plots
+
+        if kind == "standard":
+            return plots.standard_figure(self, degrees=degrees)
+        if kind not in plots.SIGNALS:
+            raise ValueError(
+                f"kind must be 'standard' or one of {', '.join(plots.SIGNALS)}, got {kind!r}"
+            )
+        fig, ax = plt.subplots(figsize=(7, 3.2))
+        plots.plot_signal(self, kind, ax, degrees=degrees)
+        if self.n_agents <= plots.LEGEND_ROBOTS:
+            ax.legend(fontsize=8)
+        fig.tight_layout()
+        return fig
+
+    def summary(self, *, tol: float = 0.02):
+        """The measures of :func:`flexsync.metrics.summary` as a :class:`pandas.Series`
+        (settling to ``tol`` of the initial disagreement)."""
+        import pandas as pd
+
+        from flexsync import metrics
+
+        return pd.Series(metrics.summary(self, tol=tol), name=self._title(), dtype=object)
+
+    def _title(self) -> str:
+        return self.scenario.name if self.scenario is not None else "result"
+
+    def _repr_html_(self) -> str:
+        """Jupyter's rich display: name, status, robots, delays, final disagreement,
+        settling time, solver, and the link angles and disagreement in a small figure."""
+        from flexsync import _display, metrics
+
+        d = metrics.disagreement(self)
+        settling = metrics.settling_time(self)
+        rows = [
+            ("status", f"{self.status} ({self.message})"),
+            ("robots", f"{self.n_agents} x {self.q1.shape[2]} joint(s)"),
+            ("delays", _delays_text(self.scenario)),
+            ("time", f"0 .. {self.t[-1]:g} s, {self.t.size} outputs"),
+            ("final disagreement", _display.number(d[-1], "rad", 3)),
+            (
+                "settling time (2 %)",
+                _display.number(settling, "s") if settling == settling else "not settled",
+            ),  # fmt: skip
+            ("solver", self.stats.get("solver", "n/a")),
+            ("recorded", ", ".join(self.recorded)),
+        ]
+        return _display.html_card(f"flexsync Result: {self._title()}", rows, self._glance())
+
+    def _glance(self, points: int = 400, robots: int = 20):
+        """A small figure: link angles [deg] (up to ``robots`` of them, first joint) and
+        the disagreement [rad] against time, at up to ``points`` times."""
+        import matplotlib.pyplot as plt
+
+        from flexsync import metrics
+
+        every = max(1, self.t.size // points)
+        agents = np.unique(
+            np.linspace(0, self.n_agents - 1, min(self.n_agents, robots)).astype(int)
+        )
+        fig, (left, right) = plt.subplots(1, 2, figsize=(6.4, 2.3))
+        left.plot(self.t[::every], np.degrees(self.q1[::every, agents, 0]), lw=1)
+        left.set_ylabel("link angle [deg]" + (" (joint 1)" if self.q1.shape[2] > 1 else ""))
+        d = metrics.disagreement(self)[::every]
+        right.semilogy(self.t[::every], np.maximum(d, 1e-16), color="k")
+        right.set_ylabel("disagreement [rad]")
+        for ax in (left, right):
+            ax.set_xlabel("time [s]")
+            ax.grid(alpha=0.3, which="both")
+            ax.tick_params(labelsize=7)
+            ax.xaxis.label.set_size(8)
+            ax.yaxis.label.set_size(8)
+        fig.tight_layout()
+        return fig
+
     def to_xarray(self):
-        """A labelled :class:`xarray.Dataset` with dims time, agent, joint; units in attrs."""
+        """A labelled :class:`xarray.Dataset` with dims time, agent, joint; units in attrs,
+        and the provenance of :func:`flexsync.provenance.attributes` (the scenario file
+        that reruns it, versions, time) in its global attributes."""
         import xarray as xr
+
+        from flexsync.provenance import attributes
 
         data = {}
         for name, dims, unit, description in VARIABLES:
@@ -214,9 +312,7 @@ class Result:
         }
         attrs = {"status": self.status, "message": self.message}
         attrs.update({f"stats_{k}": v for k, v in self.stats.items()})
-        if self.scenario is not None:
-            attrs["scenario"] = repr(self.scenario)
-        attrs.update(self.attrs)
+        attrs.update(attributes(self))
         return xr.Dataset(data, coords=coords, attrs=attrs)
 
     def to_netcdf(
@@ -244,6 +340,20 @@ class Result:
         return atomic_write(path, lambda tmp: flat.reset_index().to_csv(tmp, index=False))
 
 
+def _delays_text(scenario) -> str:
+    """The channels' delays in a few words."""
+    if scenario is None:
+        return "n/a"
+    d = scenario.delays
+    text = "none" if d.size == 0 else f"{d.min():g} s" if d.min() == d.max() else (
+        f"{d.min():g} .. {d.max():g} s")  # fmt: skip
+    text += f" on {scenario.graph.n_edges} channels"
+    if scenario.channels is not None:
+        kinds = sorted({type(c).__name__ for c in scenario.channels if c is not None})
+        text += f" ({', '.join(kinds)})"
+    return text
+
+
 def write_netcdf(ds, path: str | Path, precision: str = "float64") -> Path:
     """Write the dataset of a result (:meth:`Result.to_xarray`) to NetCDF atomically,
     its variables as ``precision`` (:data:`PRECISIONS`); returns the path."""
@@ -254,7 +364,15 @@ def write_netcdf(ds, path: str | Path, precision: str = "float64") -> Path:
 
 
 def load_result(path: str | Path) -> Result:
-    """Read a :class:`Result` written by :meth:`Result.to_netcdf` (without its scenario)."""
+    """Read a :class:`Result` written by :meth:`Result.to_netcdf` or ``flexsync run``.
+
+    Its ``scenario`` is rebuilt from the scenario file the result keeps (``None`` when it
+    keeps none: see :mod:`flexsync.provenance`), its ``settings`` are the arguments of
+    :func:`flexsync.simulate` that made it, and ``attrs`` hold the rest of the file's
+    attributes (versions, creation time, references, ...).
+    """
+    import json
+
     import xarray as xr
 
     with xr.open_dataset(path, engine="netcdf4") as ds:
@@ -278,11 +396,26 @@ def load_result(path: str | Path) -> Result:
         for k, v in ds.attrs.items()
         if not k.startswith("stats_") and k not in ("status", "message")
     }
+    settings = json.loads(kept.get("simulation", "{}"))
     return Result(
         t=ds["time"].values,
         **{name: ds[name].values for name in held},
+        scenario=_kept_scenario(kept, path),
         status=str(ds.attrs.get("status", "success")),
         message=str(ds.attrs.get("message", "")),
         stats=stats,
+        settings=settings,
         attrs=kept,
     )
+
+
+def _kept_scenario(attrs: dict, path):
+    """The scenario of the file text in ``attrs``, or ``None`` where there is none."""
+    from flexsync.files import loads
+    from flexsync.provenance import rerun_text
+
+    try:
+        text = rerun_text(attrs, str(path))
+    except ValueError:
+        return None
+    return loads(text, source=str(path)).scenario

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from flexsync._equality import same
 from flexsync._validation import as_agent_joint_array, int_at_least
 from flexsync.arms import PlanarArms
 from flexsync.channels import Channel
@@ -158,12 +159,33 @@ class Scenario:
         """A copy with some fields replaced, validated again."""
         return replace(self, **changes)
 
+    def __eq__(self, other) -> bool:
+        """The same experiment: equal robots (the nominal model compared whether given or
+        defaulted to the plant), graph, controller, delays, channels, initial state,
+        history and name."""
+        if not isinstance(other, Scenario):
+            return NotImplemented
+        fields = ("plant", "nominal", "graph", "delays", "q1_0", "q2_0", "dq1_0", "dq2_0",
+                  "channels", "history", "name", "gains")  # fmt: skip
+        return same(_settings(self), _settings(other)) and all(
+            same(getattr(self, f), getattr(other, f)) for f in fields
+        )
+
+    __hash__ = None  # equal by value (arrays inside), so not hashable
+
     def __repr__(self) -> str:
         return (
             f"Scenario(name={self.name!r}, n_agents={self.n_agents}, n_joints={self.n_joints}, "
             f"n_edges={self.graph.n_edges}, max_delay={self.max_delay:g}, "
             f"controller={self.controller!r})"
         )
+
+
+def _settings(scenario: Scenario) -> tuple:
+    """The controller's class and its fields but the gains (which a scenario compares
+    resolved per agent and joint, however they were given)."""
+    ctrl = scenario.controller
+    return type(ctrl), {k: v for k, v in vars(ctrl).items() if k not in scenario.gains}
 
 
 def _check_custom(ctrl: CustomController) -> None:

@@ -136,12 +136,32 @@ def simulate(
         raise ValueError(problem)
     record = check_record(record)
     spill = _spill_folder(spill, solver)
-    arm = armloop.is_arm_scenario(scenario)
     if solver in ADAPTIVE:
-        return _simulate_adaptive(
+        result = _simulate_adaptive(
             scenario, solver, t_end, dt, save_every, times, discontinuity_order, blowup,
-            throw, rtol, atol, record, spill,
+            rtol, atol, record, spill,
         )  # fmt: skip
+    else:
+        result = _simulate_fixed(
+            scenario, solver, t_end, dt, save_every, times, discontinuity_order, blowup,
+            record, spill,
+        )  # fmt: skip
+    result.settings.update(
+        t_end=float(t_end), dt=float(dt), save_every=int(save_every),
+        times=None if times is None else [float(t) for t in np.asarray(times).ravel()],
+        solver=solver, discontinuity_order=int(result.stats["discontinuity_order"]),
+        blowup=blowup, rtol=float(rtol), atol=float(atol),
+    )  # fmt: skip
+    if throw and not result.ok:
+        raise SimulationError(result.message, result)
+    return result
+
+
+def _simulate_fixed(
+    scenario, solver, t_end, dt, save_every, times, discontinuity_order, blowup, record, spill
+) -> Result:
+    """:func:`simulate` with RK4, compiled or the reference."""
+    arm = armloop.is_arm_scenario(scenario)
     order = (
         default_discontinuity_order(
             solver,
@@ -178,8 +198,6 @@ def simulate(
     wall = time.perf_counter() - start
     result = _to_result(scenario, cl, grid, traj, solver, wall, record, rows, spill)
     result.stats["discontinuity_order"] = order
-    if throw and not result.ok:
-        raise SimulationError(result.message, result)
     return result
 
 
@@ -273,9 +291,10 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
 
 
 def _simulate_adaptive(
-    scenario, solver, t_end, dt, save_every, times, discontinuity_order, blowup, throw, rtol,
-    atol, record, spill,
+    scenario, solver, t_end, dt, save_every, times, discontinuity_order, blowup, rtol, atol,
+    record, spill,
 ) -> Result:  # fmt: skip
+    """:func:`simulate` with an adaptive solver."""
     from flexsync.solvers import adaptive
 
     if times is None:
@@ -303,8 +322,6 @@ def _simulate_adaptive(
         where = _component(info["worst"], cl)
         message = f"{result.message} ({info['message']}; the error estimate is largest at {where})"
         object.__setattr__(result, "message", message)
-    if throw and not result.ok:
-        raise SimulationError(result.message, result)
     return result
 
 

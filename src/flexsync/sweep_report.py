@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from flexsync.sweeps import SweepError, read_manifest, read_rows
+from flexsync.sweeps.table import censored_median
 
 __all__ = ["report", "summary_text"]
 
@@ -56,14 +57,6 @@ def _numeric_columns(rows, manifest) -> list[str]:
         if not any(rows[c].equals(rows[p].astype(rows[c].dtype)) for p in cols):
             cols.append(c)
     return cols
-
-
-def censored_median(settling) -> float:
-    """Median settling time [s] with the runs that never settled counted as longer than
-    any that did (censored at the end of their run): ``inf`` when more than half never
-    settled, ``nan`` for no run."""
-    values = np.asarray(settling, float)
-    return float(np.median(np.where(np.isnan(values), np.inf, values))) if values.size else np.nan
 
 
 def _delay_column(rows, manifest, numeric) -> str | None:

@@ -6,7 +6,7 @@ import os
 import re
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from pydantic import ValidationError
@@ -17,7 +17,8 @@ from flexsync.files.overrides import apply_with_origins, as_plain
 from flexsync.files.resolve import Problems, channel_table, resolve
 from flexsync.files.schema import OutputSpec, ScenarioSpec
 from flexsync.files.schema_errors import issue_from_pydantic
-from flexsync.files.write import dumps, scenario_document
+from flexsync.files.write import dumps, recorded_output, scenario_document
+from flexsync.result import SimulationError
 from flexsync.scenario import Scenario
 
 # ---------------------------------------------------------------------------
@@ -59,11 +60,32 @@ class ScenarioRun:
     source: str | None = None
 
     def simulate(self, **changes):
-        """Run :func:`flexsync.simulate` with the file's settings (``changes`` win)."""
+        """Run :func:`flexsync.simulate` with the file's settings (``changes`` win).
+
+        The result keeps, in ``attrs``, the resolved file of what ran (the settings of
+        the run, its seed and channel table: see :mod:`flexsync.provenance`)."""
         from flexsync.simulate import simulate
 
-        return simulate(self.scenario, **{"record": self.output.record, **self.simulation,
-                                          **changes})  # fmt: skip
+        try:
+            result = simulate(self.scenario, **{"record": self.output.record,
+                                                **self.simulation, **changes})  # fmt: skip
+        except SimulationError as exc:
+            if exc.result is not None:
+                self._keep_provenance(exc.result)
+            raise
+        return self._keep_provenance(result)
+
+    def _keep_provenance(self, result):
+        """``result`` with this file's resolved text, seed and source in its attrs."""
+        output = recorded_output(self.output.model_dump(exclude_none=True), result.recorded)
+        ran = replace(self, simulation=dict(result.settings), output=OutputSpec(**output))
+        result.attrs.update(
+            scenario=ran.to_toml(),
+            scenario_name=self.scenario.name,
+            seed=int(self.seed),
+            source_file=self.source or "",
+        )
+        return result
 
     def to_toml(self, *, header: str | None = None) -> str:
         """The resolved file: every value explicit (see :func:`dumps`)."""

@@ -8,7 +8,7 @@ import os
 import re
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from pydantic import ValidationError
@@ -31,9 +31,6 @@ from flexsync.files.schema import (
 )
 from flexsync.files.schema_errors import issue_from_pydantic
 from flexsync.scenario import Scenario
-
-if TYPE_CHECKING:
-    from flexsync.files.read import ScenarioRun
 
 
 def scenario_document(
@@ -260,22 +257,29 @@ def dump(scenario: Scenario, path: str | os.PathLike, *, overwrite: bool = False
     return path
 
 
-def result_dataset(result, run: ScenarioRun | None = None, *, overrides=()):
-    """``result.to_xarray()`` with the provenance a result file keeps in its attributes:
-    the resolved scenario as TOML (``scenario``), its name, the flexsync version, the
-    seed, the source file and the overrides."""
-    from flexsync import __version__
-
+def result_dataset(result, *, overrides=()):
+    """``result.to_xarray()`` (whose attributes keep its provenance: the resolved
+    scenario file, versions, seed, source file; see :mod:`flexsync.provenance`) with the
+    command line's ``overrides`` (JSON list) added."""
     ds = result.to_xarray()
-    ds.attrs["flexsync_version"] = __version__
-    ds.attrs["format_version"] = FORMAT_VERSION
-    if run is not None:
-        ds.attrs["scenario"] = run.to_toml()
-        ds.attrs["scenario_name"] = run.scenario.name
-        ds.attrs["seed"] = int(run.seed)
-        ds.attrs["source_file"] = run.source or ""
     ds.attrs["overrides"] = json.dumps(list(overrides))
     return ds
+
+
+def recorded_output(output: Mapping, recorded) -> dict:
+    """The ``[output]`` table ``output`` of a run that recorded ``recorded`` (variable
+    names): its ``record`` set to them where some were left out, and the figures that
+    need one left out dropped."""
+    from flexsync.plots import NEEDS
+    from flexsync.result import RECORDABLE
+
+    out = dict(output)
+    out.pop("record", None)
+    if len(recorded) < len(RECORDABLE):
+        out["record"] = list(recorded)
+        figures = out.get("figures", OutputSpec().figures)
+        out["figures"] = [f for f in figures if all(v in recorded for v in NEEDS[f])]
+    return out
 
 
 def atomic_write_text(path: Path, text: str) -> None:

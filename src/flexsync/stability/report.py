@@ -149,6 +149,46 @@ class StabilityReport:
             }
         )
 
+    def plot(self):
+        """The roots in the complex plane (:func:`~flexsync.stability.plot_spectrum`);
+        returns the figure."""
+        import matplotlib.pyplot as plt
+
+        from flexsync.stability.figures import plot_spectrum
+
+        fig, ax = plt.subplots(figsize=(6.5, 4.5))
+        plot_spectrum(self, ax)
+        fig.tight_layout()
+        return fig
+
+    def summary(self):
+        """The scalar figures of :meth:`to_dict` as a :class:`pandas.Series`."""
+        import pandas as pd
+
+        scalars = {k: v for k, v in self.to_dict().items() if not isinstance(v, list | dict)}
+        scalars["dominant_root"] = self.dominant_root
+        return pd.Series(scalars, name=self.name, dtype=object)
+
+    def _repr_html_(self) -> str:
+        """Jupyter's rich display: rate, dominant root, settling, the roots told apart,
+        and the spectrum."""
+        from flexsync import _display
+
+        z = self.dominant_root
+        counts = {k: int(np.sum(self.kind == k)) for k in ("visible", "hidden", "consensus")}
+        rows = [
+            ("stable", "yes" if self.stable else "no"),
+            ("rate", _display.number(self.rate, "1/s", 6)),
+            ("dominant root", f"{z.real:.6g} ± {abs(z.imag):.6g}j 1/s"),
+            ("settling time", _display.number(self.settling_time, "s")),
+            ("abscissa", _display.number(self.abscissa, "1/s", 6)),
+            ("delays", ", ".join(f"{d:g}" for d in self.delays[:6]) + " s"
+             + (" ..." if self.delays.size > 6 else "") if self.delays.size else "none"),
+            ("roots", ", ".join(f"{n} {k}" for k, n in counts.items())),
+            ("degree", f"{self.degree} (change {self.degree_change:.2g})"),
+        ]  # fmt: skip
+        return _display.html_card(f"flexsync StabilityReport: {self.name}", rows, self.plot())
+
     def __repr__(self) -> str:
         return (
             f"StabilityReport(name={self.name!r}, rate={self.rate:.6g} 1/s, "

@@ -243,12 +243,15 @@ def read_trajectories(out: str | os.PathLike, runs: Sequence[int] | None = None)
 
 
 def to_dataset(rows, manifest: Mapping):
-    """The rows as an :class:`xarray.Dataset` with one dimension per axis.
+    """The rows as an :class:`xarray.Dataset` with one dimension per axis (``ds.flexsync``:
+    its summary, figure and display, :class:`~flexsync.sweeps.table.SweepTable`).
 
     Grid and zip axes get their values as coordinates (when they are numbers or
     strings), a samples axis the sample number; runs not (yet) done are NaN or None.
     """
     import xarray as xr
+
+    from flexsync.sweeps import table  # noqa: F401 - registers the ds.flexsync accessor
 
     definition = manifest["definition"]
     shape = tuple(manifest["shape"])
