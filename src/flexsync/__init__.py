@@ -18,7 +18,7 @@ from flexsync.robots import Robots, paper_robots
 from flexsync.scenario import Scenario
 from flexsync.simulate import simulate
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 
 def sweep(*args, **kwargs):

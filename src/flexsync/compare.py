@@ -106,7 +106,7 @@ def markdown_table(rows: list[dict], title: str = "") -> str:
     head = ["controller", "status", "final disagreement [rad]", "settling 2 % [s]",
             "drift [rad/s]", "peak abs(u) [N m]", "RMS u [N m]",
             "peak abs(q1 - q2) [rad]"]  # fmt: skip
-    lines = [f"### {title}", ""] if title else []
+    lines = [f"## {title}", ""] if title else []
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         settling, drift = r["settling_time_2pct_s"], r["consensus_drift_rad_s"]
