@@ -87,10 +87,16 @@ class Result:
     ----------
     t : ndarray, shape (T,)
         Output times [s].
-    q1, dq1, q2, dq2 : ndarray
-        Link and motor angles [rad] and velocities [rad/s]. Every variable but ``t``
-        and ``q1`` is ``None`` where the run did not record it (``simulate(record=...)``;
-        :attr:`recorded` lists those it holds).
+    q1 : ndarray
+        Link angles [rad].
+    dq1 : ndarray
+        Link velocities [rad/s]. This and every variable below but the scenario and
+        what follows it is ``None`` where the run did not record it
+        (``simulate(record=...)``; :attr:`recorded` lists those it holds).
+    q2 : ndarray
+        Motor angles [rad].
+    dq2 : ndarray
+        Motor velocities [rad/s].
     q2d : ndarray
         Desired motor angle [rad]; ``q2 - q2d`` is the motor tracking error.
     u : ndarray

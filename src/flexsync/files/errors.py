@@ -18,8 +18,10 @@ class Issue:
         Dotted path of the field (``"network.edges[3]"``); ``""`` for the whole file.
     message : str
         What is wrong: the rule, the value received and what was expected.
-    line, column : int or None
-        Where in the file, when known (1-based).
+    line : int or None
+        The line in the file, when known (1-based).
+    column : int or None
+        The column in the line, when known (1-based).
     origin : str or None
         The ``--set`` override that supplied the value, when one did.
     related : tuple of str
