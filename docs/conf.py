@@ -3,6 +3,11 @@
 Build: ``pip install ".[docs]" && sphinx-build -W -b html docs docs/_build/html``.
 The tutorials (``tutorials/*.md``, MyST notebooks) are executed on every build; the
 scenario-file reference is generated from the JSON Schema (``flexsync schema``).
+
+Why Sphinx rather than MkDocs: autodoc with napoleon reads flexsync's NumPy-style
+docstrings as they are written, myst-nb executes the tutorials and renders the guides'
+Markdown unchanged, and the PyData theme is the one NumPy, SciPy and xarray users
+already know.
 """
 
 from __future__ import annotations
