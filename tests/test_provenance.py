@@ -67,6 +67,13 @@ def test_the_paper_file_reruns_bit_for_bit_from_its_result(tmp_path):
     assert second.attrs["source_file"] == str(tmp_path / "a" / "result.nc")
 
 
+def test_a_rerun_without_out_goes_beside_the_other_results(tmp_path, monkeypatch):
+    first = rerun(EXAMPLES / "paper.toml", tmp_path / "paper")
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["run", str(tmp_path / "paper" / "result.nc"), "--quiet"]) == 0
+    identical(first, load_result(tmp_path / "results" / "paper-rerun" / "result.nc"))
+
+
 def test_a_lossy_channel_run_reruns_bit_for_bit(tmp_path):
     first = rerun(EXAMPLES / "lossy.toml", tmp_path / "a")
     assert first.scenario.channels is not None

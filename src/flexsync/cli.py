@@ -139,7 +139,7 @@ def _run(args: argparse.Namespace) -> int:
     if is_file and _is_sweep(files.load_document(args.file)):
         raise UsageError(f"{args.file} is a sweep file: run it with `flexsync sweep {args.file}`")
     run = _load(args)
-    out = Path(args.out) if args.out else Path("results") / Path(args.file).stem
+    out = Path(args.out) if args.out else _default_out(args.file)
     _check_out_dir(out)
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
@@ -151,6 +151,15 @@ def _run(args: argparse.Namespace) -> int:
     finally:  # a folder made for a run that wrote nothing goes again
         if created and {p.name for p in out.iterdir()} <= {FolderLock.NAME}:
             shutil.rmtree(out)
+
+
+def _default_out(file: str) -> Path:
+    """``results/<file name>`` for a scenario file; for a result file, whose name is
+    usually ``result.nc``, ``results/<its folder>-rerun``."""
+    path = Path(file)
+    if _is_netcdf(file):
+        return Path("results") / f"{path.resolve().parent.name or path.stem}-rerun"
+    return Path("results") / path.stem
 
 
 #: The files a run wrote into its folder, by name (what --force may replace).
@@ -956,7 +965,11 @@ def build_parser() -> argparse.ArgumentParser:
         "scenario it keeps: bit-identical on the same machine.",
     )
     run.add_argument("file", help="scenario file (TOML), or a result file to rerun")
-    run.add_argument("--out", help="output folder (default: results/<file name>)")
+    run.add_argument(
+        "--out",
+        help="output folder (default: results/<file name>; for a result file "
+        "results/<its folder>-rerun)",
+    )
     run.add_argument("--force", action="store_true", help="overwrite existing outputs")
     run.add_argument("--quiet", action="store_true", help="no progress display, no summary")
     run.add_argument("--json", action="store_true", help="print the summary as JSON")
