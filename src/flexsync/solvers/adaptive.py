@@ -398,8 +398,8 @@ def integrate(
     parallel = common[-1] > 1
     if isinstance(method, WMethod):
         run = compiled.call(
-            rosenbrock._W_METHOD[parallel], x0, method.alpha, method.a, method.c, method.m,
-            method.e, method.gamma, *control, *common,
+            rosenbrock._W_METHOD[parallel, bool(cl.two_state)], x0, method.alpha, method.a,
+            method.c, method.m, method.e, method.gamma, *control, *common,
         )  # fmt: skip
     else:
         run = compiled.call(

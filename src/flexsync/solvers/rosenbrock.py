@@ -156,9 +156,22 @@ ROS34PW2 = _ros34pw2()
 
 
 def _rows_solver(F: int):
-    """The stage solve of :func:`_solve_block` for ``F`` rows that feed back, ``F`` a
-    compile-time constant: numba unrolls the small loops (measured on the paper
-    experiment at 1e-6: 1.22 ms, against 1.42 ms with ``F`` read from the shape)."""
+    """The stage solve for ``F`` rows that feed back (``F = R - 2``: 5 with one
+    controller state, 6 with the paper's two), ``F`` a compile-time constant: numba
+    unrolls the small loops (measured on the paper experiment at 1e-6: 1.22 ms, against
+    1.42 ms with ``F`` read from the shape), and a driver compiles the solve of its own
+    state count only (the other one cost 18 % of the W-method's first compile).
+
+    Returns ``(solve, solve_parallel)``: stage ``s`` of rows ``lo..hi-1``, and of every
+    block of rows on numba's threads. ``K[s] = (I inv_hg - W)^-1 (K[src] + sum_j
+    ccoef[j] K[j])``, the right-hand side formed in ``K[tmp]``. Only the first ``F``
+    rows feed back (the integrals s1, s2 do not: W's last two columns are 0), so
+    ``G = I inv_hg - W`` is inverted on those, and the integrals' rows follow by
+    substitution. With ``refactor`` ``G`` is factored first (LU with partial pivoting
+    in ``LU``, ``piv``). After the last stage: the new state ``X3[1 - ix]``, its
+    increment ``K[kd]``, each row's sum of squared scaled errors in ``err_rows``
+    (summed by the driver in row order, so that serial and parallel builds take the
+    same steps); returns the count of entries beyond ``blowup``."""
     R = F + 2
 
     @nb.njit(inline="always", error_model="numpy")
@@ -235,70 +248,46 @@ def _rows_solver(F: int):
                 err_rows[p] = acc
         return bad
 
-    return solve
-
-
-_solve_one_state = _rows_solver(5)  # q1, q1', q2, q2', sigma
-_solve_two_state = _rows_solver(6)  # ... and the paper's (zeta, z)
-
-
-@nb.njit(inline="always", error_model="numpy")
-def _solve_block(
-    lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
-    kd, err_rows, rtol, atol, blowup,
-):  # fmt: skip
-    """Stage ``s`` of rows ``lo..hi-1``: ``K[s] = (I inv_hg - W)^-1 (K[src] + sum_j
-    ccoef[j] K[j])``, the right-hand side formed in ``K[tmp]``. Only the first
-    ``F = R - 2`` rows feed back (the integrals s1, s2 do not: W's last two columns are
-    0), so ``G = I inv_hg - W`` is inverted on those, and the integrals' rows follow by
-    substitution. With ``refactor`` ``G`` is factored first (LU with partial pivoting in
-    ``LU``, ``piv``). After the last stage: the new state ``X3[1 - ix]``, its increment
-    ``K[kd]``, each row's sum of squared scaled errors in ``err_rows`` (summed by the
-    driver in row order, so that serial and parallel builds take the same steps);
-    returns the count of entries beyond ``blowup``."""
-    if X3.shape[2] == 7:
-        return _solve_one_state(
+    @nb.njit(error_model="numpy")
+    def solve_call(
+        lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
+        kd, err_rows, rtol, atol, blowup,
+    ):  # fmt: skip
+        return solve(
             lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef,
             ecoef, kd, err_rows, rtol, atol, blowup,
         )  # fmt: skip
-    return _solve_two_state(
-        lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
+
+    @nb.njit(inline="always", error_model="numpy")
+    def solve_parallel(
+        nblk, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
         kd, err_rows, rtol, atol, blowup,
-    )  # fmt: skip
+    ):  # fmt: skip
+        Np = X3.shape[1]
+        size = (Np + nblk - 1) // nblk
+        bad = np.zeros(nblk, dtype=np.int64)
+        for b in nb.prange(nblk):
+            bad[b] = solve_call(
+                b * size, min(Np, (b + 1) * size), K, s, src, tmp, ccoef, refactor, inv_hg,
+                W, LU, piv, X3, ix, mcoef, ecoef, kd, err_rows, rtol, atol, blowup,
+            )  # fmt: skip
+        return bad.sum()
+
+    return solve, solve_parallel
 
 
-@nb.njit(error_model="numpy")
-def _solve_block_call(
-    lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
-    kd, err_rows, rtol, atol, blowup,
-):  # fmt: skip
-    return _solve_block(
-        lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
-        kd, err_rows, rtol, atol, blowup,
-    )  # fmt: skip
-
-
-@nb.njit(inline="always", error_model="numpy")
-def _solve_parallel(
-    nblk, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
-    kd, err_rows, rtol, atol, blowup,
-):  # fmt: skip
-    Np = X3.shape[1]
-    size = (Np + nblk - 1) // nblk
-    bad = np.zeros(nblk, dtype=np.int64)
-    for b in nb.prange(nblk):
-        bad[b] = _solve_block_call(
-            b * size, min(Np, (b + 1) * size), K, s, src, tmp, ccoef, refactor, inv_hg, W,
-            LU, piv, X3, ix, mcoef, ecoef, kd, err_rows, rtol, atol, blowup,
-        )  # fmt: skip
-    return bad.sum()
+#: The stage solves by ``two_state``: rows q1, q1', q2, q2', sigma, and the paper's
+#: (zeta, z) in place of sigma.
+_SOLVES = {False: _rows_solver(5), True: _rows_solver(6)}
 
 
 _JOB_JAC, _JOB_STAGE, _JOB_LEFT, _JOB_RIGHT, _JOB_OUT = 1, 2, 3, 4, 5
 
 
-def _w_driver(parallel: bool):
-    """The W-method's driver, serial or in ``nblk`` blocks of agents (``parallel``)."""
+def _w_driver(parallel: bool, two_state: bool):
+    """The W-method's driver, serial or in ``nblk`` blocks of agents (``parallel``), for
+    one or two controller states per agent-joint (``two_state``)."""
+    solve_block, solve_parallel = _SOLVES[two_state]
 
     def run(
         x0, alpha, A, C, mcoef, ecoef, gamma, expo, beta, rtol, atol, h_first, hmax, hmin,
@@ -507,12 +496,12 @@ def _w_driver(parallel: bool):
                 refactor = s == 0 and hh != h_lu
                 h_lu = hh
                 if parallel:
-                    n_bad = _solve_parallel(
+                    n_bad = solve_parallel(
                         nblk, K, s, src, KP, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef,
                         ecoef, KD, err_rows, rtol, atol, blowup,
                     )  # fmt: skip
                 else:
-                    n_bad = _solve_block(
+                    n_bad = solve_block(
                         0, Np, K, s, src, KP, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef,
                         ecoef, KD, err_rows, rtol, atol, blowup,
                     )  # fmt: skip
@@ -549,8 +538,9 @@ def _w_driver(parallel: bool):
                     return TOO_MANY_STEPS, t, worst, n_acc, n_rej, n_rhs, io, B
                 s = 0
 
-    return compiled.driver(run, "w-method-parallel" if parallel else "w-method", parallel=parallel)
+    name = "w-method" + ("-two-state" if two_state else "") + ("-parallel" if parallel else "")
+    return compiled.driver(run, name, parallel=parallel)
 
 
-#: The W-method's drivers by ``parallel``.
-_W_METHOD = {parallel: _w_driver(parallel) for parallel in (False, True)}
+#: The W-method's drivers by ``(parallel, two_state)``.
+_W_METHOD = {(p, two): _w_driver(p, two) for p in (False, True) for two in (False, True)}
