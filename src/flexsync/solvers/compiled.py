@@ -75,8 +75,8 @@ DRIVERS: dict[str, nb.core.registry.CPUDispatcher] = {}
 #: [s] (``benchmarks/cold_start.py``).
 COMPILE_SECONDS = {
     "rk4": 15, "rk4-channels": 13, "rk4-parallel": 17, "explicit": 17,
-    "explicit-parallel": 15, "w-method": 21, "w-method-parallel": 24, "w-method-two-state": 21,
-    "w-method-two-state-parallel": 24, "arms": 28,
+    "explicit-parallel": 15, "w-method": 21, "w-method-parallel": 25, "w-method-two-state": 21,
+    "w-method-two-state-parallel": 25, "arms": 28,
     "arms-parallel": 60,
 }  # fmt: skip
 
