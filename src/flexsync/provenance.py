@@ -38,6 +38,11 @@ def environment() -> dict[str, str]:
     }
 
 
+def _is_scenario_text(value) -> bool:
+    """Whether a kept ``scenario`` attribute is a scenario file (not an old ``repr``)."""
+    return isinstance(value, str) and value.lstrip().startswith(("#", "format_version"))
+
+
 def scenario_text(result) -> tuple[str | None, str]:
     """The scenario file that reruns ``result`` and ``""``, or ``None`` and why files
     cannot describe its scenario. A result of a scenario file's run keeps that file's
@@ -45,7 +50,7 @@ def scenario_text(result) -> tuple[str | None, str]:
     from flexsync import files
 
     kept = result.attrs.get("scenario")
-    if isinstance(kept, str) and kept.lstrip().startswith(("#", "format_version")):
+    if _is_scenario_text(kept):
         return kept, ""
     if result.scenario is None:
         return None, "the result holds no scenario"
@@ -66,9 +71,7 @@ def attributes(result) -> dict:
 
     text, reason = scenario_text(result)
     attrs: dict = environment() | {"format_version": FORMAT_VERSION}
-    if text is not None:
-        attrs["scenario"] = text
-    else:
+    if text is None:
         attrs["scenario_error"] = reason
     if result.scenario is not None:
         ctrl = type(result.scenario.controller)
@@ -90,7 +93,7 @@ def rerun_text(attrs: dict, source: str) -> str:
     """The scenario file text kept in a result file's ``attrs`` (read from ``source``),
     or a ``ValueError`` that says why the file cannot be rerun."""
     text = attrs.get("scenario")
-    if isinstance(text, str) and text.lstrip().startswith(("#", "format_version")):
+    if _is_scenario_text(text):
         return text
     if attrs.get("controller_class") and attrs.get("scenario_error"):
         raise ValueError(

@@ -299,9 +299,14 @@ class Result:
         """A labelled :class:`xarray.Dataset` with dims time, agent, joint; units in attrs,
         and the provenance of :func:`flexsync.provenance.attributes` (the scenario file
         that reruns it, versions, time) in its global attributes."""
-        import xarray as xr
-
         from flexsync.provenance import attributes
+
+        return self._dataset(attributes(self))
+
+    def _dataset(self, provenance: dict):
+        """The labelled dataset of :meth:`to_xarray` with ``provenance`` in its global
+        attributes after ``status``, ``message`` and the stats."""
+        import xarray as xr
 
         data = {}
         for name, dims, unit, description in VARIABLES:
@@ -318,7 +323,7 @@ class Result:
         }
         attrs = {"status": self.status, "message": self.message}
         attrs.update({f"stats_{k}": v for k, v in self.stats.items()})
-        attrs.update(attributes(self))
+        attrs.update(provenance)
         return xr.Dataset(data, coords=coords, attrs=attrs)
 
     def to_netcdf(
@@ -337,7 +342,7 @@ class Result:
     def to_csv(self, path: str | Path) -> Path:
         """Write a long-format CSV: time, agent, joint and one column per recorded signal."""
         path = Path(path)
-        ds = self.to_xarray()
+        ds = self._dataset({})  # a table of numbers: no provenance to form
         columns = [v for v in ("q1", "dq1", "q2", "dq2", "q2d", "u", "e1") if v in ds]
         flat = ds[columns].to_dataframe()
         if "eps" in ds:
