@@ -236,15 +236,6 @@ def test_bad_arguments_are_named(kw, match):
         fs.simulate(fs.paper_scenario(0.5), t_end=1.0, solver="dp54", **kw)
 
 
-def test_channels_other_than_constant_delays_are_refused():
-    from flexsync.channels import SineDelay
-
-    sc = fs.paper_scenario(0.5, channels=SineDelay(0.5, 0.1, 0.2))
-    for solver in adaptive.METHODS:
-        with pytest.raises(ValueError, match="rk4-reference"):
-            fs.simulate(sc, t_end=1.0, solver=solver)
-
-
 def test_the_adaptive_solvers_are_the_methods():
     from flexsync.simulate import ADAPTIVE, SOLVERS
 

@@ -241,9 +241,6 @@ def test_solvers_refuse_channels_they_cannot_run():
     from flexsync.channels import Channel
 
     sc = fs.paper_scenario(0.5, channels=SineDelay(0.5, 0.1, 0.2))
-    for solver in ("bs32", "dp54"):
-        with pytest.raises(ValueError, match="the adaptive solvers take constant delays"):
-            fs.simulate(sc, t_end=1.0, solver=solver)
     with pytest.raises(ValueError, match=r"dt must be <= the smallest delay of channels\[0\]"):
         fs.simulate(sc, t_end=1.0, dt=0.45, solver="rk4-reference")
 
@@ -258,8 +255,13 @@ def test_solvers_refuse_channels_they_cannot_run():
             return 0.0
 
     custom = fs.paper_scenario(0.5, channels=[Halved(), None, None])
-    with pytest.raises(ValueError, match="channels of type Halved run on solver='rk4-reference'"):
-        fs.simulate(custom, t_end=1.0)
+    for solver in ("rk4", "dp54", "ros34pw2"):
+        with pytest.raises(ValueError, match="channels of type Halved run on solver='rk4-refer"):
+            fs.simulate(custom, t_end=1.0, solver=solver)
+    for solver in ("dp54", "ros34pw2"):
+        zero = fs.paper_scenario(0.5, channels=SwitchingDelay((0.0, 0.5), (0.3, 0.0)))
+        with pytest.raises(ValueError, match=r"channels\[0\] has a zero delay"):
+            fs.simulate(zero, t_end=1.0, solver=solver)
 
 
 # --- the compiled RK4 kernel against the NumPy reference ----------------------------
@@ -415,3 +417,43 @@ def test_sine_delay_frequency_is_in_hertz():
     ch = SineDelay(0.5, 0.2, 0.5)
     assert ch.delay_at(0.5) == pytest.approx(0.7, abs=1e-15)
     assert ch.timestamps(0.5) == pytest.approx(-0.2, abs=1e-15)
+
+
+# --- the adaptive solvers ------------------------------------------------------------
+
+
+@pytest.mark.parametrize("solver", ["bs32", "dp54", "ros34pw2"])
+@pytest.mark.parametrize("kind", [*KINDS, "mix-with-constant"])
+def test_adaptive_solvers_run_every_channel_kind(kind, solver):
+    """At tolerance 1e-8 within 1e-7 rad of RK4 at dt = 0.25 ms (measured: at most
+    4e-8 rad, dp54 on out-of-order jitter), landing on every switch and arrival."""
+    import flexsync as fs
+
+    channels = (
+        [KINDS["sine"], None, KINDS["bernoulli"]] if kind == "mix-with-constant" else KINDS[kind]
+    )
+    sc = fs.paper_scenario(0.5, channels=channels)
+    times = np.linspace(0.0, T_END, 31)
+    fine = fs.simulate(sc, t_end=T_END, dt=2.5e-4, times=times)
+    res = fs.simulate(sc, t_end=T_END, times=times, solver=solver, rtol=1e-8, atol=1e-8)
+    assert np.abs(res.q1 - fine.q1).max() < 1e-7
+    assert np.abs(res.u - fine.u).max() < 1e-5  # the torque jumps with every packet
+
+
+@pytest.mark.parametrize("method", ["dp54", "ros34pw2"])
+def test_adaptive_parallel_build_takes_every_channel_like_the_serial_one(method):
+    from test_kernel import random_network
+
+    from flexsync.closedloop import ClosedLoop
+    from flexsync.solvers import adaptive
+
+    base = random_network(4)
+    kinds = [None, *KINDS.values()]
+    sc = base.replace(channels=[kinds[e % len(kinds)] for e in range(base.graph.n_edges)])
+    cl = ClosedLoop.from_scenario(sc)
+    kw = dict(t_end=T_END, times=np.linspace(0.0, T_END, 16), rtol=1e-7, atol=1e-7)
+    serial, info_s = adaptive.integrate(cl, adaptive.METHODS[method], parallel=False, **kw)
+    par, info_p = adaptive.integrate(cl, adaptive.METHODS[method], parallel=True, **kw)
+    assert serial[3] == par[3] == "success"
+    assert info_s["n_steps"] == info_p["n_steps"]
+    np.testing.assert_allclose(par[1], serial[1], rtol=0, atol=1e-12)

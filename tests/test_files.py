@@ -842,6 +842,16 @@ def test_seeded_channels_from_files_round_trip(table):
     assert np.array_equal(run.simulate().q1, again.simulate().q1)
 
 
+@pytest.mark.parametrize("solver", ["bs32", "ros34pw2"])
+def test_channels_from_files_run_on_the_adaptive_solvers(solver):
+    base = files.load_document(EXAMPLES / "lossy.toml")
+    run = files.derive(base, {"simulation.solver": solver, "simulation.t_end": 1.0})
+    res = run.simulate()
+    again = fs.simulate(run.scenario, **res.settings)
+    assert res.ok and res.stats["solver"] == solver and res.stats["n_steps"] > 50
+    assert np.array_equal(res.q1, again.q1)
+
+
 def test_channels_that_differ_are_refused_by_scenario_document():
     chans = [
         fs.SwitchingDelay.jitter(minimum=0.05, spread=0.1, period=0.1, t_end=1, seed=k)
@@ -863,12 +873,6 @@ def test_channels_that_differ_are_refused_by_scenario_document():
         ({"controller": {"type": "pd", "kp": 0.0}}, "controller.kp", "> 0"),
         ({"channels": {"kind": "jiter"}}, "channels.kind", 'did you mean "jitter"'),
         ({"channels": {"mean": 0.1}}, "channels", "'kind'"),
-        (
-            {"channels": {"kind": "sine", "mean": 0.1, "amplitude": 0.0, "frequency": 1.0},
-             "delays": 0.0, "simulation.solver": "dp54"},
-            "simulation.solver",
-            "rk4-reference",
-        ),
         (
             {"channels": {"kind": "sine", "mean": 0.1, "amplitude": 0.2, "frequency": 0.1},
              "simulation.solver": "rk4-reference", "delays": 0.0},

@@ -3,14 +3,17 @@ the channels' sender-time maps propagate, checked against an independent solutio
 
 The reference is the method of steps with SciPy's DOP853 (rtol 1e-13): segments end
 at every breakpoint (found here by root finding on each channel's ``timestamps``, up
-to four channels deep) and are at most the shortest delay long, so that what a
-segment receives is already solved, exactly, from the dense output of the segments
-before it (its sender's jet from the state, :func:`flexsync.closedloop.transmitted`).
+to four channels deep, and at every switch and packet arrival) and are at most the
+shortest delay long, so that what a segment receives is already solved, exactly, from
+the dense output of the segments before it (its sender's jet from the state,
+:func:`flexsync.closedloop.transmitted`); at a segment's end a channel is read from
+the left.
 """
 
 from __future__ import annotations
 
 import bisect
+import functools
 
 import numpy as np
 import pytest
@@ -49,6 +52,7 @@ def reference_solution(scenario) -> np.ndarray:
                 zip(given, scenario.delays, strict=True)]  # fmt: skip
     level = [0.0]
     for ch in channels:
+        level.extend(ch.jumps(T_END))  # packets arrive: what is received jumps
         if isinstance(ch, fs.SwitchingDelay):  # s jumps or stops at a switch, and a
             for t, v in zip(ch.times[1:], ch.values[1:], strict=True):  # held s resumes
                 level.append(t)  # where t - v catches up with it
@@ -59,7 +63,7 @@ def reference_solution(scenario) -> np.ndarray:
     for _ in range(4):
         level = sorted({r for p in level for ch in set(channels) for r in _preimages(ch, p, T_END)})
         points.update(level)
-    shortest = min(ch.min_delay(T_END) for ch in channels)
+    shortest = min(ch.min_delay(T_END) for ch in channels if ch.min_delay(T_END) > 0)
     edges = sorted(points | {T_END})
     bounds = [0.0]
     for e in edges:
@@ -74,10 +78,12 @@ def reference_solution(scenario) -> np.ndarray:
         k = bisect.bisect_right(starts, s) - 1
         return sols[k](s).reshape(shape)
 
+    end = [0.0]
+
     def rhs(t, y):
         received = np.empty((len(channels), 4, shape[2]))
         for e, ch in enumerate(channels):
-            s = float(ch.timestamps(np.array([t]))[0])
+            s = float(ch.timestamps(np.array([t]), left=t >= end[0])[0])
             sender = cl.senders[e]
             past = s < 0 or not sols  # s = 0 at the end of the first segment: from the left
             received[e] = cl.past_jet[sender] if past else transmitted(cl, state_at(s))[sender]
@@ -85,6 +91,7 @@ def reference_solution(scenario) -> np.ndarray:
 
     y = cl.x0.reshape(-1).astype(float)
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        end[0] = b
         sol = solve_ivp(rhs, (a, b), y, method="DOP853", rtol=1e-13, atol=1e-14,
                         dense_output=True)  # fmt: skip
         starts.append(a)
@@ -105,21 +112,52 @@ CASES = {
         fs.SwitchingDelay((0.0, 1.7777777), (0.6, 0.4)),
     ],
     "a sine delay among constant delays": [fs.SineDelay(0.5, 0.2, 0.5), None, None],
+    # Arrivals 0.1 k + 0.2 are output times too, some a rounding error apart.
+    "lossy packets among constant delays": [
+        fs.Sampled(rate=10.0, delay=0.2, loss=0.2, seed=1),
+        None,
+        fs.Sampled(rate=8.0, delay=0.3, seed=2),
+    ],  # fmt: skip
 }
+
+
+def _scenario(case: str):
+    return fs.paper_scenario(0.5, channels=CASES[case], delays=[0.5, 0.4, 0.7])
+
+
+@functools.cache
+def _reference(case: str) -> np.ndarray:
+    return reference_solution(_scenario(case))
 
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_rk4_keeps_fourth_order_under_time_varying_delays(case):
     """Before the propagated breakpoints were landed on: the sine delay's error at
-    dt = 1 ms was 2.8e-8 rad (and its slope near 2); now 3e-10."""
-    sc = fs.paper_scenario(0.5, channels=CASES[case], delays=[0.5, 0.4, 0.7])
-    ref = reference_solution(sc)
+    dt = 1 ms was 2.8e-8 rad (and its slope near 2); now 3e-10. Before a packet's
+    arrival was kept over an output time a rounding error earlier: the lossy packets'
+    error was 1.4e-5 rad at dt = 1 ms, first order in dt."""
+    sc = _scenario(case)
+    ref = _reference(case)
     errors = []
     for dt in DTS:
         r = fs.simulate(sc, t_end=T_END, dt=dt, times=OUTPUTS)
         errors.append(np.abs(r.q1[:, :, 0] - ref).max())
     assert _slope(errors) >= 3.8, errors
     assert errors[1] < 2e-9, errors
+
+
+@pytest.mark.parametrize("solver", ["bs32", "dp54", "ros34pw2"])
+@pytest.mark.parametrize("case", list(CASES))
+def test_adaptive_solvers_meet_their_tolerance_under_time_varying_delays(case, solver):
+    """The steps land on the same breakpoints as RK4's grid (switches, arrivals,
+    releases, their propagations): within 1e-7 rad of the independent solution at
+    tolerance 1e-8, and ten times closer at 1e-10."""
+    errors = []
+    for tol in (1e-8, 1e-10):
+        r = fs.simulate(_scenario(case), t_end=T_END, times=OUTPUTS, solver=solver, rtol=tol,
+                        atol=tol)  # fmt: skip
+        errors.append(np.abs(r.q1[:, :, 0] - _reference(case)).max())
+    assert errors[0] < 1e-7 and errors[1] < errors[0] / 10, errors
 
 
 def test_propagated_breakpoints_are_on_the_grid():

@@ -50,9 +50,11 @@ class Channel:
     #: Whether the receiver holds packets (``s`` piecewise constant).
     held = False
 
-    def timestamps(self, t: np.ndarray, left: bool = False) -> np.ndarray:
+    def timestamps(self, t: np.ndarray, left: bool = False, within: float = 0.0) -> np.ndarray:
         """Sender time ``s(t)`` [s] for receiver times ``t``: the right-hand limit, or
-        the left-hand one with ``left``."""
+        the left-hand one with ``left``. A switch or arrival less than ``within`` [s]
+        from ``t`` counts as at ``t`` (the solvers land on it; a node a rounding error
+        from it reads it as its own)."""
         raise NotImplementedError
 
     def jumps(self, t_end: float) -> np.ndarray:
@@ -116,7 +118,7 @@ class ConstantDelay(Channel):
     def __post_init__(self):
         object.__setattr__(self, "delay", positive_float(self.delay, "delay", allow_zero=True))
 
-    def timestamps(self, t, left=False):
+    def timestamps(self, t, left=False, within=0.0):
         return np.asarray(t, dtype=float) - self.delay
 
     def release(self, t_end):
@@ -167,7 +169,7 @@ class SineDelay(Channel):
         w = self.angular_frequency
         return self.mean + self.amplitude * np.sin(w * np.asarray(t, dtype=float) + self.phase)
 
-    def timestamps(self, t, left=False):
+    def timestamps(self, t, left=False, within=0.0):
         t = np.asarray(t, dtype=float)
         return t - self.delay_at(t)
 
@@ -274,10 +276,11 @@ class SwitchingDelay(Channel):
         before = times[1:] - values[:-1]  # s just before each switch
         return times, values, np.maximum.accumulate(np.concatenate([[-np.inf], before]))
 
-    def timestamps(self, t, left=False):
+    def timestamps(self, t, left=False, within=0.0):
         t = np.asarray(t, dtype=float)
         times, values, newest = self.pieces()
-        k = np.maximum(np.searchsorted(times, t, side="left" if left else "right") - 1, 0)
+        at = t - within if left else t + within
+        k = np.maximum(np.searchsorted(times, at, side="left" if left else "right") - 1, 0)
         return np.maximum(t - values[k], newest[k])
 
     def release(self, t_end):
@@ -415,10 +418,11 @@ class Sampled(Channel):
             object.__setattr__(self, "_cache", cache)
         return cache[1], cache[2]
 
-    def timestamps(self, t, left=False):
+    def timestamps(self, t, left=False, within=0.0):
         t = np.asarray(t, dtype=float)
-        sent, arrived = self.packets(float(np.max(t, initial=0.0)))
-        k = np.searchsorted(arrived, t, side="left" if left else "right") - 1
+        sent, arrived = self.packets(float(np.max(t, initial=0.0)) + within)
+        at = t - within if left else t + within
+        k = np.searchsorted(arrived, at, side="left" if left else "right") - 1
         # Before the first packet arrives the receiver holds the sender's past: its
         # jet at rest, i.e. any time before 0.
         if sent.size == 0:

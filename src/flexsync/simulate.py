@@ -21,7 +21,13 @@ from flexsync.controllers.custom import CustomController
 from flexsync.result import RECORDABLE, Result, SimulationError, check_record, empty_record
 from flexsync.scenario import Scenario
 from flexsync.solvers import reference
-from flexsync.solvers.grid import TimeGrid, capped_breakpoints, check_output_times, make_grid
+from flexsync.solvers.grid import (
+    TimeGrid,
+    capped_breakpoints,
+    channel_breaks,
+    check_output_times,
+    make_grid,
+)
 
 __all__ = ["simulate", "solver_problem", "SOLVERS"]
 
@@ -78,12 +84,12 @@ def simulate(
         adaptive method (:mod:`flexsync.solvers.adaptive`) that chooses its steps for
         ``rtol``/``atol``: the explicit pairs ``"bs32"`` and ``"dp54"``, or the
         linearly implicit ``"ros34pw2"`` (:mod:`flexsync.solvers.rosenbrock`), whose
-        step is not held at the stability bound of a stiff joint. Both RK4 solvers run
-        every channel of :mod:`flexsync.channels` and agree to rounding; the adaptive
-        ones take constant delays. Arm scenarios (a :class:`~flexsync.arms.PlanarArms`
-        plant, :mod:`flexsync.armloop`) run on both RK4 solvers (compiled: constant
-        delays), custom controllers on ``"rk4-reference"`` only (:func:`solver_problem`
-        says what runs where).
+        step is not held at the stability bound of a stiff joint. Every solver runs
+        every channel of :mod:`flexsync.channels` (the two RK4 solvers agree to
+        rounding; the adaptive ones land on the same breakpoints). Arm scenarios (a
+        :class:`~flexsync.arms.PlanarArms` plant, :mod:`flexsync.armloop`) run on both
+        RK4 solvers (compiled: constant delays), custom controllers on
+        ``"rk4-reference"`` only (:func:`solver_problem` says what runs where).
     discontinuity_order : int, optional
         How many delays a landed breakpoint may sum; default 3 for RK4 (keeps its
         fourth order), lowered (to 2, then 1: the delays themselves) while many
@@ -212,25 +218,9 @@ def default_discontinuity_order(solver: str, delays, t_end: float, dt: float, ch
     if solver in ADAPTIVE:
         from flexsync.solvers import adaptive
 
-        return adaptive.default_order(adaptive.METHODS[solver], delays, t_end)
+        return adaptive.default_order(adaptive.METHODS[solver], delays, t_end, channels)
     plain, varying, _, starts = channel_breaks(delays, channels, t_end)
     return capped_breakpoints(plain, t_end, 3, t_end / dt, channels=varying, starts=starts)[1]
-
-
-def channel_breaks(delays, channels, t_end: float):
-    """``(plain delays, time-varying channels, jumps, starts)``: the constant delays of
-    the channels that are ``None``, the others, the times where what they deliver jumps
-    (and their releases: both one-sided rates are kept there) and where a receiver's
-    solution first loses smoothness (jumps and kinks: the breakpoints of order 1)."""
-    delays = np.asarray(delays, dtype=float)
-    if channels is None:
-        return delays, [], np.zeros(0), np.zeros(0)
-    varying = [c for c in channels if c is not None]
-    plain = delays[[c is None for c in channels]]
-    jumps = [np.zeros(0)] + [c.jumps(t_end) for c in varying]
-    releases = [c.release(t_end) for c in varying]
-    kinks = [c.kinks(t_end) for c in varying]
-    return plain, varying, np.concatenate(jumps + releases), np.concatenate(jumps + kinks)
 
 
 def solver_problem(scenario: Scenario, solver: str) -> str | None:
@@ -243,8 +233,8 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
     * ``"rk4"`` (compiled) runs the one-joint model with the built-in laws, over
       constant delays and the channels of :mod:`flexsync.channels` (sine, switching,
       jitter, random walk, sampled with loss), mixed freely;
-    * ``"bs32"``, ``"dp54"`` and ``"ros34pw2"`` (compiled) run what ``"rk4"`` runs
-      with constant delays only;
+    * ``"bs32"``, ``"dp54"`` and ``"ros34pw2"`` (compiled) run what ``"rk4"`` runs,
+      every channel kind included;
     * arms (:class:`~flexsync.arms.PlanarArms`) run on ``"rk4"`` (the compiled arm
       kernel, :mod:`flexsync.solvers.armkernel`) with constant delays, and on
       ``"rk4-reference"`` with any channels.
@@ -271,12 +261,6 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
             f"know the built-in laws), got solver={solver!r}"
         )
     channels = [c for c in scenario.channels or () if c is not None]
-    if channels and solver != "rk4":
-        return (
-            "time-varying, sampled or lossy channels run on solver='rk4' or "
-            "solver='rk4-reference' (the adaptive solvers take constant delays), got "
-            f"solver={solver!r}"
-        )
     if channels:
         from flexsync.solvers.kernel import CHANNEL_TYPES
 
@@ -285,7 +269,7 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
             known = ", ".join(t.__name__ for t in CHANNEL_TYPES)
             return (
                 f"channels of type {', '.join(unknown)} run on solver='rk4-reference' only "
-                f"(the compiled RK4 kernel knows {known}), got solver={solver!r}"
+                f"(the compiled solvers know {known}), got solver={solver!r}"
             )
     return None
 
@@ -302,6 +286,7 @@ def _simulate_adaptive(
     else:
         times = check_output_times(times, positive_float(t_end, "t_end"), save_every)
     rtol, atol = adaptive.check_tolerances(rtol, atol)
+    _channel_delays(scenario, float(t_end))
     cl = ClosedLoop.from_scenario(scenario)
     rows, cols = record_plan(record, cl.x0.shape[1])
     start = time.perf_counter()
@@ -331,16 +316,7 @@ def _grid(scenario: Scenario, t_end, dt, order, save_every, solver, times=None) 
     the start arrive through every channel's sender-time map, up to ``order``);
     ``times`` are landed on and recorded."""
     t_end = float(t_end)
-    for k, ch in enumerate(scenario.channels or ()):
-        if ch is None:
-            continue
-        least = ch.min_delay(t_end)
-        if least == 0 and not ch.held:
-            raise ValueError(
-                f"channels[{k}] has a zero delay (at some t <= t_end); a delayed channel "
-                "needs a delay of at least dt; for an instantaneous link leave the channel "
-                "None and give it the plain delay 0 (delays=...)"
-            )
+    for k, ch, least in _channel_delays(scenario, t_end):
         if least < dt and not (ch.held and least == 0):
             # a held packet without transport delay is exact at any dt; one that
             # arrives less than a step after it was sent is not (its jet is not stored)
@@ -354,6 +330,24 @@ def _grid(scenario: Scenario, t_end, dt, order, save_every, solver, times=None) 
         t_end, dt, plain, order=order, save_every=save_every, jumps=jumps, outputs=times,
         channels=varying, starts=starts,
     )  # fmt: skip
+
+
+def _channel_delays(scenario: Scenario, t_end: float):
+    """``(index, channel, least delay [s])`` of each channel object of ``scenario``;
+    refuses a streaming channel whose delay reaches 0 by ``t_end``."""
+    out = []
+    for k, ch in enumerate(scenario.channels or ()):
+        if ch is None:
+            continue
+        least = ch.min_delay(t_end)
+        if least == 0 and not ch.held:
+            raise ValueError(
+                f"channels[{k}] has a zero delay (at some t <= t_end); a delayed channel "
+                "needs a positive delay; for an instantaneous link leave the channel None "
+                "and give it the plain delay 0 (delays=...)"
+            )
+        out.append((k, ch, least))
+    return out
 
 
 def _integrate_reference(

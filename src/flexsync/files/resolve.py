@@ -41,7 +41,7 @@ from flexsync.network import Graph, resolve_delays
 from flexsync.result import check_record
 from flexsync.scenario import Scenario
 from flexsync.simulate import default_discontinuity_order
-from flexsync.solvers.grid import MAX_STEPS, check_output_times
+from flexsync.solvers.grid import MAX_STEPS, channel_breaks, check_output_times
 
 
 class Problems:
@@ -805,9 +805,13 @@ def _check_simulation(sim: dict, scenario: Scenario, output, problems: Problems)
             related=("simulation.dt",),
         )
     if not fixed:  # the fixed-step checks below are RK4's
+        from flexsync.simulate import _channel_delays
         from flexsync.solvers import adaptive
 
-        problem = adaptive.close_delays(scenario.delays, t_end)
+        with problems.at("simulation", SIMULATION_FIELDS):
+            _channel_delays(scenario, t_end)
+        plain = channel_breaks(scenario.delays, scenario.channels, t_end)[0]
+        problem = adaptive.close_delays(plain, t_end)
         if problem is not None:
             problems.add("delays", problem)
         return

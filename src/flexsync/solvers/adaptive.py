@@ -43,7 +43,12 @@ from numpy.polynomial import polynomial as poly
 from flexsync import closedloop
 from flexsync._validation import int_at_least, positive_float
 from flexsync.solvers import compiled, kernel, rosenbrock
-from flexsync.solvers.grid import capped_breakpoints, check_step_count, merge_close
+from flexsync.solvers.grid import (
+    capped_breakpoints,
+    channel_breaks,
+    check_step_count,
+    land_on,
+)
 from flexsync.solvers.rosenbrock import ROS34PW2, WMethod
 
 __all__ = [
@@ -232,7 +237,8 @@ def output_times(t_end: float, dt: float, save_every: int = 1) -> np.ndarray:
 
 def landing_budget(delays, t_end: float) -> float:
     """How many breakpoints the adaptive solvers land on at most by default:
-    ``max(MIN_LANDINGS, LANDINGS_PER_STEP t_end / tau_min)``."""
+    ``max(MIN_LANDINGS, LANDINGS_PER_STEP t_end / tau_min)``, ``tau_min`` the smallest
+    positive delay [s] (of ``delays``: the constant ones and the channels' least)."""
     lags = np.asarray(delays, dtype=float)
     positive = lags[lags > 0]
     if not positive.size:
@@ -240,11 +246,23 @@ def landing_budget(delays, t_end: float) -> float:
     return max(float(MIN_LANDINGS), LANDINGS_PER_STEP * t_end / float(positive.min()))
 
 
-def default_order(method, delays, t_end: float) -> int:
-    """The discontinuity order ``method`` lands on by default for ``delays`` [s] over
+def default_order(method, delays, t_end: float, channels=None) -> int:
+    """The discontinuity order ``method`` lands on by default for ``delays`` [s] (and the
+    time-varying ``channels`` where given, one per channel or ``None``) over
     ``[0, t_end]``: its order, lowered while there would be more breakpoints than
     :func:`landing_budget`."""
-    return capped_breakpoints(delays, t_end, method.order, landing_budget(delays, t_end))[1]
+    plain, varying, _, starts = channel_breaks(delays, channels, t_end)
+    budget = landing_budget(_least_delays(plain, varying, t_end), t_end)
+    return capped_breakpoints(plain, t_end, method.order, budget, channels=varying, starts=starts)[
+        1
+    ]
+
+
+def _least_delays(plain, varying, t_end: float) -> np.ndarray:
+    """The constant delays and each channel's least delay [s] (a held packet's
+    transport delay): the longest step is the smallest positive one, so that every
+    delayed value lies in completed steps."""
+    return np.concatenate([plain, [ch.min_delay(t_end) for ch in varying]])
 
 
 def min_step(t_end: float) -> float:
@@ -275,33 +293,34 @@ def close_delays(delays, t_end: float) -> str | None:
     )
 
 
-def _landings(unique, t_end, order, budget):
-    """The breakpoints a run lands on, closed by ``t_end``; per point the index in
-    ``unique`` of the delay it equals (the right-hand side jumps there) or -1; the order.
+def _landings(plain, varying, jumps, starts, t_end, order, budget):
+    """The breakpoints a run lands on, closed by ``t_end``; per point whether the
+    right-hand side jumps there (a constant delay, or where what a channel delivers
+    jumps: a switch, a packet's arrival, a release); the order.
 
-    A step must be longer than the minimum step, so points within
-    :func:`landing_spacing` of a single delay, of the point before, of 0 or of ``t_end``
-    are dropped; two delays that close are an error (:func:`close_delays`).
+    The points are the sums of up to ``order`` constant delays propagated through the
+    channels ``varying`` from 0 and ``starts`` (:func:`~flexsync.solvers.grid.
+    capped_breakpoints`); the jumps are landed on whatever the order. A step must be
+    longer than the minimum step, so points within :func:`landing_spacing` of a jump,
+    of the point before, of 0 or of ``t_end`` are dropped (channel jumps that close are
+    landed on as one); two constant delays that close are an error
+    (:func:`close_delays`).
     """
-    problem = close_delays(unique, t_end)
+    problem = close_delays(plain, t_end)
     if problem is not None:
         raise ValueError(problem)
     spacing = landing_spacing(t_end)
-    positive = unique[unique > 0]
-    bps, order = capped_breakpoints(positive, t_end, order, budget)
-    bps = bps[(bps > spacing) & (bps < t_end - spacing)]
-    single = positive[(positive > spacing) & (positive < t_end - spacing) & (order > 0)]
-    if single.size:
-        j = np.searchsorted(single, bps)
-        gap = np.minimum(
-            np.abs(bps - single[np.maximum(j - 1, 0)]),
-            np.abs(single[np.minimum(j, single.size - 1)] - bps),
-        )
-        bps = np.union1d(bps[gap > spacing], single)
-    bps = merge_close(bps, 0.0, spacing)  # keeps the single delays: none is that close
-    j = np.minimum(np.searchsorted(unique, bps), unique.size - 1)
-    bp_class = np.where(unique[j] == bps, j, -1).astype(np.int64) if unique.size else j
-    return np.append(bps, t_end), np.append(bp_class, -1), order
+
+    def inside(points):
+        return points[(points > spacing) & (points < t_end - spacing)]
+
+    positive = np.unique(plain[plain > 0])
+    bps, order = capped_breakpoints(positive, t_end, order, budget, channels=varying,
+                                    starts=starts)  # fmt: skip
+    single = inside(positive) if order > 0 else np.zeros(0)
+    single = np.union1d(single, inside(np.asarray(jumps, dtype=float)))
+    bps = land_on(inside(bps), single, 0.0, spacing)
+    return np.append(bps, t_end), np.append(np.isin(bps, single), False), order
 
 
 def integrate(
@@ -367,43 +386,53 @@ def integrate(
         if discontinuity_order is None
         else int_at_least(discontinuity_order, "discontinuity_order", minimum=0)
     )
-    x0, net, Pr, flags, unique = kernel.flatten(cl)
-    positive = unique[unique > 0]
-    tau_min = float(positive.min()) if positive.size else np.inf
-    tau_max = float(positive.max()) if positive.size else 0.0
-    hmax = min(tau_min, t_end)
+    x0, net, Pr, flags, unique = kernel.flatten(cl, channels=True)
+    plain, varying, jumps, starts = channel_breaks(cl.delays, cl.channels, t_end)
+    least = _least_delays(plain, varying, t_end)
+    positive = least[least > 0]
+    hmax = min(float(positive.min()) if positive.size else np.inf, t_end)
     if max_step is not None:
         hmax = min(hmax, float(max_step))
     hmin = min_step(t_end)
-    budget = landing_budget(unique, t_end) if discontinuity_order is None else np.inf
-    bps, bp_class, order = _landings(unique, t_end, order, budget)
+    budget = landing_budget(least, t_end) if discontinuity_order is None else np.inf
+    bps, bp_jump, order = _landings(plain, varying, jumps, starts, t_end, order, budget)
+    tables, lookback = kernel.channel_tables(cl, t_end, hmax)
+    lookback = max(lookback, float(unique.max(initial=0.0)))
+    # Left rates are kept at every jump node a lookup may still read.
+    jump_times = bps[bp_jump]
+    BJ = kernel.ring_size(jump_times, lookback + hmax) if jump_times.size else 1
     times = np.asarray(times, dtype=float)
     N = cl.n_agents
     rows, cols = kernel.all_records(x0.shape[1], rows, cols)
     rec_x, rec_sig = kernel.recording(times.size, x0, rows, cols, spill)
-    # Ring: about the nodes in one largest delay at a stability-limited step (the
+    # Ring: about the nodes in one longest lookback at a stability-limited step (the
     # driver doubles it when steps get shorter).
     B0 = 16
-    if tau_max > 0:
-        B0 = 1 << int(np.ceil(np.log2(max(16.0, 2 * tau_max / min(hmax, 0.02) + 4))))
+    if lookback > 0:
+        B0 = 1 << int(np.ceil(np.log2(max(16.0, 2 * lookback / min(hmax, 0.02) + 4))))
     control = (
         1.0 / (method.error_order + 1) - 0.75 * method.beta, method.beta,
     )  # fmt: skip
+    nblk = kernel.n_blocks(x0.shape[0], parallel)
+    # Times this close are one: sender times at 0, and a switch or arrival landed on as
+    # one with a jump that close (:func:`_landings`).
+    tol = max(1e-12 * max(1.0, lookback), landing_spacing(t_end))
     common = (
         float(rtol), float(atol), -1.0 if first_step is None else float(first_step),
-        float(hmax), hmin, int(max_steps), bps, bp_class, times, int(B0),
-        net, Pr, flags, unique, tau_max, 1e-12 * max(1.0, tau_max), float(blowup), rec_x,
-        rec_sig, rows, cols, kernel.n_blocks(x0.shape[0], parallel),
+        float(hmax), hmin, int(max_steps), bps, bp_jump, times, int(B0), BJ,
+        net, Pr, flags, unique, tables, lookback, tol, float(blowup),
+        rec_x, rec_sig, rows, cols, nblk,
     )  # fmt: skip
-    parallel = common[-1] > 1
+    # The parallel build takes every channel; a serial one only where there are some.
+    variant = nblk > 1, nblk > 1 or tables[0].size > 0
     if isinstance(method, WMethod):
         run = compiled.call(
-            rosenbrock._W_METHOD[parallel, bool(cl.two_state)], x0, method.alpha, method.a,
+            rosenbrock._W_METHOD[(*variant, bool(cl.two_state))], x0, method.alpha, method.a,
             method.c, method.m, method.e, method.gamma, *control, *common,
         )  # fmt: skip
     else:
         run = compiled.call(
-            kernel._EXPLICIT[parallel], x0, method.A, method.c, method.e, method.dense,
+            kernel._EXPLICIT[variant], x0, method.A, method.c, method.e, method.dense,
             *control, float(method.order), *common,
         )  # fmt: skip
     code, t_fail, bad, n_acc, n_rej, n_rhs, n_out, B = run

@@ -20,7 +20,10 @@ from flexsync._validation import int_at_least, positive_float
 #: API and scenario files share this one limit.
 MAX_STEPS = 100_000_000
 
-__all__ = ["TimeGrid", "make_grid", "breakpoints", "capped_breakpoints", "check_output_times"]
+__all__ = [
+    "TimeGrid", "make_grid", "breakpoints", "capped_breakpoints", "channel_breaks",
+    "check_output_times",
+]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -137,6 +140,22 @@ def _sums(points: np.ndarray, lags: np.ndarray, t_end: float, room: float) -> np
     return out
 
 
+def channel_breaks(delays, channels, t_end: float):
+    """``(plain delays, time-varying channels, jumps, starts)``: the constant delays of
+    the channels that are ``None``, the others, the times where what they deliver jumps
+    (and their releases: both one-sided rates are kept there) and where a receiver's
+    solution first loses smoothness (jumps and kinks: the breakpoints of order 1)."""
+    delays = np.asarray(delays, dtype=float)
+    if channels is None:
+        return delays, [], np.zeros(0), np.zeros(0)
+    varying = [c for c in channels if c is not None]
+    plain = delays[[c is None for c in channels]]
+    jumps = [np.zeros(0)] + [c.jumps(t_end) for c in varying]
+    releases = [c.release(t_end) for c in varying]
+    kinks = [c.kinks(t_end) for c in varying]
+    return plain, varying, np.concatenate(jumps + releases), np.concatenate(jumps + kinks)
+
+
 def check_output_times(times, t_end: float, save_every: int = 1) -> np.ndarray:
     """``times`` as a float array: 1-D, finite, strictly increasing, within ``[0, t_end]``,
     and given with ``save_every = 1`` (they replace it)."""
@@ -231,10 +250,15 @@ def make_grid(
     uniform = np.arange(n + 1) * h
     uniform[-1] = t_end
     extra = np.asarray(jumps, dtype=float).ravel()
-    points = np.union1d(breakpoints(lags, t_end, order, channels, starts), extra)
+    points = breakpoints(lags, t_end, order, channels, starts)
     if outputs is not None:
         points = np.union1d(points, outputs)
-    points = merge_close(points[(points > 0) & (points < t_end)], 1e-12)
+    landed_jumps = np.union1d(extra, positive) if order > 0 else extra
+
+    def inside(p):
+        return p[(p > 0) & (p < t_end)]
+
+    points = land_on(inside(points), inside(landed_jumps), 1e-12)
     # Drop uniform nodes that sit on a breakpoint; keep the breakpoint's exact value.
     tol = 1e-9 * h
     near = np.searchsorted(points, uniform)
@@ -267,6 +291,24 @@ def make_grid(
     else:  # the node each output time landed on (the points merge within 1e-12)
         record = np.clip(np.searchsorted(times, outputs - tol), 0, times.size - 1)
     return TimeGrid(times=times, jump=jump, record=record, dt=h)
+
+
+def land_on(points, jumps, rel: float, spacing: float = 0.0) -> np.ndarray:
+    """The sorted times to land on: ``points`` and ``jumps`` (where the right-hand side
+    jumps), each merged where closer than ``rel max(1, |t|)`` or ``spacing`` [s]
+    (:func:`merge_close`), and every point that close to a jump dropped, so that a step
+    ends exactly at the jump (a table of switches or arrivals is read on its own
+    values: a node a rounding error before a packet's arrival would not receive it)."""
+    jumps = merge_close(np.unique(np.asarray(jumps, dtype=float)), rel, spacing)
+    points = merge_close(np.unique(np.asarray(points, dtype=float)), rel, spacing)
+    if jumps.size and points.size:
+        j = np.searchsorted(jumps, points)
+        gap = np.minimum(
+            np.abs(points - jumps[np.maximum(j - 1, 0)]),
+            np.abs(jumps[np.minimum(j, jumps.size - 1)] - points),
+        )
+        points = points[gap > np.maximum(rel * np.maximum(1.0, np.abs(points)), spacing)]
+    return np.union1d(points, jumps)
 
 
 def merge_close(points: np.ndarray, rel: float, spacing: float = 0.0) -> np.ndarray:

@@ -249,16 +249,20 @@ def _locate_channels_block(lo, hi, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
             s = ts - (par[v, 0] + par[v, 1] * np.sin(par[v, 2] * ts + par[v, 3]))
         else:
             base = off[v]
-            k = pos[v, 0]  # table entries at or before ts (before, from the left), - 1
+            # Table entries at or before ts (before, from the left), - 1; an entry within
+            # tol of ts counts as at ts (the step landed on it, up to rounding).
+            k = pos[v, 0]
             if left:
-                while tt[base + k + 1] < ts:
+                t_read = ts - tol
+                while tt[base + k + 1] < t_read:
                     k += 1
-                while k >= 0 and tt[base + k] >= ts:
+                while k >= 0 and tt[base + k] >= t_read:
                     k -= 1
             else:
-                while tt[base + k + 1] <= ts:
+                t_read = ts + tol
+                while tt[base + k + 1] <= t_read:
                     k += 1
-                while k >= 0 and tt[base + k] > ts:
+                while k >= 0 and tt[base + k] > t_read:
                     k -= 1
             pos[v, 0] = k
             if held:  # the newest packet received, or the past before the first
@@ -940,21 +944,17 @@ def trial_step(t, h, hmax, breakpoint):
 
 
 @register_jitable
-def adaptive_history(B, Np, n_cls):
-    """The history of an adaptive driver (constant delays): node ring ``Hh, Th, Ch`` of
-    ``B`` nodes, left rates ``Hm`` at the node equal to each delay class (slot =
-    class), no latches, and the lookup rows ``Li, Lc`` of the classes."""
-    BJ = 1
-    while BJ < n_cls:
-        BJ *= 2
+def adaptive_history(B, Np, n_look, BJ):
+    """The history of an adaptive driver: node ring ``Hh, Th, Ch`` of ``B`` nodes, the
+    ring ``Hm`` of the left rates at the last ``BJ`` jump nodes, and the lookup rows
+    ``Li, Lc`` (one per delay class and other channel)."""
     return (
         np.zeros((B, Np, H_ROWS)),
         np.zeros(B),
         np.full(B, -1, dtype=np.int64),
         np.zeros((BJ, Np, 3)),
-        np.zeros((0, 4)),
-        np.zeros((n_cls, 5), dtype=np.int64),
-        np.zeros((n_cls, 4)),
+        np.zeros((n_look, 5), dtype=np.int64),
+        np.zeros((n_look, 4)),
     )
 
 
@@ -1014,25 +1014,29 @@ def _scaled_rms(a, b, x, rtol, atol, inv_h):
     return np.sqrt(acc / fa.size)
 
 
-def _explicit_driver(parallel: bool):
+def _explicit_driver(parallel: bool, channels: bool):
     """The driver of the explicit embedded pairs, serial or in ``nblk`` blocks of agents
-    (``parallel``)."""
+    (``parallel``), with or without the lookups of non-constant channels
+    (``channels``)."""
 
     def run(
         x0, A, c, e, P, expo, beta, order, rtol, atol, h_first, hmax, hmin, max_steps,
-        bps, bp_class, out_times, B, net, Pr, flags, cls_delay, tau_max, tol,
+        bps, bp_jump, out_times, B, BJ, net, Pr, flags, cls_delay, var, lookback, tol,
         blowup, rec_x, rec_sig, rows, cols, nblk,
     ):  # fmt: skip
         """Integrate with the FSAL embedded pair ``(A, c, b = A[-1], e = b - bhat)``.
 
-        Steps land on every breakpoint ``bps`` (the last is ``t_end``); at those equal to a
-        delay (``bp_class >= 0``) the step ending there is evaluated from the left, the
-        left rates are kept and the next step starts from the right-hand derivative.
-        Accepted steps are stored in the history ring (grown when steps shrink); outputs at
-        ``out_times`` use the dense output ``x + h sum_m (sum_p P[m, p] theta^(p+1)) K[m]``
-        and one evaluation each for their signals.
+        Steps land on every breakpoint ``bps`` (the last is ``t_end``); at those where the
+        right-hand side jumps (``bp_jump``: a delay, a switch, a packet's arrival) the step
+        ending there is evaluated from the left, the left rates are kept (in a ring of
+        ``BJ`` jump nodes) and the next step starts from the right-hand derivative.
+        Accepted steps are stored in the history ring (grown when steps shrink), which
+        lookups read back to ``lookback`` [s]; outputs at ``out_times`` use the dense
+        output ``x + h sum_m (sum_p P[m, p] theta^(p+1)) K[m]`` and one evaluation each
+        for their signals. The channels other than constant delays are the tables
+        ``var`` (:func:`channel_tables`).
 
-        Constant delays only. Returns
+        Returns
         ``(code, t_fail, index, n_acc, n_rej, n_rhs, n_out, B)``; ``index`` is the entry that
         left the bound (``DIVERGED``) or the largest entry of the last error estimate (when
         the step control gave up).
@@ -1050,7 +1054,11 @@ def _explicit_driver(parallel: bool):
         K = np.empty((S + 2, Np, R))
         sig = np.empty((Np, N_SIGNALS))
         jets = np.empty((Np, 2))
-        Hh, Th, Ch, Hm, no_latch, Li, Lc = adaptive_history(B, Np, cls_delay.shape[0])
+        n_var = var[0].shape[0]
+        latch = var[8]
+        n = Np // n_agents
+        Hh, Th, Ch, Hm, Li, Lc = adaptive_history(B, Np, cls_delay.shape[0] + n_var, BJ)
+        n_jump = 0
         acoef = np.zeros(S)
         ecoef = np.zeros(S)
         n_out = out_times.shape[0]
@@ -1131,16 +1139,24 @@ def _explicit_driver(parallel: bool):
             acc = 0.0
             if job != _JOB_OUT or cols.shape[0] > 0:  # an output of states only: no call
                 _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc)
+                if channels and n_var > 0:  # the other channels' lookups, in blocks
+                    at = (ts, side, first, last, tol)
+                    if parallel:
+                        _locate_channels_parallel(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
+                    else:
+                        _locate_channels_block_call(
+                            0, n_var, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net
+                        )
                 if parallel:  # (dispatched here, as in the RK4 driver)
                     acc = _stage_parallel(
                         nblk, X3, base, target, K, m0, ns, acoef, ko, sig, want, jets,
-                        node_slot, Hh, Hm, no_latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol,
+                        node_slot, Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol,
                         atol,
                     )  # fmt: skip
                 else:
                     acc = _stage_block(
                         0, n_agents, X3, base, target, K, m0, ns, acoef, ko, sig, want, jets,
-                        node_slot, Hh, Hm, no_latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol,
+                        node_slot, Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol,
                         atol,
                     )  # fmt: skip
                 n_rhs += 1
@@ -1185,12 +1201,13 @@ def _explicit_driver(parallel: bool):
                         mask = B - 1
                     new_slot = (last + 1) & mask
                     Th[new_slot] = t_new
-                    cls = bp_class[ib] if land else -1
-                    Ch[new_slot] = cls
+                    jump_node = land and bp_jump[ib]
+                    Ch[new_slot] = n_jump if jump_node else -1
                     xn = 1 - ix
-                    if cls >= 0:
-                        # A delay: the last stage (from the left) gives the left rates.
-                        _left_rates(cls, X3, xn, K, S - 1, jets, Hm, Pr, flags)
+                    if jump_node:
+                        # The last stage (from the left) gives the left rates.
+                        _left_rates(n_jump & (BJ - 1), X3, xn, K, S - 1, jets, Hm, Pr, flags)
+                        n_jump += 1
                         n_bad = 0
                         for p in range(Np):
                             for a in range(R):
@@ -1211,7 +1228,7 @@ def _explicit_driver(parallel: bool):
                     # on a breakpoint does not shorten the next one.
                     h, facold = next_step(h, hh, err, facold, rejected_before, expo, beta)
                     rejected_before = False
-                    if cls >= 0:
+                    if jump_node:
                         job = _JOB_RIGHT  # the right-hand derivative, stored as the node
                         continue
                     last += 1
@@ -1251,7 +1268,7 @@ def _explicit_driver(parallel: bool):
                 t = t_new
                 if land:
                     ib += 1
-                first = oldest_needed(first, last, Th, t - tau_max)
+                first = oldest_needed(first, last, Th, t - lookback)
                 if ib >= bps.shape[0]:
                     return OK, t, -1, n_acc, n_rej, n_rhs, io, B
                 if n_acc + n_rej >= max_steps:
@@ -1267,11 +1284,13 @@ def _explicit_driver(parallel: bool):
                     worst = _worst_error(K, ecoef, X3, ix, 1 - ix, rtol, atol)
                     return STEP_TOO_SMALL, t, worst, n_acc, n_rej, n_rhs, io, B
 
-    return compiled.driver(run, "explicit-parallel" if parallel else "explicit", parallel=parallel)
+    name = "explicit" + ("-parallel" if parallel else "-channels" if channels else "")
+    return compiled.driver(run, name, parallel=parallel)
 
 
-#: The explicit pairs' drivers by ``parallel``.
-_EXPLICIT = {parallel: _explicit_driver(parallel) for parallel in (False, True)}
+#: The explicit pairs' drivers by ``(parallel, channels)``; the parallel one takes every
+#: channel.
+_EXPLICIT = {key: _explicit_driver(*key) for key in ((False, False), (False, True), (True, True))}
 
 
 # ---------------------------------------------------------------------------

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flexsync.channels import Sampled, SwitchingDelay
 from flexsync.solvers.grid import TimeGrid
 
 __all__ = ["Lags", "integrate", "Trajectory", "hermite"]
@@ -128,7 +129,10 @@ def integrate(
         """Delayed values at stage time ``ts``; nodes up to ``kb`` are stored."""
         s = ts - delays
         for ch, idx in channels:
-            s[idx] = ch.timestamps(ts, left=side == _END)
+            if isinstance(ch, SwitchingDelay | Sampled):  # a node within tol of a switch
+                s[idx] = ch.timestamps(ts, left=side == _END, within=tol)  # is at it
+            else:
+                s[idx] = ch.timestamps(ts, left=side == _END)
         # A held packet sent now (no transport delay) carries the current jet.
         current = now | (held & (s >= ts - tol))
         # At s = 0 a streaming channel's left limit is the past; a held packet sent

@@ -52,6 +52,8 @@ from flexsync.solvers.kernel import (
     _first_bad,
     _left_rates,
     _locate,
+    _locate_channels_block_call,
+    _locate_channels_parallel,
     _record,
     _record_dense,
     _record_dense_parallel,
@@ -284,15 +286,16 @@ _SOLVES = {False: _rows_solver(5), True: _rows_solver(6)}
 _JOB_JAC, _JOB_STAGE, _JOB_LEFT, _JOB_RIGHT, _JOB_OUT = 1, 2, 3, 4, 5
 
 
-def _w_driver(parallel: bool, two_state: bool):
-    """The W-method's driver, serial or in ``nblk`` blocks of agents (``parallel``), for
-    one or two controller states per agent-joint (``two_state``)."""
+def _w_driver(parallel: bool, channels: bool, two_state: bool):
+    """The W-method's driver, serial or in ``nblk`` blocks of agents (``parallel``), with
+    or without the lookups of non-constant channels (``channels``), for one or two
+    controller states per agent-joint (``two_state``)."""
     solve_block, solve_parallel = _SOLVES[two_state]
 
     def run(
         x0, alpha, A, C, mcoef, ecoef, gamma, expo, beta, rtol, atol, h_first, hmax, hmin,
-        max_steps, bps, bp_class, out_times, B, net, Pr, flags, cls_delay, tau_max, tol,
-        blowup, rec_x, rec_sig, rows, cols, nblk,
+        max_steps, bps, bp_jump, out_times, B, BJ, net, Pr, flags, cls_delay, var, lookback,
+        tol, blowup, rec_x, rec_sig, rows, cols, nblk,
     ):  # fmt: skip
         """Integrate with the W-method ``(alpha, A, C, mcoef, ecoef, gamma)``; the arguments
         and the return value are those of the explicit pairs' driver
@@ -318,7 +321,11 @@ def _w_driver(parallel: bool, two_state: bool):
         piv = np.zeros((Np, R), dtype=np.int64)
         sig = np.empty((Np, N_SIGNALS))
         jets = np.empty((Np, 2))
-        Hh, Th, Ch, Hm, no_latch, Li, Lc = adaptive_history(B, Np, cls_delay.shape[0])
+        n_var = var[0].shape[0]
+        latch = var[8]
+        n = Np // n_agents
+        Hh, Th, Ch, Hm, Li, Lc = adaptive_history(B, Np, cls_delay.shape[0] + n_var, BJ)
+        n_jump = 0
         acoef = np.zeros(S + 6)
         ccoef = np.zeros(S)
         no_err = np.zeros(0)
@@ -400,15 +407,23 @@ def _w_driver(parallel: bool, two_state: bool):
                 want = True
             if job != _JOB_OUT or cols.shape[0] > 0:  # an output of states only: no call
                 _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc)
+                if channels and n_var > 0:  # the other channels' lookups, in blocks
+                    at = (ts, side, first, last, tol)
+                    if parallel:
+                        _locate_channels_parallel(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
+                    else:
+                        _locate_channels_block_call(
+                            0, n_var, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net
+                        )
                 if parallel:
                     _stage_parallel(
                         nblk, X3, base, 2, K, m0, ns, acoef, ko, sig, want, jets, node_slot,
-                        Hh, Hm, no_latch, Li, Lc, net, Pr, flags, no_err, 0, rtol, atol,
+                        Hh, Hm, latch, Li, Lc, net, Pr, flags, no_err, 0, rtol, atol,
                     )  # fmt: skip
                 else:
                     _stage_block(
                         0, n_agents, X3, base, 2, K, m0, ns, acoef, ko, sig, want, jets,
-                        node_slot, Hh, Hm, no_latch, Li, Lc, net, Pr, flags, no_err, 0, rtol,
+                        node_slot, Hh, Hm, latch, Li, Lc, net, Pr, flags, no_err, 0, rtol,
                         atol,
                     )  # fmt: skip
                 n_rhs += 1
@@ -432,7 +447,8 @@ def _w_driver(parallel: bool, two_state: bool):
             elif job == _JOB_STAGE:
                 solve = True
             elif job == _JOB_LEFT:
-                _left_rates(Ch[new_slot], X3, 1 - ix, K, KL, jets, Hm, Pr, flags)
+                _left_rates(Ch[new_slot] & (BJ - 1), X3, 1 - ix, K, KL, jets, Hm, Pr, flags)
+                n_jump += 1
                 jumped = True
                 job = _JOB_RIGHT
                 continue
@@ -473,7 +489,7 @@ def _w_driver(parallel: bool, two_state: bool):
                 t = t_new
                 if land:
                     ib += 1
-                first = oldest_needed(first, last, Th, t - tau_max)
+                first = oldest_needed(first, last, Th, t - lookback)
                 if ib >= bps.shape[0]:
                     return OK, t, -1, n_acc, n_rej, n_rhs, io, B
                 if n_acc + n_rej >= max_steps:
@@ -524,7 +540,7 @@ def _w_driver(parallel: bool, two_state: bool):
                         mask = B - 1
                     new_slot = (last + 1) & mask
                     Th[new_slot] = t_new
-                    Ch[new_slot] = bp_class[ib] if land else -1
+                    Ch[new_slot] = n_jump if land and bp_jump[ib] else -1
                     h, facold = next_step(h, hh, err, facold, rejected_before, expo, beta)
                     rejected_before = False
                     jumped = False
@@ -538,9 +554,15 @@ def _w_driver(parallel: bool, two_state: bool):
                     return TOO_MANY_STEPS, t, worst, n_acc, n_rej, n_rhs, io, B
                 s = 0
 
-    name = "w-method" + ("-two-state" if two_state else "") + ("-parallel" if parallel else "")
+    name = "w-method" + ("-two-state" if two_state else "")
+    name += "-parallel" if parallel else "-channels" if channels else ""
     return compiled.driver(run, name, parallel=parallel)
 
 
-#: The W-method's drivers by ``(parallel, two_state)``.
-_W_METHOD = {(p, two): _w_driver(p, two) for p in (False, True) for two in (False, True)}
+#: The W-method's drivers by ``(parallel, channels, two_state)``; the parallel ones take
+#: every channel.
+_W_METHOD = {
+    (p, ch, two): _w_driver(p, ch, two)
+    for p, ch in ((False, False), (False, True), (True, True))
+    for two in (False, True)
+}
