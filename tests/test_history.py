@@ -3,6 +3,7 @@ against exact and independent solutions."""
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -56,14 +57,76 @@ READINGS = {
 }
 
 
-@pytest.mark.parametrize("reading", list(READINGS))
-@pytest.mark.parametrize("solver", ["rk4", "dp54"])
+Q1_0 = np.array([0.4363, 0.2618, 0.0873])  # the paper's initial angles
+
+
+def _swinging(t):
+    """A past in motion that ends 0.1 rad from the initial angles and 0.1 rad/s from
+    rest (a jump at 0)."""
+    return Q1_0 + 0.1 * np.cos(2 * t) + 0.05 * t, -0.2 * np.sin(2 * t) + 0.05
+
+
+#: A past that varies in time (Python only).
+SWINGING = fs.PastFunction(_swinging)
+
+
+@functools.cache
+def _reference(reading: str) -> np.ndarray:
+    history = SWINGING if reading == "a past function of time" else READINGS[reading]
+    return reference_solution(fs.paper_scenario(0.5, delays=[0.5, 0.4, 0.7], history=history))
+
+
+@pytest.mark.parametrize("reading", [*READINGS, "a past function of time"])
+@pytest.mark.parametrize("solver", ["rk4", "dp54", "ros34pw2"])
 def test_the_closed_loop_under_each_reading_matches_an_independent_solution(reading, solver):
-    sc = fs.paper_scenario(0.5, delays=[0.5, 0.4, 0.7], history=READINGS[reading])
-    ref = reference_solution(sc)
+    """The compiled solvers read a past function from its samples (every dt, or every
+    output spacing for the adaptive ones): measured 2.5e-11 (rk4, dt = 0.5 ms), 4.8e-12
+    (dp54) and 1.1e-11 rad (ros34pw2, both at 1e-10) for the swinging past."""
+    history = SWINGING if reading == "a past function of time" else READINGS[reading]
+    sc = fs.paper_scenario(0.5, delays=[0.5, 0.4, 0.7], history=history)
     r = fs.simulate(sc, t_end=T_END, dt=5e-4, times=OUTPUTS, solver=solver, rtol=1e-10,
                     atol=1e-10)  # fmt: skip
-    assert np.abs(r.q1[:, :, 0] - ref).max() < 2e-9
+    assert np.abs(r.q1[:, :, 0] - _reference(reading)).max() < 2e-9
+
+
+def test_a_past_function_keeps_rk4_fourth_order_and_the_reference_agrees():
+    """Measured 7.0e-9, 4.1e-10, 2.5e-11 rad at dt = 2, 1, 0.5 ms; the NumPy reference,
+    which evaluates the function itself, 1.6e-15 rad from the compiled kernel, which
+    interpolates its samples."""
+    sc = fs.paper_scenario(0.5, delays=[0.5, 0.4, 0.7], history=SWINGING)
+    dts = (2e-3, 1e-3, 5e-4)
+    errors = []
+    for dt in dts:
+        r = fs.simulate(sc, t_end=T_END, dt=dt, times=OUTPUTS)
+        errors.append(np.abs(r.q1[:, :, 0] - _reference("a past function of time")).max())
+    assert np.polyfit(np.log(dts), np.log(errors), 1)[0] >= 3.8, errors
+    short = dict(t_end=1.5, dt=1e-3)
+    compiled = fs.simulate(sc, **short)
+    ref = fs.simulate(sc, solver="rk4-reference", **short)
+    assert np.abs(compiled.q1 - ref.q1).max() < 1e-12
+    assert np.abs(compiled.q1 - fs.simulate(sc.replace(history="rest"), **short).q1).max() > 1e-3
+
+
+def test_a_past_function_is_checked_and_stays_in_python():
+    base = fs.paper_scenario(0.5)
+    with pytest.raises(ValueError, match=r"history.q1"):
+        fs.paper_scenario(0.5, history=fs.PastFunction(lambda t: (np.zeros(4), 0.0)))
+    with pytest.raises(ValueError, match=r"must return \(q1, dq1\) or \(q1, dq1, q2, dq2\)"):
+        fs.paper_scenario(0.5, history=fs.PastFunction(lambda t: (0.1, 0.0, 0.0)))
+    with pytest.raises(TypeError, match="must be callable"):
+        fs.paper_scenario(0.5, history=fs.PastFunction(0.3))
+    still = base.replace(history=fs.PastFunction(lambda t: (Q1_0, 0.05)))  # but moving
+    with pytest.raises(ValueError, match="rate is not the derivative of its angle: at t = "):
+        fs.simulate(still, t_end=1.0)
+    sc = base.replace(history=SWINGING)
+    with pytest.raises(TypeError, match="PastFunction"):
+        files.dumps(sc, simulation={"t_end": 1.0})
+    arms = fs.arm_scenario().replace(history=fs.PastFunction(lambda t: (0.1, 0.0)))
+    with pytest.raises(ValueError, match="arms with a PastFunction history run on solver='rk4-ref"):
+        fs.simulate(arms, t_end=0.1)
+    moved = fs.simulate(arms, t_end=0.05, dt=1e-3, solver="rk4-reference")
+    still = fs.simulate(arms.replace(history="rest"), t_end=0.05, dt=1e-3, solver="rk4-reference")
+    assert moved.ok and np.abs(moved.q1 - still.q1).max() > 1e-6
 
 
 def test_the_readings_send_different_pasts_and_give_different_runs():

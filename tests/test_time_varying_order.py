@@ -86,7 +86,10 @@ def reference_solution(scenario) -> np.ndarray:
             s = float(ch.timestamps(np.array([t]), left=t >= end[0])[0])
             sender = cl.senders[e]
             past = s < 0 or not sols  # s = 0 at the end of the first segment: from the left
-            received[e] = cl.past_jet[sender] if past else transmitted(cl, state_at(s))[sender]
+            if past and cl.past is not None and np.isfinite(s):  # a past function
+                received[e] = cl.past(s)[sender]
+            else:
+                received[e] = cl.past_jet[sender] if past else transmitted(cl, state_at(s))[sender]
         return derivatives(cl, y.reshape(shape), received)[0].reshape(-1)
 
     y = cl.x0.reshape(-1).astype(float)

@@ -10,7 +10,7 @@ from flexsync.controllers import (
     proposition1,
     proposition2,
 )
-from flexsync.history import PastState
+from flexsync.history import PastFunction, PastState
 from flexsync.network import Graph
 from flexsync.presets import PAPER_DELAYS, arm_scenario, paper_scenario, ring_scenario
 from flexsync.result import Result, SimulationError, load_result
@@ -41,6 +41,7 @@ __all__ = [
     "sweep",
     "Graph",
     "PastState",
+    "PastFunction",
     "PlanarArms",
     "arm_scenario",
     "cite",

@@ -36,6 +36,7 @@ delays; the adaptive solvers and time-varying channels are one-joint only.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,7 +102,9 @@ class ArmLoop(LoopShape):
     x0 : ndarray, shape (N, rows, n)
         Initial state.
     past_jet : ndarray, shape (N, 4, n)
-        The jet each arm sent before ``t = 0``.
+        The jet each arm sent before ``t = 0`` (just before it, where it varies).
+    past : callable or None
+        The jet sent at a time ``t <= 0``, ``(N, 4, n)``, where it varies in time.
     """
 
     plant_p: np.ndarray
@@ -117,6 +120,7 @@ class ArmLoop(LoopShape):
     velocity_damping: bool
     x0: np.ndarray
     past_jet: np.ndarray
+    past: Callable | None
     gather: csr_matrix
     in_degree: np.ndarray
 

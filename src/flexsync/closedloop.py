@@ -7,8 +7,8 @@ The closed-loop state of agent ``i`` is an array of shape ``(rows, n)``::
 where ``s = integral of eps`` is carried for the closed-loop identity check. Each
 channel ``e`` (``senders[e] -> receivers[e]``, delay ``delays[e]``) delivers the
 sender's *link jet* ``(q1, q1', q1'', q1''')``: the first two measured, the last two
-from the sender's nominal model at its (delayed) state. Before ``t = 0`` the jet is
-the constant past ``(q1(0), 0, 0, 0)``.
+from the sender's nominal model at its (delayed) state. Before ``t = 0`` it is the
+history's (:mod:`flexsync.history`; by default the constant ``(q1(0), 0, 0, 0)``).
 
 :func:`agent_dynamics` is elementwise (scalars or arrays): the NumPy reference path
 (:func:`derivatives`) and the compiled kernel both call it.
@@ -16,6 +16,7 @@ the constant past ``(q1(0), 0, 0, 0)``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -31,7 +32,7 @@ from flexsync.controllers.paper import (
     motor_torque,
     reference_torque_jet,
 )
-from flexsync.history import past_states
+from flexsync.history import PastFunction, past_states
 from flexsync.robots import (
     PARAMETERS,
     link_acceleration,
@@ -83,20 +84,33 @@ def shared_arrays(sc: Scenario, n_ctrl: int) -> dict:
         channels=sc.channels,
         x0=x0,
         past_jet=past,
+        past=None,
     )
 
 
 def with_history(loop, sc: Scenario, transmit):
     """``loop`` with the jet each robot sent before ``t = 0`` under ``sc.history``
     (:mod:`flexsync.history`): ``transmit(loop, x)`` of the past state, only its angle
-    for the resting reading."""
+    for the resting reading; for a :class:`~flexsync.history.PastFunction` also
+    ``past``, the jet sent at a time ``t <= 0``."""
     state, angle_only = past_states(sc)
-    x = np.zeros(loop.x0.shape)
-    x[:, :PLANT_ROWS] = state
-    jet = np.array(transmit(loop, x), dtype=float)
+
+    def jet_of(state):
+        x = np.zeros(loop.x0.shape)
+        x[:, :PLANT_ROWS] = state
+        return np.array(transmit(loop, x), dtype=float)
+
+    jet = jet_of(state)
     if angle_only:
         jet[:, 1:] = 0.0
-    return replace(loop, past_jet=jet)
+    past = None
+    if isinstance(sc.history, PastFunction):
+        shape = (sc.n_agents, sc.n_joints)
+
+        def past(t: float) -> np.ndarray:
+            return jet_of(sc.history.rows(t, shape))
+
+    return replace(loop, past_jet=jet, past=past)
 
 
 class LoopShape:
@@ -139,7 +153,9 @@ class ClosedLoop(LoopShape):
     x0 : ndarray, shape (N, rows, n)
         Initial state.
     past_jet : ndarray, shape (N, 4, n)
-        The jet each robot sent before ``t = 0``.
+        The jet each robot sent before ``t = 0`` (just before it, where it varies).
+    past : callable or None
+        The jet sent at a time ``t <= 0``, ``(N, 4, n)``, where it varies in time.
     """
 
     plant: np.ndarray
@@ -157,6 +173,7 @@ class ClosedLoop(LoopShape):
     velocity_damping: bool
     x0: np.ndarray
     past_jet: np.ndarray
+    past: Callable | None
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> ClosedLoop:

@@ -13,7 +13,7 @@ from flexsync.channels import Channel
 from flexsync.controllers.baselines import MotorPD, RigidConsensus
 from flexsync.controllers.custom import CustomController
 from flexsync.controllers.paper import PaperController
-from flexsync.history import PastState, check_history
+from flexsync.history import PastFunction, PastState, check_history
 from flexsync.network import Graph, resolve_delays
 from flexsync.robots import Robots
 
@@ -53,12 +53,13 @@ class Scenario:
         Channels other than a constant delay (:mod:`flexsync.channels`): one for every
         channel, a mapping ``{(sender, receiver): Channel}`` for some, or one per
         channel (``None`` entries keep the constant delay). Stored per channel.
-    history : {"rest", "model"} or PastState
+    history : {"rest", "model"}, PastState or PastFunction
         What the robots sent before ``t = 0`` (:mod:`flexsync.history`): by default
         they rested at their initial link angles and sent ``(q1(0), 0, 0, 0)``;
         ``"model"`` takes the jet's last two entries from the nominal model at that
         resting state; a :class:`~flexsync.history.PastState` gives a constant past
-        state per robot.
+        state per robot, a :class:`~flexsync.history.PastFunction` one that varies in
+        time.
     name : str
         A label carried into results.
     """
@@ -73,7 +74,7 @@ class Scenario:
     dq1_0: np.ndarray | None = None
     dq2_0: np.ndarray | None = None
     channels: tuple | None = None
-    history: str | PastState = "rest"
+    history: str | PastState | PastFunction = "rest"
     name: str = "scenario"
     gains: dict[str, np.ndarray] = field(init=False, repr=False)
 
@@ -131,8 +132,11 @@ class Scenario:
         delays.setflags(write=False)
         object.__setattr__(self, "delays", delays)
         object.__setattr__(self, "channels", resolve_channels(self.channels, self.graph))
-        if isinstance(check_history(self.history), PastState):
-            self.history.rows(shape)  # its shapes, now
+        history = check_history(self.history)
+        if isinstance(history, PastState):
+            history.rows(shape)  # its shapes, now
+        elif isinstance(history, PastFunction):
+            history.rows(0.0, shape)
         object.__setattr__(self, "gains", self.controller.resolve(*shape))
 
     @property

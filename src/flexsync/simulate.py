@@ -18,6 +18,7 @@ from flexsync.closedloop import (
     transmitted_rate,
 )
 from flexsync.controllers.custom import CustomController
+from flexsync.history import PastFunction, past_nodes
 from flexsync.result import RECORDABLE, Result, SimulationError, check_record, empty_record
 from flexsync.scenario import Scenario
 from flexsync.solvers import reference
@@ -72,7 +73,8 @@ def simulate(
     dt : float
         RK4 step [s]; at most the smallest nonzero delay. Steps are split to land on
         the sums of up to ``discontinuity_order`` delays, where the solution is not
-        smooth. For the adaptive solvers, the output spacing (the times RK4 records).
+        smooth. For the adaptive solvers, the output spacing (the times RK4 records) and
+        the largest spacing of the samples of a :class:`~flexsync.history.PastFunction`.
     save_every : int
         Record every ``save_every``-th step (output decimation).
     times : array_like, optional
@@ -236,8 +238,8 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
     * ``"bs32"``, ``"dp54"`` and ``"ros34pw2"`` (compiled) run what ``"rk4"`` runs,
       every channel kind included;
     * arms (:class:`~flexsync.arms.PlanarArms`) run on ``"rk4"`` (the compiled arm
-      kernel, :mod:`flexsync.solvers.armkernel`) with constant delays, and on
-      ``"rk4-reference"`` with any channels.
+      kernel, :mod:`flexsync.solvers.armkernel`) with constant delays and a constant
+      past, and on ``"rk4-reference"`` with any channels and history.
     """
     if solver not in SOLVERS:
         return f"solver must be one of {SOLVERS}, got {solver!r}"
@@ -253,6 +255,11 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
             return (
                 "the compiled arm kernel takes constant delays; arms with time-varying, "
                 "sampled or lossy channels run on solver='rk4-reference'"
+            )
+        if isinstance(scenario.history, PastFunction):
+            return (
+                "the compiled arm kernel reads a constant past; arms with a PastFunction "
+                "history run on solver='rk4-reference'"
             )
         return None
     if isinstance(scenario.controller, CustomController):
@@ -293,7 +300,7 @@ def _simulate_adaptive(
     traj, info = adaptive.integrate(
         cl, adaptive.METHODS[solver], t_end=float(t_end), times=times, rtol=rtol,
         atol=atol, discontinuity_order=discontinuity_order, blowup=blowup, rows=rows,
-        cols=cols, spill=spill,
+        cols=cols, spill=spill, past_spacing=positive_float(dt, "dt"),
     )  # fmt: skip
     wall = time.perf_counter() - start
     grid = TimeGrid(times=times, jump=np.zeros(times.shape, bool), record=np.arange(times.size),
@@ -364,6 +371,22 @@ def _integrate_reference(
     comps = cl.senders[:, None] * jet + np.arange(jet)
     lags = reference.Lags(delays=cl.delays, components=comps, channels=cl.channels)
     past = cl.past_jet.reshape(-1)
+    if cl.past is not None:  # the check the compiled solvers make on its samples
+        t_end = float(grid.times[-1])
+        reach = [c.max_delay(t_end) for c in cl.channels or () if c is not None and not c.held]
+        past_nodes(cl.past, max([*cl.delays, *reach], default=0.0), grid.dt)
+
+    def history(s, components):
+        """The past jets' entries ``components`` at sender times ``s`` < 0 (a held
+        channel's ``-inf``, before its first packet: the jet at 0)."""
+        if cl.past is None:
+            return past[components]
+        out = np.empty(components.shape)
+        for when in np.unique(s):
+            at = s == when
+            jet = cl.past(when) if np.isfinite(when) else cl.past_jet
+            out[at] = jet.reshape(-1)[components[at]]
+        return out
 
     def f(t, x, z):
         dx, signals = derivatives(cl, x.reshape(shape), z.reshape(-1, PLANT_ROWS, joints))
@@ -374,7 +397,7 @@ def _integrate_reference(
         cl.x0.reshape(-1),
         grid,
         lags,
-        lambda s, components: past[components],
+        history,
         transmit=lambda x: transmitted(cl, x.reshape(shape)).reshape(-1),
         transmit_rate=lambda x, dx: transmitted_rate(
             cl, x.reshape(shape), dx.reshape(shape)

@@ -30,6 +30,7 @@ from flexsync.files.schema import (
     SimulationSpec,
 )
 from flexsync.files.schema_errors import issue_from_pydantic
+from flexsync.history import PastFunction
 from flexsync.scenario import Scenario
 
 
@@ -63,7 +64,8 @@ def scenario_document(
     Raises
     ------
     TypeError
-        For a controller or channels that files cannot describe.
+        For a controller, channels or a history (a function of time) that files
+        cannot describe.
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
@@ -297,6 +299,10 @@ def _history(sc) -> str | dict:
     """``initial.history`` of ``sc``: a reading, or the table of its past state."""
     if isinstance(sc.history, str):
         return sc.history
+    if isinstance(sc.history, PastFunction):
+        raise TypeError(
+            "scenario files describe a constant past (initial.history), not a PastFunction of time"
+        )
     rows = sc.history.rows((sc.n_agents, sc.n_joints))
     return {k: _compact(rows[:, j]) for j, k in enumerate(("q1", "dq1", "q2", "dq2"))}
 

@@ -340,6 +340,7 @@ def integrate(
     cols=None,
     spill=None,
     parallel: bool | None = None,
+    past_spacing: float = 1e-3,
 ):
     """Integrate ``cl`` on ``[0, t_end]`` with ``method``, recording at ``times``.
 
@@ -371,6 +372,9 @@ def integrate(
         A folder for the records (memory-mapped files, :func:`kernel.recording`).
     parallel : bool, optional
         Split every stage over the numba threads (default: large networks).
+    past_spacing : float
+        Largest spacing [s] of the samples of a past that varies in time
+        (:func:`flexsync.solvers.kernel.past_history`).
 
     Returns
     -------
@@ -398,6 +402,7 @@ def integrate(
     bps, bp_jump, order = _landings(plain, varying, jumps, starts, t_end, order, budget)
     tables, lookback = kernel.channel_tables(cl, t_end, hmax)
     lookback = max(lookback, float(unique.max(initial=0.0)))
+    past = kernel.past_history(cl, lookback, past_spacing)
     # Left rates are kept at every jump node a lookup may still read.
     jump_times = bps[bp_jump]
     BJ = kernel.ring_size(jump_times, lookback + hmax) if jump_times.size else 1
@@ -410,6 +415,7 @@ def integrate(
     B0 = 16
     if lookback > 0:
         B0 = 1 << int(np.ceil(np.log2(max(16.0, 2 * lookback / min(hmax, 0.02) + 4))))
+    B0 = max(B0, 1 << int(np.ceil(np.log2(past[0].size + 16))))  # and the stored past
     control = (
         1.0 / (method.error_order + 1) - 0.75 * method.beta, method.beta,
     )  # fmt: skip
@@ -420,7 +426,7 @@ def integrate(
     common = (
         float(rtol), float(atol), -1.0 if first_step is None else float(first_step),
         float(hmax), hmin, int(max_steps), bps, bp_jump, times, int(B0), BJ,
-        net, Pr, flags, unique, tables, lookback, tol, float(blowup),
+        net, Pr, flags, unique, tables, past, lookback, tol, float(blowup),
         rec_x, rec_sig, rows, cols, nblk,
     )  # fmt: skip
     # The parallel build takes every channel; a serial one only where there are some.

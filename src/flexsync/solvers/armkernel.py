@@ -428,7 +428,7 @@ def _arm_driver(parallel: bool):
                 if job == 4 and node_class[k] < 0:
                     job = 5
                 ts, side, m0, ns, ko, node_slot = rk4_evaluation(job, k, times, h, acoef, slot)
-                _locate(ts, side, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
+                _locate(ts, side, first, k - 1, mask, Th, Ch, cls_delay, tol, 0.0, Li, Lc)
                 if job == 5:
                     Th[slot] = times[k]
                     Ch[slot] = node_class[k]

@@ -70,6 +70,7 @@ from numba.extending import register_jitable
 from flexsync import closedloop
 from flexsync.channels import ConstantDelay, Sampled, SineDelay, SwitchingDelay
 from flexsync.closedloop import PAPER, closed_loop_dynamics, motor_packets
+from flexsync.history import past_nodes
 from flexsync.result import empty_record
 from flexsync.robots import link_acceleration, link_jerk, link_jet_rate
 from flexsync.solvers import compiled
@@ -126,23 +127,32 @@ def n_blocks(n_rows: int, parallel: bool | None) -> int:
 
 
 @nb.njit(inline="always", error_model="numpy")
-def _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc):
+def _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, t_past, Li, Lc):
     """Per delay class: is ``ts - tau`` in the past, now, or between stored nodes.
 
-    Nodes ``first``..``last`` (absolute indices) may be read. Fills the class's row of
-    ``Li`` (mode, ring slots of the bracketing nodes, the right node's tag ``Ch`` (here:
-    its jump index) or -1, search pointer kept between calls) and of ``Lc`` (Hermite
-    weights).
+    Nodes ``first``..``last`` (absolute indices) may be read; nodes before 0 hold a past
+    that varies in time (:func:`past_history`), back to ``t_past`` (0 without them).
+    Fills the class's row of ``Li`` (mode, ring slots of the bracketing nodes, the right
+    node's tag ``Ch`` (here: its jump index) or -1, search pointer kept between calls)
+    and of ``Lc`` (Hermite weights).
     """
     for c in range(cls_delay.shape[0]):
         tau = cls_delay[c]
         s = ts - tau
         if tau == 0.0:
             Li[c, _L_MODE] = _NOW
-        elif s < -tol or (s <= tol and side == _END):
+        elif _in_past(s, side == _END, tol, t_past):
             Li[c, _L_MODE] = _PAST
         else:
-            _bracket(s, first, last, mask, Th, Ch, Li, Lc, c)
+            _bracket(max(s, 0.0) if s >= -tol else s, first, last, mask, Th, Ch, Li, Lc, c)
+
+
+@nb.njit(inline="always", error_model="numpy")
+def _in_past(s, left, tol, t_past):
+    """Whether sender time ``s`` reads the constant past jet: before ``t_past`` (where
+    the stored past begins; 0 without one), or at 0 from the left (the jet just
+    before the start)."""
+    return s < t_past - tol or (s >= -tol and s <= tol and left)
 
 
 @nb.njit(inline="always", error_model="numpy")
@@ -179,7 +189,8 @@ def _search(s, first, last, mask, Th, j):
     s0 = j & mask
     s1 = (j + 1) & mask
     h = Th[s1] - Th[s0]
-    th = min(max((s - Th[s0]) / h, 0.0), 1.0)
+    # (h = 0 between the past's node at 0 and the start's: the start's value)
+    th = min(max((s - Th[s0]) / h, 0.0), 1.0) if h > 0.0 else 1.0
     t2 = th * th
     t3 = t2 * th
     return j, s0, s1, 2 * t3 - 3 * t2 + 1, (t3 - 2 * t2 + th) * h, -2 * t3 + 3 * t2, (t3 - t2) * h
@@ -216,7 +227,7 @@ def _received(Hh, Hm, Li, Lc, c, pr):
 @nb.njit(inline="always", error_model="numpy")
 def _locate_channels_block(lo, hi, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
     """Lookup rows of the non-constant channels ``lo..hi-1`` (channel ``v`` has row
-    ``n_classes + v``) at ``at = (ts, side, first, last, tol)``, from the tables of
+    ``n_classes + v``) at ``at = (ts, side, first, last, tol, t_past)``, from the tables of
     :func:`channel_tables`.
 
     The sender time comes from the sine formula, or from the channel's table (switch
@@ -225,7 +236,7 @@ def _locate_channels_block(lo, hi, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
     interpolated once, when its bracket is complete, and kept in ``latch`` (mode
     ``_HELD``): the ring then only needs to reach back the transport delay.
     """
-    ts, side, first, last, tol = at
+    ts, side, first, last, tol, t_past = at
     senders = net[1]
     classes = net[3]
     # Taken from the tuple once, and indexed, not unpacked: numba 0.68 lost writes to
@@ -272,7 +283,7 @@ def _locate_channels_block(lo, hi, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
                 s = max(ts - ta[base + kk], tb[base + kk])
         # At s = 0 a streaming channel's left limit is the past; a held packet sent at
         # 0 carries the state at 0.
-        if s < -tol or (s <= tol and left and not held):
+        if _in_past(s, left and not held, tol, t_past):
             Li[c, _L_MODE] = _PAST
         elif held and s >= ts - tol:  # sent now (no transport delay): the current jet
             Li[c, _L_MODE] = _NOW
@@ -280,6 +291,7 @@ def _locate_channels_block(lo, hi, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net):
             Li[c, _L_MODE] = _HELD
             Li[c, _L_S0] = v
         else:  # _bracket, written out (a call here costs reference counting)
+            s = max(s, 0.0) if s >= -tol else s
             j, s0, s1, h0, h1, h2, h3 = _search(s, first, last, mask, Th, Li[c, _L_PTR])
             Li[c, _L_MODE] = _INNER
             Li[c, _L_PTR] = j
@@ -796,12 +808,13 @@ def _rk4_driver(parallel: bool, channels: bool):
     with or without the lookups of non-constant channels (``channels``)."""
 
     def run(
-        x0, times, jump, record, B, BJ, net, Pr, flags, cls_delay, var, tol, blowup,
+        x0, times, jump, record, B, BJ, net, Pr, flags, cls_delay, var, past, tol, blowup,
         rec_x, rec_sig, rows, cols, nblk,
     ):  # fmt: skip
         """RK4 on the nodes ``times``; at nodes with ``jump`` the left rates of every packet
         are kept (in a ring of ``BJ`` jump nodes); the state ``rows`` and signal ``cols``
-        are recorded. Returns ``(k, bad, n_rhs, n_rec)``."""
+        are recorded; ``past`` holds the nodes of a past that varies in time
+        (:func:`past_history`). Returns ``(k, bad, n_rhs, n_rec)``."""
         Np, R = x0.shape
         n_agents = net[0].shape[0] - 1  # a stage block runs over agents, Np over rows
         mask = B - 1
@@ -823,12 +836,13 @@ def _rk4_driver(parallel: bool, channels: bool):
         Lc = np.zeros((n_look, 4))
         acoef = np.zeros(4)
         no_err = np.zeros(0)
+        n_past, t_past = _store_past(past, Hh, Th)
         n_rhs = 0
         n_rec = 0
         n_jump = 0
         n_nodes = times.shape[0]
         for k in range(n_nodes):
-            first = max(0, k - B + 2)
+            first = max(-n_past, k - B + 2)
             slot = k & mask
             h = times[k] - times[k - 1] if k > 0 else 0.0
             want = n_rec < record.shape[0] and record[n_rec] == k
@@ -840,9 +854,9 @@ def _rk4_driver(parallel: bool, channels: bool):
                 if job == 4 and not jump[k]:
                     job = 5
                 ts, side, m0, ns, ko, node_slot = rk4_evaluation(job, k, times, h, acoef, slot)
-                _locate(ts, side, first, k - 1, mask, Th, Ch, cls_delay, tol, Li, Lc)
+                _locate(ts, side, first, k - 1, mask, Th, Ch, cls_delay, tol, t_past, Li, Lc)
                 if channels and n_var > 0:  # the other channels' lookups, in blocks
-                    at = (ts, side, first, k - 1, tol)
+                    at = (ts, side, first, k - 1, tol, t_past)
                     if parallel:
                         _locate_channels_parallel(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
                     else:  # compiled once, called once per stage
@@ -959,6 +973,21 @@ def adaptive_history(B, Np, n_look, BJ):
 
 
 @register_jitable
+def _store_past(past, Hh, Th):
+    """The nodes ``past = (times, nodes)`` of a past that varies in time into the ring,
+    as nodes ``-M..-1`` (the last at ``t = 0``, before the start's own node 0):
+    ``(M, t_past)``, ``t_past`` the first node's time (0 without a stored past)."""
+    times, nodes = past
+    M = times.shape[0]
+    mask = Th.shape[0] - 1
+    for i in range(M):
+        slot = (i - M) & mask
+        Th[slot] = times[i]
+        _copy_into(Hh[slot], nodes[i])
+    return M, (times[0] if M > 0 else 0.0)
+
+
+@register_jitable
 def first_guess(x, f, rtol, atol):
     """Hairer's first step guess from the scaled norms of the state ``x`` and its rate
     ``f``: ``0.01 |x| / |f|``, or 1e-6 s where either is tiny."""
@@ -1021,7 +1050,7 @@ def _explicit_driver(parallel: bool, channels: bool):
 
     def run(
         x0, A, c, e, P, expo, beta, order, rtol, atol, h_first, hmax, hmin, max_steps,
-        bps, bp_jump, out_times, B, BJ, net, Pr, flags, cls_delay, var, lookback, tol,
+        bps, bp_jump, out_times, B, BJ, net, Pr, flags, cls_delay, var, past, lookback, tol,
         blowup, rec_x, rec_sig, rows, cols, nblk,
     ):  # fmt: skip
         """Integrate with the FSAL embedded pair ``(A, c, b = A[-1], e = b - bhat)``.
@@ -1034,7 +1063,8 @@ def _explicit_driver(parallel: bool, channels: bool):
         lookups read back to ``lookback`` [s]; outputs at ``out_times`` use the dense
         output ``x + h sum_m (sum_p P[m, p] theta^(p+1)) K[m]`` and one evaluation each
         for their signals. The channels other than constant delays are the tables
-        ``var`` (:func:`channel_tables`).
+        ``var`` (:func:`channel_tables`); ``past`` holds the nodes of a past that varies
+        in time (:func:`past_history`).
 
         Returns
         ``(code, t_fail, index, n_acc, n_rej, n_rhs, n_out, B)``; ``index`` is the entry that
@@ -1058,13 +1088,14 @@ def _explicit_driver(parallel: bool, channels: bool):
         latch = var[8]
         n = Np // n_agents
         Hh, Th, Ch, Hm, Li, Lc = adaptive_history(B, Np, cls_delay.shape[0] + n_var, BJ)
+        n_past, t_past = _store_past(past, Hh, Th)
         n_jump = 0
         acoef = np.zeros(S)
         ecoef = np.zeros(S)
         n_out = out_times.shape[0]
         io = 0
         t = 0.0
-        first = 0
+        first = -n_past
         last = -1
         ib = 0
         h = h_first
@@ -1138,9 +1169,9 @@ def _explicit_driver(parallel: bool, channels: bool):
             n_err = S if use_err else 0
             acc = 0.0
             if job != _JOB_OUT or cols.shape[0] > 0:  # an output of states only: no call
-                _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc)
+                _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, t_past, Li, Lc)
                 if channels and n_var > 0:  # the other channels' lookups, in blocks
-                    at = (ts, side, first, last, tol)
+                    at = (ts, side, first, last, tol, t_past)
                     if parallel:
                         _locate_channels_parallel(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
                     else:
@@ -1440,6 +1471,20 @@ def channel_tables(cl: closedloop.ClosedLoop, t_end: float, dt: float):
     return tables, lookback
 
 
+def past_history(cl, lookback: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """The nodes of ``cl``'s past where it varies in time
+    (:class:`~flexsync.history.PastFunction`), sampled on ``[-lookback, 0]`` at most
+    ``spacing`` [s] apart (:func:`flexsync.history.past_nodes`), as the drivers read
+    them: ``(times (M,), nodes (M, N n, H_ROWS))``; none (``M = 0``) for a constant
+    past, which the drivers read from the parameter rows."""
+    N, _, n = cl.x0.shape
+    if cl.past is None or lookback <= 0:
+        return np.zeros(0), np.zeros((0, N * n, H_ROWS))
+    times, jets, rates = past_nodes(cl.past, lookback, spacing)
+    nodes = np.concatenate([jets, rates], axis=2).transpose(0, 1, 3, 2)  # (M, N, n, rows)
+    return times, np.ascontiguousarray(nodes.reshape(times.size, N * n, H_ROWS))
+
+
 def recording(n_out: int, x0: np.ndarray, rows, cols, spill=None) -> tuple[np.ndarray, np.ndarray]:
     """Empty records of the state ``rows`` ``(rows, T, N n)`` and the signal ``cols``
     ``(cols, T, N n)`` for ``n_out`` output times of the kernel state ``x0``
@@ -1489,6 +1534,7 @@ def integrate(
     t_end = float(grid.times[-1])
     tables, lookback = channel_tables(cl, t_end, grid.dt)
     lookback = max(lookback, float(unique.max(initial=0.0)))
+    past = past_history(cl, lookback, grid.dt)
     # Left rates are kept at every jump node a lookup may still read.
     jump_times = grid.times[grid.jump]
     BJ = ring_size(jump_times, lookback + grid.dt) if jump_times.size else 1
@@ -1499,8 +1545,8 @@ def integrate(
     run = _RK4[nblk > 1, nblk > 1 or tables[0].size > 0]
     k_end, bad, n_rhs, n_rec = compiled.call(
         run, x0, grid.times, grid.jump, grid.record.astype(np.int64),
-        ring_size(grid.times, lookback), BJ, net, Pr, flags, unique, tables,
-        _SNAP * grid.dt, float(blowup), rec_x, rec_sig, rows, cols, nblk,
+        ring_size(np.concatenate([past[0], grid.times]), lookback), BJ, net, Pr, flags, unique,
+        tables, past, _SNAP * grid.dt, float(blowup), rec_x, rec_sig, rows, cols, nblk,
     )  # fmt: skip
     status = "success" if bad < 0 else "diverged"
     failed_time = None if bad < 0 else float(grid.times[k_end])

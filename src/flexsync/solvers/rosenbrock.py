@@ -61,6 +61,7 @@ from flexsync.solvers.kernel import (
     _scaled_square,
     _stage_block,
     _stage_parallel,
+    _store_past,
     _worst_error,
     adaptive_history,
     first_guess,
@@ -294,8 +295,8 @@ def _w_driver(parallel: bool, channels: bool, two_state: bool):
 
     def run(
         x0, alpha, A, C, mcoef, ecoef, gamma, expo, beta, rtol, atol, h_first, hmax, hmin,
-        max_steps, bps, bp_jump, out_times, B, BJ, net, Pr, flags, cls_delay, var, lookback,
-        tol, blowup, rec_x, rec_sig, rows, cols, nblk,
+        max_steps, bps, bp_jump, out_times, B, BJ, net, Pr, flags, cls_delay, var, past,
+        lookback, tol, blowup, rec_x, rec_sig, rows, cols, nblk,
     ):  # fmt: skip
         """Integrate with the W-method ``(alpha, A, C, mcoef, ecoef, gamma)``; the arguments
         and the return value are those of the explicit pairs' driver
@@ -325,6 +326,7 @@ def _w_driver(parallel: bool, channels: bool, two_state: bool):
         latch = var[8]
         n = Np // n_agents
         Hh, Th, Ch, Hm, Li, Lc = adaptive_history(B, Np, cls_delay.shape[0] + n_var, BJ)
+        n_past, t_past = _store_past(past, Hh, Th)
         n_jump = 0
         acoef = np.zeros(S + 6)
         ccoef = np.zeros(S)
@@ -332,7 +334,7 @@ def _w_driver(parallel: bool, channels: bool, two_state: bool):
         n_out = out_times.shape[0]
         io = 0
         t = 0.0
-        first = 0
+        first = -n_past
         last = -1
         ib = 0
         h = h_first
@@ -406,9 +408,9 @@ def _w_driver(parallel: bool, channels: bool, two_state: bool):
                 ko = KP
                 want = True
             if job != _JOB_OUT or cols.shape[0] > 0:  # an output of states only: no call
-                _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, Li, Lc)
+                _locate(ts, side, first, last, mask, Th, Ch, cls_delay, tol, t_past, Li, Lc)
                 if channels and n_var > 0:  # the other channels' lookups, in blocks
-                    at = (ts, side, first, last, tol)
+                    at = (ts, side, first, last, tol, t_past)
                     if parallel:
                         _locate_channels_parallel(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
                     else:
