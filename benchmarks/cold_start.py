@@ -50,6 +50,14 @@ FIRST_USE = {
     "RK4 with channels (sine delay)": (
         "fs.simulate(fs.paper_scenario(0.5, channels=fs.SineDelay(0.5, 0.2, 0.5)), t_end=1.0)"
     ),
+    "explicit pairs with channels (dp54, sine delay)": (
+        "fs.simulate(fs.paper_scenario(0.5, channels=fs.SineDelay(0.5, 0.2, 0.5)), t_end=1.0, "
+        "solver='dp54')"
+    ),
+    "W-method with channels (ros34pw2, sine delay)": (
+        "fs.simulate(fs.paper_scenario(0.5, channels=fs.SineDelay(0.5, 0.2, 0.5)), t_end=1.0, "
+        "solver='ros34pw2')"
+    ),
     "arms (six-arm demo)": "fs.simulate(fs.arm_scenario(model_error=0.2, lam1=1.5), t_end=0.5)",
     "RK4 parallel (ring of 16, forced)": (
         "sc = cases.ring_scenario(16); kernel.integrate(ClosedLoop.from_scenario(sc), "

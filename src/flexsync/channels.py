@@ -21,11 +21,11 @@ delivers the sender's motion (``s`` reaches 0): a fixed-step integrator lands on
 ``held`` says whether the receiver holds packets (``s`` piecewise constant). The
 controllers never see any of this: they only receive the jets.
 
-Both RK4 solvers run every channel here, mixed freely with constant delays: the NumPy
-reference (``solver="rk4-reference"``) through ``timestamps``, the compiled kernel
-(``solver="rk4"``) from the same tables (:meth:`SwitchingDelay.pieces`,
-:meth:`Sampled.packets`) with O(1) lookups per channel and step, to the same bits.
-The adaptive solvers take constant delays only.
+Every solver runs every channel here, mixed freely with constant delays: the NumPy
+reference (``solver="rk4-reference"``) through ``timestamps``, the compiled kernels
+(``solver="rk4"``, to the reference's bits, and the adaptive solvers) from the same
+tables (:meth:`SwitchingDelay.pieces`, :meth:`Sampled.packets`) with O(1) lookups per
+channel and step.
 
 Which of the paper's guarantees apply: Proposition 2 is proved for constant delays.
 For time-varying delays, loss and sampling the proof does not apply (the

@@ -11,15 +11,18 @@ and, for stiff joints, the linearly implicit Rosenbrock-W method
 :data:`~flexsync.solvers.rosenbrock.ROS34PW2` (3(2), 4 right-hand sides per step).
 
 The steps land on the propagated discontinuities ``t = T_a + T_b + ...`` (sums of up
-to ``discontinuity_order`` delays, :func:`flexsync.solvers.grid.breakpoints`; by
+to ``discontinuity_order`` delays, propagated through the time-varying channels'
+sender-time maps as on RK4's grid, :func:`flexsync.solvers.grid.capped_breakpoints`; by
 default the method's order, lowered where a network's many distinct delays would make
 more of them than :data:`MIN_LANDINGS` and :data:`LANDINGS_PER_STEP` allow); at the
-ones equal to a single delay the right-hand side jumps, so the step ending there is
-evaluated from the left, the left rate of the transmitted jet is kept, and the next
-step starts from the right-hand rate. Every accepted step stores the transmitted link
-jets and their rates in the same history ring as the fixed-step kernel; delayed
-values come from the same cubic Hermite interpolation. Steps never exceed the smallest
-positive delay, so delayed values are always in completed steps.
+ones where the right-hand side jumps (a single delay, a channel's switch, release or
+packet arrival) the step ending there is evaluated from the left, the left rate of
+the transmitted jet is kept, and the next step starts from the right-hand rate. Every
+accepted step stores the transmitted link jets and their rates in the same history
+ring as the fixed-step kernel; delayed values come from the same cubic Hermite
+interpolation, and the channels' lookups are the same. Steps never exceed the smallest
+positive delay (of a channel: its least), so delayed values are always in completed
+steps.
 
 Error control: the RMS over all state entries of the embedded error estimate scaled by
 ``atol + rtol * max(|x_n|, |x_n+1|)`` must be <= 1; Hairer's PI step-size controller.

@@ -40,11 +40,10 @@ RK4 driver (:func:`_rk4_driver`) and the adaptive embedded-pair driver
 (:func:`_explicit_driver`, tableaux in :mod:`flexsync.solvers.adaptive`) call it once
 per stage on all agents or, in their parallel variants, through
 :func:`_stage_parallel`, which gives each thread one block of agents for the whole
-stage. The adaptive driver takes constant delays only; so does the Rosenbrock-W driver
-of :mod:`flexsync.solvers.rosenbrock`, which uses the same stage function and shares
-the adaptive drivers' step control and history helpers defined here. Each driver is
-compiled per variant (serial or parallel; RK4 with or without the lookups of
-non-constant channels), and only the drivers are cached
+stage. The Rosenbrock-W driver of :mod:`flexsync.solvers.rosenbrock` uses the same
+stage function and shares the adaptive drivers' step control and history helpers
+defined here. Each driver is compiled per variant (serial or parallel; with or without
+the lookups of non-constant channels), and only the drivers are cached
 (:mod:`flexsync.solvers.compiled`). The helpers are inlined before typing
 (``njit(inline="always")``): typed only where they are used, which made the first
 compile of the paper experiment six times faster. ``error_model="numpy"`` (no
