@@ -914,3 +914,10 @@ def test_a_step_count_from_an_override_names_the_override():
     (issue,) = info.value.issues
     assert issue.path == "simulation.dt" and issue.origin == "simulation.t_end=1e12"
     assert issue.line is None and "1e+15 steps" in issue.message
+
+
+def test_a_channel_with_too_many_packets_for_t_end_is_a_file_error():
+    """Found by the override property test: the default discontinuity order counts the
+    packets up to t_end, whose limit raised past the loader."""
+    with pytest.raises(files.ScenarioFileError, match=r"simulation: rate \* t_end = 50 Hz"):
+        files.load(EXAMPLES / "lossy.toml", overrides=["simulation.t_end=1e12"])

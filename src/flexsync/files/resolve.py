@@ -150,7 +150,9 @@ def resolve(spec: ScenarioSpec, problems: Problems, default_name: str) -> tuple[
             **initial,
         )
     problems.stop_if_any()
-    sim = resolved_simulation(spec.simulation, scenario)
+    with problems.at("simulation", SIMULATION_FIELDS):  # the channels' events up to t_end
+        sim = resolved_simulation(spec.simulation, scenario)
+    problems.stop_if_any()
     _check_simulation(sim, scenario, spec.output, problems)
     return scenario, sim
 
