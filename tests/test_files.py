@@ -921,3 +921,10 @@ def test_a_channel_with_too_many_packets_for_t_end_is_a_file_error():
     packets up to t_end, whose limit raised past the loader."""
     with pytest.raises(files.ScenarioFileError, match=r"simulation: rate \* t_end = 50 Hz"):
         files.load(EXAMPLES / "lossy.toml", overrides=["simulation.t_end=1e12"])
+
+
+def test_the_adaptive_solvers_records_are_sized_before_the_run():
+    """Their outputs every dt are checked as RK4's are (they were not)."""
+    with pytest.raises(files.ScenarioFileError, match="simulation.save_every: the run would"):
+        files.load(EXAMPLES / "paper.toml",
+                   overrides=["simulation.solver='dp54'", "simulation.t_end=4e4"])  # fmt: skip

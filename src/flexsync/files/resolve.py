@@ -779,6 +779,39 @@ def _record_floats(record) -> int:
     return 2 * sum(2 if v in wide else 1 for v in check_record(record)) + 4
 
 
+def _check_size(sim: dict, scenario: Scenario, output, problems: Problems) -> None:
+    """The number of steps (RK4) or output times (every solver: ``dt`` is the adaptive
+    solvers' output spacing) and the memory the records take."""
+    t_end, dt, times = sim["t_end"], sim["dt"], sim.get("times")
+    steps = t_end / dt
+    if steps > MAX_STEPS:
+        problems.add(
+            "simulation.dt",
+            f"t_end / dt = {steps:.3g} steps; at most {MAX_STEPS:.0e} (raise dt or lower t_end)",
+            related=("simulation.t_end",),
+        )
+        raise StopResolving
+    records = steps / sim["save_every"] + 1 if times is None else len(times)
+    size = records * scenario.n_agents * scenario.n_joints * _record_floats(output.record) * 8
+    if output.spill:
+        import shutil
+
+        free = shutil.disk_usage(".").free
+        if size > free:
+            problems.add(
+                "output.spill",
+                f"the run would record about {size / 2**30:.1f} GiB on disk, which has "
+                f"{free / 2**30:.1f} GiB free; raise save_every, record less or lower t_end",
+            )
+    elif size > MAX_RECORD_BYTES:
+        problems.add(
+            "simulation.save_every",
+            f"the run would record about {size / 2**30:.1f} GiB (at most "
+            f"{MAX_RECORD_BYTES / 2**30:.0f} GiB in memory); raise save_every, record less "
+            "(output.record), keep the records on disk (output.spill = true) or lower t_end",
+        )
+
+
 def _check_simulation(sim: dict, scenario: Scenario, output, problems: Problems) -> None:
     """The checks of flexsync.solvers.grid.make_grid, and the size of the run, without
     building the grid."""
@@ -816,6 +849,8 @@ def _check_simulation(sim: dict, scenario: Scenario, output, problems: Problems)
         problem = adaptive.close_delays(plain, t_end)
         if problem is not None:
             problems.add("delays", problem)
+        problems.stop_if_any()
+        _check_size(sim, scenario, output, problems)
         return
     delays = scenario.delays
     positive = delays[delays > 0]
@@ -833,33 +868,8 @@ def _check_simulation(sim: dict, scenario: Scenario, output, problems: Problems)
             f"outside RK4's stability region; use dt <= {RK4_LIMIT / omega:.3g} s",
         )
     problems.stop_if_any()
+    _check_size(sim, scenario, output, problems)
     steps = t_end / dt
-    if steps > MAX_STEPS:
-        problems.add(
-            "simulation.dt",
-            f"t_end / dt = {steps:.3g} steps; at most {MAX_STEPS:.0e} (raise dt or lower t_end)",
-            related=("simulation.t_end",),
-        )
-        raise StopResolving
-    records = steps / sim["save_every"] + 1 if times is None else len(times)
-    size = records * scenario.n_agents * scenario.n_joints * _record_floats(output.record) * 8
-    if output.spill:
-        import shutil
-
-        free = shutil.disk_usage(".").free
-        if size > free:
-            problems.add(
-                "output.spill",
-                f"the run would record about {size / 2**30:.1f} GiB on disk, which has "
-                f"{free / 2**30:.1f} GiB free; raise save_every, record less or lower t_end",
-            )
-    elif size > MAX_RECORD_BYTES:
-        problems.add(
-            "simulation.save_every",
-            f"the run would record about {size / 2**30:.1f} GiB (at most "
-            f"{MAX_RECORD_BYTES / 2**30:.0f} GiB in memory); raise save_every, record less "
-            "(output.record), keep the records on disk (output.spill = true) or lower t_end",
-        )
     distinct = np.unique(positive)
     order = sim["discontinuity_order"]
     if distinct.size and order:
