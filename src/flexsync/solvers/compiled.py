@@ -74,10 +74,10 @@ DRIVERS: dict[str, nb.core.registry.CPUDispatcher] = {}
 #: About how long each driver takes to compile with an empty cache on a 2-core machine
 #: [s] (``benchmarks/cold_start.py``).
 COMPILE_SECONDS = {
-    "rk4": 15, "rk4-channels": 13, "rk4-parallel": 17, "explicit": 17,
-    "explicit-parallel": 15, "w-method": 21, "w-method-parallel": 25, "w-method-two-state": 21,
-    "w-method-two-state-parallel": 25, "arms": 28,
-    "arms-parallel": 60,
+    "rk4": 15, "rk4-channels": 13, "rk4-parallel": 20, "explicit": 17,
+    "explicit-channels": 20, "explicit-parallel": 15, "w-method": 20, "w-method-channels": 24,
+    "w-method-parallel": 25, "w-method-two-state": 20, "w-method-two-state-channels": 24,
+    "w-method-two-state-parallel": 25, "arms": 25, "arms-parallel": 60,
 }  # fmt: skip
 
 
