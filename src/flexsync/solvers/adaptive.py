@@ -256,9 +256,10 @@ def default_order(method, delays, t_end: float, channels=None) -> int:
     :func:`landing_budget`."""
     plain, varying, _, starts = channel_breaks(delays, channels, t_end)
     budget = landing_budget(_least_delays(plain, varying, t_end), t_end)
-    return capped_breakpoints(plain, t_end, method.order, budget, channels=varying, starts=starts)[
-        1
-    ]
+    _, order = capped_breakpoints(
+        plain, t_end, method.order, budget, channels=varying, starts=starts
+    )
+    return order
 
 
 def _least_delays(plain, varying, t_end: float) -> np.ndarray:
