@@ -12,7 +12,7 @@ import sympy as sp
 from test_time_varying_order import OUTPUTS, T_END, reference_solution
 
 import flexsync as fs
-from flexsync import files
+from flexsync import files, provenance
 from flexsync.closedloop import ClosedLoop
 from flexsync.solvers import reference
 from flexsync.solvers.grid import make_grid
@@ -121,6 +121,9 @@ def test_a_past_function_is_checked_and_stays_in_python():
     sc = base.replace(history=SWINGING)
     with pytest.raises(TypeError, match="PastFunction"):
         files.dumps(sc, simulation={"t_end": 1.0})
+    attrs = fs.simulate(sc, t_end=0.5).to_xarray().attrs
+    with pytest.raises(ValueError, match="a scenario file cannot describe .*PastFunction"):
+        provenance.rerun_text(attrs, "swinging.nc")
     arms = fs.arm_scenario().replace(history=fs.PastFunction(lambda t: (0.1, 0.0)))
     with pytest.raises(ValueError, match="arms with a PastFunction history run on solver='rk4-ref"):
         fs.simulate(arms, t_end=0.1)

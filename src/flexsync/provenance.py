@@ -97,11 +97,11 @@ def rerun_text(attrs: dict, source: str) -> str:
         return text
     if attrs.get("controller_class") and attrs.get("scenario_error"):
         raise ValueError(
-            f"{source} was simulated with the controller {attrs['controller_class']} "
-            f"(module {attrs.get('controller_module', '?')}), which a scenario file cannot "
-            f"describe ({attrs['scenario_error']}); rerun it from Python: build the Scenario "
-            "with that controller and call flexsync.simulate with the file's `simulation` "
-            "attribute as keyword arguments"
+            f"{source} was simulated with a scenario that a scenario file cannot describe "
+            f"({attrs['scenario_error']}; its controller: {attrs['controller_class']} from "
+            f"module {attrs.get('controller_module', '?')}); rerun it from Python: build the "
+            "Scenario and call flexsync.simulate with the file's `simulation` attribute as "
+            "keyword arguments"
         )
     version = attrs.get("flexsync_version", "an unknown version")
     raise ValueError(
