@@ -412,7 +412,7 @@ PAPER = flexsync.paper_scenario(0.5)
         (lambda: stability.analyse(PAPER, q_c="median"), "q_c"),
         (lambda: stability.analyse(PAPER, q_c=[0.1, 0.2]), "q_c"),
         (lambda: stability.analyse(PAPER, q_c=float("nan")), "q_c"),
-        (lambda: stability.analyse(flexsync.ring_scenario(20), degree=30), "n_roots"),
+        (lambda: stability.analyse(flexsync.ring_scenario(40), degree=30), "n_roots"),
         (lambda: stability.rate_against_delay(PAPER, [0.5, -1.0]), "delays"),
         (lambda: stability.rate_against_delay(PAPER, []), "delays"),
         (lambda: stability.rate_against_delay(PAPER, [0.5], quantity="speed"), "quantity"),
@@ -492,3 +492,29 @@ def test_the_default_gain_map_is_centred_on_the_scenarios_gains():
     figures.plot_gain_map(values_a, values_b, np.ones((6, 5)), gain_a, gain_b, ax)
     assert (ax.get_ylabel(), ax.get_xlabel()) == (r"$\lambda_1$", r"$b_1$")
     plt.close(fig)
+
+
+def test_collocation_on_the_delayed_outputs_has_the_full_collocations_roots():
+    """The collocation keeps the history of the delayed outputs ``y = C x`` only (two per
+    agent: the link jet spans two directions), size ``m + p N``; its trusted roots are
+    the full collocation's (:mod:`flexsync.spectrum`, size ``m (N + 1)``) within what the
+    degree resolves (at degree 20 the two filters differ beyond it: the reduced one keeps
+    a root at 22.9 rad/s, ``|lam| tau`` = 25, that is 4e-3 off and polishes to a true
+    root)."""
+    from flexsync.stability.linearisation import linearisation
+    from flexsync.stability.roots import candidate_roots, collocation_size, delayed_outputs
+
+    scenario = flexsync.paper_scenario(0.5, delays=[0.3, 0.7, 1.1])
+    system = linearisation(scenario).system()
+    outputs = delayed_outputs(system)
+    assert outputs.shape == (6, 15)
+    np.testing.assert_allclose((outputs @ outputs.T).toarray(), np.eye(6), atol=1e-14)
+    for a in system.matrices:  # the delayed terms read y only
+        a = a.toarray()
+        assert np.abs(a - a @ outputs.T @ outputs).max() < 1e-12 * np.abs(a).max()
+    assert collocation_size(system, 30) == 15 + 6 * 30
+    for degree in (30, 45):
+        values, _ = candidate_roots(system, degree, 30, "dense")
+        full = characteristic_roots(system.to_dense(), degree=degree, refine=False).roots
+        gap = np.abs(values[:, None] - full[None, :]).min(axis=1)
+        assert gap.max() < 1e-9 * (1 + np.abs(values).max())

@@ -259,8 +259,11 @@ def _collocation_matrix(system: LinearDelaySystem, degree: int) -> scipy.sparse.
     return scipy.sparse.vstack([scipy.sparse.csr_array(top), bottom], format="csr")
 
 
-def _exponential_mismatch(values: np.ndarray, vectors: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """``max_j ||phi_j - exp(lam theta_j) phi_0|| / ||phi||`` for each eigenpair.
+def _exponential_mismatch(
+    values: np.ndarray, vectors: np.ndarray, theta: np.ndarray, scale: np.ndarray | None = None
+) -> np.ndarray:
+    """``max_j ||phi_j - exp(lam theta_j) phi_0|| / scale`` for each eigenpair (``scale``:
+    default ``||phi||``).
 
     Every eigenfunction of the generator is ``exp(lam theta) v``; collocation
     eigenvectors that are not (to a small tolerance) belong to spurious eigenvalues.
@@ -270,7 +273,9 @@ def _exponential_mismatch(values: np.ndarray, vectors: np.ndarray, theta: np.nda
     with np.errstate(over="ignore", invalid="ignore"):
         expected = np.exp(np.multiply.outer(theta, values))[:, None, :] * phi[0]
         mismatch = np.linalg.norm(phi - expected, axis=1).max(axis=0)
-    return np.nan_to_num(mismatch / np.linalg.norm(vectors, axis=0), nan=np.inf)
+    if scale is None:
+        scale = np.linalg.norm(vectors, axis=0)
+    return np.nan_to_num(mismatch / scale, nan=np.inf)
 
 
 def _default_degree(system: LinearDelaySystem, sigma_min: float | None) -> int:

@@ -253,7 +253,9 @@ class Linearisation:
             )
             for t in taus
         )
-        return SparseDelaySystem(a0=a0, delays=taus, matrices=mats)
+        return SparseDelaySystem(
+            a0=a0, delays=taus, matrices=mats, block=self.shape[1] * self.shape[2]
+        )
 
 
 def _blocks(data: np.ndarray, brow: np.ndarray, bcol: np.ndarray, nb: int):

@@ -22,8 +22,11 @@ from flexsync.stability.roots import (
     DENSE_MAX,
     SOLVERS,
     candidate_roots,
+    collocation_size,
+    delayed_outputs,
     mode_disagreement,
     polish_root,
+    polish_roots,
 )
 from flexsync.stability.system import SparseDelaySystem
 
@@ -235,16 +238,19 @@ def check_options(degree, n_roots, zero_tol, settle, solver) -> None:
 def _roots(lin, system, degree, n_roots, solver):
     """Polished rightmost roots, their residuals and disagreement shares."""
     values, vectors = candidate_roots(system, max(degree, 1), n_roots, solver)
-    work = system if system.dim > DENSE_MAX else system.to_dense()
-    out = []
-    for i, lam in enumerate(values):
-        z, v, res = polish_root(work, complex(lam), None if vectors is None else vectors[:, i])
-        out.append((z, res, mode_disagreement(v, lin.shape)))
-    roots = np.array([o[0] for o in out], dtype=complex)
+    if system.dim > DENSE_MAX:
+        out = [
+            polish_root(system, complex(lam), None if vectors is None else vectors[:, i])
+            for i, lam in enumerate(values)
+        ]
+        roots = np.array([o[0] for o in out], dtype=complex)
+        unit = [o[1] for o in out]
+        residuals = np.array([o[2] for o in out])
+    else:
+        roots, unit, residuals = polish_roots(system.to_dense(), values, vectors)
+    shares = np.array([mode_disagreement(v, lin.shape) for v in unit])
     order = np.lexsort((-roots.imag, -roots.real))
-    residuals = np.array([o[1] for o in out])[order]
-    shares = np.array([o[2] for o in out])[order]
-    return roots[order], residuals, shares
+    return roots[order], residuals[order], shares[order]
 
 
 def _classify(roots, shares, zero_tol):
@@ -296,8 +302,9 @@ def _spectrum(lin, system, *, degree, n_roots, solver, zero_tol, check_degree, s
     if not (adaptive or check_degree):
         return (*current, current_degree, change)
     limit = DEGREE_CAP
-    if solver == "auto" and system.dim * (current_degree + 1) <= DENSE_MAX:
-        limit = min(limit, DENSE_MAX // system.dim - 1)  # stay on the dense solver
+    p = delayed_outputs(system).shape[0]
+    if solver == "auto" and collocation_size(system, current_degree) <= DENSE_MAX and p:
+        limit = min(limit, (DENSE_MAX - system.dim) // p)  # stay on the dense solver
     while True:
         finer_degree = min(int(math.ceil(1.5 * current_degree)), limit)
         if finer_degree <= current_degree:
@@ -408,8 +415,9 @@ def analyse(
         Collocation degree. Default: adaptive from 30 (see :func:`default_degree`).
     n_roots : int, optional
         How many roots to compute and polish: the rightmost (default 40). Required for
-        large systems (collocation matrix above 2000, e.g. 13 or more one-joint
-        robots with delays): the sparse shift-invert solver then returns the
+        large systems (collocation matrix above 2000: ``m + p N`` for ``m`` states, ``p``
+        delayed outputs and degree ``N``, e.g. 22 or more one-joint robots with delays at
+        degree 45): the sparse shift-invert solver then returns the
         ``n_roots`` roots nearest 0.
     zero_tol : float
         Roots with ``|lam| < zero_tol`` [1/s] are the consensus modes.

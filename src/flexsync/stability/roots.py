@@ -13,11 +13,11 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from flexsync.spectrum import (
+    LinearDelaySystem,
     _chebyshev,
     _chebyshev_points,
     _exponential_mismatch,
     _interpolation_row,
-    characteristic_roots,
 )
 from flexsync.stability.linearisation import Q1
 from flexsync.stability.system import SparseDelaySystem
@@ -74,54 +74,117 @@ def default_degree(tau_max: float) -> int:
     return DEFAULT_DEGREE
 
 
-def _collocation(system: SparseDelaySystem, degree: int) -> scipy.sparse.csr_array:
-    """Sparse collocation matrix of the generator (the scheme of :mod:`flexsync.spectrum`)."""
-    m, tau = system.dim, system.tau_max
+def delayed_outputs(system: SparseDelaySystem) -> scipy.sparse.csr_array:
+    """``C`` (p, m) with orthonormal rows spanning the rows of every delayed matrix.
+
+    The delayed terms read the state only through ``y = C x`` (``A_k = A_k C^T C``): in
+    the closed loop each agent sends its link jet, which depends on four of its five
+    rows and spans two directions (the paper's law), so only ``y`` needs a history. The
+    basis is found per block of ``system.block`` columns (an agent's rows), by an SVD of
+    the delayed rows that touch it; singular values below ``1e-13`` of the largest are
+    dropped.
+    """
+    m = system.dim
+    block = system.block or m
+    stacked = scipy.sparse.vstack(system.matrices, format="csc") if system.matrices else None
+    rows, cols, data, p = [], [], [], 0
+    for start in range(0, m if stacked is not None else 0, block):
+        part = stacked[:, start : start + block]
+        part = part[np.unique(part.nonzero()[0])].toarray()
+        if part.size == 0:
+            continue
+        _, s, vt = np.linalg.svd(part, full_matrices=False)
+        rank = int(np.count_nonzero(s > 1e-13 * s[0]))
+        r, c = np.nonzero(np.ones((rank, vt.shape[1]), bool))
+        rows.append(p + r)
+        cols.append(start + c)
+        data.append(vt[:rank].ravel())
+        p += rank
+    if not rows:
+        return scipy.sparse.csr_array((0, m))
+    return scipy.sparse.csr_array(
+        (np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))), shape=(p, m)
+    )
+
+
+def collocation_size(system: SparseDelaySystem, degree: int, outputs=None) -> int:
+    """Size ``m + p N`` of :func:`collocation` (``m`` without delays)."""
+    if system.tau_max == 0:
+        return system.dim
+    p = (delayed_outputs(system) if outputs is None else outputs).shape[0]
+    return system.dim + p * degree
+
+
+def collocation(system: SparseDelaySystem, degree: int, outputs) -> scipy.sparse.csr_array:
+    """The generator discretised on the history of the delayed outputs ``y = C x`` only.
+
+    The scheme of :mod:`flexsync.spectrum` (Chebyshev collocation on ``theta_j = tau_max
+    (x_j - 1) / 2``) with the state ``[x(0); y(theta_1); ...; y(theta_N)]``, size
+    ``m + p N`` instead of ``m (N + 1)``: block row 0 is ``x' = A0 x + sum_k A_k C^T
+    y(-tau_k)`` (``y(theta_0) = C x(0)``, ``y(-tau_k)`` interpolated), the others
+    ``y' = D y``. Its eigenvalues are those of the full collocation less ``m - p`` copies
+    of the spectrum of ``D`` with a zero boundary value (spurious ones, far left), as
+    the history of ``(I - C^T C) x`` decouples.
+    """
+    tau = system.tau_max
+    c = outputs
+    p = c.shape[0]
     x, d = _chebyshev(degree)
-    first = scipy.sparse.csr_array(np.eye(1, degree + 1))
-    top = scipy.sparse.kron(first, system.a0, format="csr")
+    d = d * (2.0 / tau)
+    top_left = system.a0.copy()
+    top_right = scipy.sparse.csr_array((system.dim, p * degree))
     for t, a in zip(system.delays, system.matrices, strict=True):
         row = _interpolation_row(x, 1.0 - 2.0 * t / tau)
         row[np.abs(row) < 1e-300] = 0.0
-        top = top + scipy.sparse.kron(scipy.sparse.csr_array(row[None, :]), a, format="csr")
-    bottom = scipy.sparse.kron(d[1:] * (2.0 / tau), scipy.sparse.eye_array(m), format="csr")
-    return scipy.sparse.vstack([top, bottom], format="csr")
+        top_left = top_left + row[0] * a
+        b = scipy.sparse.csr_array(a @ c.T)
+        top_right = top_right + scipy.sparse.kron(row[None, 1:], b, format="csr")
+    bottom_left = scipy.sparse.kron(d[1:, :1], c, format="csr")
+    bottom_right = scipy.sparse.kron(d[1:, 1:], scipy.sparse.eye_array(p), format="csr")
+    return scipy.sparse.block_array(
+        [[top_left, top_right], [bottom_left, bottom_right]], format="csr"
+    )
 
 
 def candidate_roots(system: SparseDelaySystem, degree: int, n_roots: int | None, solver: str):
-    """Collocation estimates of the rightmost roots, and ``phi(0)`` where available."""
+    """Collocation estimates of the rightmost roots and their ``x(0)`` (``None`` without
+    delays), sorted by real part."""
     m, tau = system.dim, system.tau_max
-    size = m * (degree + 1) if tau > 0 else m
+    outputs = delayed_outputs(system) if tau > 0 else None
+    size = collocation_size(system, degree, outputs)
     if solver == "auto":
         solver = "dense" if size <= DENSE_MAX else "sparse"
-    if solver == "dense":
-        if tau == 0:
-            total = system.a0.toarray() + sum(a.toarray() for a in system.matrices)
-            values = scipy.linalg.eigvals(total)
-        else:
-            values = characteristic_roots(system.to_dense(), degree=degree, refine=False).roots
+    if solver == "dense" and tau == 0:
+        values = scipy.linalg.eigvals(
+            system.a0.toarray() + sum(a.toarray() for a in system.matrices)
+        )
         values = values[np.lexsort((-values.imag, -values.real))]
         return values[: n_roots or _DEFAULT_N_ROOTS], None
-    if n_roots is None:
+    if solver == "sparse" and n_roots is None:
         raise ValueError(
             f"n_roots must be given for a large system: the collocation matrix has size "
             f"{size} (state {m}, degree {degree}), above {DENSE_MAX}; the sparse "
             "shift-invert solver then finds the n_roots roots nearest 0"
         )
-    shift = 0.01 / tau if tau > 0 else 1e-3
     if tau == 0:
         matrix = scipy.sparse.csc_array(system.a0 + sum(system.matrices, 0 * system.a0))
     else:
-        matrix = _collocation(system, degree).tocsc()
-    start = np.random.default_rng(0).standard_normal(matrix.shape[0])
-    values, vectors = scipy.sparse.linalg.eigs(
-        matrix, k=min(n_roots, matrix.shape[0] - 2), sigma=shift, v0=start
-    )
+        matrix = collocation(system, degree, outputs)
+    if solver == "dense":
+        values, vectors = scipy.linalg.eig(matrix.toarray(), overwrite_a=True, check_finite=False)
+    else:
+        shift = 0.01 / tau if tau > 0 else 1e-3
+        start = np.random.default_rng(0).standard_normal(matrix.shape[0])
+        values, vectors = scipy.sparse.linalg.eigs(
+            matrix.tocsc(), k=min(n_roots, matrix.shape[0] - 2), sigma=shift, v0=start
+        )
     if tau > 0:
         theta = tau * (_chebyshev_points(degree) - 1.0) / 2.0
-        trusted = _exponential_mismatch(values, vectors, theta) <= 1e-3
+        history = np.concatenate([outputs @ vectors[:m], vectors[m:]])
+        scale = np.linalg.norm(vectors, axis=0)
+        trusted = _exponential_mismatch(values, history, theta, scale) <= 1e-3
         values, vectors = values[trusted], vectors[:, trusted]
-    order = np.lexsort((-values.imag, -values.real))
+    order = np.lexsort((-values.imag, -values.real))[: n_roots or _DEFAULT_N_ROOTS]
     return values[order], vectors[:m, order]
 
 
@@ -195,6 +258,79 @@ def polish_root(system, lam: complex, v: np.ndarray | None):
             if res < best[2]:
                 best = (complex(z), w / np.linalg.norm(w), res)
     return best
+
+
+def _stacked(system: LinearDelaySystem, z: np.ndarray):
+    """``Delta(z_i)`` and ``Delta'(z_i)`` for every ``z_i``: shapes (k, m, m)."""
+    eye = np.eye(system.dim)
+    with np.errstate(all="ignore"):
+        weights = np.exp(-np.multiply.outer(z, system.delays))
+        delta = z[:, None, None] * eye - system.a0 - np.tensordot(weights, system.matrices, 1)
+        slope = eye + np.tensordot(weights * system.delays, system.matrices, 1)
+    return delta, slope
+
+
+def _stacked_residuals(system: LinearDelaySystem, z: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Relative residuals ``||Delta(z_i) v_i|| / (||v_i|| scale(z_i))`` (``inf`` if not
+    finite), as :func:`polish_root` measures them."""
+    delta, _ = _stacked(system, z)
+    norms = [np.abs(a).sum(axis=0).max(initial=0.0) for a in system.matrices]
+    with np.errstate(all="ignore"):
+        growth = np.exp(np.minimum(-np.multiply.outer(z.real, system.delays), 700.0))
+        scale = np.abs(z) + np.abs(system.a0).sum(axis=0).max(initial=0.0) + growth @ norms
+        value = np.linalg.norm(np.einsum("kij,kj->ki", delta, v), axis=1) / (
+            np.linalg.norm(v, axis=1) * scale
+        )
+    return np.where(np.isfinite(value), value, np.inf)
+
+
+def polish_roots(system: LinearDelaySystem, values: np.ndarray, vectors: np.ndarray | None):
+    """:func:`polish_root` for many roots of a dense system at once (one stacked solve
+    per Newton step); returns ``(roots, unit vectors (k, m), residuals)``."""
+    z0 = np.asarray(values, complex)
+    if vectors is None:
+        v = np.linalg.svd(_stacked(system, z0)[0])[2][:, -1].conj()
+    else:
+        v = np.asarray(vectors, complex).T.copy()
+        bad = ~np.all(np.isfinite(v), axis=1) | ~np.any(v, axis=1)
+        if bad.any():
+            v[bad] = np.linalg.svd(_stacked(system, z0[bad])[0])[2][:, -1].conj()
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    best = _stacked_residuals(system, z0, v)
+    c, z, w = v.copy(), z0.copy(), v.copy()
+    active = np.ones(z.size, bool)
+    for _ in range(_NEWTON_MAXITER):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        delta, slope = _stacked(system, z[idx])
+        rhs = np.einsum("kij,kj->ki", slope, w[idx])
+        y = np.full_like(rhs, np.nan)
+        with np.errstate(all="ignore"):
+            try:
+                y = np.linalg.solve(delta, rhs[..., None])[..., 0]
+            except np.linalg.LinAlgError:  # one of them exactly singular: one at a time
+                for j in range(idx.size):
+                    try:
+                        y[j] = np.linalg.solve(delta[j], rhs[j])
+                    except np.linalg.LinAlgError:
+                        pass
+            step = 1.0 / np.einsum("ki,ki->k", c[idx].conj(), y)
+        ok = np.isfinite(step)
+        active[idx[~ok]] = False
+        idx, step, y = idx[ok], step[ok], y[ok]
+        z[idx] -= step
+        w[idx] = y * step[:, None]
+        active[idx[np.abs(step) <= _NEWTON_TOL * (1.0 + np.abs(z[idx]))]] = False
+    with np.errstate(all="ignore"):
+        w = w / np.linalg.norm(w, axis=1, keepdims=True)
+    moved = np.abs(z - z0) < _NEWTON_MAX_MOVE * (1.0 + np.abs(z0))
+    moved &= np.all(np.isfinite(w), axis=1)
+    residual = np.full(z.size, np.inf)
+    residual[moved] = _stacked_residuals(system, z[moved], w[moved])
+    keep = residual < best
+    roots = np.where(keep, z, z0)
+    return roots, np.where(keep[:, None], w, v), np.where(keep, residual, best)
 
 
 def mode_disagreement(v: np.ndarray, shape) -> float:

@@ -31,11 +31,16 @@ class SparseDelaySystem:
         Distinct positive delays [s], ascending.
     matrices : tuple of scipy.sparse.csr_array
         One ``(m, m)`` matrix per delay [1/s].
+    block : int
+        Size of the diagonal blocks the state is made of (an agent's rows; 0: one
+        block), over which the delayed outputs are found
+        (:func:`~flexsync.stability.roots.delayed_outputs`).
     """
 
     a0: scipy.sparse.csr_array
     delays: np.ndarray
     matrices: tuple
+    block: int = 0
 
     @property
     def dim(self) -> int:
