@@ -31,6 +31,17 @@ def sweep(*args, **kwargs):
     return run_sweep(*args, **kwargs)
 
 
+def tune(*args, **kwargs):
+    """Design gains that maximise the worst certified rate over delays; see
+    :func:`flexsync.stability.tune`.
+
+    (Imported on first use, with :mod:`flexsync.stability`.)
+    """
+    from flexsync.stability import tune as design
+
+    return design(*args, **kwargs)
+
+
 __all__ = [
     "ConstantDelay",
     "MotorPD",
@@ -39,6 +50,7 @@ __all__ = [
     "SineDelay",
     "SwitchingDelay",
     "sweep",
+    "tune",
     "Graph",
     "PastState",
     "PastFunction",

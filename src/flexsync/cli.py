@@ -869,6 +869,64 @@ def _stability_text(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def _parse_bounds(text: str | None) -> dict:
+    """``lam1=0.1:5,b1=0:2`` -> ``{"lam1": (0.1, 5.0), "b1": (0.0, 2.0)}``."""
+    out = {}
+    for item in (text or "").split(","):
+        if not item.strip():
+            continue
+        name, _, pair = item.partition("=")
+        low, sep, high = pair.partition(":")
+        try:
+            out[name.strip()] = (float(low), float(high))
+        except ValueError:
+            sep = ""
+        if not sep:
+            raise UsageError(f"--bounds: {item.strip()!r} must read NAME=LOW:HIGH, e.g. lam1=0.1:5")
+    return out
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from flexsync import stability
+    from flexsync.progress import Stages
+
+    run = _load(args)
+    _one_joint_only(run, "tune", "flexsync.stability linearises one-joint robots only")
+    out = Path(args.out or f"results/{Path(args.file).stem}-tune")
+    _check_out_dir(out)
+    _check_positive(starts=args.starts)
+    gains = tuple(g.strip() for g in args.gains.split(",") if g.strip())
+    show = not args.json and sys.stdout.isatty()
+    try:
+        delays = stability.parse_delays(args.delays)
+        with Stages(1, enabled=show) as progress:
+            result = stability.tune(
+                run.scenario, gains, delays=delays, bounds=_parse_bounds(args.bounds),
+                n_starts=args.starts, seed=args.seed, torque_limit=args.torque_limit,
+                simulation=run.simulation,
+                progress=lambda done, total, what: progress.stage(what, done=done, total=total),
+            )  # fmt: skip
+            paths = stability.tune_report(
+                result, out, simulation={"dt": run.simulation.get("dt", 1e-3)},
+                progress=lambda done, total, what: progress.stage(what, done=done, total=total),
+            )  # fmt: skip
+    except ValueError as exc:
+        raise UsageError(str(exc)) from exc
+    if args.json:
+        print(Path(paths["summary_json"]).read_text())
+        return EXIT_OK
+    gains_text = ", ".join(f"{k} = {v:.4g}" for k, v in result.gains.items())
+    print(
+        f"tuned {gains_text}\nworst certified rate over delays {delays[0]:g} to {delays[-1]:g} s: "
+        f"{result.worst_before:.4g} -> {result.worst_after:.4g} 1/s "
+        f"({result.seconds:.0f} s, {result.evaluations} evaluations)"
+    )
+    print(f"design of {run.scenario.name} written to {out}:")
+    for path in paths.values():
+        print(f"  {path}")
+    return EXIT_OK
+
+
 def _compare(args: argparse.Namespace) -> int:
     from flexsync import compare
 
@@ -1102,6 +1160,29 @@ def build_parser() -> argparse.ArgumentParser:
     stb.add_argument("--out", help="output folder (default: results/<file>-stability)")
     stb.add_argument("--json", action="store_true", help="print the report as JSON")
     stb.set_defaults(func=_stability)
+
+    tun = sub.add_parser(
+        "tune",
+        help="design gains that maximise the worst certified rate over delays; report",
+        parents=[common, overrides],
+    )
+    tun.add_argument("file", help="scenario file (TOML)")
+    tun.add_argument(
+        "--gains", default="lam1,lam2,kd1,kd2,b1", help="gains to design, comma-separated"
+    )
+    tun.add_argument(
+        "--delays", default="0:2.5:0.1", help="common delays of the worst case, START:STOP:STEP [s]"
+    )
+    tun.add_argument("--bounds", help="NAME=LOW:HIGH,... (default: a tenth to ten times each gain)")
+    tun.add_argument("--starts", type=int, default=3, help="optimiser starts (default 3)")
+    tun.add_argument("--seed", type=int, default=0, help="seed of the random starts")
+    tun.add_argument(
+        "--torque-limit", type=float, default=None,
+        help="largest motor torque max|u| [N m], checked by simulating the file's run",
+    )  # fmt: skip
+    tun.add_argument("--out", help="output folder (default: results/<file>-tune)")
+    tun.add_argument("--json", action="store_true", help="print the summary as JSON")
+    tun.set_defaults(func=_tune)
 
     cmp_ = sub.add_parser(
         "compare",

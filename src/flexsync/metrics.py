@@ -16,6 +16,7 @@ __all__ = [
     "drifting",
     "DRIFT_TOL",
     "settling_time",
+    "decay_rate",
     "peak_effort",
     "rms_effort",
     "peak_deflection",
@@ -99,6 +100,32 @@ def _settling_time(t: np.ndarray, d: np.ndarray, tol: float) -> float:
         return float(t[0])
     last = above[-1]
     return float(t[last + 1]) if last + 1 < d.size else float("nan")
+
+
+@_measure
+def decay_rate(result: Result, *, window=(1e-10, 1e-3), after: float = 1.0) -> float:
+    """Fitted exponential decay rate of the disagreement [1/s].
+
+    Minus the slope of a least-squares line through ``log(disagreement)`` over the
+    samples after ``after`` [s] whose disagreement lies inside ``window`` [rad] (from
+    the first such sample to the last): what :mod:`flexsync.stability` predicts as the
+    ``rate``, once the transient has passed and before rounding sets in.
+
+    Raises
+    ------
+    ValueError
+        If fewer than 10 samples lie in the window.
+    """
+    low, high = (positive_float(v, "window") for v in window)
+    d = disagreement(result)
+    inside = np.flatnonzero((d > low) & (d < high) & (result.t > after))
+    if inside.size < 10:
+        raise ValueError(
+            f"metrics.decay_rate: {inside.size} samples after {after:g} s have a disagreement "
+            f"in the window [{low:g}, {high:g}] rad (10 needed): simulate longer or widen it"
+        )
+    span = slice(inside[0], inside[-1] + 1)
+    return float(-np.polyfit(result.t[span], np.log(d[span]), 1)[0])
 
 
 @_measure(needs=("u",))

@@ -16,7 +16,9 @@ close to consensus.
 Front doors: :func:`linearise`, :func:`analyse` (a :class:`StabilityReport`),
 :func:`rate_against_delay`, :func:`delay_margin`, :func:`gain_map`, and
 :func:`stability_report` (figures and a JSON summary; what ``flexsync stability``
-calls).
+calls); :func:`tune` designs gains that maximise the worst certified rate over delays
+and :func:`tune_report` writes its report (what ``flexsync tune`` calls);
+:func:`confirm_rate` checks a rate against a simulation started on its mode.
 
 Three kinds of roots are told apart:
 
@@ -35,15 +37,20 @@ The package, one module a concept: :mod:`~flexsync.stability.system` (a sparse l
 delay system), :mod:`~flexsync.stability.linearisation` (equilibrium and linearisation),
 :mod:`~flexsync.stability.roots` (characteristic roots), :mod:`~flexsync.stability.report`
 (:class:`StabilityReport`, :func:`analyse`), :mod:`~flexsync.stability.scans` (delay and
-gain scans) and :mod:`~flexsync.stability.figures` (plots and the report folder).
+gain scans), :mod:`~flexsync.stability.design` (gain design), :mod:`~flexsync.stability.confirm`
+(a rate confirmed by simulation) and :mod:`~flexsync.stability.figures` (plots and the
+report folders).
 """
 
+from flexsync.stability.confirm import Confirmation, confirm_rate, mode_start
+from flexsync.stability.design import Optimum, TuneResult, maximise_rate, tune
 from flexsync.stability.figures import (
     parse_delays,
     plot_gain_map,
     plot_rate_against_delay,
     plot_spectrum,
     stability_report,
+    tune_report,
 )
 from flexsync.stability.linearisation import ROW_NAMES, equilibrium, linearise
 from flexsync.stability.report import StabilityReport, analyse
@@ -52,7 +59,15 @@ from flexsync.stability.scans import delay_margin, gain_map, rate_against_delay
 from flexsync.stability.system import SparseDelaySystem
 
 __all__ = [
+    "Confirmation",
+    "Optimum",
     "SparseDelaySystem",
+    "TuneResult",
+    "confirm_rate",
+    "maximise_rate",
+    "mode_start",
+    "tune",
+    "tune_report",
     "StabilityReport",
     "ROW_NAMES",
     "SOLVERS",

@@ -3,6 +3,7 @@ writes)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -59,12 +60,16 @@ def plot_spectrum(report: StabilityReport, ax=None):
     return ax
 
 
-def plot_rate_against_delay(delays, rates, ax=None, *, margin: float | None = None):
+def plot_rate_against_delay(
+    delays, rates, ax=None, *, margin: float | None = None, label: str | None = None
+):
     """Rate [1/s] against the common delay [s]; a log axis when every rate is positive."""
     plt = _pyplot()
     ax = ax or plt.gca()
     delays, rates = np.asarray(delays, float), np.asarray(rates, float)
-    ax.plot(delays, rates, "o-", ms=3)
+    ax.plot(delays, rates, "o-", ms=3, label=label)
+    if label is not None:
+        ax.legend(fontsize="small")
     if np.all(rates > 0):
         ax.set_yscale("log")
     else:
@@ -313,6 +318,110 @@ def stability_report(
             "rate_per_s": table,
         }
     path = out / "stability.json"
+    path.write_text(json.dumps(jsonable(summary), indent=2) + "\n")
+    paths["summary_json"] = path
+    return paths
+
+
+def tune_report(result, out_dir, *, simulation: dict | None = None, progress=None) -> dict:
+    """Figures and a summary of a gain design (:func:`~flexsync.stability.tune`).
+
+    Writes to ``out_dir``: ``rate_against_delay`` (the certified rate before and after
+    at every delay), ``spectra`` (the roots before and after at the given gains' worst
+    delay), ``simulation`` (the disagreement from the scenario's initial state, before
+    and after, at that delay, with the certified rates' slopes), each as PNG
+    and PDF; ``tuned.toml`` (the tuned scenario, for ``flexsync run``); and ``tune.json``
+    (:meth:`TuneResult.to_dict`, and at the worst delay before and after: the rate a
+    simulation started on the dominant mode shows, :func:`confirm_rate`).
+
+    Parameters
+    ----------
+    result : TuneResult
+    out_dir : str or Path
+        Output folder (created).
+    simulation : dict, optional
+        Keyword arguments of :func:`flexsync.simulate` for the tuned file and the
+        simulation figure (default ``t_end`` long enough for six decades at the
+        tuned worst rate, ``dt = 1e-3``).
+    progress : callable, optional
+        ``progress(done, total, what)`` before each step.
+
+    Returns
+    -------
+    dict of str to Path
+    """
+    from flexsync import files, metrics, plots
+    from flexsync.simulate import simulate
+    from flexsync.stability.confirm import confirm_rate
+
+    plt = _pyplot()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {}
+
+    def step(done: int, what: str) -> None:
+        if progress is not None:
+            progress(done, 4, what)
+
+    def save(fig, stem: str) -> None:
+        fig.tight_layout()
+        for path in plots.save(fig, out / stem):
+            paths[f"{stem}_{path.suffix[1:]}"] = path
+
+    delays = result.delays
+    worst = {
+        "before": float(delays[np.argmin(result.rates_before)]),
+        "after": float(delays[np.argmin(result.rates_after)]),
+    }
+    designs = {"before": result.initial, "after": result.scenario}
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    plot_rate_against_delay(delays, result.rates_before, ax, label="given gains")
+    plot_rate_against_delay(delays, result.rates_after, ax, label="tuned gains")
+    ax.set_title(
+        f"{result.initial.name}: worst certified rate {result.worst_before:.4g} -> "
+        f"{result.worst_after:.4g} 1/s"
+    )
+    save(fig, "rate_against_delay")
+    t_worst = worst["before"]
+    step(1, f"spectra at every delay {t_worst:g} s")
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for ax, (key, sc) in zip(axes, designs.items(), strict=True):
+        report = analyse(sc.replace(delays=t_worst))
+        plot_spectrum(report, ax)
+        ax.set_title(f"{key}: every delay {t_worst:g} s (degree {report.degree})")
+    save(fig, "spectra")
+    step(2, "simulations from the scenario's initial state, before and after")
+    slowest = min(float(np.interp(t_worst, delays, r)) for r in (result.rates_before,
+                                                                  result.rates_after))  # fmt: skip
+    settings = {"t_end": 6 * math.log(10) / slowest + 2 * t_worst, "dt": 1e-3, **(simulation or {})}
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for (key, sc), color in zip(designs.items(), ("C0", "C1"), strict=True):
+        run = simulate(sc.replace(delays=t_worst), **settings)
+        d = metrics.disagreement(run)
+        ax.semilogy(run.t, d, color=color, label=f"{key}: simulated")
+        certified = float(np.interp(t_worst, delays, getattr(result, f"rates_{key}")))
+        ax.semilogy(run.t, d[0] * np.exp(-certified * run.t), color=color, ls="--", lw=0.8,
+                    label=f"{key}: certified rate {certified:.4g} 1/s")  # fmt: skip
+    ax.set_ylim(1e-12, None)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("disagreement max |q1_i - q1_j| [rad]")
+    ax.set_title(f"every delay {t_worst:g} s, the scenario's initial state")
+    ax.legend(fontsize="small")
+    ax.grid(alpha=0.3, which="both")
+    save(fig, "simulation")
+    step(3, "confirming the worst rates by simulation")
+    summary = result.to_dict()
+    summary["confirmed_by_simulation"] = {
+        key: dataclasses.asdict(confirm_rate(designs[key], worst[key])) for key in designs
+    }
+    tuned = out / "tuned.toml"
+    files.atomic_write_text(tuned, files.dumps(
+        result.scenario, simulation={k: v for k, v in settings.items() if k in ("t_end", "dt")},
+        header=f"{result.initial.name}, gains tuned by flexsync tune: worst certified rate "
+        f"{result.worst_after:.6g} 1/s over delays {delays[0]:g} to {delays[-1]:g} s",
+    ))  # fmt: skip
+    paths["tuned_toml"] = tuned
+    path = out / "tune.json"
     path.write_text(json.dumps(jsonable(summary), indent=2) + "\n")
     paths["summary_json"] = path
     return paths

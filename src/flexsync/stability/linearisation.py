@@ -281,14 +281,18 @@ def check_scenario(scenario) -> None:
         )
 
 
-def linearisation(scenario: Scenario, q_c=None) -> Linearisation:
+def linearisation(scenario: Scenario, q_c=None, *, checked: bool = True) -> Linearisation:
+    """The Jacobian blocks at the consensus equilibrium; ``checked=False`` skips the
+    check of the reduction and the equilibrium tangent (left empty), for the many
+    linearisations of a gain design."""
     check_scenario(scenario)
     red = _reduction(scenario)
     cl = red.cl
     q_c = _resolve_qc(scenario, q_c)
     r = _equilibrium(red, q_c)
     received = _at_rest_received(red, r)
-    _check_reduction(red, r, received)
+    if checked:
+        _check_reduction(red, r, received)
     n_agents, _, n = red.shape
     rows = red.rows
     b = rows * n
@@ -332,7 +336,7 @@ def linearisation(scenario: Scenario, q_c=None) -> Linearisation:
         tangent=np.zeros((0, 0)),
         name=scenario.name,
     )
-    return dataclasses.replace(lin, tangent=_tangent(lin))
+    return dataclasses.replace(lin, tangent=_tangent(lin)) if checked else lin
 
 
 def _tangent(lin: Linearisation) -> np.ndarray:
