@@ -43,7 +43,13 @@ report folders).
 """
 
 from flexsync.stability.confirm import Confirmation, confirm_rate, mode_start
-from flexsync.stability.design import Optimum, TuneResult, maximise_rate, tune
+from flexsync.stability.design import (
+    Optimum,
+    TuneResult,
+    maximise_rate,
+    model_error_samples,
+    tune,
+)
 from flexsync.stability.figures import (
     parse_delays,
     plot_gain_map,
@@ -66,6 +72,7 @@ __all__ = [
     "confirm_rate",
     "maximise_rate",
     "mode_start",
+    "model_error_samples",
     "tune",
     "tune_report",
     "StabilityReport",

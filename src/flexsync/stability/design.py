@@ -27,6 +27,7 @@ delay of the set; the tuned rates reported are the certified ones.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -49,7 +50,7 @@ from flexsync.stability.roots import (
 from flexsync.stability.scans import _with_gains, as_values, gain_names
 from flexsync.stability.system import SparseDelaySystem
 
-__all__ = ["Optimum", "TuneResult", "maximise_rate", "tune"]
+__all__ = ["Optimum", "TuneResult", "maximise_rate", "model_error_samples", "tune"]
 
 #: Roots tracked per delay, relative residual below which a tracked root is kept, gain
 #: move (normalised coordinates) after which the roots are found afresh.
@@ -83,7 +84,7 @@ class Optimum:
     rate : float
         Worst rate over the delays, ``-max_T alpha(params, T)`` [1/time].
     rates : ndarray
-        Rate at each delay [1/time].
+        Worst rate (over the pencils) at each delay [1/time].
     evaluations : int
         Objective evaluations (each with its gradient).
     starts : int
@@ -123,7 +124,9 @@ class _Coordinates:
 
 
 def _stacked(a0, a1, z, taus):
-    eye = np.eye(a0.shape[0])
+    """``Delta(z_i)``, ``Delta'(z_i)`` and ``exp(-z_i T_i)``; ``a0, a1`` are ``(m, m)``
+    or one ``(k, m, m)`` pair per root."""
+    eye = np.eye(a0.shape[-1])
     with np.errstate(all="ignore"):
         e = np.exp(-z * taus)
         delta = z[:, None, None] * eye - a0 - e[:, None, None] * a1
@@ -133,7 +136,8 @@ def _stacked(a0, a1, z, taus):
 
 def _residuals(a0, a1, z, taus, v):
     delta, _, e = _stacked(a0, a1, z, taus)
-    scale = np.abs(z) + np.abs(a0).sum(0).max() + np.abs(e) * np.abs(a1).sum(0).max()
+    norm = lambda a: np.abs(a).sum(axis=-2).max(axis=-1)  # noqa: E731
+    scale = np.abs(z) + norm(a0) + np.abs(e) * norm(a1)
     with np.errstate(all="ignore"):
         value = np.linalg.norm(np.einsum("kij,kj->ki", delta, v), axis=1) / scale
     return np.where(np.isfinite(value), value, np.inf)
@@ -174,85 +178,99 @@ def _merged(z: np.ndarray) -> bool:
 
 
 class _Problem:
-    """The objective ``F(p) = max_T alpha(p, T)`` with tracked roots and its gradient."""
+    """The objective ``F(p) = max alpha(p, T)`` over the cases (pencil, delay), with
+    tracked roots and its gradient."""
 
     def __init__(self, pencil: Pencil, delays, coords: _Coordinates, share, zero_tol, omega):
         self.pencil, self.delays, self.coords = pencil, delays, coords
-        self.share, self.zero_tol = share, zero_tol
-        self.degrees = [anchor_degree(t, omega) for t in delays]
+        self.share, self.zero_tol, self.omega = share, zero_tol, omega
         self.anchor_x = None
         self.roots = self.vectors = None
         self.evaluations = 0
 
+    def pencils(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(A0, A1)`` as ``(S, m, m)`` stacks, one pair per pencil."""
+        a0, a1 = self.pencil(p)
+        return np.reshape(a0, (-1, *np.shape(a0)[-2:])), np.reshape(a1, (-1, *np.shape(a1)[-2:]))
+
     def _fresh(self, a0, a1) -> None:
-        """Rightmost visible roots at every delay from a collocation (eigenvalues only:
+        """Rightmost visible roots of every case from a collocation (eigenvalues only:
         a candidate counts if Newton's polish makes it a root to 1e-10)."""
         roots, vectors = [], []
-        m = a0.shape[0]
-        for t, degree in zip(self.delays, self.degrees, strict=True):
-            if t == 0:
-                system = SparseDelaySystem(scipy.sparse.csr_array(a0 + a1), np.zeros(0), ())
-                values = scipy.linalg.eigvals(a0 + a1)
-            else:
-                system = SparseDelaySystem(
-                    scipy.sparse.csr_array(a0), np.array([t]), (scipy.sparse.csr_array(a1),)
-                )
-                matrix = collocation(system, degree, delayed_outputs(system))
-                values = scipy.linalg.eigvals(matrix.toarray(), check_finite=False)
-            values = values[np.argsort(-values.real)][: 4 * _TRACKED + 8]
-            z, unit, residual = polish_roots(system.to_dense(), values, None)
-            keep, seen = [], []
-            for k in np.argsort(-z.real):
-                close = any(abs(z[k] - r) <= 1e-8 * (1 + abs(r)) for r in seen)
-                if residual[k] > 1e-10 or close or abs(z[k]) < self.zero_tol:
-                    continue
-                seen.append(z[k])
-                if self.share(unit[k]) > _HIDDEN_TOL:
-                    keep.append(k)
-                if len(keep) == _TRACKED:
-                    break
-            pad = _TRACKED - len(keep)
-            roots.append(np.concatenate([z[keep], np.full(pad, np.nan)]))
-            vectors.append(np.concatenate([unit[keep], np.full((pad, m), np.nan)]))
+        m = a0.shape[-1]
+        for b0, b1 in zip(a0, a1, strict=True):
+            for t in self.delays:
+                z, unit = self._rightmost(b0, b1, t)
+                pad = _TRACKED - z.size
+                roots.append(np.concatenate([z, np.full(pad, np.nan)]))
+                vectors.append(np.concatenate([unit, np.full((pad, m), np.nan)]))
         self.roots, self.vectors = np.array(roots), np.array(vectors)
 
+    def _rightmost(self, a0, a1, t):
+        if t == 0:
+            system = SparseDelaySystem(scipy.sparse.csr_array(a0 + a1), np.zeros(0), ())
+            values = scipy.linalg.eigvals(a0 + a1)
+        else:
+            system = SparseDelaySystem(
+                scipy.sparse.csr_array(a0), np.array([t]), (scipy.sparse.csr_array(a1),)
+            )
+            degree = anchor_degree(t, self.omega)
+            matrix = collocation(system, degree, delayed_outputs(system))
+            values = scipy.linalg.eigvals(matrix.toarray(), check_finite=False)
+        values = values[np.argsort(-values.real)][: 4 * _TRACKED + 8]
+        z, unit, residual = polish_roots(system.to_dense(), values, None)
+        keep, seen = [], []
+        for k in np.argsort(-z.real):
+            close = any(abs(z[k] - r) <= 1e-8 * (1 + abs(r)) for r in seen)
+            if residual[k] > 1e-10 or close or abs(z[k]) < self.zero_tol:
+                continue
+            seen.append(z[k])
+            if self.share(unit[k]) > _HIDDEN_TOL:
+                keep.append(k)
+            if len(keep) == _TRACKED:
+                break
+        return z[keep], unit[keep]
+
     def alphas(self, x: np.ndarray):
-        """``alpha`` at each delay and the dominant root's ``(delay index, root, v)``.
+        """``alpha`` of each case, shape (S, D), and the dominant root's ``(pencil,
+        delay index, root, v)``.
 
         The roots follow the parameters from the last point (continuation); they are
         found afresh when ``x`` is far from where they last were, or a root is lost."""
-        p = self.coords.params(x)
-        a0, a1 = self.pencil(p)
+        a0, a1 = self.pencils(self.coords.params(x))
         far = self.anchor_x is None or np.abs(x - self.anchor_x).max() > _REANCHOR
         if not far:
-            taus = np.repeat(self.delays, _TRACKED)
+            shape = self.roots.shape
+            case = np.repeat(np.arange(shape[0]), _TRACKED)
+            sample = case // self.delays.size
+            taus = self.delays[case % self.delays.size]
             finite = np.isfinite(self.roots.ravel())
-            z = np.full(taus.size, np.nan, complex)
-            v = np.full((taus.size, a0.shape[0]), np.nan, complex)
+            z = np.full(case.size, np.nan, complex)
+            v = np.full((case.size, a0.shape[-1]), np.nan, complex)
             z[finite], v[finite], res = _track(
-                a0, a1, self.roots.ravel()[finite], taus[finite],
-                self.vectors.reshape(taus.size, -1)[finite],
+                a0[sample[finite]], a1[sample[finite]], self.roots.ravel()[finite],
+                taus[finite], self.vectors.reshape(case.size, -1)[finite],
             )  # fmt: skip
             far = bool(np.any(res > _TRACK_TOL)) or _merged(z[finite])
         if far:
             self._fresh(a0, a1)
             self.anchor_x = x.copy()
         else:
-            self.roots, self.vectors = z.reshape(self.roots.shape), v.reshape(self.vectors.shape)
-        z, v = self.roots, self.vectors
-        real = np.where(np.isfinite(z), z.real, -np.inf)
+            self.roots, self.vectors = z.reshape(shape), v.reshape(self.vectors.shape)
+        real = np.where(np.isfinite(self.roots), self.roots.real, -np.inf)
         alphas = real.max(axis=1)
-        t = int(np.argmax(alphas))
-        k = int(np.argmax(real[t]))
-        return a0, a1, alphas, (t, z[t, k], v[t, k])
+        c = int(np.argmax(alphas))
+        k = int(np.argmax(real[c]))
+        s, t = divmod(c, self.delays.size)
+        dominant = (s, t, self.roots[c, k], self.vectors[c, k])
+        return a0, a1, alphas.reshape(-1, self.delays.size), dominant
 
     def __call__(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         self.evaluations += 1
-        a0, a1, alphas, (t, lam, v) = self.alphas(x)
-        value = float(alphas[t])
+        a0, a1, alphas, (s, t, lam, v) = self.alphas(x)
         p = self.coords.params(x)
-        tau = self.delays[t]
-        delta, slope, e = _stacked(a0, a1, np.array([lam]), np.array([tau]))
+        a0, a1 = a0[s], a1[s]
+        delta, slope, e = _stacked(a0, a1, np.array([lam]), np.array([self.delays[t]]))
         u = np.linalg.svd(delta[0])[0][:, -1]  # left null vector: u^H Delta = 0
         denominator = u.conj() @ slope[0] @ v
         grad = np.empty(p.size)
@@ -260,10 +278,10 @@ class _Problem:
             h = 1e-7 * max(abs(p[i]), 1e-3)
             q = p.copy()
             q[i] += h
-            b0, b1 = self.pencil(q)
-            d = ((b0 - a0) + e[0] * (b1 - a1)) / h
+            b0, b1 = self.pencils(q)
+            d = ((b0[s] - a0) + e[0] * (b1[s] - a1)) / h
             grad[i] = (u.conj() @ d @ v / denominator).real
-        return value, grad * self.coords.slope(p)
+        return float(alphas[s, t]), grad * self.coords.slope(p)
 
 
 def maximise_rate(
@@ -285,7 +303,8 @@ def maximise_rate(
     ----------
     pencil : callable
         ``pencil(p) -> (A0, A1)``, dense ``(m, m)`` arrays [1/time] of the linear system
-        ``x' = A0 x + A1 x(t - T)`` at parameters ``p``.
+        ``x' = A0 x + A1 x(t - T)`` at parameters ``p``; or ``(S, m, m)`` stacks of ``S``
+        such systems (robust design: the worst case is taken over them too).
     delays : array_like of float
         The common delays ``T >= 0`` the worst case is taken over [time].
     bounds : array_like, shape (d, 2)
@@ -332,7 +351,7 @@ def maximise_rate(
             problem.anchor_x = None
             out = scipy.optimize.minimize(
                 problem, x, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * len(bounds),
-                options=dict(maxiter=maxiter, ftol=1e-12, gtol=1e-10),
+                options=dict(maxiter=maxiter, ftol=1e-9, gtol=1e-9),
             )  # fmt: skip
             problem.anchor_x = None
             x, fresh = out.x, problem.alphas(out.x)[2]
@@ -344,7 +363,7 @@ def maximise_rate(
     return Optimum(
         params=coords.params(x),
         rate=float(-alphas.max()),
-        rates=-alphas,
+        rates=-alphas.max(axis=0),
         evaluations=problem.evaluations,
         starts=len(starts),
     )
@@ -378,6 +397,9 @@ class TuneResult:
         Simulated ``max |u|`` of the tuned gains [N m] (with a ``torque_limit`` only).
     torque_limit : float or None
         The limit asked for [N m].
+    samples : int
+        Plant samples of a robust design; the rates are then the worst over the
+        scenario and the samples.
     """
 
     scenario: Scenario
@@ -390,6 +412,7 @@ class TuneResult:
     seconds: float
     peak_torque: float | None = None
     torque_limit: float | None = None
+    samples: int = 0
 
     @property
     def worst_before(self) -> float:
@@ -419,6 +442,7 @@ class TuneResult:
                 "seconds": self.seconds,
                 "peak_torque_Nm": self.peak_torque,
                 "torque_limit_Nm": self.torque_limit,
+                "plant_samples": self.samples,
                 "method": "L-BFGS-B on the worst visible spectral abscissa, tracked roots, "
                 "certified by the adaptive collocation",
             }
@@ -455,6 +479,7 @@ def tune(
     bounds: dict | None = None,
     n_starts: int = 3,
     seed: int = 0,
+    samples: Sequence[Scenario] = (),
     torque_limit: float | None = None,
     simulation: dict | None = None,
     q_c=None,
@@ -479,6 +504,10 @@ def tune(
         Optimiser runs (the first from the scenario's gains, the others random).
     seed : int
         Seed of the random starts.
+    samples : sequence of Scenario
+        Robust design: other plants the same gains must serve (the same network and
+        controller, e.g. :func:`model_error_samples`); the worst case is then over the
+        scenario and every sample at every delay.
     torque_limit : float, optional
         Largest motor torque ``max |u|`` [N m] allowed, checked by simulating the
         scenario as it is (its delays and initial state) with ``simulation``: where the
@@ -525,16 +554,21 @@ def tune(
         if progress is not None:
             progress(done, 3, what)
 
+    family = [scenario, *samples]
+    for k, sample in enumerate(samples):
+        if not isinstance(sample, Scenario) or sample.graph != scenario.graph:
+            raise ValueError(f"samples[{k}] must be a Scenario on the scenario's network")
+        check_scenario(sample)
     shape = linearisation(scenario, q_c).shape
 
     def pencil(p):
-        tried = with_gains(scenario, gains, p)
-        return _pencil(linearisation(tried, q_c, checked=False))
+        pairs = [_pencil(linearisation(with_gains(sc, gains, p), q_c, checked=False))
+                 for sc in family]  # fmt: skip
+        return np.array([a for a, _ in pairs]), np.array([b for _, b in pairs])
 
     share = lambda v: mode_disagreement(v, shape)  # noqa: E731
     step(0, f"certifying the given gains at {delays.size} delays")
-    reports = certified(scenario, delays, q_c)
-    before = np.array([r.rate for r in reports])
+    before, _ = _certified(family, delays, q_c)
     # The exchange method: optimise over a working set of delays with roots resolved up
     # to omega; certify at every delay; add the worst delay, and raise omega to its
     # dominant root's frequency, until the certified worst case is the optimised one.
@@ -551,8 +585,7 @@ def tune(
         evaluations += optimum.evaluations
         x = optimum.params
         step(2, "certifying the tuned gains at every delay")
-        reports = certified(with_gains(scenario, gains, x), delays, q_c)
-        rates = np.array([r.rate for r in reports])
+        rates, reports = _certified([with_gains(sc, gains, x) for sc in family], delays, q_c)
         if best is None or rates.min() > best[1].min():
             best = (x, rates)
         if rates.min() >= optimum.rate - _AGREE * (1 + abs(optimum.rate)):
@@ -565,7 +598,7 @@ def tune(
     if torque_limit is not None:
         step(2, f"checking the peak torque against {torque_limit:g} N m by simulation")
         x, peak = _within_torque(scenario, gains, box, x, torque_limit, simulation or {})
-        after = np.array([r.rate for r in certified(with_gains(scenario, gains, x), delays, q_c)])
+        after = _certified([with_gains(sc, gains, x) for sc in family], delays, q_c)[0]
     tuned = {g: float(v) for g, v in zip(gains, x, strict=True)}
     return TuneResult(
         scenario=with_gains(scenario, gains, x),
@@ -578,7 +611,49 @@ def tune(
         seconds=time.perf_counter() - started,
         peak_torque=peak,
         torque_limit=torque_limit,
+        samples=len(samples),
     )
+
+
+def _certified(family, delays, q_c) -> tuple[np.ndarray, list]:
+    """The worst certified rate over ``family`` at each delay, and the reports that set
+    it."""
+    reports = [certified(sc, delays, q_c) for sc in family]
+    rates = np.array([[r.rate for r in row] for row in reports])
+    worst = rates.argmin(axis=0)
+    return rates.min(axis=0), [reports[s][d] for d, s in enumerate(worst)]
+
+
+def model_error_samples(
+    scenario: Scenario, model_error: float, n: int, *, seed: int = 0
+) -> list[Scenario]:
+    """``n`` plants around the scenario's, for a robust design (:func:`tune`).
+
+    Each robot's link inertia, link damping and motor inertia are scaled by factors
+    drawn uniformly in ``[1 - model_error, 1 + model_error]``; the controller's model
+    stays the scenario's. Gravity and stiffness are kept: with them wrong the
+    controller's gravity compensation would not hold the links at rest, and there would
+    be no consensus equilibrium to certify.
+    """
+    if not (isinstance(model_error, int | float) and 0 < model_error < 1):
+        raise ValueError(f"model_error must be in (0, 1), got {model_error!r}")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    rng = np.random.default_rng(seed)
+    plant, out = scenario.plant, []
+    for k in range(n):
+        changes = {
+            name: getattr(plant, name) * rng.uniform(1 - model_error, 1 + model_error,
+                                                     getattr(plant, name).shape)
+            for name in ("inertia", "link_damping", "motor_inertia")
+        }  # fmt: skip
+        out.append(
+            scenario.replace(
+                plant=dataclasses.replace(plant, **changes), model=scenario.nominal,
+                name=f"{scenario.name}, plant sample {k + 1}",
+            )
+        )  # fmt: skip
+    return out
 
 
 def peak_torque(scenario: Scenario, simulation: dict) -> float:
