@@ -894,15 +894,21 @@ def _tune(args: argparse.Namespace) -> int:
     _one_joint_only(run, "tune", "flexsync.stability linearises one-joint robots only")
     out = Path(args.out or f"results/{Path(args.file).stem}-tune")
     _check_out_dir(out)
-    _check_positive(starts=args.starts)
+    _check_positive(starts=args.starts, samples=args.samples)
     gains = tuple(g.strip() for g in args.gains.split(",") if g.strip())
     show = not args.json and sys.stdout.isatty()
     try:
         delays = stability.parse_delays(args.delays)
+        samples = ()
+        if args.model_error is not None:
+            samples = stability.model_error_samples(
+                run.scenario, args.model_error, args.samples, seed=args.seed
+            )
         with Stages(1, enabled=show) as progress:
             result = stability.tune(
                 run.scenario, gains, delays=delays, bounds=_parse_bounds(args.bounds),
                 n_starts=args.starts, seed=args.seed, torque_limit=args.torque_limit,
+                samples=samples,
                 simulation=run.simulation,
                 progress=lambda done, total, what: progress.stage(what, done=done, total=total),
             )  # fmt: skip
@@ -1176,6 +1182,13 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--bounds", help="NAME=LOW:HIGH,... (default: a tenth to ten times each gain)")
     tun.add_argument("--starts", type=int, default=3, help="optimiser starts (default 3)")
     tun.add_argument("--seed", type=int, default=0, help="seed of the random starts")
+    tun.add_argument(
+        "--model-error", type=float, default=None,
+        help="robust design: plants with inertias and damping off by up to this fraction",
+    )  # fmt: skip
+    tun.add_argument(
+        "--samples", type=int, default=4, help="plant samples of --model-error (default 4)"
+    )
     tun.add_argument(
         "--torque-limit", type=float, default=None,
         help="largest motor torque max|u| [N m], checked by simulating the file's run",
