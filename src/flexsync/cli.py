@@ -818,14 +818,21 @@ def _one_joint_only(run, command: str, reason: str) -> None:
         raise UsageError(f'flexsync {command}: {reason}; {run.source} has robots.type = "{kind}"')
 
 
+def _linearised_run(args: argparse.Namespace, command: str):
+    """The one-joint scenario of ``flexsync stability`` or ``tune``, and its output
+    folder (checked)."""
+    run = _load(args)
+    _one_joint_only(run, command, "flexsync.stability linearises one-joint robots only")
+    out = Path(args.out or f"results/{Path(args.file).stem}-{command}")
+    _check_out_dir(out)
+    return run, out
+
+
 def _stability(args: argparse.Namespace) -> int:
     from flexsync import stability
     from flexsync.progress import Stages
 
-    run = _load(args)
-    _one_joint_only(run, "stability", "flexsync.stability linearises one-joint robots only")
-    out = Path(args.out or f"results/{Path(args.file).stem}-stability")
-    _check_out_dir(out)
+    run, out = _linearised_run(args, "stability")
     _check_positive(degree=args.degree, n_roots=args.n_roots)
     created = not out.exists()
     show = not args.json and sys.stdout.isatty()
@@ -890,10 +897,7 @@ def _tune(args: argparse.Namespace) -> int:
     from flexsync import stability
     from flexsync.progress import Stages
 
-    run = _load(args)
-    _one_joint_only(run, "tune", "flexsync.stability linearises one-joint robots only")
-    out = Path(args.out or f"results/{Path(args.file).stem}-tune")
-    _check_out_dir(out)
+    run, out = _linearised_run(args, "tune")
     _check_positive(starts=args.starts, samples=args.samples)
     gains = tuple(g.strip() for g in args.gains.split(",") if g.strip())
     show = not args.json and sys.stdout.isatty()

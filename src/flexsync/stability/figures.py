@@ -331,8 +331,9 @@ def tune_report(result, out_dir, *, simulation: dict | None = None, progress=Non
     delay), ``simulation`` (the disagreement from the scenario's initial state, before
     and after, at that delay, with the certified rates' slopes), each as PNG
     and PDF; ``tuned.toml`` (the tuned scenario, for ``flexsync run``); and ``tune.json``
-    (:meth:`TuneResult.to_dict`, and at the worst delay before and after: the rate a
-    simulation started on the dominant mode shows, :func:`confirm_rate`).
+    (:meth:`TuneResult.to_dict`; the decay rates fitted to the simulations of the
+    figure; and at the worst delay before and after, the rate a simulation started on
+    the dominant mode shows, :func:`confirm_rate`).
 
     Parameters
     ----------
@@ -395,11 +396,17 @@ def tune_report(result, out_dir, *, simulation: dict | None = None, progress=Non
                                                                   result.rates_after))  # fmt: skip
     settings = {"t_end": 6 * math.log(10) / slowest + 2 * t_worst, "dt": 1e-3, **(simulation or {})}
     fig, ax = plt.subplots(figsize=(7, 4.5))
+    simulated = {}
     for (key, sc), color in zip(designs.items(), ("C0", "C1"), strict=True):
         run = simulate(sc.replace(delays=t_worst), **settings)
         d = metrics.disagreement(run)
-        ax.semilogy(run.t, d, color=color, label=f"{key}: simulated")
+        try:
+            fitted = metrics.decay_rate(run)
+        except ValueError:  # never inside the fitting window
+            fitted = float("nan")
         certified = float(np.interp(t_worst, delays, getattr(result, f"rates_{key}")))
+        simulated[key] = {"delay": t_worst, "certified": certified, "fitted": fitted}
+        ax.semilogy(run.t, d, color=color, label=f"{key}: simulated, fitted decay {fitted:.4g} 1/s")
         ax.semilogy(run.t, d[0] * np.exp(-certified * run.t), color=color, ls="--", lw=0.8,
                     label=f"{key}: certified rate {certified:.4g} 1/s")  # fmt: skip
     ax.set_ylim(1e-12, None)
@@ -411,6 +418,7 @@ def tune_report(result, out_dir, *, simulation: dict | None = None, progress=Non
     save(fig, "simulation")
     step(3, "confirming the worst rates by simulation")
     summary = result.to_dict()
+    summary["simulation_from_the_initial_state"] = simulated
     summary["confirmed_by_simulation"] = {
         key: dataclasses.asdict(confirm_rate(designs[key], worst[key])) for key in designs
     }
