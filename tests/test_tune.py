@@ -130,6 +130,15 @@ def test_bad_arguments_are_named(kwargs, words):
         flexsync.tune(flexsync.paper_scenario(0.5), **kwargs)
 
 
+def test_proposition_1_keeps_its_b_terms_at_zero():
+    from flexsync.stability.design import _default_gains
+
+    assert _default_gains(flexsync.paper_scenario(0.0)) == ("lam1", "lam2", "kd1", "kd2")
+    assert _default_gains(flexsync.paper_scenario(0.5))[-1] == "b1"
+    with pytest.raises(ValueError, match="Proposition 1"):
+        flexsync.tune(flexsync.paper_scenario(0.0), gains=("lam1", "b1"), delays=[0.0])
+
+
 def test_decay_rate_fits_an_exponential():
     run = flexsync.simulate(flexsync.paper_scenario(0.5), t_end=30.0, save_every=10)
     report = stability.analyse(flexsync.paper_scenario(0.5))

@@ -899,7 +899,7 @@ def _tune(args: argparse.Namespace) -> int:
 
     run, out = _linearised_run(args, "tune")
     _check_positive(starts=args.starts, samples=args.samples)
-    gains = tuple(g.strip() for g in args.gains.split(",") if g.strip())
+    gains = None if args.gains is None else tuple(g.strip() for g in args.gains.split(","))
     show = not args.json and sys.stdout.isatty()
     try:
         delays = stability.parse_delays(args.delays)
@@ -1178,7 +1178,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tun.add_argument("file", help="scenario file (TOML)")
     tun.add_argument(
-        "--gains", default="lam1,lam2,kd1,kd2,b1", help="gains to design, comma-separated"
+        "--gains",
+        help="gains to design, comma-separated (default: lam1,lam2,kd1,kd2 and, under "
+        "Proposition 2, b1)",
     )
     tun.add_argument(
         "--delays", default="0:2.5:0.1", help="common delays of the worst case, START:STOP:STEP [s]"

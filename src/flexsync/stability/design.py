@@ -463,6 +463,13 @@ def _pencil(lin) -> tuple[np.ndarray, np.ndarray]:
     return a0, a1
 
 
+def _default_gains(scenario: Scenario) -> tuple[str, ...]:
+    if "lam1" not in scenario.gains:  # not the paper's law: all its gains
+        return gain_names(scenario)
+    b1 = ("b1",) if getattr(scenario.controller, "proposition", 2) == 2 else ()
+    return ("lam1", "lam2", "kd1", "kd2", *b1)
+
+
 def _default_bounds(scenario: Scenario, names) -> dict:
     out = {}
     for name in names:
@@ -473,7 +480,7 @@ def _default_bounds(scenario: Scenario, names) -> dict:
 
 def tune(
     scenario: Scenario,
-    gains: Sequence[str] = ("lam1", "lam2", "kd1", "kd2", "b1"),
+    gains: Sequence[str] | None = None,
     *,
     delays,
     bounds: dict | None = None,
@@ -491,9 +498,10 @@ def tune(
     ----------
     scenario : Scenario
         The closed loop (one-joint robots); its own gains are the first start.
-    gains : sequence of str
+    gains : sequence of str, optional
         The controller gains to design (keys of ``scenario.gains`` but ``c_hat``); each
-        becomes one value for every agent.
+        becomes one value for every agent. Default: for the paper's law ``lam1, lam2,
+        kd1, kd2`` and, under Proposition 2, ``b1``; for another law all its gains.
     delays : array_like of float
         Common delays [s] (every channel on the same delay) over which the worst rate
         is maximised, e.g. ``np.arange(0, 2.55, 0.1)``.
@@ -529,13 +537,18 @@ def tune(
     """
     started = time.perf_counter()
     check_scenario(scenario)
-    gains = tuple(gains)
+    gains = _default_gains(scenario) if gains is None else tuple(gains)
     allowed = gain_names(scenario)
     for g in gains:
         if g not in allowed:
             raise ValueError(f"gains: {g!r} is not a gain of this controller; one of {allowed}")
     if len(set(gains)) != len(gains) or not gains:
         raise ValueError(f"gains must name distinct gains, got {gains!r}")
+    if getattr(scenario.controller, "proposition", 2) == 1 and {"b1", "b2"} & set(gains):
+        raise ValueError(
+            f"gains: {sorted({'b1', 'b2'} & set(gains))} must stay 0 under Proposition 1 "
+            "(law (8) has no b terms); tune the other gains, or use proposition = 2"
+        )
     box = _default_bounds(scenario, gains)
     for name, pair in (bounds or {}).items():
         if name not in gains:
