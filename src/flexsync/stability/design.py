@@ -16,13 +16,17 @@ starts; the gradient of a simple root is exact in the root and the derivative of
 
 ``u, v`` the left and right null vectors of ``Delta(lam)``.
 
-Roots along the way are tracked: each delay's rightmost visible roots come from a
-collocation (:func:`~flexsync.stability.roots.candidate_roots`, degree 20) at an
-anchor, then follow the gains by Newton's method on ``Delta`` (all delays and roots in
-one stacked solve); a new collocation anchors them again when the gains have moved by
-0.35 (in normalised coordinates) or a tracked root is lost. The result is then
-certified by the adaptive analysis (:func:`~flexsync.stability.analyse`) at every
-delay of the set; the tuned rates reported are the certified ones.
+Roots along the way are tracked: each (plant, delay) case's 12 rightmost visible roots
+come from a collocation on the delayed outputs
+(:func:`~flexsync.stability.roots.collocation`, eigenvalues only, at a degree that
+resolves roots up to a frequency ``omega``; a candidate counts if Newton's polish makes
+it a root), then follow the gains by Newton's method on ``Delta`` (every case and root
+in one stacked solve); they are found afresh when the gains have moved by 0.15 (in
+normalised coordinates), a tracked root is lost or two merge. :func:`tune` certifies
+each optimum by the adaptive analysis (:func:`~flexsync.stability.analyse`) at every
+delay of the set and, where the certified worst case is below the optimised one, adds
+the worst delay to the optimised ones and raises ``omega`` to its dominant root's
+frequency (the exchange method); the tuned rates reported are the certified ones.
 """
 
 from __future__ import annotations
@@ -40,7 +44,7 @@ import scipy.sparse
 
 from flexsync.scenario import Scenario
 from flexsync.stability.linearisation import _blocks, check_scenario, linearisation
-from flexsync.stability.report import analyse_system
+from flexsync.stability.report import _HIDDEN_TOL, analyse_system
 from flexsync.stability.roots import (
     collocation,
     delayed_outputs,
@@ -68,7 +72,6 @@ _AGREE = 1e-6
 #: the frequency ``omega`` asked for (``|lam| T <= 1.4 (N - 18)``, see
 #: :func:`~flexsync.stability.default_degree`), at most 200.
 _MIN_DEGREE, _MAX_DEGREE = 20, 200
-_HIDDEN_TOL = 1e-9
 
 Pencil = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
