@@ -502,11 +502,11 @@ def test_collocation_on_the_delayed_outputs_has_the_full_collocations_roots():
     a root at 22.9 rad/s, ``|lam| tau`` = 25, that is 4e-3 off and polishes to a true
     root)."""
     from flexsync.stability.linearisation import linearisation
-    from flexsync.stability.roots import candidate_roots, collocation_size, delayed_outputs
+    from flexsync.stability.roots import candidate_roots, collocation_size
 
     scenario = flexsync.paper_scenario(0.5, delays=[0.3, 0.7, 1.1])
     system = linearisation(scenario).system()
-    outputs = delayed_outputs(system)
+    outputs = system.delayed_outputs
     assert outputs.shape == (6, 15)
     np.testing.assert_allclose((outputs @ outputs.T).toarray(), np.eye(6), atol=1e-14)
     for a in system.matrices:  # the delayed terms read y only

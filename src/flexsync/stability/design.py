@@ -47,7 +47,6 @@ from flexsync.stability.linearisation import _blocks, check_scenario, linearisat
 from flexsync.stability.report import _HIDDEN_TOL, analyse_system
 from flexsync.stability.roots import (
     collocation,
-    delayed_outputs,
     mode_disagreement,
     polish_roots,
 )
@@ -218,7 +217,7 @@ class _Problem:
                 scipy.sparse.csr_array(a0), np.array([t]), (scipy.sparse.csr_array(a1),)
             )
             degree = anchor_degree(t, self.omega)
-            matrix = collocation(system, degree, delayed_outputs(system))
+            matrix = collocation(system, degree, system.delayed_outputs)
             values = scipy.linalg.eigvals(matrix.toarray(), check_finite=False)
         values = values[np.argsort(-values.real)][: 4 * _TRACKED + 8]
         z, unit, residual = polish_roots(system.to_dense(), values, None)

@@ -23,7 +23,6 @@ from flexsync.stability.roots import (
     SOLVERS,
     candidate_roots,
     collocation_size,
-    delayed_outputs,
     mode_disagreement,
     polish_root,
     polish_roots,
@@ -302,7 +301,7 @@ def _spectrum(lin, system, *, degree, n_roots, solver, zero_tol, check_degree, s
     if not (adaptive or check_degree):
         return (*current, current_degree, change)
     limit = DEGREE_CAP
-    p = delayed_outputs(system).shape[0]
+    p = system.delayed_outputs.shape[0]
     if solver == "auto" and collocation_size(system, current_degree) <= DENSE_MAX and p:
         limit = min(limit, (DENSE_MAX - system.dim) // p)  # stay on the dense solver
     while True:

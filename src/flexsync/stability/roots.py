@@ -74,44 +74,11 @@ def default_degree(tau_max: float) -> int:
     return DEFAULT_DEGREE
 
 
-def delayed_outputs(system: SparseDelaySystem) -> scipy.sparse.csr_array:
-    """``C`` (p, m) with orthonormal rows spanning the rows of every delayed matrix.
-
-    The delayed terms read the state only through ``y = C x`` (``A_k = A_k C^T C``): in
-    the closed loop each agent sends its link jet, which depends on four of its five
-    rows and spans two directions (the paper's law), so only ``y`` needs a history. The
-    basis is found per block of ``system.block`` columns (an agent's rows), by an SVD of
-    the delayed rows that touch it; singular values below ``1e-13`` of the largest are
-    dropped.
-    """
-    m = system.dim
-    block = system.block or m
-    stacked = scipy.sparse.vstack(system.matrices, format="csc") if system.matrices else None
-    rows, cols, data, p = [], [], [], 0
-    for start in range(0, m if stacked is not None else 0, block):
-        part = stacked[:, start : start + block]
-        part = part[np.unique(part.nonzero()[0])].toarray()
-        if part.size == 0:
-            continue
-        _, s, vt = np.linalg.svd(part, full_matrices=False)
-        rank = int(np.count_nonzero(s > 1e-13 * s[0]))
-        r, c = np.nonzero(np.ones((rank, vt.shape[1]), bool))
-        rows.append(p + r)
-        cols.append(start + c)
-        data.append(vt[:rank].ravel())
-        p += rank
-    if not rows:
-        return scipy.sparse.csr_array((0, m))
-    return scipy.sparse.csr_array(
-        (np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))), shape=(p, m)
-    )
-
-
 def collocation_size(system: SparseDelaySystem, degree: int, outputs=None) -> int:
     """Size ``m + p N`` of :func:`collocation` (``m`` without delays)."""
     if system.tau_max == 0:
         return system.dim
-    p = (delayed_outputs(system) if outputs is None else outputs).shape[0]
+    p = (system.delayed_outputs if outputs is None else outputs).shape[0]
     return system.dim + p * degree
 
 
@@ -150,7 +117,7 @@ def candidate_roots(system: SparseDelaySystem, degree: int, n_roots: int | None,
     """Collocation estimates of the rightmost roots and their ``x(0)`` (``None`` without
     delays), sorted by real part."""
     m, tau = system.dim, system.tau_max
-    outputs = delayed_outputs(system) if tau > 0 else None
+    outputs = system.delayed_outputs if tau > 0 else None
     size = collocation_size(system, degree, outputs)
     if solver == "auto":
         solver = "dense" if size <= DENSE_MAX else "sparse"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -34,7 +35,7 @@ class SparseDelaySystem:
     block : int
         Size of the diagonal blocks the state is made of (an agent's rows; 0: one
         block), over which the delayed outputs are found
-        (:func:`~flexsync.stability.roots.delayed_outputs`).
+        (:attr:`delayed_outputs`).
     """
 
     a0: scipy.sparse.csr_array
@@ -57,6 +58,39 @@ class SparseDelaySystem:
         m = self.dim
         mats = np.array([a.toarray() for a in self.matrices]).reshape(len(self.matrices), m, m)
         return LinearDelaySystem(self.a0.toarray(), self.delays, mats)
+
+    @functools.cached_property
+    def delayed_outputs(self) -> scipy.sparse.csr_array:
+        """``C`` (p, m) with orthonormal rows spanning the rows of every delayed matrix.
+
+        The delayed terms read the state only through ``y = C x`` (``A_k = A_k C^T C``): in
+        the closed loop each agent sends its link jet, which depends on four of its five
+        rows and spans two directions (the paper's law), so only ``y`` needs a history. The
+        basis is found per block of ``block`` columns (an agent's rows), by an SVD of
+        the delayed rows that touch it; singular values below ``1e-13`` of the largest are
+        dropped.
+        """
+        m = self.dim
+        block = self.block or m
+        stacked = scipy.sparse.vstack(self.matrices, format="csc") if self.matrices else None
+        rows, cols, data, p = [], [], [], 0
+        for start in range(0, m if stacked is not None else 0, block):
+            part = stacked[:, start : start + block]
+            part = part[np.unique(part.nonzero()[0])].toarray()
+            if part.size == 0:
+                continue
+            _, s, vt = np.linalg.svd(part, full_matrices=False)
+            rank = int(np.count_nonzero(s > 1e-13 * s[0]))
+            r, c = np.nonzero(np.ones((rank, vt.shape[1]), bool))
+            rows.append(p + r)
+            cols.append(start + c)
+            data.append(vt[:rank].ravel())
+            p += rank
+        if not rows:
+            return scipy.sparse.csr_array((0, m))
+        return scipy.sparse.csr_array(
+            (np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))), shape=(p, m)
+        )
 
     def characteristic_matrix(self, lam: complex) -> scipy.sparse.csc_array:
         """``Delta(lam) = lam I - A0 - sum_k A_k exp(-lam tau_k)`` (sparse, complex)."""
