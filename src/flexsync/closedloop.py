@@ -24,7 +24,7 @@ from numba.extending import register_jitable
 from scipy.sparse import csr_matrix
 
 from flexsync.controllers.baselines import motor_pd_torque, rigid_torque
-from flexsync.controllers.custom import CustomController
+from flexsync.controllers.custom import CompiledLaw, CustomController, compiled_law
 from flexsync.controllers.paper import (
     GAIN_NAMES,
     desired_motor_sigma,
@@ -55,8 +55,9 @@ __all__ = [
 Q1, V1, Q2, V2 = 0, 1, 2, 3
 #: Control laws the compiled kernel knows, by code.
 PAPER, RIGID, MOTOR_PD, RIGID_MOTOR = 0, 1, 2, 3
-#: A user-written controller (:class:`flexsync.controllers.custom.CustomController`).
-CUSTOM = -1
+#: A user-written controller (:class:`flexsync.controllers.custom.CustomController`)
+#: sending its link jet or its motor angle.
+CUSTOM, CUSTOM_MOTOR = -1, -2
 #: Gain slots per agent-joint (the paper's law uses all; baselines the first two).
 N_GAINS = 7
 #: Rows of the state that make up the plant (what channels carry and history keeps).
@@ -145,11 +146,16 @@ class ClosedLoop(LoopShape):
         Per channel, a :class:`~flexsync.channels.Channel` replacing its constant
         delay (``None`` entries keep it).
     law : int
-        ``PAPER``, ``RIGID`` (link-measured), ``MOTOR_PD``, ``RIGID_MOTOR`` or ``CUSTOM``.
+        ``PAPER``, ``RIGID`` (link-measured), ``MOTOR_PD``, ``RIGID_MOTOR``, or
+        ``CUSTOM`` / ``CUSTOM_MOTOR`` (a user's law sending link jets / motor angles).
     custom : tuple or None
         ``(controller, gains, nominal model)`` of a custom controller.
+    compiled : CompiledLaw or None
+        A user's compiled law (:attr:`CustomController.law`); ``None`` for the built-in
+        laws and for a custom controller that writes ``torque`` (NumPy only).
     two_state, velocity_damping : bool
-        Controller realisation and motor-damping reading (paper's law).
+        Two controller-state rows (the paper's two-state realisation, or a user's law
+        with two states); the motor-damping reading of the paper's law.
     x0 : ndarray, shape (N, rows, n)
         Initial state.
     past_jet : ndarray, shape (N, 4, n)
@@ -169,6 +175,7 @@ class ClosedLoop(LoopShape):
     channels: tuple | None
     law: int
     custom: object
+    compiled: CompiledLaw | None
     two_state: bool
     velocity_damping: bool
     x0: np.ndarray
@@ -181,13 +188,17 @@ class ClosedLoop(LoopShape):
         sc = scenario
         ctrl = sc.controller
         law = law_code(ctrl)
+        custom = isinstance(ctrl, CustomController)
+        compiled = compiled_law(ctrl) if custom and ctrl.law is not None else None
         loop = cls(
             plant=np.stack([getattr(sc.plant, p) for p in PARAMS]),
             model=np.stack([getattr(sc.nominal, p) for p in PARAMS]),
-            gains=_gain_slots(sc.gains, sc.q1_0.shape),
+            gains=_gain_slots(ctrl, sc.gains, sc.q1_0.shape),
             law=law,
-            custom=(ctrl, sc.gains, sc.nominal) if law == CUSTOM else None,
-            two_state=getattr(ctrl, "realisation", "sigma") == "two_state",
+            custom=(ctrl, sc.gains, sc.nominal) if custom else None,
+            compiled=compiled,
+            two_state=getattr(ctrl, "realisation", "sigma") == "two_state"
+            or (compiled is not None and ctrl.n_states == 2),
             velocity_damping=getattr(ctrl, "motor_damping", "tracking") == "velocity",
             **shared_arrays(sc, max(ctrl.n_states, 1)),
         )
@@ -212,31 +223,26 @@ LAWS = {"PaperController": PAPER, "RigidConsensus": RIGID, "MotorPD": MOTOR_PD}
 
 @register_jitable
 def motor_packets(law):
-    """Whether robots under a built-in ``law`` send their motor angle
-    ``(q2, q2', 0, 0)`` rather than their link jet."""
-    return law == MOTOR_PD or law == RIGID_MOTOR
-
-
-def _motor_packets(cl) -> bool:
-    if cl.law == CUSTOM:
-        return cl.custom[0].packet == "motor"
-    return motor_packets(cl.law)
+    """Whether robots under ``law`` send their motor angle ``(q2, q2', 0, 0)`` rather
+    than their link jet."""
+    return law == MOTOR_PD or law == RIGID_MOTOR or law == CUSTOM_MOTOR
 
 
 def law_code(controller) -> int:
     """The kernel's code of a controller."""
     if isinstance(controller, CustomController):
-        return CUSTOM
+        return CUSTOM_MOTOR if controller.packet == "motor" else CUSTOM
     if type(controller).__name__ == "RigidConsensus" and controller.measure == "motor":
         return RIGID_MOTOR
     return LAWS[type(controller).__name__]
 
 
-def _gain_slots(gains: dict, shape) -> np.ndarray:
+def _gain_slots(ctrl, gains: dict, shape) -> np.ndarray:
     out = np.zeros((N_GAINS,) + shape)
-    if "lam1" not in gains and "kp" not in gains:
-        return out  # a custom controller keeps its own gains
-    names = GAIN_NAMES if "lam1" in gains else ("kp", "kd")
+    if isinstance(ctrl, CustomController):  # a compiled law reads its gains in order
+        names = ctrl.gain_names if ctrl.law is not None else ()
+    else:
+        names = GAIN_NAMES if "lam1" in gains else ("kp", "kd")
     for k, name in enumerate(names):
         out[k] = gains[name]
     return out
@@ -335,7 +341,7 @@ def closed_loop_dynamics(
 def transmitted(cl: ClosedLoop, x: np.ndarray) -> np.ndarray:
     """The packets the agents send, shape (N, 4, n): the link jet, or for
     ``MOTOR_PD``, ``RIGID_MOTOR`` the motor angle and velocity (``q2, q2', 0, 0``)."""
-    if _motor_packets(cl):
+    if motor_packets(cl.law):
         zero = np.zeros_like(x[:, Q2])
         return np.stack([x[:, Q2], x[:, V2], zero, zero], 1)
     return np.stack(link_jet(x[:, Q1], x[:, V1], x[:, Q2], x[:, V2], *cl.model[[0, 1, 2, 4]]), 1)
@@ -343,7 +349,7 @@ def transmitted(cl: ClosedLoop, x: np.ndarray) -> np.ndarray:
 
 def transmitted_rate(cl: ClosedLoop, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     """Time derivative of :func:`transmitted` along ``x' = dx``, shape (N, 4, n)."""
-    if _motor_packets(cl):
+    if motor_packets(cl.law):
         zero = np.zeros_like(x[:, Q2])
         return np.stack([x[:, V2], dx[:, V2], zero, zero], 1)
     D, Bn, Mgl, _, K, _ = cl.model
@@ -416,10 +422,11 @@ def derivatives(cl: ClosedLoop, x: np.ndarray, received: np.ndarray):
     gather = cl.reception()
     e = [deg * own[:, k] - gather @ received[:, k] for k in range(4)]
     ctrl = x[:, PLANT_ROWS:-2]
-    if cl.law == CUSTOM:
+    if cl.custom is not None and cl.compiled is None:
         return _custom_derivatives(cl, x, e)
+    dynamics = closed_loop_dynamics if cl.compiled is None else cl.compiled.dynamics
     c1 = ctrl[:, 1] if cl.two_state else 0.0 * ctrl[:, 0]
-    out = closed_loop_dynamics(
+    out = dynamics(
         cl.law, q1, v1, q2, v2, ctrl[:, 0], c1, x[:, -2], x[:, -1], *e, jet[2], jet[3],
         cl.plant, cl.model, cl.gains, cl.two_state, cl.velocity_damping,
     )  # fmt: skip

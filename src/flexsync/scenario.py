@@ -11,7 +11,7 @@ from flexsync._validation import as_agent_joint_array, int_at_least
 from flexsync.arms import PlanarArms
 from flexsync.channels import Channel
 from flexsync.controllers.baselines import MotorPD, RigidConsensus
-from flexsync.controllers.custom import CustomController
+from flexsync.controllers.custom import CustomController, check_law
 from flexsync.controllers.paper import PaperController
 from flexsync.history import PastFunction, PastState, check_history
 from flexsync.network import Graph, resolve_delays
@@ -138,6 +138,8 @@ class Scenario:
         elif isinstance(history, PastFunction):
             history.rows(0.0, shape)
         object.__setattr__(self, "gains", self.controller.resolve(*shape))
+        if isinstance(self.controller, CustomController) and self.controller.law is not None:
+            check_law(self.controller, self.gains)
 
     @property
     def n_agents(self) -> int:

@@ -232,14 +232,17 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
     ``ValueError``; scenario files report it on ``simulation.solver``):
 
     * ``"rk4-reference"`` runs every scenario;
-    * ``"rk4"`` (compiled) runs the one-joint model with the built-in laws, over
-      constant delays and the channels of :mod:`flexsync.channels` (sine, switching,
-      jitter, random walk, sampled with loss), mixed freely;
+    * ``"rk4"`` (compiled) runs the one-joint model with the built-in laws and a
+      user's compiled law (:attr:`CustomController.law`), over constant delays and
+      the channels of :mod:`flexsync.channels` (sine, switching, jitter, random walk,
+      sampled with loss), mixed freely;
     * ``"bs32"``, ``"dp54"`` and ``"ros34pw2"`` (compiled) run what ``"rk4"`` runs,
       every channel kind included;
     * arms (:class:`~flexsync.arms.PlanarArms`) run on ``"rk4"`` (the compiled arm
       kernel, :mod:`flexsync.solvers.armkernel`) with constant delays and a constant
-      past, and on ``"rk4-reference"`` with any channels and history.
+      past, and on ``"rk4-reference"`` with any channels and history;
+    * a :class:`CustomController` that writes ``torque`` (NumPy) runs on
+      ``"rk4-reference"`` only.
     """
     if solver not in SOLVERS:
         return f"solver must be one of {SOLVERS}, got {solver!r}"
@@ -262,10 +265,11 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
                 "history run on solver='rk4-reference'"
             )
         return None
-    if isinstance(scenario.controller, CustomController):
+    ctrl = scenario.controller
+    if isinstance(ctrl, CustomController) and ctrl.law is None:
         return (
-            "custom controllers run on solver='rk4-reference' only (the compiled solvers "
-            f"know the built-in laws), got solver={solver!r}"
+            f"{type(ctrl).__name__} writes torque (NumPy), which runs on "
+            f"solver='rk4-reference' only; write its law to compile it (got solver={solver!r})"
         )
     channels = [c for c in scenario.channels or () if c is not None]
     if channels:

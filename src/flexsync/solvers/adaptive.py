@@ -437,13 +437,14 @@ def integrate(
     variant = nblk > 1, nblk > 1 or tables[0].size > 0
     if isinstance(method, WMethod):
         run = compiled.call(
-            rosenbrock._W_METHOD[(*variant, bool(cl.two_state))], x0, method.alpha, method.a,
-            method.c, method.m, method.e, method.gamma, *control, *common,
+            rosenbrock.w_driver(*variant, bool(cl.two_state), law=cl.compiled), x0,
+            method.alpha, method.a, method.c, method.m, method.e, method.gamma, *control,
+            *common,
         )  # fmt: skip
     else:
         run = compiled.call(
-            kernel._EXPLICIT[variant], x0, method.A, method.c, method.e, method.dense,
-            *control, float(method.order), *common,
+            kernel.explicit_driver(*variant, law=cl.compiled), x0, method.A, method.c,
+            method.e, method.dense, *control, float(method.order), *common,
         )  # fmt: skip
     code, t_fail, bad, n_acc, n_rej, n_rhs, n_out, B = run
     messages = {

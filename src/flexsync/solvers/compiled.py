@@ -34,11 +34,12 @@ from __future__ import annotations
 import hashlib
 import logging
 import time
+import types
 from pathlib import Path
 
 import numba as nb
 
-__all__ = ["driver", "call", "cache_info", "clear_cache", "DRIVERS", "SOURCE"]
+__all__ = ["driver", "Variants", "rebind", "call", "cache_info", "clear_cache", "DRIVERS", "SOURCE"]
 
 log = logging.getLogger("flexsync.compile")
 
@@ -81,9 +82,17 @@ COMPILE_SECONDS = {
 }  # fmt: skip
 
 
-def driver(pyfunc, name: str, *, parallel: bool):
+def driver(pyfunc, name: str, *, parallel: bool, law=None):
     """Compile ``pyfunc`` (a driver variant made by a factory) as the cached driver
-    ``name``; ``parallel``: its ``prange`` loops run on numba's threads."""
+    ``name``; ``parallel``: its ``prange`` loops run on numba's threads. With ``law``
+    (a :class:`~flexsync.controllers.custom.CompiledLaw`), the driver of that law: its
+    stage functions (:func:`flexsync.solvers.kernel.stage_functions`) replace the
+    built-in ones, and its name carries the law's key."""
+    if law is not None:
+        from flexsync.solvers.kernel import stage_functions
+
+        pyfunc = rebind(pyfunc, **stage_functions(law))
+        name = f"{name}-law-{law.key}"
     ident = name.replace("-", "_")
     pyfunc.__name__ = pyfunc.__qualname__ = f"run_{ident}_{SOURCE}"
     dispatcher = nb.njit(
@@ -91,6 +100,40 @@ def driver(pyfunc, name: str, *, parallel: bool):
     )(pyfunc)
     DRIVERS[name] = dispatcher
     return dispatcher
+
+
+class Variants:
+    """A driver's variants by key (``parallel``, ``channels``, ...): those of the
+    built-in laws made at import, those of a user's law on its first use."""
+
+    def __init__(self, factory, keys):
+        self._factory = factory
+        self._made = {(key, None): factory(*key) for key in keys}
+
+    def __call__(self, *key, law=None):
+        """The variant ``key`` for ``law`` (``None``: the built-in laws)."""
+        entry = (key, None if law is None else law.key)
+        if entry not in self._made:
+            self._made[entry] = self._factory(*key, law=law)
+        return self._made[entry]
+
+
+def rebind(func, **names):
+    """``func`` (a Python function or a numba dispatcher, compiled again with the same
+    options) reading the module-level ``names`` from the values given instead.
+
+    A law reaches the cached drivers this way, through their globals: numba keys a
+    cache entry by the pickled contents of the function's closure, and a dispatcher
+    pickles differently in every process."""
+    py = getattr(func, "py_func", func)
+    out = types.FunctionType(
+        py.__code__, {**py.__globals__, **names}, py.__name__, py.__defaults__, py.__closure__
+    )
+    out.__qualname__ = py.__qualname__
+    if py is func:
+        return out
+    options = {k: v for k, v in func.targetoptions.items() if k != "nopython"}
+    return nb.njit(**options)(out)
 
 
 def _name_of(dispatcher) -> str:
@@ -117,12 +160,15 @@ def _files(dispatcher, *, every_source: bool = False) -> list[Path]:
     cache = _cache_file(dispatcher)
     folder = Path(cache._cache_path)
     base = cache._index_name[: -len(".nbi")]
-    if every_source:  # kernel.run_rk4_<hash>-<line>.py311: any hash, any line
+    if every_source:  # kernel.run_rk4_<hash>-<line>.py311: any hash, any line, and the
+        # variants of users' laws (kernel.run_rk4_law_<key>_<hash>-<line>.py311)
         stem, _, _ = base.rpartition(f"_{SOURCE}-")
-        pattern = f"{stem}_{'[0-9a-f]' * len(SOURCE)}-*"
+        patterns = [f"{stem}_{'[0-9a-f]' * len(SOURCE)}-*", f"{stem}_law_*"]
     else:
-        pattern = f"{base}.*"
-    return sorted(p for p in folder.glob(pattern) if p.is_file()) if folder.is_dir() else []
+        patterns = [f"{base}.*"]
+    if not folder.is_dir():
+        return []
+    return sorted(p for pattern in patterns for p in folder.glob(pattern) if p.is_file())
 
 
 def _remove(paths) -> int:
@@ -165,7 +211,7 @@ def call(dispatcher, *args):
 
 
 def _compile(dispatcher, name: str, args):
-    seconds = COMPILE_SECONDS.get(name, 30)
+    seconds = COMPILE_SECONDS.get(name.split("-law-")[0], 30)
     log.info(
         "compiling the %s simulation kernel (first run only, about %d s)", name, seconds,
         extra={"flexsync_compile": "start", "seconds": seconds},

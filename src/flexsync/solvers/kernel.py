@@ -802,9 +802,10 @@ def _record_dense_parallel(nblk, rec_x, k, X3, ib, K, m0, ns, acoef, rows):
                            acoef, rows)  # fmt: skip
 
 
-def _rk4_driver(parallel: bool, channels: bool):
+def _rk4_driver(parallel: bool, channels: bool, law=None):
     """The fixed-step RK4 driver: serial or in ``nblk`` blocks of agents (``parallel``),
-    with or without the lookups of non-constant channels (``channels``)."""
+    with or without the lookups of non-constant channels (``channels``), for the
+    built-in laws or a user's ``law``."""
 
     def run(
         x0, times, jump, record, B, BJ, net, Pr, flags, cls_delay, var, past, tol, blowup,
@@ -899,19 +900,19 @@ def _rk4_driver(parallel: bool, channels: bool):
                 n_rec += 1
         return n_nodes, -1, n_rhs, n_rec
 
-    return compiled.driver(run, "rk4" + ("-parallel" if parallel else "-channels" if channels
-                                         else ""), parallel=parallel)  # fmt: skip
+    name = "rk4" + ("-parallel" if parallel else "-channels" if channels else "")
+    return compiled.driver(run, name, parallel=parallel, law=law)
 
 
 #: The RK4 drivers by ``(parallel, channels)``; the parallel one takes every channel.
-_RK4 = {key: _rk4_driver(*key) for key in ((False, False), (False, True), (True, True))}
+rk4_driver = compiled.Variants(_rk4_driver, ((False, False), (False, True), (True, True)))
 
 
 # ---------------------------------------------------------------------------
 # Adaptive embedded pair (FSAL) with dense output
 
 _JOB_NODE0, _JOB_HINIT, _JOB_TRIAL, _JOB_RIGHT, _JOB_OUT = 0, 1, 2, 3, 4
-#: Exit codes of the adaptive drivers (:data:`_EXPLICIT`).
+#: Exit codes of the adaptive drivers (:data:`explicit_driver`).
 OK, DIVERGED, STEP_TOO_SMALL, TOO_MANY_STEPS = 0, 1, 2, 3
 
 
@@ -1042,7 +1043,7 @@ def _scaled_rms(a, b, x, rtol, atol, inv_h):
     return np.sqrt(acc / fa.size)
 
 
-def _explicit_driver(parallel: bool, channels: bool):
+def _explicit_driver(parallel: bool, channels: bool, law=None):
     """The driver of the explicit embedded pairs, serial or in ``nblk`` blocks of agents
     (``parallel``), with or without the lookups of non-constant channels
     (``channels``)."""
@@ -1315,12 +1316,26 @@ def _explicit_driver(parallel: bool, channels: bool):
                     return STEP_TOO_SMALL, t, worst, n_acc, n_rej, n_rhs, io, B
 
     name = "explicit" + ("-parallel" if parallel else "-channels" if channels else "")
-    return compiled.driver(run, name, parallel=parallel)
+    return compiled.driver(run, name, parallel=parallel, law=law)
 
 
 #: The explicit pairs' drivers by ``(parallel, channels)``; the parallel one takes every
 #: channel.
-_EXPLICIT = {key: _explicit_driver(*key) for key in ((False, False), (False, True), (True, True))}
+explicit_driver = compiled.Variants(_explicit_driver, ((False, False), (False, True), (True, True)))
+
+
+def stage_functions(law) -> dict:
+    """The stage functions of a user's compiled ``law``, by the names the drivers read
+    (:func:`flexsync.solvers.compiled.driver` puts them in a driver's globals)."""
+    if law.key not in _STAGES:
+        block = compiled.rebind(_stage_block, closed_loop_dynamics=law.dynamics)
+        call = compiled.rebind(_stage_block_call, _stage_block=block)
+        parallel = compiled.rebind(_stage_parallel, _stage_block_call=call)
+        _STAGES[law.key] = {"_stage_block": block, "_stage_parallel": parallel}
+    return _STAGES[law.key]
+
+
+_STAGES: dict[str, dict] = {}
 
 
 # ---------------------------------------------------------------------------
@@ -1349,10 +1364,10 @@ def flatten(cl: closedloop.ClosedLoop, *, channels: bool = False):
     such channels need ``channels=True`` (the RK4 kernel, with
     :func:`channel_tables`), else this raises.
     """
-    if cl.law == closedloop.CUSTOM:
+    if cl.custom is not None and cl.compiled is None:
         raise ValueError(
-            "custom controllers run on solver='rk4-reference' only (the compiled solvers "
-            "know the built-in laws)"
+            "a custom controller that writes torque runs on solver='rk4-reference' only; "
+            "write its law (CustomController.law) to compile it"
         )
     plain = _constant_channels(cl)
     if not channels and not plain.all():
@@ -1541,7 +1556,7 @@ def integrate(
     rows, cols = all_records(x0.shape[1], rows, cols)
     rec_x, rec_sig = recording(grid.record.size, x0, rows, cols, spill)
     nblk = n_blocks(x0.shape[0], parallel)
-    run = _RK4[nblk > 1, nblk > 1 or tables[0].size > 0]
+    run = rk4_driver(nblk > 1, nblk > 1 or tables[0].size > 0, law=cl.compiled)
     k_end, bad, n_rhs, n_rec = compiled.call(
         run, x0, grid.times, grid.jump, grid.record.astype(np.int64),
         ring_size(np.concatenate([past[0], grid.times]), lookback), BJ, net, Pr, flags, unique,

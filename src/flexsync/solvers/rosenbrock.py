@@ -287,7 +287,7 @@ _SOLVES = {False: _rows_solver(5), True: _rows_solver(6)}
 _JOB_JAC, _JOB_STAGE, _JOB_LEFT, _JOB_RIGHT, _JOB_OUT = 1, 2, 3, 4, 5
 
 
-def _w_driver(parallel: bool, channels: bool, two_state: bool):
+def _w_driver(parallel: bool, channels: bool, two_state: bool, law=None):
     """The W-method's driver, serial or in ``nblk`` blocks of agents (``parallel``), with
     or without the lookups of non-constant channels (``channels``), for one or two
     controller states per agent-joint (``two_state``)."""
@@ -558,13 +558,16 @@ def _w_driver(parallel: bool, channels: bool, two_state: bool):
 
     name = "w-method" + ("-two-state" if two_state else "")
     name += "-parallel" if parallel else "-channels" if channels else ""
-    return compiled.driver(run, name, parallel=parallel)
+    return compiled.driver(run, name, parallel=parallel, law=law)
 
 
 #: The W-method's drivers by ``(parallel, channels, two_state)``; the parallel ones take
 #: every channel.
-_W_METHOD = {
-    (p, ch, two): _w_driver(p, ch, two)
-    for p, ch in ((False, False), (False, True), (True, True))
-    for two in (False, True)
-}
+w_driver = compiled.Variants(
+    _w_driver,
+    [
+        (p, ch, two)
+        for p, ch in ((False, False), (False, True), (True, True))
+        for two in (False, True)
+    ],  # fmt: skip
+)

@@ -43,10 +43,19 @@ class _Reduction:
     def __init__(self, cl: ClosedLoop, n_states: int):
         self.cl = cl
         self.n_states = int(n_states)
-        self.two_state = self.n_states == 2
+        # A user's law keeps all its states; the paper's (zeta, z) enter through sigma.
+        self.custom = cl.custom is not None
+        self.two_state = self.n_states == 2 and not self.custom
         self.lam2 = cl.gains[1]
-        self.rows = 4 + min(self.n_states, 1)
+        self.rows = 4 + (self.n_states if self.custom else min(self.n_states, 1))
         self.shape = (cl.n_agents, self.rows, cl.n_joints)
+
+    @property
+    def row_names(self) -> tuple[str, ...]:
+        """Names of the linear state's rows (a user's law: ``c0, c1, ...``)."""
+        if self.custom:
+            return ROW_NAMES[:4] + tuple(f"c{k}" for k in range(self.n_states))
+        return ROW_NAMES[: self.rows]
 
     def embed(self, r: np.ndarray) -> np.ndarray:
         cl = self.cl
@@ -61,9 +70,12 @@ class _Reduction:
         return out
 
 
-#: (unknowns, equations) of the equilibrium by rows of the linear state: the motor angle
-#: solves ``q1'' = 0`` (true plant), the controller state ``sigma' = 0``.
-_EQUILIBRIUM_ROWS = {5: ((Q2, SIG), (V1, SIG)), 4: ((Q2,), (V1,))}
+def _equilibrium_rows(rows: int) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """(unknowns, equations) of the equilibrium among ``rows`` rows of the linear state:
+    the motor angle solves ``q1'' = 0`` (true plant), the controller states their rates
+    ``= 0``."""
+    states = tuple(range(4, rows))
+    return (Q2, *states), (V1, *states)
 
 
 def _reduction(scenario: Scenario) -> _Reduction:
@@ -159,7 +171,7 @@ def _equilibrium(red: _Reduction, q_c: np.ndarray) -> np.ndarray:
     r = np.zeros(red.shape)
     r[:, Q1] = q_c
     r[:, Q2] = q_c
-    unknowns, equations = _EQUILIBRIUM_ROWS[red.rows]
+    unknowns, equations = _equilibrium_rows(red.rows)
     for _ in range(20):
         received = _at_rest_received(red, r)
         f = _rhs(red, r, received)
@@ -179,7 +191,7 @@ def _equilibrium(red: _Reduction, q_c: np.ndarray) -> np.ndarray:
         agent, row, joint = (int(k) for k in np.argwhere(bad)[0])
         raise ValueError(
             f"the scenario has no consensus equilibrium at q_c = {q_c.tolist()}: at rest "
-            f"the derivative of {ROW_NAMES[row]} of agent {agent}, joint {joint} is "
+            f"the derivative of {red.row_names[row]} of agent {agent}, joint {joint} is "
             f"{f[agent, row, joint]:.3g} (not 0). Likely cause: the nominal gravity or "
             "stiffness differs from the plant's, so the controller's gravity compensation "
             "cannot hold the links at q_c; q_c = 0 or pi (no gravity torque) is an equilibrium"
@@ -200,8 +212,9 @@ def equilibrium(scenario: Scenario, *, q_c=None) -> np.ndarray:
 
     Returns
     -------
-    ndarray, shape (N, 5, n)
-        Rows ``ROW_NAMES`` = ``q1 [rad], q1' [rad/s], q2 [rad], q2' [rad/s], sigma``.
+    ndarray, shape (N, rows, n)
+        Rows ``ROW_NAMES`` = ``q1 [rad], q1' [rad/s], q2 [rad], q2' [rad/s], sigma``
+        (the first four for a law without states; a user's law: its states ``c0, c1``).
         For the two-state realisation ``sigma = zeta + Lambda_2 z``.
     """
     check_scenario(scenario)
@@ -352,7 +365,7 @@ def _tangent(lin: Linearisation) -> np.ndarray:
         total = total + a
     total = scipy.sparse.csr_array(total)
     index = np.arange(lin.dim).reshape(lin.shape)
-    unknowns, equations = _EQUILIBRIUM_ROWS[lin.shape[1]]
+    unknowns, equations = _equilibrium_rows(lin.shape[1])
     unknown = index[:, list(unknowns)].ravel()
     equation = index[:, list(equations)].ravel()
     square = scipy.sparse.csc_array(total[equation][:, unknown])
