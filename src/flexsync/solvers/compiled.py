@@ -82,12 +82,16 @@ COMPILE_SECONDS = {
 }  # fmt: skip
 
 
-def driver(pyfunc, name: str, *, parallel: bool, law=None):
+def driver(pyfunc, name: str, *, parallel: bool, law=None, reads=None):
     """Compile ``pyfunc`` (a driver variant made by a factory) as the cached driver
     ``name``; ``parallel``: its ``prange`` loops run on numba's threads. With ``law``
     (a :class:`~flexsync.controllers.custom.CompiledLaw`), the driver of that law: its
     stage functions (:func:`flexsync.solvers.kernel.stage_functions`) replace the
-    built-in ones, and its name carries the law's key."""
+    built-in ones, and its name carries the law's key. ``reads``: compiled functions
+    the driver reads as module-level names (see :func:`rebind`: a closure holding them
+    would make every process miss the cache)."""
+    if reads:
+        pyfunc = rebind(pyfunc, **reads)
     if law is not None:
         from flexsync.solvers.kernel import stage_functions
 

@@ -282,6 +282,9 @@ def _rows_solver(F: int):
 #: The stage solves by ``two_state``: rows q1, q1', q2, q2', sigma, and the paper's
 #: (zeta, z) in place of sigma.
 _SOLVES = {False: _rows_solver(5), True: _rows_solver(6)}
+#: The stage solves a driver calls: each variant is given its own pair as these
+#: module-level names (``compiled.driver(reads=...)``), not through its closure.
+_solve_block, _solve_parallel = _SOLVES[False]
 
 
 _JOB_JAC, _JOB_STAGE, _JOB_LEFT, _JOB_RIGHT, _JOB_OUT = 1, 2, 3, 4, 5
@@ -291,7 +294,6 @@ def _w_driver(parallel: bool, channels: bool, two_state: bool, law=None):
     """The W-method's driver, serial or in ``nblk`` blocks of agents (``parallel``), with
     or without the lookups of non-constant channels (``channels``), for one or two
     controller states per agent-joint (``two_state``)."""
-    solve_block, solve_parallel = _SOLVES[two_state]
 
     def run(
         x0, alpha, A, C, mcoef, ecoef, gamma, expo, beta, rtol, atol, h_first, hmax, hmin,
@@ -514,12 +516,12 @@ def _w_driver(parallel: bool, channels: bool, two_state: bool, law=None):
                 refactor = s == 0 and hh != h_lu
                 h_lu = hh
                 if parallel:
-                    n_bad = solve_parallel(
+                    n_bad = _solve_parallel(
                         nblk, K, s, src, KP, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef,
                         ecoef, KD, err_rows, rtol, atol, blowup,
                     )  # fmt: skip
                 else:
-                    n_bad = solve_block(
+                    n_bad = _solve_block(
                         0, Np, K, s, src, KP, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef,
                         ecoef, KD, err_rows, rtol, atol, blowup,
                     )  # fmt: skip
@@ -558,7 +560,11 @@ def _w_driver(parallel: bool, channels: bool, two_state: bool, law=None):
 
     name = "w-method" + ("-two-state" if two_state else "")
     name += "-parallel" if parallel else "-channels" if channels else ""
-    return compiled.driver(run, name, parallel=parallel, law=law)
+    solve_block, solve_parallel = _SOLVES[two_state]
+    return compiled.driver(
+        run, name, parallel=parallel, law=law,
+        reads=dict(_solve_block=solve_block, _solve_parallel=solve_parallel),
+    )  # fmt: skip
 
 
 #: The W-method's drivers by ``(parallel, channels, two_state)``; the parallel ones take

@@ -1,0 +1,191 @@
+"""A user's controller, compiled: CustomController.law on every solver and in the
+stability analysis, against the built-in laws it rewrites."""
+
+import os
+import runpy
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import flexsync as fs
+from flexsync import metrics, stability
+from flexsync.channels import SineDelay
+from flexsync.controllers import CustomController
+from flexsync.controllers.paper import motor_torque, reference_torque_jet
+from flexsync.robots import link_acceleration, link_jerk
+
+EXAMPLE = Path(__file__).parents[1] / "examples" / "custom_controller.py"
+LAWS = runpy.run_path(str(EXAMPLE))
+MyMotorPD, MyPaperLaw = LAWS["MyMotorPD"], LAWS["MyPaperLaw"]
+
+
+class TwoStatePaperLaw(CustomController):
+    """The paper's law in its two-state form (zeta, z), as a user's law of two states."""
+
+    n_states = 2
+    connectivity = "strong"
+    gain_names = MyPaperLaw.gain_names
+
+    def __init__(self, paper):
+        for g in self.gain_names:
+            setattr(self, g, getattr(paper, g))
+
+    @staticmethod
+    def law(x, c, e, model, g):
+        zeta, z = c
+        D, Bn, Mgl, J, K, B2n = model
+        a1 = link_acceleration(x.q1, x.dq1, x.q2, D, Bn, Mgl, K)
+        j1 = link_jerk(x.q1, x.dq1, a1, x.dq2, D, Bn, Mgl, K)
+        ur, dur, ddur = reference_torque_jet(
+            x.q1, x.dq1, a1, j1, e[0], e[1], e[2], e[3], D, Bn, Mgl, g.lam1, g.kd1, g.b1
+        )
+        dzeta = g.lam1 * e[0] - g.lam2 * x.q2
+        q2d = ur / K - zeta + g.c_hat - g.lam2 * z
+        dq2d = dur / K - dzeta - g.lam2 * q2d
+        ddq2d = ddur / K - (g.lam1 * e[1] - g.lam2 * x.dq2) - g.lam2 * dq2d
+        u, _ = motor_torque(
+            x.q2, x.dq2, q2d, dq2d, ddq2d, ur, J, B2n, g.lam2, g.kd2, g.b2, False
+        )
+        return u, (dzeta, q2d)
+
+
+def _twins(sc):
+    paper = sc.controller
+    return {
+        "pd": (MyMotorPD(), fs.MotorPD()),
+        "paper": (MyPaperLaw(**{g: getattr(paper, g) for g in MyPaperLaw.gain_names}), paper),
+    }
+
+
+def test_the_user_laws_equal_the_builtin_ones_bit_for_bit_on_compiled_rk4():
+    sc = fs.paper_scenario(0.5)
+    for mine, builtin in _twins(sc).values():
+        a = fs.simulate(sc.replace(controller=mine), t_end=40.0)
+        b = fs.simulate(sc.replace(controller=builtin), t_end=40.0)
+        assert np.array_equal(a.q1, b.q1) and np.array_equal(a.q2, b.q2)
+        assert np.array_equal(a.u, b.u) and np.array_equal(a.dq2, b.dq2)
+        assert np.isnan(a.eps).all()  # signals the law does not define
+
+
+def test_a_law_with_two_states_equals_the_builtin_two_state_realisation():
+    import dataclasses
+
+    sc = fs.paper_scenario(0.5)
+    builtin = dataclasses.replace(sc.controller, realisation="two_state")
+    a = fs.simulate(sc.replace(controller=TwoStatePaperLaw(sc.controller)), t_end=40.0)
+    b = fs.simulate(sc.replace(controller=builtin), t_end=40.0)
+    assert np.array_equal(a.q1, b.q1) and np.array_equal(a.u, b.u)
+    assert np.array_equal(a.controller_state, b.controller_state)
+    assert metrics.disagreement(a)[-1] < 1e-3
+
+
+def test_the_compiled_law_agrees_with_the_reference_path():
+    sc = fs.paper_scenario(0.5).replace(controller=_twins(fs.paper_scenario(0.5))["paper"][0])
+    ref = fs.simulate(sc, t_end=2.0, solver="rk4-reference")
+    fast = fs.simulate(sc, t_end=2.0)
+    for name in ("q1", "dq1", "q2", "dq2", "u", "controller_state"):
+        want, got = getattr(ref, name), getattr(fast, name)
+        assert np.abs(got - want).max() <= 1e-12 * np.abs(want).max(), name
+
+
+@pytest.mark.parametrize("solver", ["dp54", "ros34pw2"])
+def test_a_user_law_runs_on_the_adaptive_and_stiff_solvers(solver):
+    sc = fs.paper_scenario(0.5)
+    mine, builtin = _twins(sc)["pd"]
+    a = fs.simulate(sc.replace(controller=mine), t_end=20.0, solver=solver)
+    b = fs.simulate(sc.replace(controller=builtin), t_end=20.0, solver=solver)
+    assert a.stats["n_rhs"] == b.stats["n_rhs"] and np.array_equal(a.q1, b.q1)
+
+
+def test_a_user_law_runs_over_time_varying_channels():
+    sine = [SineDelay(mean=0.5, amplitude=0.2, frequency=0.3)] + [None] * 2
+    sc = fs.paper_scenario(0.5, channels=sine)
+    mine, builtin = _twins(sc)["pd"]
+    a = fs.simulate(sc.replace(controller=mine), t_end=10.0)
+    b = fs.simulate(sc.replace(controller=builtin), t_end=10.0)
+    assert np.array_equal(a.q1, b.q1)
+
+
+@pytest.mark.slow
+def test_a_user_law_runs_in_the_parallel_build():
+    from flexsync.closedloop import ClosedLoop
+    from flexsync.solvers import kernel
+    from flexsync.solvers.grid import make_grid
+
+    sc = fs.ring_scenario(40, delay=0.5)
+    grid = make_grid(5.0, 1e-3, sc.delays)
+    runs = [
+        kernel.integrate(ClosedLoop.from_scenario(sc.replace(controller=c)), grid, blowup=1e6,
+                         parallel=True)  # fmt: skip
+        for c in (MyMotorPD(), fs.MotorPD())
+    ]
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+
+
+@pytest.mark.parametrize("kind", ["pd", "paper"])
+def test_the_certificate_of_a_user_law_equals_the_builtin_one(kind):
+    sc = fs.paper_scenario(0.5)
+    mine, builtin = _twins(sc)[kind]
+    a = stability.analyse(sc.replace(controller=mine))
+    b = stability.analyse(sc.replace(controller=builtin))
+    assert a.rate == pytest.approx(b.rate, rel=1e-10)
+    if kind == "paper":  # and it is the rate a long simulation shows
+        run = fs.simulate(sc.replace(controller=mine), t_end=30.0, save_every=10)
+        assert metrics.decay_rate(run) == pytest.approx(a.rate, rel=0.01)
+
+
+def test_a_compiled_law_loads_from_the_cache_in_a_new_process(tmp_path):
+    code = (
+        "import logging, runpy, flexsync as fs\n"
+        "logging.basicConfig(level=logging.INFO)\n"
+        f"law = runpy.run_path({str(EXAMPLE)!r})['MyMotorPD']\n"
+        "fs.simulate(fs.paper_scenario(0.5).replace(controller=law()), t_end=1.0)\n"
+    )
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    runs = [
+        subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+        for _ in range(2)
+    ]
+    assert all(r.returncode == 0 for r in runs), runs[0].stderr
+    assert "compiling the rk4-law-MyMotorPD-" in runs[0].stderr
+    assert "compiling" not in runs[1].stderr
+
+
+def _law(n_states=0, gain_names=(), law=None, static=True, **attrs):
+    body = {"n_states": n_states, "gain_names": gain_names, **attrs}
+    body["law"] = staticmethod(law) if static else law
+    return type("Mine", (CustomController,), body)
+
+
+_EIGHT = dict.fromkeys("abcdefgh", 1.0)
+
+
+@pytest.mark.parametrize(
+    "cls, error, message",
+    [
+        (_law(law=lambda x, c, e, m, g: 0.0), TypeError, r"Mine.law must return \(u, rates\)"),
+        (_law(law=lambda x, c, e, m, g: (0.0, (1.0,))), ValueError, "returned 1 state rates"),
+        (_law(law=lambda x, c, e, m, g: (np.nan, ())), ValueError, "u = nan"),
+        (_law(3, law=lambda x, c, e, m, g: (0.0, c)), ValueError, "at most 2 states"),
+        (_law(gain_names=("kp",), law=lambda x, c, e, m, g: (0.0, ())), AttributeError, "kp"),
+        (_law(gain_names=tuple(_EIGHT), law=lambda *a: (0.0, ()), **_EIGHT), ValueError, "7"),
+        (_law(law=lambda self, *a: (0.0, ()), static=False), TypeError, "must be a static method"),
+    ],
+)
+def test_a_law_is_checked_where_it_is_declared(cls, error, message):
+    with pytest.raises(error, match=message):
+        fs.paper_scenario(0.5).replace(controller=cls())
+
+
+def test_a_torque_only_controller_names_the_reference_solver():
+    class Zero(CustomController):
+        def torque(self, state, e, model, gains):
+            return np.zeros_like(state["q1"]), None
+
+    sc = fs.paper_scenario(0.5).replace(controller=Zero())
+    with pytest.raises(ValueError, match="Zero writes torque .* solver='rk4-reference' only"):
+        fs.simulate(sc, t_end=1.0)
+    assert fs.simulate(sc, t_end=0.1, solver="rk4-reference").status == "success"
