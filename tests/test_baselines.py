@@ -118,8 +118,6 @@ def test_a_baseline_written_against_the_custom_interface_equals_the_builtin():
                        solver="rk4-reference")  # fmt: skip
     builtin = fs.simulate(sc.replace(controller=MotorPD()), t_end=2.0, solver="rk4-reference")
     assert np.array_equal(mine.q1, builtin.q1) and np.array_equal(mine.u, builtin.u)
-    with pytest.raises(ValueError, match="custom controllers run on solver='rk4-reference'"):
-        fs.simulate(sc.replace(controller=example["MyMotorPD"]()), t_end=1.0)
 
 
 class _Zero(CustomController):

@@ -146,3 +146,13 @@ def test_thread_counts_change_between_runs(tmp_path):
     """(d) The cache written with one numba thread count and read with others."""
     values = [value(run(PARALLEL, tmp_path, threads=t)) for t in (2, 1, 3, 2, 1)]
     assert values == [values[0]] * len(values)
+
+
+def test_every_driver_closes_over_plain_constants_only():
+    """numba keys a cache entry by the pickled closure of the function; a dispatcher in
+    it pickles differently in every process, so the entry would never load again."""
+    from flexsync.solvers import compiled
+
+    for name, driver in compiled._all_drivers().items():
+        cells = [c.cell_contents for c in driver.py_func.__closure__ or ()]
+        assert all(isinstance(c, bool | int | float | str) for c in cells), name

@@ -137,6 +137,12 @@ def test_the_certificate_of_a_user_law_equals_the_builtin_one(kind):
         assert metrics.decay_rate(run) == pytest.approx(a.rate, rel=0.01)
 
 
+def test_a_realisation_without_a_unique_equilibrium_is_refused_clearly():
+    sc = fs.paper_scenario(0.5)
+    with pytest.raises(ValueError, match=r"\('c0', 'c1'\) .* is not unique"):
+        stability.analyse(sc.replace(controller=TwoStatePaperLaw(sc.controller)))
+
+
 def test_a_compiled_law_loads_from_the_cache_in_a_new_process(tmp_path):
     code = (
         "import logging, runpy, flexsync as fs\n"

@@ -179,7 +179,15 @@ def _equilibrium(red: _Reduction, q_c: np.ndarray) -> np.ndarray:
         jac = _local_jacobian(red, r, received, unknowns)[:, equations]
         k = len(unknowns)
         jac = jac.transpose(0, 2, 1, 4, 3).reshape(n_agents, k * n, k * n)
-        step = np.linalg.solve(jac, g[..., None])[..., 0].reshape(n_agents, n, k)
+        try:
+            step = np.linalg.solve(jac, g[..., None])[..., 0].reshape(n_agents, n, k)
+        except np.linalg.LinAlgError:
+            raise ValueError(
+                f"the equilibrium of {red.row_names[4:] or ('q2',)} at q_c = {q_c.tolist()} "
+                "is not unique (its Jacobian is singular): the controller's states have a "
+                "direction that never moves, which the linearisation cannot certify; "
+                "write the law with the states its outputs depend on"
+            ) from None
         r[:, unknowns] -= step.transpose(0, 2, 1)
         if np.abs(step).max() <= 1e-15 * (1.0 + np.abs(r).max()):
             break
