@@ -1,6 +1,7 @@
 """A user's controller, compiled: CustomController.law on every solver and in the
 stability analysis, against the built-in laws it rewrites."""
 
+import json
 import os
 import runpy
 import subprocess
@@ -46,9 +47,7 @@ class TwoStatePaperLaw(CustomController):
         q2d = ur / K - zeta + g.c_hat - g.lam2 * z
         dq2d = dur / K - dzeta - g.lam2 * q2d
         ddq2d = ddur / K - (g.lam1 * e[1] - g.lam2 * x.dq2) - g.lam2 * dq2d
-        u, _ = motor_torque(
-            x.q2, x.dq2, q2d, dq2d, ddq2d, ur, J, B2n, g.lam2, g.kd2, g.b2, False
-        )
+        u, _ = motor_torque(x.q2, x.dq2, q2d, dq2d, ddq2d, ur, J, B2n, g.lam2, g.kd2, g.b2, False)
         return u, (dzeta, q2d)
 
 
@@ -118,8 +117,9 @@ def test_a_user_law_runs_in_the_parallel_build():
     sc = fs.ring_scenario(40, delay=0.5)
     grid = make_grid(5.0, 1e-3, sc.delays)
     runs = [
-        kernel.integrate(ClosedLoop.from_scenario(sc.replace(controller=c)), grid, blowup=1e6,
-                         parallel=True)  # fmt: skip
+        kernel.integrate(
+            ClosedLoop.from_scenario(sc.replace(controller=c)), grid, blowup=1e6, parallel=True
+        )  # fmt: skip
         for c in (MyMotorPD(), fs.MotorPD())
     ]
     np.testing.assert_array_equal(runs[0][1], runs[1][1])
@@ -195,3 +195,99 @@ def test_a_torque_only_controller_names_the_reference_solver():
     with pytest.raises(ValueError, match="Zero writes torque .* solver='rk4-reference' only"):
         fs.simulate(sc, t_end=1.0)
     assert fs.simulate(sc, t_end=0.1, solver="rk4-reference").status == "success"
+
+
+# ---------------------------------------------------------------------------
+# Scenario files, compare and sweeps
+
+
+def _law_file(folder: Path, name: str = "my_laws") -> Path:
+    """A scenario file of the paper's network under ``MyMotorPD`` from ``name.py``."""
+    (folder / f"{name}.py").write_text(EXAMPLE.read_text())
+    text = (EXAMPLE.parent / "paper.toml").read_text()
+    start, end = text.index("[controller]"), text.index("[initial]")
+    table = (
+        f'[controller]\ntype = "custom"\nmodule = "{name}"\nname = "MyMotorPD"\n'
+        "kp = 2.0\nkd = [0.5, 0.6, 0.7]\n\n"
+    )
+    path = folder / "mine.toml"
+    path.write_text(text[:start] + table + text[end:])
+    return path
+
+
+def test_a_scenario_file_names_a_law_in_its_folder_and_writes_it_back(tmp_path, monkeypatch):
+    from flexsync import files
+
+    path = _law_file(tmp_path)
+    monkeypatch.chdir(tmp_path.parent)  # the module is found beside the file, not in the cwd
+    run = files.load(path)
+    ctrl = run.scenario.controller
+    assert type(ctrl).__name__ == "MyMotorPD" and run.scenario.gains["kd"][:, 0].tolist() == [
+        0.5,
+        0.6,
+        0.7,
+    ]
+    direct = fs.simulate(
+        fs.paper_scenario(0.5).replace(controller=MyMotorPD(2.0, [0.5, 0.6, 0.7])), t_end=5.0
+    )
+    assert np.array_equal(run.simulate(t_end=5.0).q1, direct.q1)
+    # written back with the module's file, it reruns from anywhere
+    (tmp_path / "elsewhere").mkdir()
+    again = tmp_path / "elsewhere" / "again.toml"
+    again.write_text(run.to_toml())
+    assert f'module = "{(tmp_path / "my_laws.py").resolve()}"' in again.read_text()
+    assert np.array_equal(files.load(again).simulate(t_end=5.0).q1, direct.q1)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"module": "no_such_module"}, "cannot import 'no_such_module'"),
+        ({"name": "Nothing"}, "has no 'Nothing'"),
+        ({"name": "np"}, "must be a subclass of flexsync.controllers.CustomController"),
+        ({"kq": 1.0}, "unexpected keyword argument 'kq'"),
+        ({"kp": "stiff"}, "controller.kp"),
+    ],
+)
+def test_a_scenario_files_law_is_checked_with_the_field_named(tmp_path, change, message):
+    import tomllib
+
+    from flexsync import files
+
+    doc = tomllib.loads(_law_file(tmp_path).read_text())
+    doc["controller"].update(change)
+    with pytest.raises(files.ScenarioFileError, match=message):
+        files.from_document(doc, source=str(tmp_path / "mine.toml"))
+
+
+def test_compare_runs_a_files_law_under_its_class_name(tmp_path):
+    from flexsync import cli, compare, files
+
+    path = _law_file(tmp_path)
+    assert cli.main(["compare", str(path), "--t-end", "5", "--out", str(tmp_path / "cmp")]) == 0
+    rows = json.loads((tmp_path / "cmp" / "comparison.json").read_text())
+    assert [r["controller"] for r in rows] == ["MyMotorPD", "paper", "rigid", "pd"]
+    own = files.load(path).simulate(t_end=5.0)
+    assert rows[0]["final_disagreement_rad"] == float(metrics.disagreement(own)[-1])
+    assert list(compare.default_controllers(fs.paper_scenario(0.5))) == ["paper", "rigid", "pd"]
+
+
+def test_a_sweep_of_a_files_law_runs_on_a_local_dask_cluster(tmp_path):
+    pytest.importorskip("distributed")
+    from flexsync import files
+    from flexsync.sweeps import load_sweep, read_rows, run
+
+    _law_file(tmp_path)
+    (tmp_path / "sweep.toml").write_text(
+        'format_version = 1\nname = "kp sweep"\nbase = "mine.toml"\n\n'
+        '[overrides]\n"simulation.t_end" = 5.0\n"output.figures" = []\n\n'
+        '[[axes]]\npath = "controller.kp"\nvalues = [1.0, 2.0]\n'
+    )
+    stats = run(load_sweep(tmp_path / "sweep.toml"), tmp_path / "out", workers=2)
+    assert stats.complete and stats.statuses == {"success": 2}
+    rows = read_rows(tmp_path / "out").sort_values("run")
+    for kp, got in zip((1.0, 2.0), rows["final_disagreement_rad"], strict=True):
+        res = files.load(tmp_path / "mine.toml", overrides={"controller.kp": kp}).simulate(
+            t_end=5.0
+        )
+        assert got == float(metrics.disagreement(res)[-1])

@@ -943,7 +943,9 @@ def _compare(args: argparse.Namespace) -> int:
     run = _load(args)
     _one_joint_only(run, "compare", "the baseline controllers do not run planar arms")
     known = compare.default_controllers(run.scenario)
-    names = [n.strip() for n in args.controllers.split(",") if n.strip()]
+    names = list(known) if args.controllers is None else [
+        n.strip() for n in args.controllers.split(",") if n.strip()
+    ]  # fmt: skip
     unknown = [n for n in names if n not in known]
     if unknown or not names:
         raise UsageError(f"--controllers: expected names from {sorted(known)}, got {unknown}")
@@ -1210,7 +1212,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     cmp_.add_argument("file", help="scenario file (TOML)")
     cmp_.add_argument(
-        "--controllers", default="paper,rigid,pd", help="comma-separated: paper, rigid, pd"
+        "--controllers",
+        help="comma-separated, from: the file's law (paper, rigid, pd or a custom law's class "
+        "name), paper, rigid, pd (default: all)",
     )
     cmp_.add_argument("--t-end", type=float, default=None, help="horizon [s] (default: file's)")
     cmp_.add_argument("--out", help="output folder (default: results/<file>-compare)")

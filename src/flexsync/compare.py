@@ -10,12 +10,14 @@ import numpy as np
 
 from flexsync import metrics, plots
 from flexsync._atomic import write_text
-from flexsync.controllers import MotorPD, RigidConsensus
+from flexsync.controllers import MotorPD, PaperController, RigidConsensus
 from flexsync.result import Result
 from flexsync.scenario import Scenario
 from flexsync.simulate import simulate
 
-__all__ = ["compare", "default_controllers", "comparison_table", "write_comparison"]
+__all__ = [
+    "compare", "default_controllers", "controller_label", "comparison_table", "write_comparison",
+]  # fmt: skip
 
 COLUMNS = (
     "controller",
@@ -30,9 +32,24 @@ COLUMNS = (
 
 
 def default_controllers(scenario: Scenario) -> dict[str, object]:
-    """The scenario's own controller (``paper``) and the two baselines with gains of
-    comparable stiffness: ``rigid`` (``kp = 1``, ``kd = 0.5``) and ``pd`` (same)."""
-    return {"paper": scenario.controller, "rigid": RigidConsensus(), "pd": MotorPD()}
+    """The scenario's own controller first, under its name (``paper``, ``rigid``,
+    ``pd``, or a user's law by its class name), then those of the others it is not: the
+    paper's law (its default gains; Proposition 2 with ``b1 = 0.5`` where there are
+    delays, else Proposition 1) and the two baselines with gains of comparable
+    stiffness, ``rigid`` (``kp = 1``, ``kd = 0.5``) and ``pd`` (same)."""
+    own = scenario.controller
+    delayed = bool(np.any(np.asarray(scenario.delays) > 0))
+    paper = PaperController(proposition=2, b1=0.5) if delayed else PaperController(proposition=1)
+    others = {"paper": paper, "rigid": RigidConsensus(), "pd": MotorPD()}
+    label = controller_label(own)
+    return {label: own} | {k: v for k, v in others.items() if k != label}
+
+
+def controller_label(controller) -> str:
+    """``paper``, ``rigid`` or ``pd`` for the built-in laws, else the class name."""
+    if isinstance(controller, PaperController):
+        return "paper"
+    return getattr(controller, "name", None) or type(controller).__name__
 
 
 def compare(

@@ -202,7 +202,8 @@ def from_document(
         raise ScenarioFileError([locate(i) for i in dedupe(issues)], source) from None
     problems = Problems()
     try:
-        scenario, simulation = resolve(spec, problems, default_name)
+        folder = Path(source).parent if source else None
+        scenario, simulation = resolve(spec, problems, default_name, folder)
     except StopResolving:
         pass
     if problems.issues:

@@ -3,18 +3,24 @@ reconciled, random parts drawn from their seeds, constructors' errors mapped bac
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import json
 import math
 import re
+import sys
 import zlib
 from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
+from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 from pydantic import BaseModel
 
 from flexsync.channels import Sampled, SineDelay, SwitchingDelay
 from flexsync.controllers.baselines import MotorPD, RigidConsensus
+from flexsync.controllers.custom import CustomController
 from flexsync.controllers.paper import PaperController
 from flexsync.files.errors import Issue, StopResolving, show_value
 from flexsync.files.schema import (
@@ -88,8 +94,12 @@ def _map_message(section: str, message: str, fields: tuple, n_joints: int) -> tu
     return section, message
 
 
-def resolve(spec: ScenarioSpec, problems: Problems, default_name: str) -> tuple[Scenario, dict]:
-    """The scenario of a validated file and the keyword arguments of its simulation."""
+def resolve(
+    spec: ScenarioSpec, problems: Problems, default_name: str, folder: Path | None = None
+) -> tuple[Scenario, dict]:
+    """The scenario of a validated file and the keyword arguments of its simulation;
+    ``folder``: where a user's law (``controller.type = "custom"``) is looked for first
+    (default: the working directory)."""
     n_agents, n_joints = _sizes(spec, problems)
     if spec.robots.type == "arm" and spec.controller.type != "paper":
         problems.add(
@@ -102,7 +112,7 @@ def resolve(spec: ScenarioSpec, problems: Problems, default_name: str) -> tuple[
     shape = (n_agents, n_joints)
     plant, model = _robots(spec.robots, shape, problems)
     graph = _network(spec.network, n_agents, spec.seed, problems)
-    controller, gains = _controller(spec.controller, shape, problems)
+    controller, gains = _controller(spec.controller, shape, problems, folder or Path.cwd())
     initial = _initial(spec.initial, shape, spec.seed, problems)
     problems.stop_if_any()
     try:
@@ -230,6 +240,7 @@ def _sizes(spec: ScenarioSpec, problems: Problems) -> tuple[int, int]:
         for k in GAINS + BASELINE_GAINS
         if hasattr(spec.controller, k)
     ]
+    candidates += [(f"controller.{k}", v) for k, v in (spec.controller.model_extra or {}).items()]
     for path, value in candidates:
         n, k = _shape(value)
         if n is not None and n_agents is None:
@@ -517,6 +528,86 @@ def _gains(spec, names: tuple[str, ...], shape, problems: Problems) -> dict | No
     return None if any(v is None for v in gains.values()) else gains
 
 
+def _custom(spec, shape, problems: Problems, folder: Path):
+    """A user's law: its class imported (:func:`load_law`), built with the table's
+    other keys as its gains."""
+    try:
+        cls = load_law(spec.module, spec.name, folder)
+    except (ImportError, AttributeError, TypeError) as exc:
+        problems.add("controller.module", str(exc), related=("controller.name",))
+        return None, None
+    extra = spec.model_extra or {}
+    gains = {
+        k: _array(v, shape, f"controller.{k}", problems) if isinstance(v, list) else float(v)
+        for k, v in extra.items()
+    }
+    if any(v is None for v in gains.values()):
+        return None, None
+    controller = resolved = None
+    with problems.at("controller", tuple(extra)):
+        controller = cls(**gains)
+        resolved = controller.resolve(*shape)
+    return controller, resolved
+
+
+def load_law(module: str, name: str, folder: Path) -> type:
+    """The class ``name`` of ``module``: the file ``folder/module.py`` (or the ``.py``
+    file ``module`` names, relative to ``folder``) if there is one, else the importable
+    module ``module``. Running the module runs its code."""
+    path = Path(folder, module if module.endswith(".py") else f"{module}.py")
+    if module.endswith(".py") or path.is_file():
+        if not path.is_file():
+            raise ImportError(f"no file {path} for controller.module = {module!r}")
+        mod = _module_from_file(path)
+    else:
+        try:
+            mod = importlib.import_module(module)
+        except ImportError as exc:
+            raise ImportError(
+                f"cannot import {module!r} ({exc}); put {module}.py next to the scenario file "
+                "or install it"
+            ) from None
+    cls = getattr(mod, name, None)
+    if cls is None:
+        raise AttributeError(f"module {module!r} has no {name!r}")
+    if not (isinstance(cls, type) and issubclass(cls, CustomController)):
+        raise TypeError(
+            f"{module}.{name} must be a subclass of flexsync.controllers.CustomController, "
+            f"got {cls!r}"
+        )
+    return cls
+
+
+def _module_from_file(path: Path) -> ModuleType:
+    """The module of the file ``path``, executed once per version of the file.
+
+    It is registered in ``sys.modules`` under the file's stem (with a hash of its path
+    where another module has that name), so that its classes pickle by reference;
+    Dask workers resolve the same scenario file and load it themselves."""
+    path = path.resolve()
+    stamp = path.stat().st_mtime_ns
+    seen = _FROM_FILES.get(path)
+    if seen is not None and seen[0] == stamp:
+        return seen[1]
+    name = path.stem
+    taken = sys.modules.get(name)
+    if taken is not None and (seen is None or taken is not seen[1]):
+        name = f"{path.stem}_{zlib.crc32(str(path).encode()):08x}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    try:
+        spec.loader.exec_module(mod)
+    except BaseException:
+        del sys.modules[name]
+        raise
+    _FROM_FILES[path] = (stamp, mod)
+    return mod
+
+
+_FROM_FILES: dict[Path, tuple[int, ModuleType]] = {}
+
+
 def _baseline(spec, shape, problems: Problems):
     gains = _gains(spec, BASELINE_GAINS, shape, problems)
     if gains is None:
@@ -531,7 +622,9 @@ def _baseline(spec, shape, problems: Problems):
     return controller, resolved
 
 
-def _controller(spec, shape, problems: Problems):
+def _controller(spec, shape, problems: Problems, folder: Path):
+    if spec.type == "custom":
+        return _custom(spec, shape, problems, folder)
     if spec.type != "paper":
         return _baseline(spec, shape, problems)
     gains = _gains(spec, GAINS, shape, problems)

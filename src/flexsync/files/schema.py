@@ -493,7 +493,7 @@ class ControllerSpec(_Section):
 
     type: Literal["paper"] = "paper"
     """The control law: "paper" (Propositions 1 and 2, the default), "rigid"
-    (flexsync.RigidConsensus) or "pd" (flexsync.MotorPD)."""
+    (flexsync.RigidConsensus), "pd" (flexsync.MotorPD) or "custom" (your own)."""
     proposition: Literal[1, 2] = _CONTROLLER_DEFAULTS["proposition"]
     """1: law (8), no delays, b1 = b2 = 0, spanning tree; 2: law (19), delays,
     strongly connected graph."""
@@ -549,7 +549,28 @@ class MotorPDSpec(_Section):
     """Damping on the motor velocity [N m s/rad], >= 0."""
 
 
-_CONTROLLER_MODELS = {"paper": ControllerSpec, "rigid": RigidSpec, "pd": MotorPDSpec}
+class CustomSpec(_Section):
+    """A law of your own (a flexsync.controllers.CustomController subclass), imported
+    from a module. The table's other keys are its gains (numbers, per-agent or per-joint
+    lists), passed to the class as keyword arguments. A file that names a module runs
+    that module's code: open only files you trust."""
+
+    model_config = ConfigDict(
+        extra="allow", strict=True, allow_inf_nan=False, use_attribute_docstrings=True
+    )
+    __pydantic_extra__: dict[str, Values]
+
+    type: Literal["custom"]
+    module: str = Field(min_length=1)
+    """The module that defines the class: a file ``NAME.py`` (or a path to a ``.py``
+    file) in the scenario file's folder, else an importable module."""
+    name: str = Field(min_length=1)
+    """The class in that module."""
+
+
+_CONTROLLER_MODELS = {
+    "paper": ControllerSpec, "rigid": RigidSpec, "pd": MotorPDSpec, "custom": CustomSpec,
+}  # fmt: skip
 
 
 def _controller_tag(value):
@@ -799,7 +820,8 @@ class ScenarioSpec(_Section):
     delays: DelaysField = 0.0
     """Channel delays [s]: one number, or a table."""
     controller: ControllerField = ControllerSpec()
-    """The control law: the paper's (default), or a baseline with type = "rigid" or "pd"."""
+    """The control law: the paper's (default), a baseline with type = "rigid" or "pd", or
+    your own with type = "custom"."""
     channels: ChannelsField | None = None
     """Time-varying, sampled or lossy channels (replace delays; solvers "rk4" and
     "rk4-reference")."""

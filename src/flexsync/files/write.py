@@ -6,7 +6,9 @@ import json
 import math
 import os
 import re
+import sys
 from collections.abc import Mapping
+from importlib.machinery import PathFinder
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +17,7 @@ from pydantic import ValidationError
 
 from flexsync.channels import Sampled, SineDelay, SwitchingDelay
 from flexsync.controllers.baselines import MotorPD, RigidConsensus
+from flexsync.controllers.custom import CustomController
 from flexsync.controllers.paper import PaperController
 from flexsync.files.errors import ScenarioFileError
 from flexsync.files.overrides import as_plain
@@ -79,10 +82,7 @@ def scenario_document(
     out = _validated(OutputSpec, output or {}, "output").model_dump(exclude_none=True)
     sc = scenario
     if not isinstance(sc.controller, PaperController | RigidConsensus | MotorPD):
-        raise TypeError(
-            "scenario files describe the paper's controller, RigidConsensus and MotorPD, "
-            f"got a {type(sc.controller).__name__}"
-        )
+        custom = _custom_document(sc)  # raises for a class no file can name
     channel_table = _channels_document(sc, channels)
     kind_name = robot_type(sc)
     kind = ROBOT_KINDS[kind_name]
@@ -115,10 +115,12 @@ def scenario_document(
         controller = {"type": "paper", "proposition": int(ctrl.proposition)}
         controller |= {k: _compact(sc.gains[k]) for k in GAINS}
         controller |= {"realisation": ctrl.realisation, "motor_damping": ctrl.motor_damping}
-    else:
+    elif isinstance(ctrl, RigidConsensus | MotorPD):
         controller = {"type": ctrl.name} | {k: _compact(sc.gains[k]) for k in BASELINE_GAINS}
         if isinstance(ctrl, RigidConsensus):
             controller["measure"] = ctrl.measure
+    else:
+        controller = custom
     initial = {k: _compact(getattr(sc, k)) for k in INITIAL_FIELDS} | {"history": _history(sc)}
     doc = {
         "format_version": FORMAT_VERSION,
@@ -405,3 +407,26 @@ def _toml_value(v, indent: int = 0) -> str:
             return "[\n" + ",\n".join(pad + r for r in rows) + ",\n" + " " * indent + "]"
         return "[\n" + "".join(f"{pad}{item},\n" for item in items) + " " * indent + "]"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _custom_document(sc: Scenario) -> dict:
+    """The ``[controller]`` table of a user's law: its module (a dotted name where it is
+    importable as such, else the absolute path of its file), its class and its gains
+    (the keyword arguments the class is built with when the file is read)."""
+    ctrl = sc.controller
+    cls = type(ctrl)
+    module = sys.modules.get(cls.__module__)
+    file = getattr(module, "__file__", None)
+    if not isinstance(ctrl, CustomController) or file is None or "<" in cls.__qualname__:
+        raise TypeError(
+            "scenario files describe the paper's controller, RigidConsensus, MotorPD and "
+            "CustomController subclasses defined at the top level of a module file, got a "
+            f"{cls.__name__} (from {cls.__module__})"
+        )
+    # a module of a package imports by its dotted name; a lone file only from its folder
+    found = None if "." in cls.__module__ else PathFinder.find_spec(cls.__module__)
+    lone = found is None or not found.origin or Path(found.origin).resolve() != Path(file).resolve()
+    name = str(Path(file).resolve()) if "." not in cls.__module__ and lone else cls.__module__
+    return {"type": "custom", "module": name, "name": cls.__qualname__} | {
+        k: _compact(v) for k, v in sc.gains.items()
+    }
