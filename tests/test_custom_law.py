@@ -291,3 +291,15 @@ def test_a_sweep_of_a_files_law_runs_on_a_local_dask_cluster(tmp_path):
             t_end=5.0
         )
         assert got == float(metrics.disagreement(res)[-1])
+
+
+def test_tune_designs_a_user_laws_gains_with_their_certificate():
+    sc = fs.paper_scenario(0.5).replace(controller=MyMotorPD())
+    delays = [0.25, 0.5, 1.0]
+    result = fs.tune(sc, gains=("kp", "kd"), delays=delays,
+                     bounds={"kp": (0.1, 5.0), "kd": (0.05, 5.0)}, simulation=False)  # fmt: skip
+    assert result.worst_after > 2 * result.worst_before
+    tuned = result.scenario
+    assert type(tuned.controller) is MyMotorPD and tuned.controller.kp == result.gains["kp"]
+    rates = [stability.analyse(tuned.replace(delays=t)).rate for t in delays]
+    assert min(rates) == pytest.approx(result.worst_after, rel=1e-6)

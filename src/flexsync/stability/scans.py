@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -164,7 +165,13 @@ def gain_names(scenario: Scenario) -> tuple[str, ...]:
 
 
 def _with_gains(scenario: Scenario, changes: dict) -> Scenario:
-    controller = dataclasses.replace(scenario.controller, **changes)
+    ctrl = scenario.controller
+    if dataclasses.is_dataclass(ctrl):
+        controller = dataclasses.replace(ctrl, **changes)
+    else:  # a user's law keeps its gains as attributes (CustomController.gain_names)
+        controller = copy.copy(ctrl)
+        for name, value in changes.items():
+            setattr(controller, name, value)
     return scenario.replace(controller=controller)
 
 
