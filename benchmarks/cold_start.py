@@ -33,7 +33,7 @@ import json, time, sys
 sys.path.insert(0, {root!r})
 import flexsync as fs
 from benchmarks import cases
-from flexsync.solvers import kernel
+from flexsync.solvers import rk4
 from flexsync.closedloop import ClosedLoop
 from flexsync.solvers.grid import make_grid
 paper = fs.paper_scenario(0.5)
@@ -60,7 +60,7 @@ FIRST_USE = {
     ),
     "arms (six-arm demo)": "fs.simulate(fs.arm_scenario(model_error=0.2, lam1=1.5), t_end=0.5)",
     "RK4 parallel (ring of 16, forced)": (
-        "sc = cases.ring_scenario(16); kernel.integrate(ClosedLoop.from_scenario(sc), "
+        "sc = cases.ring_scenario(16); rk4.integrate(ClosedLoop.from_scenario(sc), "
         "make_grid(0.3, 1e-3, sc.delays), blowup=1e6, parallel=True)"
     ),
 }

@@ -5,7 +5,7 @@
 ``examples/custom_controller.py`` writes ``MotorPD`` as a user's law (``MyMotorPD``).
 For the paper experiment (40 s) and a ring of 100 robots (20 s), both at T = 0.5 s,
 each run is timed warm (median of repeats, compiled drivers loaded), user law and
-built-in alternating in one process; the table gives the ratio. Then, in fresh
+built-in alternating run by run in one process; the table gives the ratio. Then, in fresh
 processes with an empty numba cache, the seconds the user law's first RK4 run takes
 (it compiles) and its first run in the next process (it loads). Prints a Markdown
 table; installs nothing.
@@ -28,9 +28,10 @@ ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "custom_controller.py"
 MyMotorPD = runpy.run_path(str(EXAMPLE))["MyMotorPD"]
 
+#: label -> (scenario, t_end [s], repeats)
 CASES = {
-    "paper, 40 s": (fs.paper_scenario(0.5), 40.0),
-    "ring of 100, 20 s": (fs.ring_scenario(100, delay=0.5), 20.0),
+    "paper, 40 s": (fs.paper_scenario(0.5), 40.0, 21),
+    "ring of 100, 20 s": (fs.ring_scenario(100, delay=0.5), 20.0, 7),
 }
 SOLVERS = ("rk4", "dp54", "ros34pw2")
 
@@ -43,24 +44,25 @@ print(time.perf_counter() - start)
 """
 
 
-def _median_time(scenario, t_end: float, solver: str, repeats: int) -> float:
-    times = []
+def _median_times(scenarios, t_end: float, solver: str, repeats: int) -> list[float]:
+    """Median wall time of each scenario's run, the scenarios alternating."""
+    times = [[] for _ in scenarios]
     for _ in range(repeats):
-        start = time.perf_counter()
-        fs.simulate(scenario, t_end=t_end, solver=solver)
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        for sc, out in zip(scenarios, times, strict=True):
+            start = time.perf_counter()
+            fs.simulate(sc, t_end=t_end, solver=solver)
+            out.append(time.perf_counter() - start)
+    return [statistics.median(t) for t in times]
 
 
-def speed_rows(repeats: int = 5) -> list[str]:
+def speed_rows() -> list[str]:
     rows = []
-    for label, (sc, t_end) in CASES.items():
+    for label, (sc, t_end, repeats) in CASES.items():
         for solver in SOLVERS:
-            mine, builtin = sc.replace(controller=MyMotorPD()), sc.replace(controller=fs.MotorPD())
-            for s in (mine, builtin):  # compile or load both first
+            pair = [sc.replace(controller=MyMotorPD()), sc.replace(controller=fs.MotorPD())]
+            for s in pair:  # compile or load both first
                 fs.simulate(s, t_end=1.0, solver=solver)
-            a = _median_time(mine, t_end, solver, repeats)
-            b = _median_time(builtin, t_end, solver, repeats)
+            a, b = _median_times(pair, t_end, solver, repeats)
             rows.append(f"| {label} | {solver} | {a * 1e3:.1f} | {b * 1e3:.1f} | {a / b:.2f} |")
     return rows
 

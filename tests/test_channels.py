@@ -319,7 +319,7 @@ def test_compiled_rk4_with_channels_on_a_random_heterogeneous_network():
     import flexsync as fs
     from flexsync.closedloop import ClosedLoop
     from flexsync.simulate import _grid
-    from flexsync.solvers import kernel
+    from flexsync.solvers import rk4
 
     base = random_network(4)
     kinds = [None, *KINDS.values()]
@@ -330,8 +330,8 @@ def test_compiled_rk4_with_channels_on_a_random_heterogeneous_network():
     _assert_same(res, ref)
     cl = ClosedLoop.from_scenario(sc)
     grid = _grid(sc, T_END, 0.01, 3, 1, "rk4")
-    serial = kernel.integrate(cl, grid, blowup=1e6, parallel=False)
-    par = kernel.integrate(cl, grid, blowup=1e6, parallel=True)
+    serial = rk4.integrate(cl, grid, blowup=1e6, parallel=False)
+    par = rk4.integrate(cl, grid, blowup=1e6, parallel=True)
     np.testing.assert_array_equal(par[1], serial[1])
     for name in serial[2]:
         np.testing.assert_array_equal(par[2][name], serial[2][name])
@@ -343,13 +343,13 @@ def test_history_of_lossy_and_jittery_channels_is_bounded_by_their_delays():
     channel's is its largest delay. Neither grows with t_end."""
     import flexsync as fs
     from flexsync.closedloop import ClosedLoop
-    from flexsync.solvers import kernel
+    from flexsync.solvers import flat
 
     lossy = Sampled(rate=50.0, delay=0.1, loss=1.0, burst=(0.3, 0.01), seed=2)
     for t_end in (5.0, 500.0):
         jitter = SwitchingDelay.jitter(minimum=0.1, spread=0.3, period=0.2, t_end=t_end, seed=1)
         cl = ClosedLoop.from_scenario(fs.paper_scenario(0.5, channels=[lossy, jitter, None]))
-        _, lookback = kernel.channel_tables(cl, t_end, 1e-3)
+        _, lookback = flat.channel_tables(cl, t_end, 1e-3)
         assert lookback == max(0.1 + 1e-3, max(jitter.values))
     assert lossy.max_delay(500.0) == 500.0  # what the reference's history would need
 

@@ -12,7 +12,7 @@ from flexsync import closedloop, metrics
 from flexsync.closedloop import ClosedLoop
 from flexsync.controllers import paper
 from flexsync.controllers.stacked import StackedProposition1
-from flexsync.solvers import kernel
+from flexsync.solvers import rk4
 from flexsync.solvers.grid import make_grid
 
 #: The independent peer's link angles every 0.5 s on [0, 40] s: time, then robots 1-3
@@ -257,7 +257,7 @@ def _order_on_closed_loop(delay, jump_rates=True):
         grid = make_grid(t_end, dt, sc.delays)
         if not jump_rates:
             grid = dataclasses.replace(grid, jump=np.zeros_like(grid.jump))
-        times, states, *_ = kernel.integrate(cl, grid, blowup=1e6)
+        times, states, *_ = rk4.integrate(cl, grid, blowup=1e6)
         return times, states[:, :, 0]
 
     t_ref, ref = run(1.25e-4)

@@ -30,11 +30,11 @@ PAPER = (
 PARALLEL = (
     "import flexsync as fs\n"
     "from flexsync.closedloop import ClosedLoop\n"
-    "from flexsync.solvers import kernel\n"
+    "from flexsync.solvers import rk4\n"
     "from flexsync.solvers.grid import make_grid\n"
     "sc = fs.ring_scenario(16, delay=0.1, seed=0)\n"
     "g = make_grid(0.3, 1e-3, sc.delays)\n"
-    "out = kernel.integrate(ClosedLoop.from_scenario(sc), g, blowup=1e6, parallel=True)\n"
+    "out = rk4.integrate(ClosedLoop.from_scenario(sc), g, blowup=1e6, parallel=True)\n"
     "print(repr(float(out[1][-1, :, 0].sum())))\n"
 )
 

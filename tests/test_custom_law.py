@@ -111,13 +111,13 @@ def test_a_user_law_runs_over_time_varying_channels():
 @pytest.mark.slow
 def test_a_user_law_runs_in_the_parallel_build():
     from flexsync.closedloop import ClosedLoop
-    from flexsync.solvers import kernel
+    from flexsync.solvers import rk4
     from flexsync.solvers.grid import make_grid
 
     sc = fs.ring_scenario(40, delay=0.5)
     grid = make_grid(5.0, 1e-3, sc.delays)
     runs = [
-        kernel.integrate(
+        rk4.integrate(
             ClosedLoop.from_scenario(sc.replace(controller=c)), grid, blowup=1e6, parallel=True
         )  # fmt: skip
         for c in (MyMotorPD(), fs.MotorPD())

@@ -9,7 +9,7 @@ import pytest
 import flexsync as fs
 from flexsync.closedloop import ClosedLoop
 from flexsync.controllers import PaperController
-from flexsync.solvers import compiled, kernel
+from flexsync.solvers import compiled, flat, kernel, rk4
 from flexsync.solvers.grid import make_grid
 from flexsync.sweeps import load_sweep
 
@@ -89,8 +89,8 @@ def test_kernel_agrees_with_the_reference_on_a_random_heterogeneous_network(opti
     # The parallel build (one block of agents per thread), forced on a small network.
     cl = ClosedLoop.from_scenario(sc)
     grid = make_grid(0.6, 0.01, sc.delays)
-    serial = kernel.integrate(cl, grid, blowup=1e6, parallel=False)
-    par = kernel.integrate(cl, grid, blowup=1e6, parallel=True)
+    serial = rk4.integrate(cl, grid, blowup=1e6, parallel=False)
+    par = rk4.integrate(cl, grid, blowup=1e6, parallel=True)
     if nb.get_num_threads() > 1:  # it ran on the parallel driver
         assert compiled.DRIVERS["rk4-parallel"].signatures
     np.testing.assert_array_equal(par[1], serial[1])
@@ -130,9 +130,9 @@ def test_decimated_output_gives_the_same_samples():
 def test_history_ring_is_sized_by_the_delay_not_the_horizon():
     for t_end in (5.0, 50.0):
         grid = make_grid(t_end, 1e-3, 0.5)
-        assert kernel.ring_size(grid.times, 0.5) == 512  # 500 steps + 2, a power of two
+        assert flat.ring_size(grid.times, 0.5) == 512  # 500 steps + 2, a power of two
     grid = make_grid(5.0, 1e-3, 0.0)
-    assert kernel.ring_size(grid.times, 0.0) == 2
+    assert flat.ring_size(grid.times, 0.0) == 2
 
 
 def test_ring_holds_what_the_midpoint_stages_read():
@@ -140,7 +140,7 @@ def test_ring_holds_what_the_midpoint_stages_read():
     node k - 63 while node k is written, 64 nodes; a ring of 64 gave 2e-5 rad errors."""
     dt = 1.0 / 1024
     sc = fs.paper_scenario(62 * dt)
-    assert kernel.ring_size(make_grid(0.2, dt, 62 * dt).times, 62 * dt) == 128
+    assert flat.ring_size(make_grid(0.2, dt, 62 * dt).times, 62 * dt) == 128
     a = fs.simulate(sc, t_end=0.2, dt=dt)
     b = fs.simulate(sc, t_end=0.2, dt=dt, solver="rk4-reference")
     np.testing.assert_array_equal(a.q1, b.q1)

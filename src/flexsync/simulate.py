@@ -195,9 +195,9 @@ def _simulate_fixed(
             armloop.arm_transmitted_rate,
         )  # fmt: skip
     elif solver == "rk4":
-        from flexsync.solvers import kernel
+        from flexsync.solvers import rk4
 
-        traj = kernel.integrate(cl, grid, blowup=blowup, rows=rows, cols=cols, spill=spill)
+        traj = rk4.integrate(cl, grid, blowup=blowup, rows=rows, cols=cols, spill=spill)
     else:
         traj = _integrate_reference(cl, grid, blowup)
     if solver == "rk4-reference":  # it records everything: keep what was asked for
@@ -273,7 +273,7 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
         )
     channels = [c for c in scenario.channels or () if c is not None]
     if channels:
-        from flexsync.solvers.kernel import CHANNEL_TYPES
+        from flexsync.solvers.flat import CHANNEL_TYPES
 
         unknown = sorted({type(c).__name__ for c in channels if not isinstance(c, CHANNEL_TYPES)})
         if unknown:

@@ -856,7 +856,7 @@ def _history_bytes(scenario: Scenario, t_end: float, dt: float, distinct: np.nda
     """Memory of the kernels' history ring [bytes], estimated without the grid: the
     nodes within the longest delay (steps of ``dt``, ``inf`` for the adaptive solvers,
     and the delays themselves, landed on), rounded up to a power of two, 7 floats per
-    agent-joint each, and 3 more per jump node (:func:`flexsync.solvers.kernel.ring_size`)."""
+    agent-joint each, and 3 more per jump node (:func:`flexsync.solvers.flat.ring_size`)."""
     if distinct.size == 0:
         return 0.0
     landed = np.count_nonzero(distinct <= t_end)

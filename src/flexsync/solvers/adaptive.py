@@ -29,7 +29,7 @@ Error control: the RMS over all state entries of the embedded error estimate sca
 Outputs at the requested times come from the dense output of the step containing them,
 their signals (torque, errors) from one right-hand side evaluation each.
 
-The compiled drivers are :func:`flexsync.solvers.kernel._explicit_driver` (explicit
+The compiled drivers are :func:`flexsync.solvers.explicit._explicit_driver` (explicit
 pairs) and :func:`flexsync.solvers.rosenbrock._w_driver`; this module holds the explicit
 tableaux and the Python entry point of all three.
 """
@@ -45,7 +45,7 @@ from numpy.polynomial import polynomial as poly
 
 from flexsync import closedloop
 from flexsync._validation import int_at_least, positive_float
-from flexsync.solvers import compiled, kernel, rosenbrock
+from flexsync.solvers import compiled, explicit, flat, kernel, rosenbrock, stepping
 from flexsync.solvers.grid import (
     capped_breakpoints,
     channel_breaks,
@@ -61,7 +61,7 @@ __all__ = [
 
 
 #: Exit codes of the kernel where the step control gave up (no entry left the bound).
-GAVE_UP = (kernel.STEP_TOO_SMALL, kernel.TOO_MANY_STEPS)
+GAVE_UP = (stepping.STEP_TOO_SMALL, stepping.TOO_MANY_STEPS)
 #: Breakpoints landed on by default: at most ``max(MIN_LANDINGS, LANDINGS_PER_STEP *
 #: t_end / tau_min)``, the smallest delay ``tau_min`` being the longest step. The sums of
 #: ``k`` of ``D`` distinct delays grow like ``D^k / k!``: with 45 delays over 40 s
@@ -373,12 +373,12 @@ def integrate(
         The state rows and signal columns recorded (default: all). Without signals an
         output costs no evaluation (the states come from the dense output).
     spill : path, optional
-        A folder for the records (memory-mapped files, :func:`kernel.recording`).
+        A folder for the records (memory-mapped files, :func:`~flexsync.solvers.flat.recording`).
     parallel : bool, optional
         Split every stage over the numba threads (default: large networks).
     past_spacing : float
         Largest spacing [s] of the samples of a past that varies in time
-        (:func:`flexsync.solvers.kernel.past_history`).
+        (:func:`flexsync.solvers.flat.past_history`).
 
     Returns
     -------
@@ -394,7 +394,7 @@ def integrate(
         if discontinuity_order is None
         else int_at_least(discontinuity_order, "discontinuity_order", minimum=0)
     )
-    x0, net, Pr, flags, unique = kernel.flatten(cl, channels=True)
+    x0, net, Pr, flags, unique = flat.flatten(cl, channels=True)
     plain, varying, jumps, starts = channel_breaks(cl.delays, cl.channels, t_end)
     least = _least_delays(plain, varying, t_end)
     positive = least[least > 0]
@@ -404,16 +404,16 @@ def integrate(
     hmin = min_step(t_end)
     budget = landing_budget(least, t_end) if discontinuity_order is None else np.inf
     bps, bp_jump, order = _landings(plain, varying, jumps, starts, t_end, order, budget)
-    tables, lookback = kernel.channel_tables(cl, t_end, hmax)
+    tables, lookback = flat.channel_tables(cl, t_end, hmax)
     lookback = max(lookback, float(unique.max(initial=0.0)))
-    past = kernel.past_history(cl, lookback, past_spacing)
+    past = flat.past_history(cl, lookback, past_spacing)
     # Left rates are kept at every jump node a lookup may still read.
     jump_times = bps[bp_jump]
-    BJ = kernel.ring_size(jump_times, lookback + hmax) if jump_times.size else 1
+    BJ = flat.ring_size(jump_times, lookback + hmax) if jump_times.size else 1
     times = np.asarray(times, dtype=float)
     N = cl.n_agents
-    rows, cols = kernel.all_records(x0.shape[1], rows, cols)
-    rec_x, rec_sig = kernel.recording(times.size, x0, rows, cols, spill)
+    rows, cols = flat.all_records(x0.shape[1], rows, cols)
+    rec_x, rec_sig = flat.recording(times.size, x0, rows, cols, spill)
     # Ring: about the nodes in one longest lookback at a stability-limited step (the
     # driver doubles it when steps get shorter).
     B0 = 16
@@ -443,24 +443,24 @@ def integrate(
         )  # fmt: skip
     else:
         run = compiled.call(
-            kernel.explicit_driver(*variant, law=cl.compiled), x0, method.A, method.c,
+            explicit.explicit_driver(*variant, law=cl.compiled), x0, method.A, method.c,
             method.e, method.dense, *control, float(method.order), *common,
         )  # fmt: skip
     code, t_fail, bad, n_acc, n_rej, n_rhs, n_out, B = run
     messages = {
-        kernel.OK: "completed",
-        kernel.DIVERGED: "diverged",
-        kernel.STEP_TOO_SMALL: "step size fell below its minimum",
-        kernel.TOO_MANY_STEPS: f"more than max_steps = {max_steps} step attempts",
+        stepping.OK: "completed",
+        stepping.DIVERGED: "diverged",
+        stepping.STEP_TOO_SMALL: "step size fell below its minimum",
+        stepping.TOO_MANY_STEPS: f"more than max_steps = {max_steps} step attempts",
     }
-    ok = code == kernel.OK
+    ok = code == stepping.OK
     traj = (
         times[:n_out],
-        kernel.unflatten_states(rec_x[:, :n_out], N),
-        kernel.unflatten_signals(rec_sig[:, :n_out], N, cols),
+        flat.unflatten_states(rec_x[:, :n_out], N),
+        flat.unflatten_signals(rec_sig[:, :n_out], N, cols),
         "success" if ok else "diverged",
         None if ok else float(t_fail),
-        kernel._unflatten_index(int(bad), cl) if code == kernel.DIVERGED else None,
+        flat._unflatten_index(int(bad), cl) if code == stepping.DIVERGED else None,
         int(n_rhs),
     )
     info = dict(
@@ -470,6 +470,6 @@ def integrate(
         history_nodes=int(B),
         discontinuity_order=order,
         message=messages[code],
-        worst=kernel._unflatten_index(int(bad), cl) if code in GAVE_UP else None,
+        worst=flat._unflatten_index(int(bad), cl) if code in GAVE_UP else None,
     )
     return traj, info

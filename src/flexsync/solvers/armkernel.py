@@ -9,7 +9,7 @@ layout of :class:`~flexsync.armloop.ArmLoop`: agent ``i`` owns ``x[i]`` of shape
 ``(rows, n)`` (``q1, q1', q2, q2'``, controller states, ``s1, s2``), because its
 physics couples its joints (``D(q1)`` is full).
 
-* History: a ring of the last ``B`` nodes (:func:`~flexsync.solvers.kernel.ring_size`)
+* History: a ring of the last ``B`` nodes (:func:`~flexsync.solvers.flat.ring_size`)
   of 7 rows per agent and joint, ``q1, q1', a1n, j1n`` and the rates of the last
   three (``a1``, ``a1n'``, ``j1n'``; the rate of ``q1`` is ``q1'``).
 * Channels are CSR by receiver and grouped by delay: one search pointer and one set of
@@ -71,6 +71,7 @@ from flexsync.controllers.paper import (
 )
 from flexsync.result import empty_record
 from flexsync.solvers import compiled
+from flexsync.solvers.flat import all_records, ring_size
 from flexsync.solvers.grid import TimeGrid
 from flexsync.solvers.kernel import (
     _INNER,
@@ -83,12 +84,10 @@ from flexsync.solvers.kernel import (
     _locate,
     _rk4_update_block,
     _rk4_update_parallel,
-    all_records,
     n_blocks,
-    ring_size,
-    rk4_evaluation,
 )
 from flexsync.solvers.reference import _SNAP
+from flexsync.solvers.rk4 import rk4_evaluation
 
 __all__ = ["integrate", "node_classes", "PARALLEL_MIN_AGENTS"]
 
@@ -515,7 +514,7 @@ def integrate(
     -------
     tuple
         ``(times, states, signals, status, failed_time, failed_index, n_rhs)`` as
-        :func:`flexsync.solvers.kernel.integrate`: states ``(T, N, rows, n)``, signals
+        :func:`flexsync.solvers.rk4.integrate`: states ``(T, N, rows, n)``, signals
         a dict of ``(T, N, n)`` arrays (the keys of
         :func:`flexsync.armloop.arm_derivatives`), ``failed_index`` flat into
         ``(N, rows, n)``.

@@ -164,8 +164,8 @@ def _files(dispatcher, *, every_source: bool = False) -> list[Path]:
     cache = _cache_file(dispatcher)
     folder = Path(cache._cache_path)
     base = cache._index_name[: -len(".nbi")]
-    if every_source:  # kernel.run_rk4_<hash>-<line>.py311: any hash, any line, and the
-        # variants of users' laws (kernel.run_rk4_law_<key>_<hash>-<line>.py311)
+    if every_source:  # rk4.run_rk4_<hash>-<line>.py311: any hash, any line, and the
+        # variants of users' laws (rk4.run_rk4_law_<key>_<hash>-<line>.py311)
         stem, _, _ = base.rpartition(f"_{SOURCE}-")
         patterns = [f"{stem}_{'[0-9a-f]' * len(SOURCE)}-*", f"{stem}_law_*"]
     else:
@@ -232,7 +232,7 @@ def _compile(dispatcher, name: str, args):
 
 def _all_drivers() -> dict:
     """Every driver, its defining modules imported."""
-    from flexsync.solvers import adaptive, armkernel, kernel, rosenbrock  # noqa: F401
+    from flexsync.solvers import armkernel, explicit, rk4, rosenbrock  # noqa: F401
 
     return DRIVERS
 

@@ -38,16 +38,12 @@ import numba as nb
 import numpy as np
 
 from flexsync.solvers import compiled
+from flexsync.solvers.explicit import _JOB_NODE0
 from flexsync.solvers.kernel import (
     _END,
-    _JOB_NODE0,
     _MID,
     _START,
-    DIVERGED,
     N_SIGNALS,
-    OK,
-    STEP_TOO_SMALL,
-    TOO_MANY_STEPS,
     _copy_into,
     _first_bad,
     _left_rates,
@@ -63,6 +59,12 @@ from flexsync.solvers.kernel import (
     _stage_parallel,
     _store_past,
     _worst_error,
+)
+from flexsync.solvers.stepping import (
+    DIVERGED,
+    OK,
+    STEP_TOO_SMALL,
+    TOO_MANY_STEPS,
     adaptive_history,
     first_guess,
     grown_ring,
@@ -302,7 +304,7 @@ def _w_driver(parallel: bool, channels: bool, two_state: bool, law=None):
     ):  # fmt: skip
         """Integrate with the W-method ``(alpha, A, C, mcoef, ecoef, gamma)``; the arguments
         and the return value are those of the explicit pairs' driver
-        (:func:`flexsync.solvers.kernel._explicit_driver`)."""
+        (:func:`flexsync.solvers.explicit._explicit_driver`)."""
         Np, R = x0.shape
         n_agents = net[0].shape[0] - 1
         S = alpha.shape[0]
