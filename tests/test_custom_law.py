@@ -303,3 +303,24 @@ def test_tune_designs_a_user_laws_gains_with_their_certificate():
     assert type(tuned.controller) is MyMotorPD and tuned.controller.kp == result.gains["kp"]
     rates = [stability.analyse(tuned.replace(delays=t)).rate for t in delays]
     assert min(rates) == pytest.approx(result.worst_after, rel=1e-6)
+
+
+class KinkedPD(MyMotorPD):
+    """``MotorPD`` to first order at rest, written with ``abs``: the damping is
+    ``kd (|q2' + 1| - 1)``, whose complex step is wrong (``abs`` of a complex number
+    is its modulus)."""
+
+    @staticmethod
+    def law(x, c, e, model, gains):
+        damping = gains.kd * (np.abs(x.dq2 + 1.0) - 1.0)
+        return model.gravity * np.sin(x.q1) - gains.kp * e[0] - damping, ()
+
+
+def test_a_law_that_is_not_complex_step_safe_is_caught_and_differenced():
+    sc = fs.paper_scenario(0.5)
+    with pytest.raises(ValueError, match="KinkedPD.law is not complex-step safe"):
+        stability.analyse(sc.replace(controller=KinkedPD()))
+    kinked = type("KinkedPD", (KinkedPD,), {"complex_step": False})
+    rate = stability.analyse(sc.replace(controller=kinked())).rate
+    exact = stability.analyse(sc.replace(controller=fs.MotorPD())).rate
+    assert rate == pytest.approx(exact, rel=1e-9)  # measured: 6e-12

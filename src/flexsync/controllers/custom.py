@@ -78,6 +78,11 @@ class CustomController:
     #: The elementwise law ``law(x, c, e, model, gains) -> (u, rates)`` (a static
     #: method), or ``None`` for a controller that overrides :meth:`torque`.
     law = None
+    #: Whether the law is analytic in its arguments (arithmetic and ufuncs such as
+    #: ``np.sin``), so that the stability analysis may differentiate it by a complex
+    #: step (exact to rounding). ``False`` (a law with ``abs``, ``min``, ``max`` or
+    #: comparisons): central differences, about 1e-10 relative.
+    complex_step = True
 
     def resolve(self, n_agents: int, n_joints: int) -> dict[str, np.ndarray]:
         """Gains as arrays of shape ``(N, n)``, validated: the attributes named in

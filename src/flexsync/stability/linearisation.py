@@ -3,6 +3,7 @@ step on the one description of the dynamics)."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass
 
@@ -23,6 +24,10 @@ ROW_NAMES = ("q1", "dq1", "q2", "dq2", "sigma")
 Q1, V1, Q2, V2, SIG = range(5)
 #: Complex step: Jacobian = Im f(x + i h e_k) / h, exact to rounding for h this small.
 _H = 1e-30
+#: Central differences (a user's law that is not complex-step safe): the step relative
+#: to ``1 + max |x|``; truncation ``h^2 f^(3) / 6`` and rounding ``eps f / h`` both about
+#: 1e-10 relative at the scales of these robots.
+_FD_STEP = 1e-5
 _EQUILIBRIUM_TOL = 1e-10
 
 
@@ -46,6 +51,9 @@ class _Reduction:
         # A user's law keeps all its states; the paper's (zeta, z) enter through sigma.
         self.custom = cl.custom is not None
         self.two_state = self.n_states == 2 and not self.custom
+        # a user's law may not be analytic (abs, min, max): then central differences
+        self.complex_step = not self.custom or bool(getattr(cl.custom[0], "complex_step", True))
+        self.dtype = complex if self.complex_step else float
         self.lam2 = cl.gains[1]
         self.rows = 4 + (self.n_states if self.custom else min(self.n_states, 1))
         self.shape = (cl.n_agents, self.rows, cl.n_joints)
@@ -93,20 +101,35 @@ def _at_rest_received(red: _Reduction, r: np.ndarray) -> np.ndarray:
     return transmitted(red.cl, red.embed(r))[red.cl.senders]
 
 
+def _directional(red: _Reduction, f, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """The derivative of ``f`` at ``x`` along ``dx``: by a complex step (exact to
+    rounding) or, for a user's law that is not complex-step safe, by central
+    differences (about 1e-10 relative)."""
+    if red.complex_step:
+        return f(x + 1j * _H * dx).imag / _H
+    h = _FD_STEP * (1.0 + np.abs(x).max())
+    return (f(x + h * dx) - f(x - h * dx)) / (2.0 * h)
+
+
+def _unit(shape, *index) -> np.ndarray:
+    out = np.zeros(shape)
+    out[index] = 1.0
+    return out
+
+
 def _local_jacobian(red: _Reduction, r: np.ndarray, received: np.ndarray, rows) -> np.ndarray:
     """``d f_i / d r_i[rows]`` with the received jets held: shape (N, 5, n, len(rows), n).
 
-    One complex evaluation per (row, joint) perturbs that entry of every agent at once:
+    One evaluation per (row, joint) perturbs that entry of every agent at once:
     agent ``i``'s derivative depends on its own state and its received jets only.
     """
     n_agents, _, n = red.shape
     out = np.empty((n_agents, red.rows, n, len(rows), n))
-    rec = received.astype(complex)
+    rec = received.astype(red.dtype)
     for a, row in enumerate(rows):
         for j in range(n):
-            rc = r.astype(complex)
-            rc[:, row, j] += 1j * _H
-            out[:, :, :, a, j] = _rhs(red, rc, rec).imag / _H
+            dr = _unit(r.shape, slice(None), row, j)
+            out[:, :, :, a, j] = _directional(red, lambda rc: _rhs(red, rc, rec), r, dr)
     return out
 
 
@@ -114,19 +137,20 @@ def _check_reduction(red: _Reduction, r: np.ndarray, received: np.ndarray) -> No
     """The dropped directions (``s1, s2``, a placeholder controller row, ``z - zeta /
     Lambda_2``) must not feed back."""
     cl = red.cl
-    x = red.embed(r).astype(complex)
-    rec = received.astype(complex)
+    x = red.embed(r)
+    rec = received.astype(red.dtype)
     directions = [cl.n_rows - 2, cl.n_rows - 1] + list(range(red.rows, cl.n_rows - 2))
     if red.two_state:
         directions = [d for d in directions if d != SIG + 1] + [None]
     for row in directions:
-        xc = x.copy()
+        dx = np.zeros(x.shape)
         if row is None:  # zeta -> zeta - Lambda_2 d, z -> z + d leaves sigma unchanged
-            xc[:, SIG] -= 1j * _H * red.lam2
-            xc[:, SIG + 1] += 1j * _H
+            dx[:, SIG] = -red.lam2
+            dx[:, SIG + 1] = 1.0
         else:
-            xc[:, row] += 1j * _H
-        effect = np.abs(red.project(derivatives(cl, xc, rec)[0]).imag / _H).max()
+            dx[:, row] = 1.0
+        change = _directional(red, lambda xc: red.project(derivatives(cl, xc, rec)[0]), x, dx)
+        effect = np.abs(change).max()
         if effect > 1e-8:
             raise RuntimeError(
                 "internal: a state dropped from the linearisation feeds back into the "
@@ -319,19 +343,23 @@ def linearisation(scenario: Scenario, q_c=None, *, checked: bool = True) -> Line
     b = rows * n
     every = tuple(range(rows))
     local = _local_jacobian(red, r, received, every).reshape(n_agents, b, b)
+    if checked and red.custom and red.complex_step:
+        _check_complex_step(red, r, received, local)
     # d f_receiver / d received jet, by colours: channels at the same position within
     # their receiver's list never share a receiver, so they are perturbed together.
     n_edges = cl.senders.shape[0]
     position = np.arange(n_edges) - cl.indptr[cl.receivers]
     d_received = np.empty((n_edges, rows, n, 4, n))
-    base = red.embed(r).astype(complex)
+    base = red.embed(r).astype(red.dtype)
+
+    def rates(rec):
+        return red.project(derivatives(cl, base, rec)[0])
+
     for colour in range(int(position.max(initial=-1)) + 1):
         chosen = position == colour
         for k in range(4):
             for j in range(n):
-                rec = received.astype(complex)
-                rec[chosen, k, j] += 1j * _H
-                df = red.project(derivatives(cl, base, rec)[0]).imag / _H
+                df = _directional(red, rates, received, _unit(received.shape, chosen, k, j))
                 d_received[chosen, :, :, k, j] = df[cl.receivers[chosen]]
     # d jet_i / d r_i
     d_jet = np.empty((n_agents, 4, n, rows, n))
@@ -358,6 +386,24 @@ def linearisation(scenario: Scenario, q_c=None, *, checked: bool = True) -> Line
         name=scenario.name,
     )
     return dataclasses.replace(lin, tangent=_tangent(lin)) if checked else lin
+
+
+def _check_complex_step(red: _Reduction, r, received, local: np.ndarray) -> None:
+    """A user's law must be analytic for the complex step: its local Jacobian against
+    central differences."""
+    differences = copy.copy(red)
+    differences.complex_step, differences.dtype = False, float
+    fd = _local_jacobian(differences, r, received, tuple(range(red.rows))).reshape(local.shape)
+    scale = np.abs(local).max()
+    gap = np.abs(fd - local).max()
+    if gap > 1e-6 * (1.0 + scale):
+        name = type(red.cl.custom[0]).__name__
+        raise ValueError(
+            f"{name}.law is not complex-step safe: its Jacobian by a complex step differs "
+            f"from central differences by {gap:.3g} (largest entry {scale:.3g}). Does it use "
+            "abs, min, max or a comparison? Set complex_step = False on the class: the "
+            "analysis then uses central differences (about 1e-10 relative)"
+        )
 
 
 def _tangent(lin: Linearisation) -> np.ndarray:
