@@ -132,9 +132,9 @@ def test_the_certificate_of_a_user_law_equals_the_builtin_one(kind):
     a = stability.analyse(sc.replace(controller=mine))
     b = stability.analyse(sc.replace(controller=builtin))
     assert a.rate == pytest.approx(b.rate, rel=1e-10)
-    if kind == "paper":  # and it is the rate a long simulation shows
-        run = fs.simulate(sc.replace(controller=mine), t_end=30.0, save_every=10)
-        assert metrics.decay_rate(run) == pytest.approx(a.rate, rel=0.01)
+    # and it is the rate a long simulation shows
+    run = fs.simulate(sc.replace(controller=mine), t_end=60.0, save_every=10)
+    assert metrics.decay_rate(run) == pytest.approx(a.rate, rel=0.01)
 
 
 def test_a_realisation_without_a_unique_equilibrium_is_refused_clearly():
