@@ -324,3 +324,26 @@ def test_a_law_that_is_not_complex_step_safe_is_caught_and_differenced():
     rate = stability.analyse(sc.replace(controller=kinked())).rate
     exact = stability.analyse(sc.replace(controller=fs.MotorPD())).rate
     assert rate == pytest.approx(exact, rel=1e-9)  # measured: 6e-12
+
+
+def test_a_torque_only_controller_has_its_certificate_too():
+    from flexsync._validation import as_agent_joint_array
+
+    class TorquePD(CustomController):
+        packet = "motor"
+
+        def resolve(self, n_agents, n_joints):
+            shape = (n_agents, n_joints)
+            return {
+                g: as_agent_joint_array(v, g, shape=shape) for g, v in (("kp", 1.0), ("kd", 0.5))
+            }
+
+        def torque(self, state, e, model, gains):
+            u = model.gravity_torque(state["q1"]) - gains["kp"] * e[0] - gains["kd"] * state["dq2"]
+            return u, None
+
+    sc = fs.paper_scenario(0.5)
+    rate = stability.analyse(sc.replace(controller=TorquePD())).rate
+    assert rate == pytest.approx(
+        stability.analyse(sc.replace(controller=fs.MotorPD())).rate, rel=1e-10
+    )

@@ -358,18 +358,24 @@ def transmitted_rate(cl: ClosedLoop, x: np.ndarray, dx: np.ndarray) -> np.ndarra
     return np.stack(rate, 1)
 
 
+def _numbers(value) -> np.ndarray:
+    """A float array, or a complex one as given (the complex-step linearisation)."""
+    value = np.asarray(value)
+    return value if np.iscomplexobj(value) else value.astype(float)
+
+
 def _torque_output(ctrl, out, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray | None]:
     """``(u, rates)`` of a custom ``torque``, checked against the shapes it must have."""
     name = f"{type(ctrl).__name__}.torque"
     if not isinstance(out, tuple | list) or len(out) != 2:
         raise TypeError(f"{name} must return (u, rates), got {type(out).__name__}")
-    u = np.asarray(out[0], dtype=float)
+    u = _numbers(out[0])
     if u.shape != shape:
         raise ValueError(f"{name}: u must have shape (agent, joint) = {shape}, got {u.shape}")
     rates = out[1]
     if ctrl.n_states:
         want = (shape[0], ctrl.n_states, shape[1])
-        rates = np.asarray(rates, dtype=float)
+        rates = _numbers(rates)
         if rates.shape != want:
             raise ValueError(
                 f"{name}: rates must have shape (agent, state, joint) = {want}, got {rates.shape}"
