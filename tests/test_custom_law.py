@@ -99,6 +99,20 @@ def test_a_user_law_runs_on_the_adaptive_and_stiff_solvers(solver):
     assert a.stats["n_rhs"] == b.stats["n_rhs"] and np.array_equal(a.q1, b.q1)
 
 
+@pytest.mark.parametrize("solver", ["bs32", "dp54", "ros34pw2"])
+def test_a_law_with_its_own_state_runs_on_the_adaptive_solvers(solver):
+    """The paper's law as a user's law: its steps differ from the built-in's (the
+    built-in also integrates eps1, eps2 for the identity check, and those rows enter
+    the error norm), so the two agree to the tolerance, not bit for bit."""
+    sc = fs.paper_scenario(0.5)
+    mine, builtin = _twins(sc)["paper"]
+    options = dict(t_end=20.0, solver=solver, rtol=1e-8, atol=1e-8)
+    a = fs.simulate(sc.replace(controller=mine), **options)
+    b = fs.simulate(sc.replace(controller=builtin), **options)
+    assert np.abs(a.q1 - b.q1).max() < 1e-6
+    assert metrics.disagreement(a)[-1] < 1e-3
+
+
 def test_a_user_law_runs_over_time_varying_channels():
     sine = [SineDelay(mean=0.5, amplitude=0.2, frequency=0.3)] + [None] * 2
     sc = fs.paper_scenario(0.5, channels=sine)
