@@ -109,7 +109,7 @@ def test_a_law_with_its_own_state_runs_on_the_adaptive_solvers(solver):
     options = dict(t_end=20.0, solver=solver, rtol=1e-8, atol=1e-8)
     a = fs.simulate(sc.replace(controller=mine), **options)
     b = fs.simulate(sc.replace(controller=builtin), **options)
-    assert np.abs(a.q1 - b.q1).max() < 1e-6
+    assert np.abs(a.q1 - b.q1).max() < 1e-8  # measured: 1.8e-10 (bs32, ros34pw2)
     assert metrics.disagreement(a)[-1] < 1e-3
 
 
