@@ -341,6 +341,12 @@ def _drift_text(drift) -> str:
     return f"{worst:.3g} rad/s at the end ({verdict})"
 
 
+def _missing_eps(result, not_recorded: str) -> str:
+    """Why the summary has no control error: not recorded, or a law without one (the
+    baselines and users' laws define no eps)."""
+    return "not defined by this law" if "eps" in result.recorded else not_recorded
+
+
 def _summary_text(s: dict, result, out: Path, written) -> str:
     settle_key = next(k for k in s if k.startswith("settling_time_"))
     pct = settle_key.removeprefix("settling_time_").removesuffix("pct_s")
@@ -369,7 +375,7 @@ def _summary_text(s: dict, result, out: Path, written) -> str:
         ("consensus value", f"{consensus} rad"),
         ("drift", _drift_text(s.get("consensus_drift_rad_s"))),
         ("peak |u|", peak),
-        ("final |eps|", not_recorded if eps is None else f"{eps:.3g}"),
+        ("final |eps|", f"{eps:.3g}" if eps is not None else _missing_eps(result, not_recorded)),
     ]
     width = max(len(k) for k, _ in rows)
     lines = [f"{s['scenario']}: {s['status']}" + ("" if result.ok else f" ({s['message']})")]
