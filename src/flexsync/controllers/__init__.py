@@ -6,7 +6,7 @@ as ``(N, n)`` arrays); its dynamics are elementwise functions of the robot's sta
 of the weighted consensus error of the packets it receives
 (:func:`flexsync.closedloop.closed_loop_dynamics`), shared by the NumPy reference and
 the compiled kernel. User-written controllers subclass
-:class:`~flexsync.controllers.custom.CustomController` (NumPy reference path).
+:class:`~flexsync.controllers.custom.CustomController` and are compiled into every solver.
 """
 
 from flexsync.controllers.baselines import MotorPD, RigidConsensus
