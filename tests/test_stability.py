@@ -457,11 +457,6 @@ def test_no_equilibrium_is_explained():
     np.testing.assert_allclose(run.q1[-1], np.pi, atol=1e-3)
 
 
-def test_arms_are_refused_with_a_clear_error():
-    with pytest.raises(ValueError, match="one-joint model"):
-        stability.analyse(flexsync.arm_scenario())
-
-
 def test_consensus_modes_and_common_motion_carry_no_disagreement():
     # share = |q1 - mean over agents| / |v|: the consensus root moves every link alike
     report = stability.analyse(flexsync.paper_scenario(0.5))
@@ -518,3 +513,17 @@ def test_collocation_on_the_delayed_outputs_has_the_full_collocations_roots():
         full = characteristic_roots(system.to_dense(), degree=degree, refine=False).roots
         gap = np.abs(values[:, None] - full[None, :]).min(axis=1)
         assert gap.max() < 1e-9 * (1 + np.abs(values).max())
+
+
+def test_arms_linearise_through_the_same_code_and_one_link_arms_are_the_one_joint_robots():
+    """The analysis of arms (flexsync.armloop's closed loop, complex steps through the
+    arms' dynamics): n = 1 arms hanging down are Table I's robots, so their spectrum is
+    the one-joint model's."""
+    from test_armloop import arm_of
+
+    sc = flexsync.paper_scenario(0.5)
+    arms = sc.replace(plant=arm_of(sc.plant), model=arm_of(sc.nominal))
+    one_joint, arm = stability.analyse(sc), stability.analyse(arms)
+    # measured: 2e-15 and 2e-14
+    assert arm.rate == pytest.approx(one_joint.rate, rel=1e-12)
+    assert arm.dominant_root == pytest.approx(one_joint.dominant_root, rel=1e-12)

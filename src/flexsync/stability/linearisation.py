@@ -13,6 +13,8 @@ import scipy.optimize
 import scipy.sparse
 import scipy.sparse.linalg
 
+from flexsync.armloop import ArmLoop, arm_derivatives, arm_transmitted
+from flexsync.arms import PlanarArms
 from flexsync.closedloop import ClosedLoop, derivatives, transmitted
 from flexsync.robots import Robots
 from flexsync.scenario import Scenario
@@ -45,16 +47,20 @@ class _Reduction:
     These facts are verified on the Jacobians (:func:`_check_reduction`).
     """
 
-    def __init__(self, cl: ClosedLoop, n_states: int):
+    def __init__(self, cl: ClosedLoop | ArmLoop, n_states: int):
         self.cl = cl
         self.n_states = int(n_states)
+        # the one description of the dynamics of this kind of loop
+        arms = isinstance(cl, ArmLoop)
+        self.derivatives = arm_derivatives if arms else derivatives
+        self.transmitted = arm_transmitted if arms else transmitted
         # A user's law keeps all its states; the paper's (zeta, z) enter through sigma.
-        self.custom = cl.custom is not None
+        self.custom = getattr(cl, "custom", None) is not None
         self.two_state = self.n_states == 2 and not self.custom
         # a user's law may not be analytic (abs, min, max): then central differences
         self.complex_step = not self.custom or bool(getattr(cl.custom[0], "complex_step", True))
         self.dtype = complex if self.complex_step else float
-        self.lam2 = cl.gains[1]
+        self.lam2 = cl.gains["lam2"] if arms else cl.gains[1]
         self.rows = 4 + (self.n_states if self.custom else min(self.n_states, 1))
         self.shape = (cl.n_agents, self.rows, cl.n_joints)
 
@@ -87,18 +93,19 @@ def _equilibrium_rows(rows: int) -> tuple[tuple[int, ...], tuple[int, ...]]:
 
 
 def _reduction(scenario: Scenario) -> _Reduction:
-    cl = ClosedLoop.from_scenario(scenario)
+    kind = ArmLoop if isinstance(scenario.plant, PlanarArms) else ClosedLoop
+    cl = kind.from_scenario(scenario)
     return _Reduction(cl, getattr(scenario.controller, "n_states", cl.n_rows - 6))
 
 
 def _rhs(red: _Reduction, r: np.ndarray, received: np.ndarray) -> np.ndarray:
     """Linear-state derivative at ``r`` with the channels delivering ``received``."""
-    return red.project(derivatives(red.cl, red.embed(r), received)[0])
+    return red.project(red.derivatives(red.cl, red.embed(r), received)[0])
 
 
 def _at_rest_received(red: _Reduction, r: np.ndarray) -> np.ndarray:
     """What the channels deliver when everyone has been at ``r`` for ever."""
-    return transmitted(red.cl, red.embed(r))[red.cl.senders]
+    return red.transmitted(red.cl, red.embed(r))[red.cl.senders]
 
 
 def _directional(red: _Reduction, f, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
@@ -149,7 +156,7 @@ def _check_reduction(red: _Reduction, r: np.ndarray, received: np.ndarray) -> No
             dx[:, SIG + 1] = 1.0
         else:
             dx[:, row] = 1.0
-        change = _directional(red, lambda xc: red.project(derivatives(cl, xc, rec)[0]), x, dx)
+        change = _directional(red, lambda xc: red.project(red.derivatives(cl, xc, rec)[0]), x, dx)
         effect = np.abs(change).max()
         if effect > 1e-8:
             raise RuntimeError(
@@ -319,9 +326,10 @@ def _blocks(data: np.ndarray, brow: np.ndarray, bcol: np.ndarray, nb: int):
 def check_scenario(scenario) -> None:
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
-    if not isinstance(scenario.plant, Robots):
+    if not isinstance(scenario.plant, Robots | PlanarArms):
         raise ValueError(
-            "the stability analysis linearises the one-joint model (flexsync.Robots); "
+            "the stability analysis linearises one-joint robots (flexsync.Robots) and "
+            "planar arms (flexsync.PlanarArms); "
             f"a plant of {type(scenario.plant).__name__} is not covered"
         )
 
@@ -353,7 +361,7 @@ def linearisation(scenario: Scenario, q_c=None, *, checked: bool = True) -> Line
     base = red.embed(r).astype(red.dtype)
 
     def rates(rec):
-        return red.project(derivatives(cl, base, rec)[0])
+        return red.project(red.derivatives(cl, base, rec)[0])
 
     for colour in range(int(position.max(initial=-1)) + 1):
         chosen = position == colour
@@ -367,7 +375,7 @@ def linearisation(scenario: Scenario, q_c=None, *, checked: bool = True) -> Line
         for j in range(n):
             rc = r.astype(complex)
             rc[:, row, j] += 1j * _H
-            d_jet[:, :, :, row, j] = transmitted(cl, red.embed(rc)).imag / _H
+            d_jet[:, :, :, row, j] = red.transmitted(cl, red.embed(rc)).imag / _H
     channel = np.einsum(
         "eab,ebc->eac",
         d_received.reshape(n_edges, b, 4 * n),
