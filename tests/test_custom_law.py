@@ -193,6 +193,7 @@ _EIGHT = dict.fromkeys("abcdefgh", 1.0)
         (_law(gain_names=("kp",), law=lambda x, c, e, m, g: (0.0, ())), AttributeError, "kp"),
         (_law(gain_names=tuple(_EIGHT), law=lambda *a: (0.0, ()), **_EIGHT), ValueError, "7"),
         (_law(law=lambda self, *a: (0.0, ()), static=False), TypeError, "must be a static method"),
+        (_law(law=(lambda k: lambda *a: (k, ()))(1.0)), TypeError, "closes over k"),
     ],
 )
 def test_a_law_is_checked_where_it_is_declared(cls, error, message):

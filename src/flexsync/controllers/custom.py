@@ -133,6 +133,12 @@ def check_law(ctrl: CustomController, gains: dict) -> None:
             f"{name}.law must be a static method law(x, c, e, model, gains) -> (u, rates), "
             f"got {type(law).__name__}"
         )
+    if law.__func__.__closure__:
+        raise TypeError(
+            f"{name}.law closes over {', '.join(law.__func__.__code__.co_freevars)}: a "
+            "compiled law reads plain values only (make them gains, or module-level "
+            "constants, which are compiled in)"
+        )
     if ctrl.n_states > MAX_STATES:
         raise ValueError(
             f"{name}.n_states = {ctrl.n_states}: a compiled law keeps at most {MAX_STATES} "
