@@ -536,15 +536,12 @@ def _custom(spec, shape, problems: Problems, folder: Path):
     except (ImportError, AttributeError, TypeError) as exc:
         problems.add("controller.module", str(exc), related=("controller.name",))
         return None, None
-    extra = spec.model_extra or {}
-    gains = {
-        k: _array(v, shape, f"controller.{k}", problems) if isinstance(v, list) else float(v)
-        for k, v in extra.items()
-    }
-    if any(v is None for v in gains.values()):
+    extra = tuple(spec.model_extra or {})
+    gains = _gains(spec, extra, shape, problems)
+    if gains is None:
         return None, None
     controller = resolved = None
-    with problems.at("controller", tuple(extra)):
+    with problems.at("controller", extra):
         controller = cls(**gains)
         resolved = controller.resolve(*shape)
     return controller, resolved
