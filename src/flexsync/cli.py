@@ -1226,6 +1226,27 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--out", help="output folder (default: results/<file>-compare)")
     cmp_.set_defaults(func=_compare)
 
+    exp = sub.add_parser(
+        "explore",
+        help="an interactive explorer in the browser (needs the explore extra)",
+        parents=[common],
+        description="Serve a page on this machine where the delay, gains, law, network, "
+        "robots, channels and solver can be changed and the run, its disagreement with "
+        "the certified rate, the torques, the characteristic roots, the network and the "
+        "robots are redrawn live. Needs: pip install \"flexsync[explore]\".",
+    )
+    exp.add_argument(
+        "file", nargs="?", help="scenario file to start from (default: the paper experiment)"
+    )
+    exp.add_argument("--port", type=int, default=None, help="TCP port (default: a free one)")
+    exp.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on (default: %(default)s; any other warns: there is no login)",
+    )
+    exp.add_argument("--no-browser", action="store_true", help="do not open a browser")
+    exp.set_defaults(func=_explore)
+
     cch = sub.add_parser(
         "cache",
         help="where the compiled kernels are cached, which are compiled; clear them",
@@ -1238,6 +1259,26 @@ def build_parser() -> argparse.ArgumentParser:
     cch.add_argument("--json", action="store_true", help="print the information as JSON")
     cch.set_defaults(func=_cache)
     return parser
+
+
+# ---------------------------------------------------------------------------
+# explore (issue 22): the app lives in flexsync.explore
+
+
+def _explore(args: argparse.Namespace) -> int:
+    from flexsync import explore
+
+    try:
+        explore.require()
+    except explore.MissingExtra as exc:
+        raise UsageError(str(exc)) from None
+    if args.port is not None and not 0 < args.port < 65536:
+        raise UsageError(f"--port must be in 1..65535, got {args.port}")
+    try:
+        explore.serve(args.file, host=args.host, port=args.port, open_browser=not args.no_browser)
+    except OSError as exc:
+        raise UsageError(str(exc)) from None
+    return EXIT_OK
 
 
 def _announce_compiles() -> None:
