@@ -67,7 +67,8 @@ def open_start(path: str | None, key: str = "file", label: str | None = None) ->
     if path is None:
         return bundled_starts()[0]
     document = files.load_document(path)
-    check(document, source=str(path))
+    _refuse_custom(document, str(path))
+    _check_work(files.load(path), str(path))  # the file's messages, with line numbers
     return Start(key, label or f"{Path(path).name} (opened)", document)
 
 
@@ -104,6 +105,14 @@ def check(document, *, source: str | None = None) -> files.ScenarioRun:
         raise ScenarioFileError(
             [Issue("", f"expected a scenario table, got {type(document).__name__}")], source
         )
+    _refuse_custom(document, source)
+    run = files.from_document(copy.deepcopy(dict(document)), source=None)
+    _check_work(run, source)
+    return run
+
+
+def _refuse_custom(document: Mapping, source: str | None) -> None:
+    """Refuse a custom law before anything reads its module."""
     controller = document.get("controller")
     if isinstance(controller, Mapping) and controller.get("type") == "custom":
         raise ScenarioFileError(
@@ -116,9 +125,6 @@ def check(document, *, source: str | None = None) -> files.ScenarioRun:
             ],
             source,
         )
-    run = files.from_document(copy.deepcopy(dict(document)), source=None)
-    _check_work(run, source)
-    return run
 
 
 def _check_work(run: files.ScenarioRun, source: str | None) -> None:
