@@ -1233,7 +1233,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Serve a page on this machine where the delay, gains, law, network, "
         "robots, channels and solver can be changed and the run, its disagreement with "
         "the certified rate, the torques, the characteristic roots, the network and the "
-        "robots are redrawn live. Needs: pip install \"flexsync[explore]\".",
+        'robots are redrawn live. Needs: pip install "flexsync[explore]".',
     )
     exp.add_argument(
         "file", nargs="?", help="scenario file to start from (default: the paper experiment)"
