@@ -491,13 +491,13 @@ def test_the_default_gain_map_is_centred_on_the_scenarios_gains():
 
 def test_collocation_on_the_delayed_outputs_has_the_full_collocations_roots():
     """The collocation keeps the history of the delayed outputs ``y = C x`` only (two per
-    agent: the link jet spans two directions), size ``m + p N``; its trusted roots are
-    the full collocation's (:mod:`flexsync.spectrum`, size ``m (N + 1)``) within what the
-    degree resolves (at degree 20 the two filters differ beyond it: the reduced one keeps
-    a root at 22.9 rad/s, ``|lam| tau`` = 25, that is 4e-3 off and polishes to a true
-    root)."""
+    agent: the link jet spans two directions), size ``m + p N``; its eigenvalues include
+    the full collocation's trusted ones (:mod:`flexsync.spectrum`, size ``m (N + 1)``),
+    and the roots the analysis keeps from it are those polished."""
+    import scipy.linalg
+
     from flexsync.stability.linearisation import linearisation
-    from flexsync.stability.roots import candidate_roots, collocation_size
+    from flexsync.stability.roots import collocation, collocation_size, rightmost_roots
 
     scenario = flexsync.paper_scenario(0.5, delays=[0.3, 0.7, 1.1])
     system = linearisation(scenario).system()
@@ -509,10 +509,15 @@ def test_collocation_on_the_delayed_outputs_has_the_full_collocations_roots():
         assert np.abs(a - a @ outputs.T @ outputs).max() < 1e-12 * np.abs(a).max()
     assert collocation_size(system, 30) == 15 + 6 * 30
     for degree in (30, 45):
-        values, _ = candidate_roots(system, degree, 30, "dense")
-        full = characteristic_roots(system.to_dense(), degree=degree, refine=False).roots
-        gap = np.abs(values[:, None] - full[None, :]).min(axis=1)
-        assert gap.max() < 1e-9 * (1 + np.abs(values).max())
+        reduced = scipy.linalg.eigvals(collocation(system, degree, outputs).toarray())
+        full = characteristic_roots(system.to_dense(), degree=degree, refine=False).roots[:30]
+        gap = np.abs(full[:, None] - reduced[None, :]).min(axis=1)
+        # measured: 1.2e-12 (degree 30), 2.9e-12 (45); polished: 1.6e-13, 1.4e-13
+        assert gap.max() < 1e-9 * (1 + np.abs(full).max())
+        polished = characteristic_roots(system.to_dense(), degree=degree).roots[:20]
+        kept = rightmost_roots(system, degree, 30, "dense")[0]
+        gap = np.abs(polished[:, None] - kept[None, :]).min(axis=1)
+        assert gap.max() < 1e-11 * (1 + np.abs(polished).max())
 
 
 def test_arms_linearise_through_the_same_code_and_one_link_arms_are_the_one_joint_robots():

@@ -48,7 +48,7 @@ from flexsync.stability.report import _HIDDEN_TOL, analyse_system
 from flexsync.stability.roots import (
     collocation,
     mode_disagreement,
-    polish_roots,
+    trusted_roots,
 )
 from flexsync.stability.scans import _with_gains, as_values, gain_names
 from flexsync.stability.system import SparseDelaySystem
@@ -219,19 +219,10 @@ class _Problem:
             degree = anchor_degree(t, self.omega)
             matrix = collocation(system, degree, system.delayed_outputs)
             values = scipy.linalg.eigvals(matrix.toarray(), check_finite=False)
-        values = values[np.argsort(-values.real)][: 4 * _TRACKED + 8]
-        z, unit, residual = polish_roots(system.to_dense(), values, None)
-        keep, seen = [], []
-        for k in np.argsort(-z.real):
-            close = any(abs(z[k] - r) <= 1e-8 * (1 + abs(r)) for r in seen)
-            if residual[k] > 1e-10 or close or abs(z[k]) < self.zero_tol:
-                continue
-            seen.append(z[k])
-            if self.share(unit[k]) > _HIDDEN_TOL:
-                keep.append(k)
-            if len(keep) == _TRACKED:
-                break
-        return z[keep], unit[keep]
+        z, unit, _ = trusted_roots(system.to_dense(), values, 4 * _TRACKED + 8, distinct=True)
+        shares = np.array([self.share(u) for u in unit])
+        keep = np.flatnonzero((np.abs(z) >= self.zero_tol) & (shares > _HIDDEN_TOL))
+        return z[keep[:_TRACKED]], unit[keep[:_TRACKED]]
 
     def alphas(self, x: np.ndarray):
         """``alpha`` of each case, shape (S, D), and the dominant root's ``(pencil,

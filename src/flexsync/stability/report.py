@@ -21,11 +21,9 @@ from flexsync.stability.roots import (
     DEGREE_RTOL,
     DENSE_MAX,
     SOLVERS,
-    candidate_roots,
     collocation_size,
     mode_disagreement,
-    polish_root,
-    polish_roots,
+    rightmost_roots,
 )
 from flexsync.stability.system import SparseDelaySystem
 
@@ -236,17 +234,7 @@ def check_options(degree, n_roots, zero_tol, settle, solver) -> None:
 
 def _roots(lin, system, degree, n_roots, solver):
     """Polished rightmost roots, their residuals and disagreement shares."""
-    values, vectors = candidate_roots(system, max(degree, 1), n_roots, solver)
-    if system.dim > DENSE_MAX:
-        out = [
-            polish_root(system, complex(lam), None if vectors is None else vectors[:, i])
-            for i, lam in enumerate(values)
-        ]
-        roots = np.array([o[0] for o in out], dtype=complex)
-        unit = [o[1] for o in out]
-        residuals = np.array([o[2] for o in out])
-    else:
-        roots, unit, residuals = polish_roots(system.to_dense(), values, vectors)
+    roots, unit, residuals = rightmost_roots(system, max(degree, 1), n_roots, solver)
     shares = np.array([mode_disagreement(v, lin.shape) for v in unit])
     order = np.lexsort((-roots.imag, -roots.real))
     return roots[order], residuals[order], shares[order]

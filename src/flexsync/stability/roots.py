@@ -34,6 +34,10 @@ DEGREE_RTOL = 1e-6
 _NEWTON_MAXITER = 30
 _NEWTON_TOL = 1e-14
 _NEWTON_MAX_MOVE = 1e-3
+#: A collocation eigenvalue is a root if Newton brings its relative residual below this;
+#: candidates beyond the wanted number polished with each batch.
+_TRUST_RESIDUAL = 1e-10
+_SPURIOUS_MARGIN = 10
 
 
 SOLVERS = ("auto", "dense", "sparse")
@@ -113,9 +117,13 @@ def collocation(system: SparseDelaySystem, degree: int, outputs) -> scipy.sparse
     )
 
 
-def candidate_roots(system: SparseDelaySystem, degree: int, n_roots: int | None, solver: str):
-    """Collocation estimates of the rightmost roots and their ``x(0)`` (``None`` without
-    delays), sorted by real part."""
+def rightmost_roots(system: SparseDelaySystem, degree: int, n_roots: int | None, solver: str):
+    """The rightmost roots from a collocation of ``degree``, polished by Newton:
+    ``(roots, unit vectors (k, m), residuals)``, sorted by real part.
+
+    Dense: the eigenvalues, trusted if Newton makes them roots (:func:`trusted_roots`).
+    Sparse: the ``n_roots`` nearest 0 by shift-invert, trusted if their eigenvectors are
+    exponentials, then polished one by one (:func:`polish_root`)."""
     m, tau = system.dim, system.tau_max
     outputs = system.delayed_outputs if tau > 0 else None
     size = collocation_size(system, degree, outputs)
@@ -126,7 +134,7 @@ def candidate_roots(system: SparseDelaySystem, degree: int, n_roots: int | None,
             system.a0.toarray() + sum(a.toarray() for a in system.matrices)
         )
         values = values[np.lexsort((-values.imag, -values.real))]
-        return values[: n_roots or _DEFAULT_N_ROOTS], None
+        return polish_roots(system.to_dense(), values[: n_roots or _DEFAULT_N_ROOTS], None)
     if solver == "sparse" and n_roots is None:
         raise ValueError(
             f"n_roots must be given for a large system: the collocation matrix has size "
@@ -138,7 +146,8 @@ def candidate_roots(system: SparseDelaySystem, degree: int, n_roots: int | None,
     else:
         matrix = collocation(system, degree, outputs)
     if solver == "dense":
-        values, vectors = scipy.linalg.eig(matrix.toarray(), overwrite_a=True, check_finite=False)
+        values = scipy.linalg.eigvals(matrix.toarray(), overwrite_a=True, check_finite=False)
+        return trusted_roots(system.to_dense(), values, n_roots or _DEFAULT_N_ROOTS)
     else:
         shift = 0.01 / tau if tau > 0 else 1e-3
         start = np.random.default_rng(0).standard_normal(matrix.shape[0])
@@ -152,7 +161,49 @@ def candidate_roots(system: SparseDelaySystem, degree: int, n_roots: int | None,
         trusted = _exponential_mismatch(values, history, theta, scale) <= 1e-3
         values, vectors = values[trusted], vectors[:, trusted]
     order = np.lexsort((-values.imag, -values.real))[: n_roots or _DEFAULT_N_ROOTS]
-    return values[order], vectors[:m, order]
+    out = [polish_root(system, complex(values[i]), vectors[:m, i]) for i in order]
+    return (
+        np.array([o[0] for o in out], dtype=complex),
+        np.array([o[1] for o in out], dtype=complex).reshape(len(out), m),
+        np.array([o[2] for o in out]),
+    )
+
+
+def trusted_roots(
+    system: LinearDelaySystem, values: np.ndarray, n_roots: int, *, distinct: bool = False
+):
+    """The rightmost collocation eigenvalues that Newton turns into roots of ``Delta``:
+    ``(roots, unit vectors (k, m), residuals)``, at most ``n_roots``, by real part.
+
+    Candidates are polished in order of real part, a batch at a time (at most ``2 n_roots +
+    _SPURIOUS_MARGIN`` in all). One whose relative
+    residual stays above ``_TRUST_RESIDUAL`` is spurious (its collocation eigenvector is
+    no exponential) and dropped; so is one that Newton moved (by more than ``1e-6 (1 +
+    |lam|)``) onto a root already found, and with ``distinct`` every repeat. Eigenvalues
+    alone cost a third less than with eigenvectors, and Newton on ``Delta`` (size
+    ``m``) replaces the check of the eigenvectors.
+    """
+    values = values[np.lexsort((-values.imag, -values.real))]
+    roots, units, residuals = [np.empty((0,), complex)], [np.empty((0, system.dim), complex)], []
+    found, start = 0, 0
+    while found < n_roots and start < min(values.size, 2 * n_roots + _SPURIOUS_MARGIN):
+        batch = values[start : start + n_roots + _SPURIOUS_MARGIN]
+        start += batch.size
+        z, unit, residual = polish_roots(system, batch, None)
+        trusted = residual <= _TRUST_RESIDUAL
+        earlier = np.concatenate([*roots, z[trusted]])  # kept so far, then this batch's
+        index = found + np.cumsum(trusted) - trusted  # of each candidate's first successor
+        close = np.abs(z[:, None] - earlier[None, :]) <= 1e-8 * (1.0 + np.abs(z))[:, None]
+        close &= np.arange(earlier.size)[None, :] < index[:, None]
+        moved = np.abs(z - batch) > 1e-6 * (1.0 + np.abs(z))
+        keep = trusted & ~(close.any(axis=1) & (distinct | moved))
+        roots.append(z[keep])
+        units.append(unit[keep])
+        residuals.append(residual[keep])
+        found += int(keep.sum())
+    roots, units, residuals = (np.concatenate(a) for a in (roots, units, [np.empty(0), *residuals]))
+    order = np.lexsort((-roots.imag, -roots.real))[:n_roots]
+    return roots[order], units[order], residuals[order]
 
 
 def _solver(matrix):
@@ -251,17 +302,37 @@ def _stacked_residuals(system: LinearDelaySystem, z: np.ndarray, v: np.ndarray) 
     return np.where(np.isfinite(value), value, np.inf)
 
 
+def _null_vectors(system: LinearDelaySystem, z: np.ndarray) -> np.ndarray:
+    """Approximate null vectors of ``Delta(z_i)``, shape (k, m): two steps of inverse
+    iteration (an SVD where a solve fails; NaN where ``Delta`` overflows)."""
+    delta = _stacked(system, z)[0]
+    start = np.random.default_rng(1).standard_normal(system.dim) + 0j
+    v = np.broadcast_to(start, (z.size, system.dim))
+    with np.errstate(all="ignore"):
+        try:
+            for _ in range(2):
+                v = np.linalg.solve(delta, v[..., None])[..., 0]
+                v = v / np.linalg.norm(v, axis=1, keepdims=True)
+        except np.linalg.LinAlgError:
+            v = np.full((z.size, system.dim), np.nan, complex)
+    bad = ~np.all(np.isfinite(v), axis=1) & np.all(np.isfinite(delta), axis=(1, 2))
+    if bad.any():
+        v = np.array(v)
+        v[bad] = np.linalg.svd(delta[bad])[2][:, -1].conj()
+    return v
+
+
 def polish_roots(system: LinearDelaySystem, values: np.ndarray, vectors: np.ndarray | None):
     """:func:`polish_root` for many roots of a dense system at once (one stacked solve
     per Newton step); returns ``(roots, unit vectors (k, m), residuals)``."""
     z0 = np.asarray(values, complex)
     if vectors is None:
-        v = np.linalg.svd(_stacked(system, z0)[0])[2][:, -1].conj()
+        v = _null_vectors(system, z0)
     else:
         v = np.asarray(vectors, complex).T.copy()
         bad = ~np.all(np.isfinite(v), axis=1) | ~np.any(v, axis=1)
         if bad.any():
-            v[bad] = np.linalg.svd(_stacked(system, z0[bad])[0])[2][:, -1].conj()
+            v[bad] = _null_vectors(system, z0[bad])
     v /= np.linalg.norm(v, axis=1, keepdims=True)
     best = _stacked_residuals(system, z0, v)
     c, z, w = v.copy(), z0.copy(), v.copy()
