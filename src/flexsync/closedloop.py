@@ -16,6 +16,7 @@ history's (:mod:`flexsync.history`; by default the constant ``(q1(0), 0, 0, 0)``
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -209,6 +210,7 @@ class ClosedLoop(LoopShape):
         """Weighted in-degree per agent, shape (N,)."""
         return np.bincount(self.receivers, weights=self.weights, minlength=self.n_agents)
 
+    @functools.cached_property
     def reception(self) -> csr_matrix:
         """Sparse ``(N, E)`` matrix summing weighted channel values into receivers."""
         n_edges = self.senders.shape[0]
@@ -425,7 +427,7 @@ def derivatives(cl: ClosedLoop, x: np.ndarray, received: np.ndarray):
     own = transmitted(cl, x)
     jet = link_jet(q1, v1, q2, v2, D, Bn, Mgln, Kn)
     deg = cl.in_degree[:, None]
-    gather = cl.reception()
+    gather = cl.reception
     e = [deg * own[:, k] - gather @ received[:, k] for k in range(4)]
     ctrl = x[:, PLANT_ROWS:-2]
     if cl.custom is not None and cl.compiled is None:

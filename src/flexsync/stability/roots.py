@@ -86,7 +86,7 @@ def collocation_size(system: SparseDelaySystem, degree: int, outputs=None) -> in
     return system.dim + p * degree
 
 
-def collocation(system: SparseDelaySystem, degree: int, outputs) -> scipy.sparse.csr_array:
+def collocation(system: SparseDelaySystem, degree: int, outputs, *, dense: bool = False):
     """The generator discretised on the history of the delayed outputs ``y = C x`` only.
 
     The scheme of :mod:`flexsync.spectrum` (Chebyshev collocation on ``theta_j = tau_max
@@ -95,26 +95,34 @@ def collocation(system: SparseDelaySystem, degree: int, outputs) -> scipy.sparse
     y(-tau_k)`` (``y(theta_0) = C x(0)``, ``y(-tau_k)`` interpolated), the others
     ``y' = D y``. Its eigenvalues are those of the full collocation less ``m - p`` copies
     of the spectrum of ``D`` with a zero boundary value (spurious ones, far left), as
-    the history of ``(I - C^T C) x`` decouples.
+    the history of ``(I - C^T C) x`` decouples. An ndarray with ``dense``, else a
+    ``scipy.sparse.csr_array``.
     """
     tau = system.tau_max
-    c = outputs
+    if dense:
+        a0, matrices, c = system.a0.toarray(), [a.toarray() for a in system.matrices], outputs
+        c = c.toarray() if scipy.sparse.issparse(c) else c
+        kron, eye, block, zeros = np.kron, np.eye, np.block, np.zeros
+    else:
+        a0, matrices, c = system.a0.copy(), system.matrices, outputs
+
+        def kron(a, b):
+            return scipy.sparse.kron(a, b, format="csr")
+
+        def block(blocks):
+            return scipy.sparse.block_array(blocks, format="csr")
+
+        eye, zeros = scipy.sparse.eye_array, scipy.sparse.csr_array
     p = c.shape[0]
     x, d = _chebyshev(degree)
     d = d * (2.0 / tau)
-    top_left = system.a0.copy()
-    top_right = scipy.sparse.csr_array((system.dim, p * degree))
-    for t, a in zip(system.delays, system.matrices, strict=True):
+    top_left, top_right = a0, zeros((system.dim, p * degree))
+    for t, a in zip(system.delays, matrices, strict=True):
         row = _interpolation_row(x, 1.0 - 2.0 * t / tau)
         row[np.abs(row) < 1e-300] = 0.0
         top_left = top_left + row[0] * a
-        b = scipy.sparse.csr_array(a @ c.T)
-        top_right = top_right + scipy.sparse.kron(row[None, 1:], b, format="csr")
-    bottom_left = scipy.sparse.kron(d[1:, :1], c, format="csr")
-    bottom_right = scipy.sparse.kron(d[1:, 1:], scipy.sparse.eye_array(p), format="csr")
-    return scipy.sparse.block_array(
-        [[top_left, top_right], [bottom_left, bottom_right]], format="csr"
-    )
+        top_right = top_right + kron(row[None, 1:], a @ c.T)
+    return block([[top_left, top_right], [kron(d[1:, :1], c), kron(d[1:, 1:], eye(p))]])
 
 
 def rightmost_roots(system: SparseDelaySystem, degree: int, n_roots: int | None, solver: str):
@@ -141,19 +149,19 @@ def rightmost_roots(system: SparseDelaySystem, degree: int, n_roots: int | None,
             f"{size} (state {m}, degree {degree}), above {DENSE_MAX}; the sparse "
             "shift-invert solver then finds the n_roots roots nearest 0"
         )
+    if solver == "dense":
+        matrix = collocation(system, degree, outputs, dense=True)
+        values = scipy.linalg.eigvals(matrix, overwrite_a=True, check_finite=False)
+        return trusted_roots(system.to_dense(), values, n_roots or _DEFAULT_N_ROOTS)
     if tau == 0:
         matrix = scipy.sparse.csc_array(system.a0 + sum(system.matrices, 0 * system.a0))
     else:
         matrix = collocation(system, degree, outputs)
-    if solver == "dense":
-        values = scipy.linalg.eigvals(matrix.toarray(), overwrite_a=True, check_finite=False)
-        return trusted_roots(system.to_dense(), values, n_roots or _DEFAULT_N_ROOTS)
-    else:
-        shift = 0.01 / tau if tau > 0 else 1e-3
-        start = np.random.default_rng(0).standard_normal(matrix.shape[0])
-        values, vectors = scipy.sparse.linalg.eigs(
-            matrix.tocsc(), k=min(n_roots, matrix.shape[0] - 2), sigma=shift, v0=start
-        )
+    shift = 0.01 / tau if tau > 0 else 1e-3
+    start = np.random.default_rng(0).standard_normal(matrix.shape[0])
+    values, vectors = scipy.sparse.linalg.eigs(
+        matrix.tocsc(), k=min(n_roots, matrix.shape[0] - 2), sigma=shift, v0=start
+    )
     if tau > 0:
         theta = tau * (_chebyshev_points(degree) - 1.0) / 2.0
         history = np.concatenate([outputs @ vectors[:m], vectors[m:]])
