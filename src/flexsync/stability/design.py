@@ -47,6 +47,7 @@ from flexsync.stability.linearisation import _blocks, check_scenario, linearisat
 from flexsync.stability.report import _HIDDEN_TOL, analyse_system
 from flexsync.stability.roots import (
     collocation,
+    dense_eigenvalues,
     mode_disagreement,
     trusted_roots,
 )
@@ -217,8 +218,9 @@ class _Problem:
                 scipy.sparse.csr_array(a0), np.array([t]), (scipy.sparse.csr_array(a1),)
             )
             degree = anchor_degree(t, self.omega)
-            matrix = collocation(system, degree, system.delayed_outputs, dense=True)
-            values = scipy.linalg.eigvals(matrix, overwrite_a=True, check_finite=False)
+            values = dense_eigenvalues(
+                collocation(system, degree, system.delayed_outputs, dense=True)
+            )
         z, unit, _ = trusted_roots(system.to_dense(), values, 4 * _TRACKED + 8, distinct=True)
         shares = np.array([self.share(u) for u in unit])
         keep = np.flatnonzero((np.abs(z) >= self.zero_tol) & (shares > _HIDDEN_TOL))

@@ -3,6 +3,7 @@ polish."""
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 
@@ -11,6 +12,7 @@ import scipy.linalg
 import scipy.optimize
 import scipy.sparse
 import scipy.sparse.linalg
+from threadpoolctl import ThreadpoolController
 
 from flexsync.spectrum import (
     LinearDelaySystem,
@@ -125,6 +127,22 @@ def collocation(system: SparseDelaySystem, degree: int, outputs, *, dense: bool 
     return block([[top_left, top_right], [kron(d[1:, :1], c), kron(d[1:, 1:], eye(p))]])
 
 
+@functools.cache
+def _threadpools() -> ThreadpoolController:
+    return ThreadpoolController()
+
+
+def dense_eigenvalues(matrix: np.ndarray) -> np.ndarray:
+    """Eigenvalues of a dense collocation matrix (overwritten), on one BLAS thread.
+
+    QR on these sizes (up to ``DENSE_MAX``) gains little from a second thread and loses
+    much when the cores are busy (size 1140 on this project's 2-core machine with the
+    other core loaded: 1.1 s on one thread, 4.3 s on two).
+    """
+    with _threadpools().limit(limits=1, user_api="blas"):
+        return scipy.linalg.eigvals(matrix, overwrite_a=True, check_finite=False)
+
+
 def rightmost_roots(system: SparseDelaySystem, degree: int, n_roots: int | None, solver: str):
     """The rightmost roots from a collocation of ``degree``, polished by Newton:
     ``(roots, unit vectors (k, m), residuals)``, sorted by real part.
@@ -150,8 +168,7 @@ def rightmost_roots(system: SparseDelaySystem, degree: int, n_roots: int | None,
             "shift-invert solver then finds the n_roots roots nearest 0"
         )
     if solver == "dense":
-        matrix = collocation(system, degree, outputs, dense=True)
-        values = scipy.linalg.eigvals(matrix, overwrite_a=True, check_finite=False)
+        values = dense_eigenvalues(collocation(system, degree, outputs, dense=True))
         return trusted_roots(system.to_dense(), values, n_roots or _DEFAULT_N_ROOTS)
     if tau == 0:
         matrix = scipy.sparse.csc_array(system.a0 + sum(system.matrices, 0 * system.a0))
