@@ -74,3 +74,25 @@ def test_consensus_drift_by_hand_and_on_the_rigid_baseline():
     assert metrics.consensus_drift(rigid)[0] == pytest.approx(0.0146, rel=0.02)
     assert metrics.drifting(rigid)
     assert not metrics.drifting(fs.simulate(sc, t_end=40.0, save_every=10))
+
+
+def test_decay_modes_recover_the_exponents_of_a_sum_of_damped_modes():
+    """Three robots whose disagreement is two close damped oscillations and a real decay
+    (rates 0.3, 0.35 and 1.2 1/s): the matrix pencil gives each exponent to 1e-9
+    (measured 2e-14), where a line through log(disagreement) gives a blend."""
+    t = np.arange(600) * 0.05
+    exponents = np.array([-0.3 + 2j, -0.35 + 0.5j, -1.2])
+    rng = np.random.default_rng(0)
+    weights = rng.standard_normal((3, 3)) + 1j * rng.standard_normal((3, 3))
+    spread = (np.exp(np.outer(t, exponents)) @ weights).real * 1e-3
+    res = link_result(t, 0.2 + (spread - spread.mean(axis=1, keepdims=True))[:, :, None])
+    modes = metrics.decay_modes(res, after=0.0)
+    want = np.array([-0.3 + 2j, -0.3 - 2j, -0.35 + 0.5j, -0.35 - 0.5j, -1.2])
+    assert modes.size == want.size
+    np.testing.assert_allclose(np.sort_complex(modes), np.sort_complex(want), atol=1e-9)
+    assert abs(metrics.decay_rate(res, after=0.0) - 0.3) > 0.01  # the line blends them
+    uneven = link_result(t**1.01, res.q1)
+    with pytest.raises(ValueError, match="not evenly spaced"):
+        metrics.decay_modes(uneven, after=0.0)
+    with pytest.raises(ValueError, match="10 needed"):
+        metrics.decay_modes(res, window=(1e-20, 1e-19))

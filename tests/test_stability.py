@@ -532,3 +532,23 @@ def test_arms_linearise_through_the_same_code_and_one_link_arms_are_the_one_join
     # measured: 2e-15 and 2e-14
     assert arm.rate == pytest.approx(one_joint.rate, rel=1e-12)
     assert arm.dominant_root == pytest.approx(one_joint.dominant_root, rel=1e-12)
+
+
+def test_the_six_arm_demos_predicted_roots_are_the_simulated_modes():
+    """The six-arm demo (20 % inertia errors, delays 0.1 to 1 s): its two slowest pairs,
+    predicted -0.6757 +- 0.2163i and -0.7069 +- 0.2442i at the simulated consensus,
+    are the modes the matrix pencil finds in 45 s of its simulated disagreement: rates
+    within 1 % (measured 0.18 % and 0.01 %), frequencies within 2 % (0.8 %, 0.05 %). A
+    line through log(disagreement) blends the two (0.689 1/s, 1.9 % off)."""
+    from flexsync import metrics
+
+    sc = flexsync.arm_scenario(model_error=0.2, lam1=1.5)
+    run = flexsync.simulate(sc, t_end=45.0, dt=1e-3, save_every=50)
+    report = stability.analyse(sc, q_c=run.q1[-1].mean(axis=0))
+    predicted = report.roots[report.kind == "visible"]
+    modes = metrics.decay_modes(run)
+    for root in predicted[[0, 2]]:  # the upper root of each pair
+        found = modes[np.argmin(np.abs(modes - root))]
+        assert found.real == pytest.approx(root.real, rel=0.01)
+        assert found.imag == pytest.approx(root.imag, rel=0.02)
+    assert -modes[0].real == pytest.approx(report.rate, rel=0.01)

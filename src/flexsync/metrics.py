@@ -17,6 +17,7 @@ __all__ = [
     "DRIFT_TOL",
     "settling_time",
     "decay_rate",
+    "decay_modes",
     "peak_effort",
     "rms_effort",
     "peak_deflection",
@@ -116,16 +117,84 @@ def decay_rate(result: Result, *, window=(1e-10, 1e-3), after: float = 1.0) -> f
     ValueError
         If fewer than 10 samples lie in the window.
     """
+    span = _window(result, window, after, "decay_rate")
+    return float(-np.polyfit(result.t[span], np.log(disagreement(result)[span]), 1)[0])
+
+
+def _window(result: Result, window, after: float, name: str) -> slice:
+    """The samples from the first to the last after ``after`` [s] whose disagreement lies
+    inside ``window`` [rad] (at least 10)."""
     low, high = (positive_float(v, "window") for v in window)
     d = disagreement(result)
     inside = np.flatnonzero((d > low) & (d < high) & (result.t > after))
     if inside.size < 10:
         raise ValueError(
-            f"metrics.decay_rate: {inside.size} samples after {after:g} s have a disagreement "
+            f"metrics.{name}: {inside.size} samples after {after:g} s have a disagreement "
             f"in the window [{low:g}, {high:g}] rad (10 needed): simulate longer or widen it"
         )
-    span = slice(inside[0], inside[-1] + 1)
-    return float(-np.polyfit(result.t[span], np.log(d[span]), 1)[0])
+    return slice(inside[0], inside[-1] + 1)
+
+
+@_measure
+def decay_modes(
+    result: Result,
+    *,
+    window=(1e-12, 1e-3),
+    after: float = 1.0,
+    rcond: float = 1e-6,
+    max_samples: int = 600,
+) -> np.ndarray:
+    """Exponents ``-rate + i omega`` [1/s] of the damped modes in the link disagreement,
+    slowest first.
+
+    The matrix pencil method (Hua and Sarkar, IEEE Trans. ASSP 38, 1990) on the link
+    disagreements ``q1 - mean over agents`` (every agent and joint a channel) over the
+    samples of :func:`decay_rate`'s window: it separates modes whose rates lie close,
+    where a line through ``log(disagreement)`` gives a blend of them (and of their
+    oscillation). The order is the number of singular values of the Hankel matrix above
+    ``rcond`` times the largest; the window is thinned to at most ``max_samples``
+    samples. Needs samples evenly spaced in time (a fixed-step run, or outputs at fixed
+    times).
+
+    Returns
+    -------
+    ndarray of complex, the exponents sorted by real part, largest first.
+
+    Raises
+    ------
+    ValueError
+        If fewer than 10 samples lie in the window, or the samples are not evenly spaced.
+    """
+    span = _window(result, window, after, "decay_modes")
+    t = result.t[span]
+    step = max(1, -(-t.size // int(max_samples)))
+    t = t[::step]
+    gaps = np.diff(t)
+    if not np.allclose(gaps, gaps[0], rtol=1e-9, atol=0.0):
+        raise ValueError(
+            "metrics.decay_modes: the samples in the window are not evenly spaced in time "
+            f"(steps from {gaps.min():g} to {gaps.max():g} s)"
+        )
+    q1 = result.q1[span][::step]
+    spread = (q1 - q1.mean(axis=1, keepdims=True)).reshape(t.size, -1)
+    return _matrix_pencil(spread, float(gaps[0]), rcond=positive_float(rcond, "rcond"))
+
+
+def _matrix_pencil(samples: np.ndarray, dt: float, *, rcond: float = 1e-6) -> np.ndarray:
+    """Exponents ``s_k`` [1/s] of ``samples[j] = sum_k c_k exp(s_k j dt)`` (shape (n,) or
+    (n, channels), ``dt`` [s]), by the matrix pencil of their Hankel matrix, largest
+    real part first (see :func:`decay_modes`)."""
+    y = np.asarray(samples, dtype=float).reshape(len(samples), -1)
+    n = y.shape[0]
+    rows = n - n // 2
+    shifted = np.lib.stride_tricks.sliding_window_view(y, (n // 2, y.shape[1]))[:, 0]
+    hankel = shifted.reshape(shifted.shape[0], -1)
+    u, sv, vt = np.linalg.svd(hankel[:rows], full_matrices=False)
+    order = max(1, int(np.count_nonzero(sv > rcond * sv[0])))
+    pencil = (u[:, :order].T @ hankel[1 : rows + 1] @ vt[:order].T) / sv[:order]
+    with np.errstate(divide="ignore"):
+        exponents = np.log(np.linalg.eigvals(pencil).astype(complex)) / dt
+    return exponents[np.lexsort((-exponents.imag, -exponents.real))]
 
 
 @_measure(needs=("u",))
