@@ -10,7 +10,7 @@ import webbrowser
 
 from flexsync.explore.server import create_app
 from flexsync.explore.service import Service
-from flexsync.explore.setup import open_start
+from flexsync.explore.setup import bundled_starts, open_start
 
 __all__ = ["serve", "listen", "check_host"]
 
@@ -75,7 +75,8 @@ def serve(
     sock = listen(host, port)
     shown = f"[{host}]" if ":" in host else host
     url = f"http://{shown}:{sock.getsockname()[1]}/"
-    threading.Thread(target=service.warm, args=(start.document,), daemon=True).start()
+    others = [s.document for s in bundled_starts() if s.key != start.key]
+    threading.Thread(target=service.warm, args=(start.document, others), daemon=True).start()
     print(f"flexsync explore: {url}  (Ctrl+C to stop)", flush=True)
     if open_browser:
         webbrowser.open(url)

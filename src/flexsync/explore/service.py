@@ -171,16 +171,23 @@ class Service:
                 result.to_csv(path)
             return path.read_bytes(), name
 
-    def warm(self, document) -> None:
-        """Run ``document`` once (compiling the kernels on a first run), then mark the
-        service ready."""
+    def warm(self, document, others=()) -> None:
+        """Run ``document`` and its roots once (compiling the kernels on a first run),
+        mark the service ready, then simulate the ``others`` (the kernels their solvers
+        and channels need; their answers kept for when the page asks)."""
+        log = logging.getLogger(__name__)
         try:
             self.simulate(document, client="warm-up")
             self.roots(document, client="warm-up")
         except Exception:  # the page shows the same problem with the first request
-            logging.getLogger(__name__).exception("warm-up failed")
+            log.exception("warm-up failed")
         finally:
             self.ready.set()
+        for other in others:
+            try:
+                self.simulate(other, client="warm-up")
+            except Exception:
+                log.exception("warm-up failed")
 
 
 def _key(document) -> str:
@@ -215,8 +222,7 @@ def _roots(scenario) -> dict:
         except (ValueError, ArithmeticError, RuntimeError) as exc:
             return {"available": False, "message": f"roots: {exc}"}
     view = roots_view(report, time.perf_counter() - start)
-    view["method"] = (
-        f"{SPARSE_ROOTS} roots nearest 0 (sparse)" if big else "rightmost roots (dense)"
-    )
+    where = "nearest 0 (sparse solver)" if big else "rightmost (dense solver)"
+    view["method"] = f"{view['n_roots']} roots {where}, degree {view['degree']}"
     view["warnings"] = [str(w.message) for w in caught]
     return view

@@ -25,11 +25,17 @@ __all__ = ["Start", "bundled_starts", "open_start", "check", "export_toml", "LIM
 #: points, and the size of a request body [bytes].
 LIMITS = {"agents": 400, "agent_steps": 6e7, "points": 2e5, "body_bytes": 1_000_000}
 
-#: The bundled examples offered as starting points: key -> (file, label).
+#: The bundled examples offered as starting points: key -> (file, label, changes to its
+#: [simulation] table). The ring runs on dp54, which steps it about 10x faster than RK4
+#: at 1 ms, so that a change redraws within a second.
 _BUNDLED = {
-    "paper": ("paper.toml", "Paper, Section V (3 robots, cycle)"),
-    "ring100": ("ring100.toml", "Ring of 100 robots"),
-    "lossy": ("lossy.toml", "Paper robots, sampled lossy channels"),
+    "paper": ("paper.toml", "Paper, Section V (3 robots, cycle)", {}),
+    "ring100": (
+        "ring100.toml",
+        "Ring of 100 robots (dp54, 40 s)",
+        {"solver": "dp54", "t_end": 40.0},
+    ),
+    "lossy": ("lossy.toml", "Paper robots, sampled lossy channels", {}),
 }
 
 
@@ -75,8 +81,9 @@ def open_start(path: str | None, key: str = "file", label: str | None = None) ->
 def bundled_starts() -> list[Start]:
     """The bundled examples the page offers (the paper experiment first)."""
     out = []
-    for key, (file, label) in _BUNDLED.items():
+    for key, (file, label, simulation) in _BUNDLED.items():
         document = files.load_document(_bundled_path(file))
+        document["simulation"].update(simulation)
         check(document, source=file)
         out.append(Start(key, label, document))
     return out

@@ -156,9 +156,12 @@ function renderControls() {
   const doc = S.doc;
   // delay
   const perEdge = typeof doc.delays === "object" && doc.delays !== null;
+  const channels = Boolean(doc.channels);
   document.querySelector(`input[name=delay-mode][value=${perEdge ? "edge" : "all"}]`).checked = true;
-  $("delay-all").hidden = perEdge;
-  $("delay-edges").hidden = !perEdge;
+  $("delay-all").hidden = perEdge || channels;
+  $("delay-edges").hidden = !perEdge || channels;
+  $("delay-mode").hidden = channels;
+  $("delay-note").hidden = !channels;
   if (!perEdge) { $("delay").value = commonDelay(); $("delay-value").value = show(doc.delays ?? 0); }
   renderEdgeDelays();
   // controller
@@ -177,6 +180,7 @@ function renderControls() {
   $("network").value = net.generator && ["cycle", "complete", "star", "path"].includes(net.generator)
     ? net.generator : "edges";
   $("edges-field").hidden = $("network").value !== "edges";
+  $("edges").value = "";
   if (net.edges) {
     $("edges").value = net.edges.map((e, k) => [...e, ...(net.weights ? [net.weights[k]] : [])].join(" ")).join("\n");
   }
@@ -277,7 +281,7 @@ function wireControls() {
       if (radio.value === "edge") {
         const g = S.sim && S.sim.graph;
         S.doc.delays = g
-          ? { per_edge: g.senders.map((s, k) => [s, g.receivers[k], g.delays[k] ?? common]) }
+          ? { per_edge: g.senders.map((s, k) => [s, g.receivers[k], common]) }
           : { per_edge: [] };
       } else {
         S.doc.delays = common;
@@ -327,12 +331,17 @@ function wireControls() {
   });
   $("channels").addEventListener("change", (ev) => {
     const kind = $("channels").value;
+    const common = commonDelay();
     if (kind === "constant") {
       delete S.doc.channels;
+      S.doc.delays = S.memory.delays ?? 0.5;
     } else {
+      if (S.doc.delays !== undefined) S.memory.delays = S.doc.delays;
+      delete S.doc.delays;  // the channels set every channel's delay
       const ch = { kind };
       for (const [key, , , value] of CHANNELS[kind]) ch[key] = value;
-      if (kind === "sine") ch.mean = Math.max(commonDelay(), 0.3);
+      if (kind === "sine") ch.mean = Math.max(common, 0.3);
+      if (kind === "sampled") ch.delay = common;
       S.doc.channels = ch;
       if (S.doc.simulation && S.doc.simulation.solver && !S.doc.simulation.solver.startsWith("rk4")) {
         S.doc.simulation.solver = "rk4";
@@ -369,7 +378,9 @@ function wireControls() {
 
 // ---------------------------------------------------------------- talking to the server
 
-async function post(url, body, kind) {
+// POST a JSON body; the answer as {status, ok, data} (data: parsed JSON, or a Blob with
+// blob = true), or null when a newer request of the same kind aborted it.
+async function post(url, body, kind, blob = false) {
   if (kind) {
     if (S.aborts[kind]) S.aborts[kind].abort();
     S.aborts[kind] = new AbortController();
@@ -379,7 +390,8 @@ async function post(url, body, kind) {
       method: "POST", headers: { "content-type": "application/json" },
       body: JSON.stringify(body), signal: kind ? S.aborts[kind].signal : undefined,
     });
-    return res;
+    const data = blob && res.ok ? await res.blob() : await res.json();
+    return { status: res.status, ok: res.ok, data };
   } catch (e) {
     if (e.name === "AbortError") return null;
     setStatus("failed", `the server does not answer (${e.message})`);
@@ -423,8 +435,7 @@ async function update(t0 = performance.now()) {
   const body = { document: S.doc, client: S.client, seq };
   const res = await post("/api/simulate", body, "sim");
   if (!res || seq !== S.seq) return;
-  const data = await res.json();
-  if (seq !== S.seq) return;
+  const data = res.data;
   if (res.status === 422) { showIssues(data.issues); return; }
   if (res.status === 409) return;
   if (!data.ok) { setStatus("failed", data.error || `error ${res.status}`); return; }
@@ -440,9 +451,8 @@ async function update(t0 = performance.now()) {
   $("latency-sub").textContent = `simulation ${Math.round(entry.server_sim_ms)} ms of it`;
   setStatus("busy", data.status === "success" ? "finding roots…" : data.message);
   const rres = await post("/api/roots", body, "roots");
-  if (!rres || seq !== S.seq) return;
-  const roots = await rres.json();
-  if (seq !== S.seq || rres.status === 409) return;
+  if (!rres || seq !== S.seq || rres.status === 409) return;
+  const roots = rres.data;
   S.roots = roots.ok ? roots : { available: false, message: roots.error || "roots failed" };
   S.rootsFor = seq;
   await Promise.all([drawRoots(), drawDisagreement()]);
@@ -450,7 +460,7 @@ async function update(t0 = performance.now()) {
   entry.roots_ms = performance.now() - t0;
   $("latency-sub").textContent = `sim ${Math.round(entry.server_sim_ms)} ms; roots by ${Math.round(entry.roots_ms)} ms`;
   if (data.status !== "success") setStatus("failed", `diverged: ${data.message}`);
-  else setStatus("ready", `ready: ${data.name}`);
+  else setStatus("ready", `ready: ${describe(S.doc)}`);
 }
 
 function clearIssues() {
@@ -509,17 +519,18 @@ function download(blob, name) {
   setTimeout(() => { URL.revokeObjectURL(a.href); a.remove(); }, 1000);
 }
 async function exportScenario() {
-  const res = await post("/api/export/scenario", { document: S.doc, start: S.startLabel });
+  const doc = { ...S.doc, name: `${S.startLabel}, explored: ${describe(S.doc)}` };
+  const res = await post("/api/export/scenario", { document: doc, start: S.startLabel }, null, true);
   if (!res) return;
-  if (!res.ok) { const d = await res.json(); if (d.issues) showIssues(d.issues); else setStatus("failed", d.error); return; }
-  download(await res.blob(), "scenario.toml");
+  if (!res.ok) { if (res.data.issues) showIssues(res.data.issues); else setStatus("failed", res.data.error); return; }
+  download(res.data, "scenario.toml");
 }
 async function exportData(format) {
   setStatus("busy", `exporting ${format}…`);
-  const res = await post(`/api/export/${format}`, { document: S.doc });
+  const res = await post(`/api/export/${format}`, { document: S.doc }, null, true);
   if (!res) return;
-  if (!res.ok) { const d = await res.json(); setStatus("failed", d.error || "export failed"); return; }
-  download(await res.blob(), format === "netcdf" ? "result.nc" : "result.csv");
+  if (!res.ok) { setStatus("failed", res.data.error || "export failed"); return; }
+  download(res.data, format === "netcdf" ? "result.nc" : "result.csv");
   setStatus("ready", `exported ${format}`);
 }
 function describe(doc) {
@@ -545,7 +556,7 @@ function baseLayout(extra = {}) {
     paper_bgcolor: "#fff", plot_bgcolor: "#fff",
     xaxis: { title: { text: "t [s]", standoff: 6 }, gridcolor: "#edf0f4", zeroline: false, linecolor: "#c9d1dc", ticks: "outside", tickcolor: "#c9d1dc" },
     yaxis: { gridcolor: "#edf0f4", zeroline: false, linecolor: "#c9d1dc", ticks: "outside", tickcolor: "#c9d1dc" },
-    legend: { x: 1, xanchor: "right", y: 1, bgcolor: "rgba(255,255,255,.8)", font: { size: 11 } },
+    legend: { x: 1, xanchor: "right", y: 1, bgcolor: "rgba(255,255,255,.8)", font: { size: 11 }, traceorder: "normal" },
     showlegend: true,
     ...extra,
   };
@@ -589,8 +600,8 @@ function slopeLine(sim, rate) {
   let k = d.length - 1;
   while (k > 0 && !(d[k] > floor)) k--;
   if (!(d[k] > 0)) return null;
-  const ta = t[k], da = d[k];
-  const t0 = Math.max(0, ta - Math.log(3 * sim.initial_disagreement / da) / rate);
+  const ta = t[k], da = 2 * d[k];  // parallel to the curve, just above it
+  const t0 = Math.max(0, ta - Math.log(6 * sim.initial_disagreement / da) / rate);
   const xs = [], ys = [];
   for (let i = 0; i <= 60; i++) {
     const x = t0 + (sim.t_end - t0) * i / 60;
@@ -654,7 +665,8 @@ function drawRoots() {
   const right = vis.length ? Math.max(...vis, 0) : 0;
   const span = Math.max(right - left, 0.2);
   const lay = baseLayout({ shapes, annotations });
-  lay.legend = { ...lay.legend, x: 0, xanchor: "left" };
+  lay.legend = { orientation: "h", x: 0, y: 1.01, yanchor: "bottom", font: { size: 11 } };
+  lay.margin = { ...lay.margin, t: 26 };
   lay.xaxis = { ...lay.xaxis, title: { text: "Re λ [1/s]", standoff: 6 }, zeroline: true, zerolinecolor: "#9aa5b4",
     range: [left - 0.12 * span, right + 0.12 * span] };
   lay.yaxis = { ...lay.yaxis, title: { text: "Im λ [rad/s]" }, zeroline: true, zerolinecolor: "#d5dbe3" };
@@ -726,7 +738,7 @@ function drawRobots() {
   ctx.clearRect(0, 0, w, h);
   const n = f.q1.length;
   const spacing = w / n;
-  const L = Math.min(h * 0.62, spacing * 1.6);
+  const L = Math.min(h * 0.62, spacing * (n <= 6 ? 1.6 : 0.95));
   const top = 26;
   ctx.font = `12px ${FONT}`;
   ctx.textAlign = "center";
@@ -745,7 +757,8 @@ function drawRobots() {
     ctx.beginPath(); ctx.arc(x, y, Math.max(3, Math.min(11, spacing / 7)), 0, 2 * Math.PI); ctx.fill();
     ctx.fillStyle = "#1d2733";
     ctx.beginPath(); ctx.arc(px, top, 3, 0, 2 * Math.PI); ctx.fill();
-    if (n <= 12) ctx.fillText(`${S.sim.robots[i] + 1}: ${(q * 180 / Math.PI).toFixed(1)}°`, px, top - 10);
+    const label = n <= 6 ? `${S.sim.robots[i] + 1}: ${(q * 180 / Math.PI).toFixed(1)}°` : `${S.sim.robots[i] + 1}`;
+    ctx.fillText(label, px, top - 10);
   });
   ctx.fillStyle = "#1d2733"; ctx.fillRect(0, top - 1, w, 2);
   $("anim-time").textContent = `t = ${f.t[k].toFixed(2)} s`;
@@ -787,7 +800,7 @@ function drawCards() {
     rs.className = `sub ${r.stable ? "good" : "bad"}`;
     const [re, im] = r.dominant;
     $("dominant-root").textContent = `${fmt(re, 3)} ${im === 0 ? "" : `± ${fmt(Math.abs(im), 3)}i`}`;
-    $("root-sub").textContent = `${r.n_roots} roots, ${r.method}`;
+    $("root-sub").textContent = r.method;
     $("settling").textContent = r.settling_time === null ? "never" : `${fmt(r.settling_time, 3)} s`;
     $("settling-sub").textContent = "from the rate, near consensus";
   } else {
