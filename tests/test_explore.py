@@ -121,6 +121,25 @@ def test_an_older_request_is_superseded(service):
     service.simulate(_paper_document(simulation={"t_end": 2.0}), client="other", seq=1)
 
 
+def test_status_says_when_kernels_compile():
+    import logging
+
+    logger = logging.getLogger("flexsync.compile")
+    level = logger.level
+    svc = Service()
+    svc.watch_compiles()
+    try:
+        logger.info("compiling the rk4 kernel", extra={"flexsync_compile": "start"})
+        assert svc.status()["compiling"] == (
+            "compiling kernels (first run only): compiling the rk4 kernel"
+        )
+        logger.info("compiled", extra={"flexsync_compile": "done"})
+        assert svc.status()["compiling"] is None
+    finally:
+        logger.removeHandler(svc._compile)
+        logger.setLevel(level)
+
+
 def test_roots_say_where_they_do_not_apply(service):
     document = _paper_document(
         channels={"kind": "sampled", "rate": 50.0, "delay": 0.1}, simulation={"t_end": 1.0}

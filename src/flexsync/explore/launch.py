@@ -71,6 +71,7 @@ def serve(
     start = open_start(path)
     host = check_host(host)
     service = Service()
+    service.watch_compiles()
     app = create_app(start, service)
     sock = listen(host, port)
     shown = f"[{host}]" if ":" in host else host

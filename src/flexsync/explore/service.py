@@ -1,11 +1,11 @@
 """The explorer's work: simulate a setup, find its roots, export its data.
 
-One computation runs at a time (the compiled kernel and the eigenvalue solvers each
-want the cores). Every request carries the page's sequence number; a request that a
-newer one of the same kind (from the same page) has superseded while it waited is
-dropped before it starts (:class:`Superseded`), and one superseded while it ran is
-dropped before its answer is built. A simulation is one compiled call, so a run that
-has started finishes; the page ignores its answer.
+One simulation runs at a time, and one root search, each kind behind its own lock (a
+long root search never holds up the next simulation). Every request carries the page's
+sequence number: a request that a newer one of the same kind (from the same page) has
+superseded while it waited is dropped before it starts (:class:`Superseded`), and one
+superseded while it ran is dropped before its answer is built. A simulation is one
+compiled call, so a run that has started finishes; the page ignores its answer.
 """
 
 from __future__ import annotations
@@ -55,23 +55,29 @@ class Service:
     """Simulations, roots and exports of the page's setups, one at a time."""
 
     def __init__(self):
-        self._work = threading.Lock()
+        self._work = {"simulate": threading.Lock(), "roots": threading.Lock()}
         self._state = threading.Lock()
         self._latest: dict[tuple[str, str], int] = {}
         self._cache: dict[str, OrderedDict] = {"simulate": OrderedDict(), "roots": OrderedDict()}
-        self._busy: tuple[str, float] | None = None
+        self._busy: dict[str, tuple[str, float]] = {}
         self.ready = threading.Event()
         self._compile = _CompileWatch()
+
+    def watch_compiles(self) -> None:
+        """Show kernel compilations in :meth:`status` (listens to the
+        ``flexsync.compile`` logger at level INFO: for the explorer's own process)."""
         logger = logging.getLogger("flexsync.compile")
-        logger.addHandler(self._compile)
-        if logger.level == logging.NOTSET or logger.level > logging.INFO:
+        if self._compile not in logger.handlers:
+            logger.addHandler(self._compile)
+        if logger.getEffectiveLevel() > logging.INFO:
             logger.setLevel(logging.INFO)
 
     # -- bookkeeping ---------------------------------------------------------------
 
     def status(self) -> dict:
         """What the server is doing: warming up, compiling, and the stage that runs."""
-        busy = self._busy
+        running = dict(self._busy)
+        busy = running.get("simulate") or running.get("roots")
         return {
             "ready": self.ready.is_set(),
             "compiling": self._compile.message,
@@ -102,13 +108,13 @@ class Service:
                 cache.popitem(last=False)
         return value
 
-    def _stage(self, name: str, func):
-        with self._work:
-            self._busy = (name, time.monotonic())
+    def _stage(self, kind: str, name: str, func):
+        with self._work[kind]:
+            self._busy[kind] = (name, time.monotonic())
             try:
                 return func()
             finally:
-                self._busy = None
+                del self._busy[kind]
 
     # -- the work ------------------------------------------------------------------
 
@@ -131,7 +137,7 @@ class Service:
                 result = _simulate(run)
                 return result, time.perf_counter() - start
 
-            result, elapsed = self._stage("simulating", go)
+            result, elapsed = self._stage("simulate", "simulating", go)
             self._check_current("simulate", client, seq)
             return simulation_view(result, elapsed)
 
@@ -148,7 +154,7 @@ class Service:
 
         def compute():
             self._check_current("roots", client, seq)
-            view = self._stage("finding roots", lambda: _roots(run.scenario))
+            view = self._stage("roots", "finding roots", lambda: _roots(run.scenario))
             self._check_current("roots", client, seq)
             return view
 
@@ -161,7 +167,9 @@ class Service:
         if fmt not in ("netcdf", "csv"):
             raise ValueError(f'format must be "netcdf" or "csv", got {fmt!r}')
         run = check(document)
-        result = self._stage("exporting", lambda: run.simulate(record=None, throw=False))
+        result = self._stage(
+            "simulate", "exporting", lambda: run.simulate(record=None, throw=False)
+        )
         name = "result.nc" if fmt == "netcdf" else "result.csv"
         with tempfile.TemporaryDirectory(prefix="flexsync-explore-") as tmp:
             path = Path(tmp, name)
