@@ -552,3 +552,20 @@ def test_the_six_arm_demos_predicted_roots_are_the_simulated_modes():
         assert found.real == pytest.approx(root.real, rel=0.01)
         assert found.imag == pytest.approx(root.imag, rel=0.02)
     assert -modes[0].real == pytest.approx(report.rate, rel=0.01)
+
+
+def test_a_filter_only_root_of_arms_is_told_apart():
+    """Arms as one-joint robots: a motor-filter root ``-Lambda_2`` lives in the controller
+    states only (the sigma realisation's filter of one joint of one arm, here set to
+    0.3 1/s); it is the abscissa but not the rate, and the link-visible rate is the
+    demo's."""
+    sc = flexsync.arm_scenario(model_error=0.2, lam1=1.5)
+    lam2 = np.array(sc.controller.lam2)
+    lam2[2, 1] = 0.3
+    slow = sc.replace(controller=dataclasses.replace(sc.controller, lam2=lam2))
+    report = stability.analyse(slow)
+    hidden = report.roots[report.kind == "hidden"]
+    assert hidden.size == 1 and hidden[0] == pytest.approx(-0.3, abs=1e-10)
+    assert report.disagreement_share[report.kind == "hidden"][0] < 1e-12  # measured 3e-16
+    assert report.abscissa == pytest.approx(-0.3, abs=1e-10)
+    assert report.rate == pytest.approx(stability.analyse(sc).rate, rel=1e-12)
