@@ -226,7 +226,8 @@ def _roots(scenario) -> dict:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            report = stability.analyse(scenario, n_roots=SPARSE_ROOTS if big else None)
+            options = {"n_roots": SPARSE_ROOTS, "solver": "sparse"} if big else {}
+            report = stability.analyse(scenario, **options)
         except (ValueError, ArithmeticError, RuntimeError) as exc:
             return {"available": False, "message": f"roots: {exc}"}
     view = roots_view(report, time.perf_counter() - start)
