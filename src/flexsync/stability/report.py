@@ -235,7 +235,7 @@ def check_options(degree, n_roots, zero_tol, settle, solver) -> None:
 def _roots(lin, system, degree, n_roots, solver):
     """Polished rightmost roots, their residuals and disagreement shares."""
     roots, unit, residuals = rightmost_roots(system, max(degree, 1), n_roots, solver)
-    shares = np.array([mode_disagreement(v, lin.shape) for v in unit])
+    shares = mode_disagreement(np.reshape(unit, (len(roots), system.dim)), lin.shape)
     order = np.lexsort((-roots.imag, -roots.real))
     return roots[order], residuals[order], shares[order]
 

@@ -396,7 +396,12 @@ def polish_roots(system: LinearDelaySystem, values: np.ndarray, vectors: np.ndar
     return roots, np.where(keep[:, None], w, v), np.where(keep, residual, best)
 
 
-def mode_disagreement(v: np.ndarray, shape) -> float:
-    """Norm of the link disagreement (q1 less its agent mean) in a unit eigenvector."""
-    q1 = v.reshape(shape)[:, Q1, :]
-    return float(np.linalg.norm(q1 - q1.mean(axis=0)) / np.linalg.norm(v))
+def mode_disagreement(v: np.ndarray, shape) -> float | np.ndarray:
+    """Norm of the link disagreement (q1 less its agent mean) in a unit eigenvector, or
+    in each row of a stack of them (shape (k, m))."""
+    v = np.asarray(v)
+    q1 = v.reshape(v.shape[:-1] + tuple(shape))[..., :, Q1, :]
+    spread = q1 - q1.mean(axis=-2, keepdims=True)
+    share = np.linalg.norm(spread.reshape(v.shape[:-1] + (-1,)), axis=-1)
+    share = share / np.linalg.norm(v, axis=-1)
+    return float(share) if v.ndim == 1 else share
