@@ -250,6 +250,7 @@ def test_controls_switch_law_network_and_pin_b(page, tmp_path):
     assert page.evaluate("window.explore.doc.controller.type") == "pd"
     traces = page.evaluate("document.getElementById('plot-disagreement').data.map(t => t.name)")
     assert any(name.startswith("B: paper P2") for name in traces)
+    _screenshot(page, tmp_path, "explore-ab.png")
     page.select_option("#network", "complete")
     _wait_settled(page)
     assert len(page.evaluate("window.explore.sim.graph.senders")) == 6
