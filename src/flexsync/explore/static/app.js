@@ -4,9 +4,9 @@
 "use strict";
 
 const S = {
-  doc: null, startKey: null, startLabel: "", starts: [], defaults: null,
+  doc: null, startLabel: "", defaults: null,
   client: Math.random().toString(36).slice(2, 12),
-  seq: 0, drawnSeq: -1, rootsSeq: -1, rootsFor: -1, t0: {}, latencies: [],
+  seq: 0, drawnSeq: -1, rootsSeq: -1, rootsFor: -1, latencies: [],
   sim: null, roots: null, B: null, aborts: {}, memory: {}, frame: 0, playing: false,
 };
 window.explore = S;
@@ -428,7 +428,6 @@ function changed(ev) {
 
 async function update(t0 = performance.now()) {
   const seq = ++S.seq;
-  S.t0[seq] = t0;
   if (S.aborts.roots) S.aborts.roots.abort();
   setStatus("busy", "simulating…");
   watchProgress(seq);
@@ -495,9 +494,7 @@ function showIssues(issues) {
 async function loadStart(key) {
   const res = await fetch(`/api/start?key=${encodeURIComponent(key)}`);
   const data = await res.json();
-  S.starts = data.starts;
   S.defaults = data.defaults;
-  S.startKey = data.key;
   S.startLabel = data.label;
   S.doc = data.document;
   S.memory = {};
