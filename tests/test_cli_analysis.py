@@ -111,3 +111,25 @@ def test_comparison_table_says_not_settled_instead_of_nan():
     assert "| pd | success | 0.149 | not settled | 1e-05 | 0.5 | 0.1 | 0.01 |" in text
     assert "| rigid | diverged | - | - |" in text and "nan" not in text
     assert "| rigid (motor) | success | 0.149 | drifting (13.8) | 0.0146 |" in text
+
+
+def test_stability_command_takes_arms_and_tune_refuses_them(tmp_path):
+    """The six-arm demo's certificate from the command line: the rate of
+    ``stability.analyse`` on the file's scenario (0.676 1/s at the mean initial link
+    angles), its chart and figures; the gain design stays one-joint only."""
+    from flexsync import files, stability
+
+    arms = PAPER.parent / "arms.toml"
+    out = tmp_path / "stab"
+    done = run_cli("stability", str(arms), "--delays", "0:1:0.5", "--no-gain-map", "--out",
+                   str(out))  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    summary = json.loads((out / "stability.json").read_text())
+    want = stability.analyse(files.load(arms).scenario)
+    assert summary["report"]["rate_per_s"] == pytest.approx(want.rate, rel=1e-9)
+    assert summary["chart"]["delays_s"] == [0.0, 0.5, 1.0]
+    assert "convergence rate 0.6759 1/s" in done.stdout
+    for stem in ("spectrum", "rate_against_delay"):
+        assert (out / f"{stem}.png").exists()
+    tune = run_cli("tune", str(arms), "--out", str(tmp_path / "tune"))
+    assert tune.returncode == 2 and "one-joint robots only" in tune.stderr

@@ -825,27 +825,36 @@ def _one_joint_only(run, command: str, reason: str) -> None:
 
 
 def _linearised_run(args: argparse.Namespace, command: str):
-    """The one-joint scenario of ``flexsync stability`` or ``tune``, and its output
-    folder (checked)."""
+    """The scenario of ``flexsync stability`` (robots or arms) or ``tune`` (robots), and
+    its output folder (checked)."""
     run = _load(args)
-    _one_joint_only(run, command, "flexsync.stability linearises one-joint robots only")
+    if command == "tune":
+        _one_joint_only(run, command, "the gain design knows one-joint robots only")
     out = Path(args.out or f"results/{Path(args.file).stem}-{command}")
     _check_out_dir(out)
     return run, out
 
 
+#: The delay chart of ``flexsync stability`` by default: for one-joint robots, and for
+#: arms (one analysis of the six-arm demo takes about 4 s: two eigenproblems of size 1140
+#: and 1680).
+_DELAYS, _ARM_DELAYS = "0:5:0.1", "0:2:0.25"
+
+
 def _stability(args: argparse.Namespace) -> int:
     from flexsync import stability
+    from flexsync.files import robot_type
     from flexsync.progress import Stages
 
     run, out = _linearised_run(args, "stability")
     _check_positive(degree=args.degree, n_roots=args.n_roots)
+    delays = args.delays or (_ARM_DELAYS if robot_type(run.scenario) == "arm" else _DELAYS)
     created = not out.exists()
     show = not args.json and sys.stdout.isatty()
     try:
         with Stages(1, enabled=show) as progress:
             paths = stability.stability_report(
-                run.scenario, delays=args.delays, out_dir=out, degree=args.degree,
+                run.scenario, delays=delays, out_dir=out, degree=args.degree,
                 n_roots=args.n_roots, gains=False if args.no_gain_map else None,
                 progress=lambda done, total, what: progress.stage(what, done=done, total=total),
             )  # fmt: skip
@@ -1166,7 +1175,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     stb.add_argument("file", help="scenario file (TOML)")
     stb.add_argument(
-        "--delays", default="0:5:0.1", help="common delays to chart, START:STOP:STEP [s]"
+        "--delays",
+        help="common delays to chart, START:STOP:STEP [s] (default 0:5:0.1; arms 0:2:0.25)",
     )
     stb.add_argument("--degree", type=int, default=None, help="discretisation degree")
     stb.add_argument(
