@@ -135,8 +135,11 @@ def test_slider_redraws_the_numbers_of_simulate_and_stability(page, tmp_path):
     slider = page.locator("#delay")
     slider.fill("1.25")  # sets the value and fires the input event, as a drag does
     _wait_settled(page)
+    from flexsync.explore import setup
+
     scenario = fs.paper_scenario(1.25)
-    result = fs.simulate(scenario, t_end=40.0)
+    settings = setup.check(setup.open_start(None).document).simulation  # dp54 at 1e-10
+    result = fs.simulate(scenario, **settings)
     final = float(metrics.disagreement(result)[-1])
     rate = stability.analyse(scenario).rate
     # the same scenario, the same code, the same machine: the same bits
@@ -178,6 +181,7 @@ def test_latency_from_input_event_to_redraw(page, tmp_path):
         "paper_sim_ms_median": sim_ms,
         "paper_roots_ms_median": roots_ms,
         "paper_server_sim_ms_median": statistics.median(e["server_sim_ms"] for e in paper),
+        "paper_received_ms_median": statistics.median(e["received_ms"] for e in paper),
         "ring100_sim_ms": ring[-1]["sim_ms"],
         "ring100_roots_ms": ring[-1]["roots_ms"],
         "ring100_server_sim_ms": ring[-1]["server_sim_ms"],

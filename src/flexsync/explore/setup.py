@@ -26,10 +26,16 @@ __all__ = ["Start", "bundled_starts", "open_start", "check", "export_toml", "LIM
 LIMITS = {"agents": 400, "agent_steps": 6e7, "points": 2e5, "body_bytes": 1_000_000}
 
 #: The bundled examples offered as starting points: key -> (file, label, changes to its
-#: [simulation] table). The ring runs on dp54, which steps it about 10x faster than RK4
-#: at 1 ms, so that a change redraws within a second.
+#: [simulation] table). They run on dp54 so that a change redraws live: the paper
+#: experiment at rtol = atol = 1e-10 (its disagreement within 3e-6 relative of RK4's
+#: at 1 ms down to 1e-12 rad, in a quarter of the time), an output every 50 ms; the
+#: ring, which dp54 steps about 10x faster than RK4 at 1 ms, at the default tolerance.
 _BUNDLED = {
-    "paper": ("paper.toml", "Paper, Section V (3 robots, cycle)", {}),
+    "paper": (
+        "paper.toml",
+        "Paper, Section V (3 robots, cycle)",
+        {"solver": "dp54", "rtol": 1e-10, "atol": 1e-10, "save_every": 50},
+    ),
     "ring100": (
         "ring100.toml",
         "Ring of 100 robots (dp54, 40 s)",
