@@ -27,8 +27,9 @@ LIMITS = {"agents": 400, "agent_steps": 6e7, "points": 2e5, "body_bytes": 1_000_
 
 #: The bundled examples offered as starting points: key -> (file, label, changes to its
 #: [simulation] table). They run on dp54 so that a change redraws live: the paper
-#: experiment at rtol = atol = 1e-10 (its disagreement within 3e-6 relative of RK4's
-#: at 1 ms down to 1e-12 rad, in a quarter of the time), an output every 50 ms; the
+#: experiment at rtol = atol = 1e-10, an output every 50 ms (for delays 0 to 5 s its
+#: link angles within 4.4e-10 rad of RK4's at 1 ms, its disagreement within 1e-4
+#: relative above 1e-8 rad and 0.5 % above 1e-10 rad; 13 ms instead of 60 ms); the
 #: ring, which dp54 steps about 10x faster than RK4 at 1 ms, at the default tolerance.
 _BUNDLED = {
     "paper": (
