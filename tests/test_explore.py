@@ -8,6 +8,7 @@ import urllib.error
 import urllib.request
 import warnings
 
+import numpy as np
 import pytest
 
 pytest.importorskip("starlette")
@@ -150,6 +151,30 @@ def test_roots_say_where_they_do_not_apply(service):
         "available": False,
         "message": "roots: constant delays only (these channels vary or drop packets)",
     }
+
+
+def test_arms_are_drawn_as_chains_and_get_their_roots(service):
+    """The six-arm start: each arm drawn as its chain of links (base and two link ends,
+    in units of its reach), and its roots those of ``stability.analyse``."""
+    from flexsync import stability
+
+    start = next(s for s in setup.bundled_starts() if s.key == "arms")
+    document = json.loads(json.dumps(start.document))
+    document["simulation"]["t_end"] = 2.0
+    view = service.simulate(document, client="arms", seq=1)
+    points = view["frames"]["points"]
+    assert (len(points), len(points[0][0]), len(points[0][0][0])) == (6, 3, 2)
+    run = setup.check(document)
+    plant, q0 = run.scenario.plant, run.scenario.q1_0
+    for i, frames in enumerate(points):  # at t = 0, by hand: link ends from the base
+        (l1, l2), zero = plant.length[i], plant.zero_angle[i]
+        a1, a2 = zero + q0[i, 0], zero + q0[i, 0] + q0[i, 1]
+        elbow = np.array([l1 * np.cos(a1), l1 * np.sin(a1)])
+        tip = elbow + [l2 * np.cos(a2), l2 * np.sin(a2)]
+        want = np.array([[0.0, 0.0], elbow, tip]) / (l1 + l2)
+        np.testing.assert_allclose(frames[0], want, atol=6e-5)  # sent to 4 decimals
+    roots = service.roots(document, client="arms", seq=1)
+    assert roots["rate"] == pytest.approx(stability.analyse(run.scenario).rate, rel=1e-12)
 
 
 def test_export_data_is_a_result_file_that_reruns(service, tmp_path):

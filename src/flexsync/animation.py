@@ -63,7 +63,9 @@ def frame_indices(t: np.ndarray, fps: float, speed: float) -> np.ndarray:
     return np.unique(np.clip(np.searchsorted(t, frames, side="right") - 1, 0, t.size - 1))
 
 
-def _geometry(result: Result, plant) -> tuple[np.ndarray, np.ndarray]:
+def geometry(result: Result, plant=None) -> tuple[np.ndarray, np.ndarray]:
+    """``(lengths (N, n) [m], zero_angle (N,) [rad])`` of the robots drawn: arms as they
+    are, one-joint robots as pendulums of unit length hanging down."""
     n_agents, n_joints = result.q1.shape[1:]
     plant = plant if plant is not None else getattr(result.scenario, "plant", None)
     if isinstance(plant, PlanarArms):
@@ -122,7 +124,7 @@ def animate(
         raise ValueError(f"path must end in .gif or .mp4, got {str(path)!r}")
     if not mpl_animation.writers.is_available(writers[path.suffix]):
         raise RuntimeError(f"writing {path.suffix} needs {writers[path.suffix]}, not found")
-    lengths, zero = _geometry(result, plant)
+    lengths, zero = geometry(result, plant)
     idx = frame_indices(result.t, fps, speed)
     pts = chain_points(result.q1[idx], lengths, zero)
     motor = chain_points(result.need("q2", "an animation (its motors)")[idx], lengths, zero)

@@ -212,10 +212,7 @@ def _simulate(run):
 
 def _roots(scenario) -> dict:
     from flexsync import stability
-    from flexsync.robots import Robots
 
-    if not isinstance(scenario.plant, Robots):
-        return {"available": False, "message": "roots: one-joint robots only"}
     if scenario.channels is not None:
         return {
             "available": False,

@@ -43,6 +43,7 @@ _BUNDLED = {
         {"solver": "dp54", "t_end": 40.0},
     ),
     "lossy": ("lossy.toml", "Paper robots, sampled lossy channels", {}),
+    "arms": ("arms.toml", "Six two-link arms (20 % inertia errors)", {}),
 }
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from flexsync import metrics
+from flexsync.animation import chain_points, geometry
 
 __all__ = ["simulation_view", "roots_view", "thin", "CURVE_POINTS", "SHOWN_ROBOTS"]
 
@@ -87,13 +88,27 @@ def simulation_view(result, elapsed: float) -> dict:
             "delays": finite(sc.delays),
             "channels": None if sc.channels is None else _channel_names(sc.channels),
         },
-        "frames": {"t": finite(t[frames]), "q1": finite(q1[frames][:, robots].T)},
+        "frames": {
+            "t": finite(t[frames]),
+            "q1": finite(q1[frames][:, robots].T),
+            "points": _chains(result, frames, robots),
+        },
     }
     if sc.n_agents > robots.size:
         view["band_deg"] = [finite(deg.min(axis=1)), finite(deg.max(axis=1))]
         if u is not None:
             view["band_u"] = [finite(u.min(axis=1)), finite(u.max(axis=1))]
     return view
+
+
+def _chains(result, frames: np.ndarray, robots: np.ndarray) -> list:
+    """The drawing of each shown robot at each frame: the ``(x, y)`` of its base and of
+    the end of every link, in units of its reach (a pendulum for a one-joint robot),
+    shape (robots, frames, joints + 1, 2)."""
+    lengths, zero = geometry(result)
+    points = chain_points(result.q1[frames][:, robots], lengths[robots], zero[robots])
+    reach = lengths[robots].sum(axis=1)[None, :, None, None]
+    return finite(np.round(points / reach, 4).transpose(1, 0, 2, 3))
 
 
 def _channel_names(channels) -> list:

@@ -733,29 +733,38 @@ function drawRobots() {
   const ctx = canvas.getContext("2d");
   ctx.scale(dpr, dpr);
   ctx.clearRect(0, 0, w, h);
-  const n = f.q1.length;
+  const n = f.points.length;
   const spacing = w / n;
+  // a robot's reach: the pendulum's length, or an arm's links end to end
   const L = Math.min(h * 0.62, spacing * (n <= 6 ? 1.6 : 0.95));
   const top = 26;
   ctx.font = `12px ${FONT}`;
   ctx.textAlign = "center";
-  f.q1.forEach((series, i) => {
-    const q = series[k];
+  f.points.forEach((frames, i) => {
     const px = spacing * (i + 0.5);
     ctx.strokeStyle = "#e2e8f0"; ctx.setLineDash([3, 4]); ctx.lineWidth = 1;
     ctx.beginPath(); ctx.moveTo(px, top); ctx.lineTo(px, top + L); ctx.stroke();
     ctx.setLineDash([]);
-    if (q === null) return;
-    const x = px + L * Math.sin(q), y = top + L * Math.cos(q);
+    const chain = frames[k];
+    if (!chain || chain.some((p) => p[0] === null || p[1] === null)) return;
+    const xy = chain.map(([x, y]) => [px + L * x, top - L * y]);
     const color = COLORS[i % COLORS.length];
     ctx.strokeStyle = color; ctx.lineWidth = Math.max(2, Math.min(5, spacing / 14));
-    ctx.beginPath(); ctx.moveTo(px, top); ctx.lineTo(x, y); ctx.stroke();
+    ctx.lineJoin = "round";
+    ctx.beginPath(); ctx.moveTo(xy[0][0], xy[0][1]);
+    for (const [x, y] of xy.slice(1)) ctx.lineTo(x, y);
+    ctx.stroke();
     ctx.fillStyle = color;
-    ctx.beginPath(); ctx.arc(x, y, Math.max(3, Math.min(11, spacing / 7)), 0, 2 * Math.PI); ctx.fill();
+    for (const [x, y] of xy.slice(1, -1)) {  // the joints between links
+      ctx.beginPath(); ctx.arc(x, y, Math.max(2, Math.min(5, spacing / 16)), 0, 2 * Math.PI); ctx.fill();
+    }
+    const [ex, ey] = xy[xy.length - 1];
+    ctx.beginPath(); ctx.arc(ex, ey, Math.max(3, Math.min(11, spacing / 7)), 0, 2 * Math.PI); ctx.fill();
     ctx.fillStyle = "#1d2733";
     ctx.beginPath(); ctx.arc(px, top, 3, 0, 2 * Math.PI); ctx.fill();
-    const label = n <= 6 ? `${S.sim.robots[i] + 1}: ${(q * 180 / Math.PI).toFixed(1)}°` : `${S.sim.robots[i] + 1}`;
-    ctx.fillText(label, px, top - 10);
+    const q = f.q1[i][k];
+    const angles = S.sim.n_joints === 1 && q !== null ? `: ${(q * 180 / Math.PI).toFixed(1)}°` : "";
+    ctx.fillText(n <= 6 ? `${S.sim.robots[i] + 1}${angles}` : `${S.sim.robots[i] + 1}`, px, top - 10);
   });
   ctx.fillStyle = "#1d2733"; ctx.fillRect(0, top - 1, w, 2);
   $("anim-time").textContent = `t = ${f.t[k].toFixed(2)} s`;
