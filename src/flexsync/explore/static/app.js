@@ -818,6 +818,12 @@ function drawCards() {
 }
 
 async function drawSim() {
+  const g = S.sim.graph;
+  if ($("network").value === "edges" && !$("edges").value && g) {
+    // a generated network (e.g. a seeded random digraph): show the edges it drew
+    $("edges").value = g.senders.map((s, k) => `${s} ${g.receivers[k]}` +
+      (g.weights.some((w) => w !== 1) ? ` ${g.weights[k]}` : "")).join("\n");
+  }
   $("scrub").max = S.sim.frames.t.length - 1;
   S.frame = Math.min(S.frame, S.sim.frames.t.length - 1);
   $("scrub").value = S.frame;
