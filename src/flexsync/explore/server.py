@@ -175,19 +175,17 @@ def create_app(start: Start, service: Service | None = None) -> Starlette:
     async def api_status(request: Request) -> Response:
         return JSONResponse(service.status())
 
-    @_guarded
-    async def api_simulate(request: Request) -> Response:
-        body = await _body(request)
-        client, seq = _client_seq(body)
-        view = await run_in_threadpool(service.simulate, body["document"], client=client, seq=seq)
-        return JSONResponse({"ok": True, "seq": seq, **view})
+    def api_work(work):
+        """The route of one kind of work of the service on the page's document."""
 
-    @_guarded
-    async def api_roots(request: Request) -> Response:
-        body = await _body(request)
-        client, seq = _client_seq(body)
-        view = await run_in_threadpool(service.roots, body["document"], client=client, seq=seq)
-        return JSONResponse({"ok": True, "seq": seq, **view})
+        @_guarded
+        async def endpoint(request: Request) -> Response:
+            body = await _body(request)
+            client, seq = _client_seq(body)
+            view = await run_in_threadpool(work, body["document"], client=client, seq=seq)
+            return JSONResponse({"ok": True, "seq": seq, **view})
+
+        return endpoint
 
     @_guarded
     async def api_export_scenario(request: Request) -> Response:
@@ -221,8 +219,8 @@ def create_app(start: Start, service: Service | None = None) -> Starlette:
         Route("/static/{name}", static_file),
         Route("/api/start", api_start),
         Route("/api/status", api_status),
-        Route("/api/simulate", api_simulate, methods=["POST"]),
-        Route("/api/roots", api_roots, methods=["POST"]),
+        Route("/api/simulate", api_work(service.simulate), methods=["POST"]),
+        Route("/api/roots", api_work(service.roots), methods=["POST"]),
         Route("/api/export/scenario", api_export_scenario, methods=["POST"]),
         Route("/api/export/{fmt}", api_export_data, methods=["POST"]),
     ]
