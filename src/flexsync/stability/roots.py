@@ -358,7 +358,8 @@ def polish_roots(system: LinearDelaySystem, values: np.ndarray, vectors: np.ndar
         bad = ~np.all(np.isfinite(v), axis=1) | ~np.any(v, axis=1)
         if bad.any():
             v[bad] = _null_vectors(system, z0[bad])
-    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    with np.errstate(all="ignore"):  # NaN where Delta overflows: its residual is inf
+        v /= np.linalg.norm(v, axis=1, keepdims=True)
     best = _stacked_residuals(system, z0, v)
     c, z, w = v.copy(), z0.copy(), v.copy()
     active = np.ones(z.size, bool)
