@@ -55,7 +55,7 @@ def test_tuning_the_paper_network_is_certified_and_confirmed_by_simulation():
     """lam1 and b1 of the paper's network over delays 0, 1.25 and 2.5 s: the tuned worst
     certified rate beats the paper's gains (0.066 1/s at 2.5 s) five times, each rate
     reported is the adaptive analysis', and a simulation started on the dominant mode
-    decays at it (measured within 0.9 %)."""
+    decays at it (the mode found in it by the matrix pencil: measured within 1e-6)."""
     scenario = flexsync.paper_scenario(2.5)
     delays = [0.0, 1.25, 2.5]
     result = flexsync.tune(scenario, gains=("lam1", "b1"), delays=delays)
@@ -67,13 +67,16 @@ def test_tuning_the_paper_network_is_certified_and_confirmed_by_simulation():
     )
     for delay in (0.0, 2.5):
         confirmed = stability.confirm_rate(result.scenario, delay)
-        assert confirmed.fitted == pytest.approx(confirmed.rate, rel=0.02)
+        assert confirmed.fitted == pytest.approx(confirmed.rate, rel=1e-4)
+        assert abs(confirmed.fitted_root.imag) == pytest.approx(abs(confirmed.root.imag), abs=1e-4)
 
 
 @pytest.mark.slow
 def test_tuning_five_gains_over_26_delays():
     """The issue's case: five gains over 0 to 2.5 s in steps of 0.1 s; every reported
-    rate, before and after, confirmed by a simulation started on its dominant mode."""
+    rate, before and after, confirmed by a simulation started on its dominant mode (the
+    mode found in it by the matrix pencil: within 5e-6 at worst over the 52 cases; a line
+    through the log-disagreement was up to 3 % off, by the phase of the oscillation)."""
     scenario = flexsync.paper_scenario(2.5)
     delays = np.round(np.arange(0.0, 2.51, 0.1), 10)
     result = flexsync.tune(scenario, delays=delays)
@@ -82,7 +85,7 @@ def test_tuning_five_gains_over_26_delays():
         for delay, rate in zip(delays, rates, strict=True):
             confirmed = stability.confirm_rate(design, delay)
             assert confirmed.rate == pytest.approx(rate, rel=1e-9)
-            assert confirmed.fitted == pytest.approx(rate, rel=0.02), delay
+            assert confirmed.fitted == pytest.approx(rate, rel=1e-4), delay
 
 
 def test_a_robust_design_takes_the_worst_plant():

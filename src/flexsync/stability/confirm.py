@@ -1,5 +1,5 @@
 """A certified rate confirmed by simulation: the nonlinear closed loop started on the
-dominant mode, and the decay rate fitted to its disagreement."""
+dominant mode, and the mode identified in its disagreement."""
 
 from __future__ import annotations
 
@@ -28,10 +28,14 @@ class Confirmation:
     rate : float
         Certified rate of the disagreement [1/s] (:func:`~flexsync.stability.analyse`).
     fitted : float
-        Decay rate fitted to the simulated disagreement [1/s]
-        (:func:`flexsync.metrics.decay_rate`).
+        Decay rate of the slowest mode in the simulated disagreement [1/s]
+        (``-Re`` of :attr:`fitted_root`).
     root : complex
         The dominant visible root [1/s] the run was started on.
+    fitted_root : complex
+        The slowest mode :func:`flexsync.metrics.decay_modes` finds in the simulated
+        disagreement [1/s] (rate and frequency, whatever the phase of its
+        oscillation).
     t_end : float
         Simulated time [s].
     """
@@ -41,6 +45,7 @@ class Confirmation:
     fitted: float
     root: complex
     t_end: float
+    fitted_root: complex
 
     @property
     def mismatch(self) -> float:
@@ -88,7 +93,10 @@ def confirm_rate(
 ) -> Confirmation:
     """Simulate ``scenario`` with every channel on ``delay``, started on its dominant
     mode (:func:`mode_start`), for ``decades`` decades of decay at the certified rate;
-    fit the decay of the disagreement from 1e-2 of the start to 1e-2 of the end."""
+    identify the slowest mode of the disagreement from 1e-2 of the start to 1e-2 of the
+    end (the matrix pencil of :func:`flexsync.metrics.decay_modes`: a line through the
+    log-disagreement over less than a period of the mode's oscillation would depend
+    on its phase, 3 % off for the paper's network at small delays)."""
     from flexsync import metrics
     from flexsync.simulate import simulate
 
@@ -104,5 +112,5 @@ def confirm_rate(
     run = simulate(started, t_end=t_end, dt=dt, save_every=max(1, round(0.01 / dt)))
     start = metrics.disagreement(run)[0]
     high, low = 1e-2 * start, start * 10.0 ** (-decades + 2)
-    fitted = metrics.decay_rate(run, window=(low, high), after=float(delay))
-    return Confirmation(float(delay), report.rate, fitted, report.dominant_root, t_end)
+    mode = complex(metrics.decay_modes(run, window=(low, high), after=float(delay))[0])
+    return Confirmation(float(delay), report.rate, -mode.real, report.dominant_root, t_end, mode)

@@ -400,8 +400,8 @@ def tune_report(result, out_dir, *, simulation: dict | None = None, progress=Non
     for (key, sc), color in zip(designs.items(), ("C0", "C1"), strict=True):
         run = simulate(sc.replace(delays=t_worst), **settings)
         d = metrics.disagreement(run)
-        try:
-            fitted = metrics.decay_rate(run)
+        try:  # the slowest mode in the disagreement (whatever the phase it oscillates at)
+            fitted = -float(metrics.decay_modes(run)[0].real)
         except ValueError:  # never inside the fitting window
             fitted = float("nan")
         certified = float(np.interp(t_worst, delays, getattr(result, f"rates_{key}")))
