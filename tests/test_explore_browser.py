@@ -28,9 +28,9 @@ CHROMIUM_ARGS = [
     "--disable-background-networking", "--disable-component-update", "--disable-sync",
 ]  # fmt: skip
 #: The latency budgets of issue 22 from the input event to the redrawn simulation plots
-#: [ms]: the paper experiment and the ring of 100. Measured on the shared two-core
-#: machine without a GPU: 185-245 ms and 370-520 ms (medians of 5 runs, up to 290 ms and
-#: 620 ms under extra load; docs/explore.md), so the assertions allow 3x and 2x them:
+#: [ms]: the paper experiment and the ring of 100. Measured on the two-core machine
+#: without a GPU: 120-146 ms and 408-521 ms quiet, 148-172 ms for the paper with the
+#: other core busy (docs/explore.md), so the assertions allow 3x and 2x the budgets:
 #: they catch a page that stops being live, not the last tens of milliseconds.
 PAPER_BUDGET_MS, RING_BUDGET_MS = 150, 1000
 
