@@ -305,6 +305,18 @@ def test_malformed_requests_are_refused(api, raw, status):
     assert _request(api, "/api/status")[0] == 200
 
 
+def test_only_json_bodies_are_read(api):
+    """A form or text/plain post (what another site's page may send unasked) is refused
+    before anything is read."""
+    body = json.dumps({"document": _paper_document(), "seq": 1}).encode()
+    for kind in ("text/plain", "application/x-www-form-urlencoded", "multipart/form-data"):
+        status, answer = _request(api, "/api/simulate", raw=body, headers={"content-type": kind})
+        assert status == 415 and b"application/json" in answer
+    status, _ = _request(api, "/api/simulate", raw=body,
+                         headers={"content-type": "application/json; charset=utf-8"})  # fmt: skip
+    assert status == 200
+
+
 def test_unknown_routes_and_methods(api):
     assert _request(api, "/api/nothing")[0] == 404
     assert _request(api, "/api/simulate", method="GET")[0] == 405

@@ -7,8 +7,9 @@ starting points and the first document; ``GET /api/status`` warm-up and progress
 ``POST /api/export/scenario`` and ``/api/export/{netcdf,csv}`` (``{"document"}``).
 
 Every answer is JSON but the exports; a bad request is a 400 (malformed), 413 (too
-large), 422 (an invalid document: ``issues`` name the fields) or 409 (superseded), and
-an unexpected error a 500 with its message: no request stops the server.
+large), 415 (not ``application/json``), 422 (an invalid document: ``issues`` name the
+fields) or 409 (superseded), and an unexpected error a 500 with its message: no request
+stops the server.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ log = logging.getLogger(__name__)
 
 
 class BadRequest(Exception):
-    """A request that is not what the API takes (status 400 or 413)."""
+    """A request that is not what the API takes (status 400, 413 or 415)."""
 
     def __init__(self, message: str, status: int = 400):
         super().__init__(message)
@@ -56,7 +57,15 @@ def _static_files() -> dict[str, tuple[Path, str]]:
 
 
 async def _body(request: Request) -> dict:
-    """The request's JSON object, within :data:`LIMITS` ``body_bytes``."""
+    """The request's JSON object, within :data:`LIMITS` ``body_bytes``.
+
+    Only ``application/json`` bodies are read: a page of another site can post a form or
+    ``text/plain`` to this address without asking, but not JSON (the browser asks the
+    server first, and this one does not allow other origins).
+    """
+    kind = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if kind != "application/json":
+        raise BadRequest(f"the body must be application/json, got {kind[:60]!r}", 415)
     declared = request.headers.get("content-length")
     if declared is not None and (not declared.isdigit() or int(declared) > LIMITS["body_bytes"]):
         raise BadRequest(f"request body over {LIMITS['body_bytes']} bytes", 413)
