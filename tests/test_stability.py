@@ -569,3 +569,19 @@ def test_a_filter_only_root_of_arms_is_told_apart():
     assert report.disagreement_share[report.kind == "hidden"][0] < 1e-12  # measured 3e-16
     assert report.abscissa == pytest.approx(-0.3, abs=1e-10)
     assert report.rate == pytest.approx(stability.analyse(sc).rate, rel=1e-12)
+
+
+def test_trusted_roots_are_the_same_polished_stacked_or_one_by_one():
+    """A state too large to stack ``Delta`` for every candidate is polished root by root
+    on the sparse system: the same roots (measured 2.5e-14 apart)."""
+    from flexsync.stability import roots
+    from flexsync.stability.linearisation import linearisation
+
+    system = linearisation(flexsync.paper_scenario(0.5, delays=[0.3, 0.7, 1.1])).system()
+    matrix = roots.collocation(system, 30, system.delayed_outputs, dense=True)
+    values = roots.dense_eigenvalues(matrix)
+    stacked = roots.trusted_roots(system.to_dense(), values, 20)
+    one_by_one = roots.trusted_roots(system, values, 20)
+    assert stacked[0].size == one_by_one[0].size == 20
+    np.testing.assert_allclose(one_by_one[0], stacked[0], atol=1e-12)
+    assert max(stacked[2].max(), one_by_one[2].max()) < 1e-14

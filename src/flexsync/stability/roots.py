@@ -169,7 +169,8 @@ def rightmost_roots(system: SparseDelaySystem, degree: int, n_roots: int | None,
         )
     if solver == "dense":
         values = dense_eigenvalues(collocation(system, degree, outputs, dense=True))
-        return trusted_roots(system.to_dense(), values, n_roots or _DEFAULT_N_ROOTS)
+        stacked = system.to_dense() if m <= DENSE_MAX else system
+        return trusted_roots(stacked, values, n_roots or _DEFAULT_N_ROOTS)
     if tau == 0:
         matrix = scipy.sparse.csc_array(system.a0 + sum(system.matrices, 0 * system.a0))
     else:
@@ -195,18 +196,23 @@ def rightmost_roots(system: SparseDelaySystem, degree: int, n_roots: int | None,
 
 
 def trusted_roots(
-    system: LinearDelaySystem, values: np.ndarray, n_roots: int, *, distinct: bool = False
+    system: LinearDelaySystem | SparseDelaySystem,
+    values: np.ndarray,
+    n_roots: int,
+    *,
+    distinct: bool = False,
 ):
     """The rightmost collocation eigenvalues that Newton turns into roots of ``Delta``:
     ``(roots, unit vectors (k, m), residuals)``, at most ``n_roots``, by real part.
 
     Candidates are polished in order of real part, a batch at a time (at most ``2 n_roots +
-    _SPURIOUS_MARGIN`` in all). One whose relative
-    residual stays above ``_TRUST_RESIDUAL`` is spurious (its collocation eigenvector is
-    no exponential) and dropped; so is one that Newton moved (by more than ``1e-6 (1 +
-    |lam|)``) onto a root already found, and with ``distinct`` every repeat. Eigenvalues
-    alone cost a third less than with eigenvectors, and Newton on ``Delta`` (size
-    ``m``) replaces the check of the eigenvectors.
+    _SPURIOUS_MARGIN`` in all). One whose relative residual stays above
+    ``_TRUST_RESIDUAL`` is spurious (its collocation eigenvector is no exponential) and
+    dropped; so is one that Newton moved (by more than ``1e-6 (1 + |lam|)``) onto a root
+    already found, and with ``distinct`` every repeat. Eigenvalues alone cost a third
+    less than with eigenvectors, and Newton on ``Delta`` (size ``m``) replaces the check
+    of the eigenvectors. A dense ``system`` is polished in stacked solves; a sparse one
+    (a state too large to stack ``Delta`` for every candidate) one root at a time.
     """
     values = values[np.lexsort((-values.imag, -values.real))]
     roots, units, residuals = [np.empty((0,), complex)], [np.empty((0, system.dim), complex)], []
@@ -214,7 +220,13 @@ def trusted_roots(
     while found < n_roots and start < min(values.size, 2 * n_roots + _SPURIOUS_MARGIN):
         batch = values[start : start + n_roots + _SPURIOUS_MARGIN]
         start += batch.size
-        z, unit, residual = polish_roots(system, batch, None)
+        if isinstance(system, SparseDelaySystem):
+            out = [polish_root(system, complex(lam), None) for lam in batch]
+            z = np.array([o[0] for o in out], dtype=complex)
+            unit = np.array([o[1] for o in out], dtype=complex).reshape(batch.size, system.dim)
+            residual = np.array([o[2] for o in out])
+        else:
+            z, unit, residual = polish_roots(system, batch, None)
         trusted = residual <= _TRUST_RESIDUAL
         earlier = np.concatenate([*roots, z[trusted]])  # kept so far, then this batch's
         index = found + np.cumsum(trusted) - trusted  # of each candidate's first successor
