@@ -599,9 +599,12 @@ function slopeLine(sim, rate) {
   if (!(d[k] > 0)) return null;
   const ta = t[k], da = 2 * d[k];  // parallel to the curve, just above it
   const t0 = Math.max(0, ta - Math.log(6 * sim.initial_disagreement / da) / rate);
+  // ... and no further down than a decade below the lowest simulated value
+  const lowest = Math.min(...d.filter((v) => v > 0));
+  const t1 = Math.min(sim.t_end, ta + Math.log(10 * da / lowest) / rate);
   const xs = [], ys = [];
   for (let i = 0; i <= 60; i++) {
-    const x = t0 + (sim.t_end - t0) * i / 60;
+    const x = t0 + (t1 - t0) * i / 60;
     xs.push(x); ys.push(da * Math.exp(-rate * (x - ta)));
   }
   return { xs, ys };
