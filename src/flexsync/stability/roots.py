@@ -187,10 +187,20 @@ def rightmost_roots(system: SparseDelaySystem, degree: int, n_roots: int | None,
         trusted = _exponential_mismatch(values, history, theta, scale) <= 1e-3
         values, vectors = values[trusted], vectors[:, trusted]
     order = np.lexsort((-values.imag, -values.real))[: n_roots or _DEFAULT_N_ROOTS]
-    out = [polish_root(system, complex(values[i]), vectors[:m, i]) for i in order]
+    return _polish_each(system, values[order], vectors[:m, order].T)
+
+
+def _polish_each(system, values: np.ndarray, vectors) -> tuple:
+    """:func:`polish_root` of each value (from the matching row of ``vectors``, or from
+    ``Delta``'s null vector where ``vectors`` is ``None``), stacked as
+    :func:`polish_roots` returns them."""
+    out = [
+        polish_root(system, complex(lam), None if vectors is None else vectors[i])
+        for i, lam in enumerate(values)
+    ]
     return (
         np.array([o[0] for o in out], dtype=complex),
-        np.array([o[1] for o in out], dtype=complex).reshape(len(out), m),
+        np.array([o[1] for o in out], dtype=complex).reshape(len(out), system.dim),
         np.array([o[2] for o in out]),
     )
 
@@ -220,13 +230,8 @@ def trusted_roots(
     while found < n_roots and start < min(values.size, 2 * n_roots + _SPURIOUS_MARGIN):
         batch = values[start : start + n_roots + _SPURIOUS_MARGIN]
         start += batch.size
-        if isinstance(system, SparseDelaySystem):
-            out = [polish_root(system, complex(lam), None) for lam in batch]
-            z = np.array([o[0] for o in out], dtype=complex)
-            unit = np.array([o[1] for o in out], dtype=complex).reshape(batch.size, system.dim)
-            residual = np.array([o[2] for o in out])
-        else:
-            z, unit, residual = polish_roots(system, batch, None)
+        sparse = isinstance(system, SparseDelaySystem)
+        z, unit, residual = (_polish_each if sparse else polish_roots)(system, batch, None)
         trusted = residual <= _TRUST_RESIDUAL
         earlier = np.concatenate([*roots, z[trusted]])  # kept so far, then this batch's
         index = found + np.cumsum(trusted) - trusted  # of each candidate's first successor
