@@ -240,6 +240,24 @@ def test_adaptive_degree_finds_a_fast_unstable_root():
     assert motor_speed_growth(scenario, 120.0, 40.0) == pytest.approx(report.abscissa, rel=0.02)
 
 
+@pytest.mark.parametrize("delay", [0.6, 2.5])
+def test_first_two_degrees_on_two_threads_match_one_thread(delay, monkeypatch):
+    """Large collocations solve degrees 30 and 45 at once on two threads; forced onto
+    that path (size threshold 0), the reports are the same as one after the other,
+    also where the adaptive ladder goes on to 68 (the mismatched motor at 0.6 s)."""
+    from flexsync.stability import report as report_module
+
+    scenario = mismatched_motor(delay)
+    one_thread = stability.analyse(scenario)
+    monkeypatch.setattr(report_module, "_CONCURRENT_MIN", 0)
+    system = stability.linearise(scenario, sparse=True)
+    assert report_module._concurrent(system, [30, 45], "auto")
+    two_threads = stability.analyse(scenario)
+    assert two_threads.degree == one_thread.degree == (68 if delay == 0.6 else 45)
+    np.testing.assert_array_equal(two_threads.roots, one_thread.roots)
+    assert two_threads.degree_change == one_thread.degree_change
+
+
 @pytest.mark.slow
 def test_root_beyond_the_adaptive_window_needs_an_explicit_degree():
     """The documented limitation: at 1 s the unstable pair (94 rad/s, |lam| T ~ 94) lies

@@ -4,7 +4,9 @@ rate, frequency and predicted settling; :func:`analyse`."""
 from __future__ import annotations
 
 import math
+import os
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +25,7 @@ from flexsync.stability.roots import (
     SOLVERS,
     collocation_size,
     mode_disagreement,
+    one_blas_thread,
     rightmost_roots,
 )
 from flexsync.stability.system import SparseDelaySystem
@@ -30,6 +33,9 @@ from flexsync.stability.system import SparseDelaySystem
 #: Relative size of the link disagreement in a unit eigenvector below which a mode is
 #: hidden (exactly hidden modes measure ~1e-15, the faintest visible ones ~1e-4).
 _HIDDEN_TOL = 1e-9
+#: Collocation size from which the first two degrees are solved at once (see
+#: :func:`_concurrent`).
+_CONCURRENT_MIN = 500
 
 
 @dataclass(frozen=True, eq=False)
@@ -271,32 +277,55 @@ def _summary(found, zero_tol) -> tuple[float, float]:
     return _rate_of(roots, _classify(roots, shares, zero_tol))[:2]
 
 
+def _ladder(system, degree, solver, adaptive: bool) -> list[int]:
+    """Degrees to try: ``degree``, then factors of 1.5 up to ``DEGREE_CAP`` (on the
+    automatic solver no further than the dense solver goes once it started there); with
+    an explicit degree only the one check above it."""
+    limit = DEGREE_CAP
+    p = system.delayed_outputs.shape[0]
+    if solver == "auto" and collocation_size(system, degree) <= DENSE_MAX and p:
+        limit = min(limit, (DENSE_MAX - system.dim) // p)  # stay on the dense solver
+    ladder = [degree]
+    while (finer := min(int(math.ceil(1.5 * ladder[-1])), limit)) > ladder[-1]:
+        ladder.append(finer)
+    return ladder if adaptive else ladder[:2]
+
+
+def _concurrent(system, degrees, solver) -> bool:
+    """Whether to solve the first two degrees on two threads at once: dense matrices
+    from ``_CONCURRENT_MIN`` on (below it the BLAS calls of two threads contend and
+    nothing is gained; 12 robots with 28 delays: 0.86 s -> 0.56 s)."""
+    sizes = [collocation_size(system, d) for d in degrees]
+    dense = solver == "dense" or (solver == "auto" and max(sizes) <= DENSE_MAX)
+    two_cores = (os.cpu_count() or 1) >= 2
+    return len(sizes) == 2 and dense and min(sizes) >= _CONCURRENT_MIN and two_cores
+
+
 def _spectrum(lin, system, *, degree, n_roots, solver, zero_tol, check_degree, stacklevel):
     """Roots at a fixed or the adaptive degree: ``(roots, residuals, shares, degree, change)``.
 
-    ``degree=None``: degrees 30, 45, 68, ... (factor 1.5, at most ``DEGREE_CAP``, and
-    on the automatic solver no further than the dense solver goes once it started
-    there) until the abscissa and the rate agree to ``DEGREE_RTOL`` between
-    consecutive degrees; the last is kept. An explicit degree is used as it is
-    (``check_degree``: compared with 1.5 times it).
+    ``degree=None``: degrees 30, 45, 68, ... (see :func:`_ladder`) until the abscissa and
+    the rate agree to ``DEGREE_RTOL`` between consecutive degrees; the last is kept. An
+    explicit degree is used as it is (``check_degree``: compared with 1.5 times it).
     """
     if system.tau_max == 0:
         return (*_roots(lin, system, 0, n_roots, solver), 0, float("nan"))
     adaptive = degree is None
-    current_degree = DEFAULT_DEGREE if adaptive else int(degree)
-    current = _roots(lin, system, current_degree, n_roots, solver)
-    change = float("nan")
-    if not (adaptive or check_degree):
-        return (*current, current_degree, change)
-    limit = DEGREE_CAP
-    p = system.delayed_outputs.shape[0]
-    if solver == "auto" and collocation_size(system, current_degree) <= DENSE_MAX and p:
-        limit = min(limit, (DENSE_MAX - system.dim) // p)  # stay on the dense solver
-    while True:
-        finer_degree = min(int(math.ceil(1.5 * current_degree)), limit)
-        if finer_degree <= current_degree:
-            break
-        finer = _roots(lin, system, finer_degree, n_roots, solver)
+    ladder = [DEFAULT_DEGREE if adaptive else int(degree)]
+    if adaptive or check_degree:
+        ladder = _ladder(system, ladder[0], solver, adaptive)
+
+    def solve(d):
+        return _roots(lin, system, d, n_roots, solver)
+
+    if _concurrent(system, ladder[:2], solver):
+        with one_blas_thread(), ThreadPoolExecutor(2) as pool:
+            found = list(pool.map(solve, ladder[:2]))
+    else:
+        found = [solve(ladder[0])]
+    current, current_degree, change = found[0], ladder[0], float("nan")
+    for i, finer_degree in enumerate(ladder[1:], start=1):
+        finer = found[i] if i < len(found) else solve(finer_degree)
         change = _change(_summary(current, zero_tol), _summary(finer, zero_tol))
         compared = (current_degree, finer_degree)
         if not adaptive:

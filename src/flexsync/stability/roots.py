@@ -132,15 +132,21 @@ def _threadpools() -> ThreadpoolController:
     return ThreadpoolController()
 
 
+def one_blas_thread():
+    """Context in which BLAS runs on one thread (see :func:`dense_eigenvalues`)."""
+    return _threadpools().limit(limits=1, user_api="blas")
+
+
 def dense_eigenvalues(matrix: np.ndarray) -> np.ndarray:
-    """Eigenvalues of a dense collocation matrix (overwritten), on one BLAS thread.
+    """Eigenvalues of a dense collocation matrix, on one BLAS thread.
 
     QR on these sizes (up to ``DENSE_MAX``) gains little from a second thread and loses
     much when the cores are busy (size 1140 on this project's 2-core machine with the
-    other core loaded: 1.1 s on one thread, 4.3 s on two).
+    other core loaded: 1.1 s on one thread, 4.3 s on two). NumPy's ``eigvals`` releases
+    the GIL (SciPy's does not), so two matrices can be solved on two threads at once.
     """
-    with _threadpools().limit(limits=1, user_api="blas"):
-        return scipy.linalg.eigvals(matrix, overwrite_a=True, check_finite=False)
+    with one_blas_thread():
+        return np.linalg.eigvals(matrix).astype(complex)
 
 
 def rightmost_roots(system: SparseDelaySystem, degree: int, n_roots: int | None, solver: str):
