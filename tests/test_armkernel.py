@@ -103,8 +103,34 @@ def test_compiled_arms_agree_with_the_reference(n_joints, delays, options):
     assert_agree(compiled, reference)
 
 
-def test_parallel_blocks_give_the_serial_result():
+BASELINES = {
+    "pd": fs.MotorPD(kp=2.0, kd=1.0),
+    "rigid-motor": fs.RigidConsensus(kp=2.0, kd=1.0),
+    "rigid-link": fs.RigidConsensus(measure="link"),
+}
+
+
+@pytest.mark.parametrize("n_joints", [2, 3])
+@pytest.mark.parametrize("law", list(BASELINES))
+def test_compiled_baselines_agree_with_the_reference(law, n_joints):
+    """The baselines on arms: the compiled kernel is the reference to the last bit,
+    states and signals (NaN where the law does not define them)."""
+    sc = network(n_joints, True).replace(controller=BASELINES[law])
+    compiled, reference = both(sc, 0.5, 5e-3)
+    assert compiled[3] == reference[3] == "success"
+    assert np.abs(compiled[2]["u"]).max() > 0.1 and np.abs(compiled[2]["e1"]).max() > 0.05
+    assert np.isnan(compiled[2]["eps1"]).all() and np.isnan(compiled[2]["identity_link"]).all()
+    np.testing.assert_array_equal(compiled[1], reference[1])
+    for name, ref in reference[2].items():
+        np.testing.assert_array_equal(compiled[2][name], ref, err_msg=name)
+    assert tuple(compiled[3:]) == tuple(reference[3:])
+
+
+@pytest.mark.parametrize("law", ["paper", "pd"])
+def test_parallel_blocks_give_the_serial_result(law):
     sc = network(2, True, n_agents=5)
+    if law != "paper":
+        sc = sc.replace(controller=BASELINES[law])
     loop = ArmLoop.from_scenario(sc)
     grid = _grid(sc, 0.3, 5e-3, 3, 1, "rk4")  # past the first releases (0.17, 0.29 s)
     serial = armkernel.integrate(loop, grid, parallel=False)

@@ -95,6 +95,38 @@ def test_one_joint_arm_reproduces_the_one_joint_closed_loop(delay, t_end, overri
     assert np.abs(arm.identity - ref.identity).max() < 1e-11
 
 
+@pytest.mark.parametrize(
+    "controller",
+    [
+        fs.MotorPD(kp=2.0, kd=1.0),
+        fs.RigidConsensus(kp=2.0, kd=1.0),
+        fs.RigidConsensus(measure="link"),
+    ],
+    ids=["pd", "rigid-motor", "rigid-link"],
+)
+def test_one_joint_arm_under_a_baseline_is_the_one_joint_baseline(controller):
+    """The baselines on n = 1 arms (gravity vector of the arm, packets of the law) are
+    the one-joint baselines of Table I's robots, to rounding."""
+    sc = fs.paper_scenario(0.5, proposition=2).replace(controller=controller)
+    arms = sc.replace(plant=arm_of(sc.plant), model=arm_of(sc.nominal))
+    ref, arm = run(sc, 1.1), run(arms, 1.1)
+    assert np.abs(ref.u).max() > 0.1
+    for name in ("q1", "dq1", "q2", "dq2", "u", "e1"):
+        a, b = getattr(arm, name), getattr(ref, name)
+        assert np.abs(a - b).max() < 1e-12 * max(1.0, np.abs(b).max()), name
+
+
+def test_motor_pd_brings_identical_arms_to_consensus():
+    """MotorPD with gravity compensation on six identical arms with delays of 0.1 to
+    1 s: motor angles agree, and with them the links (the same arms hold the same angle
+    against gravity). Measured: 0.58 -> 1.3e-3 rad in 30 s."""
+    sc = fs.arm_scenario(spread=0.0).replace(controller=fs.MotorPD(kp=2.0, kd=1.0))
+    r = fs.simulate(sc, t_end=30.0, dt=5e-4, save_every=100)
+    spread = np.ptp(r.q1, axis=1).max(axis=-1)
+    assert spread[0] > 0.5 and spread[-1] < 2e-3
+    assert np.ptp(r.q2[-1], axis=0).max() < 2e-3
+
+
 # --- closed-loop identity (20) for n = 2, 3 -------------------------------------
 
 # Measured (dt = 1e-3): 1.5e-9 (n = 2) and 2e-10 (n = 3) without delay; with per-edge
@@ -177,8 +209,13 @@ def test_arm_scenarios_are_checked():
         sc.replace(model=robots)
     with pytest.raises(ValueError, match="model has"):
         sc.replace(model=random_arms(np.random.default_rng(0), 3, 3))
-    with pytest.raises(TypeError, match="paper's controller"):
-        sc.replace(controller=fs.RigidConsensus())
+
+    class Zero(fs.controllers.CustomController):
+        def torque(self, state, e, model, gains):
+            return np.zeros_like(state["q1"]), None
+
+    with pytest.raises(TypeError, match="paper's controller and the baselines"):
+        sc.replace(controller=Zero())
 
 
 def test_two_state_realisation_agrees_for_arms():

@@ -266,9 +266,8 @@ def test_arm_tables_have_the_fields_of_planar_arms():
         ({"robots.model.base": "preset"}, "robots.model.base", "needs robots.preset"),
         ({"initial.q1_0[1]": [0.1]}, "initial.q1_0[1]", "expected a list of 2 values"),
         ({"controller.lam2": [[3.0, 3.0, 3.0]]}, "controller.lam2[0]", "got 3"),
-        ({"controller": {"type": "rigid"}}, "controller.type",
-         "run the paper's controller only (flexsync.armloop); got controller.type = \"rigid\""),
-        ({"controller": {"type": "pd", "kp": 2.0}}, "controller.type", "controller only"),
+        ({"controller": {"type": "custom", "module": "x", "name": "Y"}}, "controller.type",
+         'the baselines (flexsync.armloop); got controller.type = "custom"'),
     ],
 )  # fmt: skip
 def test_arm_errors_name_the_field_value_and_rule(changes, path, words):
@@ -300,8 +299,8 @@ ARM_MALFORMED = [
      "unknown key 'inertia'"),
     ("ragged-initial", ("[0.0, 0.2]", "[0.0, 0.2, 0.1]"), "initial.q1_0[1]",
      "expected a list of 2 values"),
-    ("baseline", ('t_end = 0.1', 't_end = 0.1\n[controller]\ntype = "rigid"'), "controller.type",
-     "paper's controller only"),
+    ("custom-law", ('t_end = 0.1', 't_end = 0.1\n[controller]\ntype = "custom"\nmodule = "x"\n'
+                    'name = "Y"'), "controller.type", 'got controller.type = "custom"'),
 ]  # fmt: skip
 
 
@@ -319,7 +318,7 @@ def test_malformed_arm_file_exits_2_with_file_line_and_writes_nothing(
     key = path.split(".")[-1].split("[")[0]
     line = next(i for i, s in enumerate(text.splitlines(), 1) if s.startswith(f"{key} ="))
     if key == "type":  # the controller's, not the robots'
-        line = text.splitlines().index('type = "rigid"') + 1
+        line = text.splitlines().index('type = "custom"') + 1
     out = tmp_path / "out"
     assert cli.main(["run", str(src), "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err

@@ -1,16 +1,26 @@
 """The closed loop of a network of n-joint planar flexible arms (NumPy reference path).
 
 The arm counterpart of :mod:`flexsync.closedloop`: the same state layout, the same
-channels, the same controller (the paper's Proposition 2 law, ``sigma`` or
-``two_state`` realisation), but the plant and the controller's nominal model are
-:class:`~flexsync.arms.PlanarArms` with configuration-dependent ``D(q1)``,
+channels, the same controllers (the paper's Proposition 2 law, ``sigma`` or
+``two_state`` realisation, and the baselines of
+:mod:`flexsync.controllers.baselines`), but the plant and the controller's nominal model
+are :class:`~flexsync.arms.PlanarArms` with configuration-dependent ``D(q1)``,
 ``C(q1, q1')`` and ``G(q1)``. The state of agent ``i`` is an array of shape
 ``(rows, n)``::
 
-    q1, q1', q2, q2', controller states (1 or 2 rows), s1, s2
+    q1, q1', q2, q2', controller states (0, 1 or 2 rows), s1, s2
 
 Each channel delivers the sender's link jet ``(q1, q1', a1n, j1n)`` from its nominal
-model (:func:`arm_transmitted`); before ``t = 0`` the jet is ``(q1(0), 0, 0, 0)``.
+model, or under ``MotorPD`` and ``RigidConsensus(measure="motor")`` its motor angle
+``(q2, q2', 0, 0)`` (:func:`arm_transmitted`); before ``t = 0`` the packet of the
+resting past.
+
+The baselines are Nuño et al.'s P+d law for n-DOF Euler-Lagrange systems, ``u = G(q) -
+Kp sum_r a_ir (q_i - q_r(t - T_ir)) - Kd q_i'`` with the nominal arm's gravity vector:
+``RigidConsensus`` with ``q`` the motor angles (``G`` at the motor angles) or the link
+angles, ``MotorPD`` with the motor angles' errors and damping and ``G`` at the link
+angles. They have no controller states, ``s1, s2`` stay at 0, and the signals the
+paper's law defines (``eps1``, ``eps2``, ``ur``, the identity, ``q2d``) are NaN.
 
 The controller's functions of :mod:`flexsync.controllers.paper`
 (``desired_motor_sigma``, ``desired_motor_two_state``, ``motor_torque``) are
@@ -30,8 +40,8 @@ q2(0)) + u_r(0))`` on the link row and its negative on the motor row, is removed
 
 This module is the NumPy reference path of arms (``solver="rk4-reference"``); the
 compiled RK4 kernel of arms, :mod:`flexsync.solvers.armkernel` (``solver="rk4"``),
-compiles the same functions and agrees with it to the last bit. Arms take constant
-delays; the adaptive solvers and time-varying channels are one-joint only.
+compiles the same functions and agrees with it to the last bit. The compiled kernel
+takes constant delays; the adaptive solvers are one-joint only.
 """
 
 from __future__ import annotations
@@ -45,6 +55,7 @@ from scipy.sparse import csr_matrix
 from flexsync.arms import (
     PlanarArms,
     arm_coriolis_matrix,
+    arm_gravity_torque,
     arm_inertia_matrix,
     arms_jet_rate,
     arms_link_jet,
@@ -52,15 +63,22 @@ from flexsync.arms import (
     arms_reference_torque_jet,
 )
 from flexsync.closedloop import (
+    PAPER,
     PLANT_ROWS,
     Q1,
     Q2,
+    RIGID,
+    RIGID_MOTOR,
     V1,
     V2,
     LoopShape,
+    _gain_slots,
+    law_code,
+    motor_packets,
     shared_arrays,
     with_history,
 )
+from flexsync.controllers.baselines import pd_torque
 from flexsync.controllers.paper import (
     GAIN_NAMES,
     PaperController,
@@ -91,8 +109,11 @@ class ArmLoop(LoopShape):
     ----------
     plant_p, model_p : ndarray, shape (N, L)
         Packed true and nominal arms (:meth:`PlanarArms.pack`, ``L = n^2 + 5 n + 1``).
+    law : int
+        ``closedloop.PAPER``, ``RIGID`` (link-measured), ``RIGID_MOTOR`` or ``MOTOR_PD``.
     gains : dict of ndarray (N, n)
-        ``lam1, lam2, kd1, kd2, b1, b2, c_hat`` per agent and joint.
+        ``lam1, lam2, kd1, kd2, b1, b2, c_hat`` (the paper's law) or ``kp, kd``
+        (the baselines) per agent and joint.
     indptr, senders, receivers, weights, delays : ndarray
         Channels (as in :class:`~flexsync.closedloop.ClosedLoop`), delays [s].
     channels : tuple or None
@@ -109,6 +130,7 @@ class ArmLoop(LoopShape):
 
     plant_p: np.ndarray
     model_p: np.ndarray
+    law: int
     gains: dict
     indptr: np.ndarray
     senders: np.ndarray
@@ -131,11 +153,13 @@ class ArmLoop(LoopShape):
         if not is_arm_scenario(sc):
             raise TypeError(f"ArmLoop needs a PlanarArms plant, got {type(sc.plant).__name__}")
         ctrl = sc.controller
-        if not isinstance(ctrl, PaperController):
+        law = law_code(ctrl)
+        if law < 0:
             raise ValueError(
-                "arm scenarios run the paper's controller (PaperController) only, got "
+                "arm scenarios run the paper's controller and the baselines, got "
                 f"{type(ctrl).__name__}"
             )
+        paper = isinstance(ctrl, PaperController)
         g = sc.graph
         n_edges = g.senders.shape[0]
         gather = csr_matrix(
@@ -145,9 +169,10 @@ class ArmLoop(LoopShape):
         loop = cls(
             plant_p=sc.plant.pack(),
             model_p=sc.nominal.pack(),
-            gains={k: np.array(sc.gains[k], dtype=float) for k in GAIN_NAMES},
-            two_state=ctrl.realisation == "two_state",
-            velocity_damping=ctrl.motor_damping == "velocity",
+            law=law,
+            gains={k: np.array(v, dtype=float) for k, v in sc.gains.items()},
+            two_state=paper and ctrl.realisation == "two_state",
+            velocity_damping=paper and ctrl.motor_damping == "velocity",
             gather=gather,
             in_degree=deg,
             **shared_arrays(sc, ctrl.n_states),
@@ -170,6 +195,14 @@ class ArmLoop(LoopShape):
         return np.stack([diag] + [self._slice(self.model_p, k) for k in (1, 0, 3, 2, 4)])
 
     @property
+    def gain_rows(self) -> np.ndarray:
+        """Gains stacked per agent, shape (N, 7, n): the order of ``GAIN_NAMES``, or
+        ``kp, kd`` first for the baselines."""
+        return np.ascontiguousarray(
+            np.moveaxis(_gain_slots(None, self.gains, self.x0[:, 0].shape), 0, 1)
+        )
+
+    @property
     def stiffness(self) -> np.ndarray:
         """Nominal joint stiffnesses ``K``, shape (N, n) [N m/rad]."""
         return self._slice(self.model_p, 2)
@@ -181,8 +214,11 @@ class ArmLoop(LoopShape):
 
 
 def arm_transmitted(loop: ArmLoop, x: np.ndarray) -> np.ndarray:
-    """The link jets the arms send, ``(q1, q1', a1n, j1n)``, shape (N, 4, n)."""
+    """The packets the arms send, shape (N, 4, n): the link jets ``(q1, q1', a1n,
+    j1n)``, or the motor angles ``(q2, q2', 0, 0)`` (``closedloop.motor_packets``)."""
     q1, v1, q2, v2 = x[:, Q1], x[:, V1], x[:, Q2], x[:, V2]
+    if motor_packets(loop.law):
+        return np.stack([q2, v2, 0.0 * q2, 0.0 * q2], 1)
     a1n, j1n = arms_link_jet(q1, v1, q2, v2, loop.model_p)
     return np.stack([q1, v1, a1n, j1n], 1)
 
@@ -191,6 +227,8 @@ def arm_transmitted_rate(loop: ArmLoop, x: np.ndarray, dx: np.ndarray) -> np.nda
     """Time derivative of :func:`arm_transmitted` along ``x' = dx``, shape (N, 4, n)."""
     q1, v1, q2, v2 = x[:, Q1], x[:, V1], x[:, Q2], x[:, V2]
     a1, a2 = dx[:, V1], dx[:, V2]
+    if motor_packets(loop.law):
+        return np.stack([v2, a2, 0.0 * a2, 0.0 * a2], 1)
     da1n, dj1n = arms_jet_rate(q1, v1, q2, v2, a1, a2, loop.model_p)
     return np.stack([v1, a1, da1n, dj1n], 1)
 
@@ -218,14 +256,16 @@ def arm_derivatives(loop: ArmLoop, x: np.ndarray, received: np.ndarray):
         rows less their constant).
     """
     g = loop.gains
-    lam1, lam2, kd1, kd2, b1, b2, c_hat = (g[k] for k in GAIN_NAMES)
     Pm = loop.model_p
     q1, v1, q2, v2 = x[:, Q1], x[:, V1], x[:, Q2], x[:, V2]
     s1, s2 = x[:, -2], x[:, -1]
-    a1n, j1n = arms_link_jet(q1, v1, q2, v2, Pm)
-    own = (q1, v1, a1n, j1n)
+    own = arm_transmitted(loop, x)
     deg = loop.in_degree[:, None]
-    e0, e1, e2, e3 = (deg * own[k] - loop.gather @ received[:, k] for k in range(4))
+    e0, e1, e2, e3 = (deg * own[:, k] - loop.gather @ received[:, k] for k in range(4))
+    if loop.law != PAPER:
+        return _baseline_derivatives(loop, x, e0)
+    lam1, lam2, kd1, kd2, b1, b2, c_hat = (g[k] for k in GAIN_NAMES)
+    a1n, j1n = own[:, 2], own[:, 3]
     ur, dur, ddur = arms_reference_torque_jet(q1, v1, a1n, j1n, e0, e1, e2, e3, Pm, lam1, kd1, b1)
     Kn, Jn, B2n = loop.stiffness, loop.motor_inertia, loop._slice(Pm, 4)
     ctrl = x[:, PLANT_ROWS:-2]
@@ -265,5 +305,21 @@ def arm_derivatives(loop: ArmLoop, x: np.ndarray, received: np.ndarray):
         identity_link=identity_link,
         identity_motor=identity_motor,
         q2d=q2d,
+    )
+    return dx, signals
+
+
+def _baseline_derivatives(loop: ArmLoop, x: np.ndarray, e0: np.ndarray):
+    """:func:`arm_derivatives` under a baseline law (consensus error ``e0``)."""
+    q1, v1, q2, v2 = x[:, Q1], x[:, V1], x[:, Q2], x[:, V2]
+    measured = q2 if loop.law == RIGID_MOTOR else q1
+    gravity = arm_gravity_torque(measured.T, loop.model_p.T).T
+    u = pd_torque(gravity, v1 if loop.law == RIGID else v2, e0, loop.gains["kp"], loop.gains["kd"])
+    a1, a2 = arms_plant_accelerations(q1, v1, q2, v2, u, loop.plant_p)
+    dx = np.zeros_like(x)
+    dx[:, Q1], dx[:, V1], dx[:, Q2], dx[:, V2] = v1, a1, v2, a2
+    nan = np.full_like(u, np.nan)
+    signals = dict(
+        u=u, e1=e0, eps1=nan, eps2=nan, ur=nan, identity_link=nan, identity_motor=nan, q2d=nan
     )
     return dx, signals

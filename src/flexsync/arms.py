@@ -606,14 +606,21 @@ def arm_coriolis_matrix(q1, v1, p):
 @register_jitable
 def arm_gravity_torque(q1, p):
     """Gravity torques ``G(q1) = dP/dq1``, shape ``(n,)`` [N m]."""
-    n = q1.shape[0]
     work = _work(3, q1)
     _load(work, 2, q1)
-    _absolute(work, 2, p, 0)
-    work[1, n - 1] = p[n * n + n - 1] * np.cos(work[0, n - 1])
-    for a in range(n - 2, -1, -1):
-        work[1, a] = work[1, a + 1] + p[n * n + a] * np.cos(work[0, a])
+    gravity_in(work, 2, 0, 1, p)
     return work[1]
+
+
+@register_jitable
+def gravity_in(w, src, th, dst, p):
+    """Row ``dst`` of ``w`` <- ``G`` [N m] at the joint angles in row ``src`` (row ``th``
+    <- the absolute angles)."""
+    n = w.shape[1]
+    _absolute(w, src, p, th)
+    w[dst, n - 1] = p[n * n + n - 1] * np.cos(w[th, n - 1])
+    for a in range(n - 2, -1, -1):
+        w[dst, a] = w[dst, a + 1] + p[n * n + a] * np.cos(w[th, a])
 
 
 @register_jitable

@@ -956,7 +956,6 @@ def _compare(args: argparse.Namespace) -> int:
     from flexsync import compare
 
     run = _load(args)
-    _one_joint_only(run, "compare", "the baseline controllers do not run planar arms")
     known = compare.default_controllers(run.scenario)
     names = list(known) if args.controllers is None else [
         n.strip() for n in args.controllers.split(",") if n.strip()

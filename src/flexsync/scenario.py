@@ -94,10 +94,10 @@ class Scenario:
         kind = type(self.plant)
         if not isinstance(model, kind):
             raise TypeError(f"model must be a {kind.__name__}, got {type(model).__name__}")
-        if kind is PlanarArms and not isinstance(self.controller, PaperController):
+        if kind is PlanarArms and isinstance(self.controller, CustomController):
             raise TypeError(
-                "arm scenarios (PlanarArms plant) run the paper's controller only, got "
-                f"{type(self.controller).__name__}"
+                "arm scenarios (PlanarArms plant) run the paper's controller and the "
+                "baselines RigidConsensus and MotorPD, got a CustomController"
             )
         shape = (self.plant.n_agents, self.plant.n_joints)
         if (model.n_agents, model.n_joints) != shape:

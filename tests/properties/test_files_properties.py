@@ -234,8 +234,7 @@ def documents(draw):
                 )
             )
         }
-    laws = ["paper"] if robot_form == "arm" else ["paper", "paper", "rigid", "pd"]
-    law = draw(st.sampled_from(laws))  # arms run the paper's controller only
+    law = draw(st.sampled_from(["paper", "paper", "rigid", "pd"]))
     if law == "paper":
         controller = {
             "lam1": draw(per_agent(n, joints, 0.5, 2.0)),

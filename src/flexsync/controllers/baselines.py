@@ -13,6 +13,11 @@
   with gravity compensation, ``u_i = -Kp sum_r a_ir (q2_i - q2_r(t - T_ir))
   - Kv q2_i' + G(q1_i)``. Each robot then transmits its motor angle.
 
+Both extend to n-joint arms as Nuño et al. state P+d for n-DOF Euler-Lagrange systems:
+``q`` a vector, ``G(q)`` the arm's gravity vector (of the nominal model, at the
+motor angles or the link angles as above), the gains per joint
+(:mod:`flexsync.armloop`).
+
 Both are written against the same controller interface as the paper's law (see
 :mod:`flexsync.controllers`): gains resolved per agent and joint, a packet each robot
 sends, and an elementwise torque function of the robot's state and the weighted
@@ -28,7 +33,7 @@ from numba.extending import register_jitable
 
 from flexsync._validation import as_agent_joint_array
 
-__all__ = ["RigidConsensus", "MotorPD", "rigid_torque", "motor_pd_torque"]
+__all__ = ["RigidConsensus", "MotorPD", "pd_torque", "rigid_torque", "motor_pd_torque"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,13 +101,20 @@ class MotorPD(_Baseline):
 
 
 @register_jitable
+def pd_torque(gravity, v, e0, kp, kd):
+    """``u = gravity - kp e - kd v`` [N m]: both baselines, given the gravity torque
+    they compensate, the damped velocity ``v`` and the consensus error ``e``."""
+    return gravity - kp * e0 - kd * v
+
+
+@register_jitable
 def rigid_torque(q, v, e0, Mgln, kp, kd):
     """``u = G(q) - kp e - kd q'`` [N m] for the rigid body's angle ``q`` (``e``: its
     consensus error)."""
-    return Mgln * np.sin(q) - kp * e0 - kd * v
+    return pd_torque(Mgln * np.sin(q), v, e0, kp, kd)
 
 
 @register_jitable
 def motor_pd_torque(q1, v2, e0, Mgln, kp, kd):
     """``u = G(q1) - kp e - kd q2'`` [N m] (``e``: motor consensus error)."""
-    return Mgln * np.sin(q1) - kp * e0 - kd * v2
+    return pd_torque(Mgln * np.sin(q1), v2, e0, kp, kd)

@@ -101,11 +101,11 @@ def resolve(
     ``folder``: where a user's law (``controller.type = "custom"``) is looked for first
     (default: the working directory)."""
     n_agents, n_joints = _sizes(spec, problems)
-    if spec.robots.type == "arm" and spec.controller.type != "paper":
+    if spec.robots.type == "arm" and spec.controller.type == "custom":
         problems.add(
             "controller.type",
-            'arms (robots.type = "arm") run the paper\'s controller only (flexsync.armloop); '
-            f'got controller.type = {json.dumps(spec.controller.type)}; use type = "paper"',
+            'arms (robots.type = "arm") run the paper\'s controller and the baselines '
+            '(flexsync.armloop); got controller.type = "custom"; use "paper", "rigid" or "pd"',
         )
     _check_output(spec.output, problems)
     problems.stop_if_any()

@@ -51,18 +51,22 @@ from flexsync.arms import (
     _IE0,
     _IKD1,
     _ILAM1,
+    _IQ1,
+    _IQ2,
     _IU,
     _inputs,
     arm_coriolis_matrix,
     arm_inertia_matrix,
     arm_jet_rate,
+    gravity_in,
     jet_rate_in,
     link_jet_in,
     plant_accelerations_in,
     reference_torque_jet_in,
     work_rows,
 )
-from flexsync.closedloop import SIGNALS
+from flexsync.closedloop import PAPER, RIGID, RIGID_MOTOR, SIGNALS, motor_packets
+from flexsync.controllers.baselines import pd_torque
 from flexsync.controllers.paper import (
     GAIN_NAMES,
     desired_motor_sigma,
@@ -142,9 +146,9 @@ def _dynamics_block(
     in ``J``), their signals (if ``want_sig``) and history node (if ``node_slot >= 0``).
     """
     indptr, senders, weights, classes = net
-    two_state, velocity_damping = flags
-    R, n = S.shape[1], S.shape[2]
-    ng = n * n
+    law = flags[2]
+    motor = motor_packets(law)
+    n = S.shape[2]
     wk = np.empty((work_rows(n), n))  # the arm functions' scratch and inputs
     i0 = _inputs(n)
     q1, v1, a1, a2 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
@@ -204,50 +208,28 @@ def _dynamics_block(
                     g1 += w * past[r, 1, q]
                     g2 += w * past[r, 2, q]
                     g3 += w * past[r, 3, q]
+                elif motor:  # no delay: the sender's motor angle at its stage state
+                    g0 += w * S[r, 2, q]
+                    g1 += w * S[r, 3, q]
                 else:  # no delay: the sender's jet at its stage state
                     g0 += w * S[r, 0, q]
                     g1 += w * S[r, 1, q]
                     g2 += w * J[r, 0, q]
                     g3 += w * J[r, 1, q]
-            wk[i0 + _IE0, q] = d * S[i, 0, q] - g0
-            wk[i0 + _IE0 + 1, q] = d * S[i, 1, q] - g1
-            wk[i0 + _IE0 + 2, q] = d * J[i, 0, q] - g2
-            wk[i0 + _IE0 + 3, q] = d * J[i, 1, q] - g3
-        reference_torque_jet_in(wk, pm)  # u_r and its derivatives to rows 0, 1, 2
-        for q in range(n):
-            Kn = pm[ng + _P_K * n + q]
-            lam1, lam2 = G[i, _LAM1, q], G[i, _LAM2, q]
-            q2, v2 = S[i, 2, q], S[i, 3, q]
-            e0, e1[q] = wk[i0 + _IE0, q], wk[i0 + _IE0 + 1, q]
-            ur = wk[0, q]
-            if two_state:
-                q2d, dq2d, ddq2d[q], dc0, dc1 = desired_motor_two_state(
-                    q2, v2, S[i, 4, q], S[i, 5, q], ur, wk[1, q], wk[2, q], e0, e1[q], Kn, lam1,
-                    lam2, G[i, _C_HAT, q],
-                )  # fmt: skip
-                K[ko, i, 5, q] = dc1
+            if motor:
+                wk[i0 + _IE0, q] = d * S[i, 2, q] - g0
+                wk[i0 + _IE0 + 1, q] = d * S[i, 3, q] - g1
+                wk[i0 + _IE0 + 2, q] = 0.0 - g2
+                wk[i0 + _IE0 + 3, q] = 0.0 - g3
             else:
-                q2d, dq2d, ddq2d[q], dc0 = desired_motor_sigma(
-                    q2, v2, S[i, 4, q], ur, wk[1, q], wk[2, q], e0, e1[q], Kn, lam1, lam2,
-                    G[i, _C_HAT, q],
-                )  # fmt: skip
-            u, eps2 = motor_torque(
-                q2, v2, q2d, dq2d, ddq2d[q], ur, pm[ng + _P_J * n + q], pm[ng + _P_B2 * n + q],
-                lam2, G[i, _KD2, q], G[i, _B2, q], velocity_damping,
-            )  # fmt: skip
-            wk[i0 + _IU, q] = u
-            dqt[q] = v2 - dq2d
-            eps1 = S[i, 1, q] + lam1 * e0
-            K[ko, i, 4, q] = dc0
-            K[ko, i, R - 2, q] = eps1
-            K[ko, i, R - 1, q] = eps2
-            if want_sig:
-                sig[i, 0, q] = u
-                sig[i, 1, q] = e0
-                sig[i, 2, q] = eps1
-                sig[i, 3, q] = eps2
-                sig[i, 4, q] = ur
-                sig[i, 7, q] = q2d
+                wk[i0 + _IE0, q] = d * S[i, 0, q] - g0
+                wk[i0 + _IE0 + 1, q] = d * S[i, 1, q] - g1
+                wk[i0 + _IE0 + 2, q] = d * J[i, 0, q] - g2
+                wk[i0 + _IE0 + 3, q] = d * J[i, 1, q] - g3
+        if law != PAPER:
+            _baseline_torque(i, S, K, ko, sig, want_sig, wk, pm, G, law)
+        else:
+            _paper_torque(i, S, K, ko, sig, want_sig, wk, pm, G, e1, dqt, ddq2d, flags)
         plant_accelerations_in(wk, pp)  # a1, a2 to rows n + 2, n + 3
         for q in range(n):
             a1[q] = wk[n + 2, q]
@@ -258,12 +240,21 @@ def _dynamics_block(
             K[ko, i, 1, q] = a1[q]
             K[ko, i, 2, q] = S[i, 3, q]
             K[ko, i, 3, q] = a2[q]
-        if want_sig:
+        if want_sig and law == PAPER:
             for q in range(n):
                 q1[q] = S[i, 0, q]
                 v1[q] = S[i, 1, q]
             _identity(i, S, q1, v1, a1, a2, dqt, ddq2d, e1, pm, G, sig)
-        if node_slot >= 0:
+        if node_slot >= 0 and motor:
+            for q in range(n):
+                Hh[node_slot, i, 0, q] = S[i, 2, q]
+                Hh[node_slot, i, 1, q] = S[i, 3, q]
+                Hh[node_slot, i, 2, q] = 0.0
+                Hh[node_slot, i, 3, q] = 0.0
+                Hh[node_slot, i, 4, q] = a2[q]
+                Hh[node_slot, i, 5, q] = 0.0
+                Hh[node_slot, i, 6, q] = 0.0
+        elif node_slot >= 0:
             jet_rate_in(wk, pm)  # d/dt a1n, d/dt j1n to rows n + 3, n + 5
             for q in range(n):
                 Hh[node_slot, i, 0, q] = S[i, 0, q]
@@ -273,6 +264,72 @@ def _dynamics_block(
                 Hh[node_slot, i, 4, q] = a1[q]
                 Hh[node_slot, i, 5, q] = wk[n + 3, q]
                 Hh[node_slot, i, 6, q] = wk[n + 5, q]
+
+
+@register_jitable(inline="always")
+def _baseline_torque(i, S, K, ko, sig, want_sig, wk, pm, G, law):
+    """Torque of agent ``i`` under a baseline law (consensus error in ``wk``'s input
+    rows) to its input row ``u``; ``s1, s2`` stay constant."""
+    R, n = S.shape[1], S.shape[2]
+    i0 = _inputs(n)
+    gravity_in(wk, i0 + (_IQ2 if law == RIGID_MOTOR else _IQ1), 0, 1, pm)
+    for q in range(n):
+        v = S[i, 1, q] if law == RIGID else S[i, 3, q]
+        u = pd_torque(wk[1, q], v, wk[i0 + _IE0, q], G[i, 0, q], G[i, 1, q])
+        wk[i0 + _IU, q] = u
+        K[ko, i, R - 2, q] = 0.0
+        K[ko, i, R - 1, q] = 0.0
+        if want_sig:
+            sig[i, 0, q] = u
+            sig[i, 1, q] = wk[i0 + _IE0, q]
+            for c in range(2, N_SIGNALS):
+                sig[i, c, q] = np.nan
+
+
+@register_jitable(inline="always")
+def _paper_torque(i, S, K, ko, sig, want_sig, wk, pm, G, e1, dqt, ddq2d, flags):
+    """Torque of agent ``i`` under the paper's law to ``wk``'s input row ``u``, with the
+    controller's and ``s1, s2``'s rates and the signals; ``e1``, ``dqt``, ``ddq2d``
+    (per joint) are kept for the identity."""
+    two_state, velocity_damping, _ = flags
+    R, n = S.shape[1], S.shape[2]
+    ng = n * n
+    i0 = _inputs(n)
+    reference_torque_jet_in(wk, pm)  # u_r and its derivatives to rows 0, 1, 2
+    for q in range(n):
+        Kn = pm[ng + _P_K * n + q]
+        lam1, lam2 = G[i, _LAM1, q], G[i, _LAM2, q]
+        q2, v2 = S[i, 2, q], S[i, 3, q]
+        e0, e1[q] = wk[i0 + _IE0, q], wk[i0 + _IE0 + 1, q]
+        ur = wk[0, q]
+        if two_state:
+            q2d, dq2d, ddq2d[q], dc0, dc1 = desired_motor_two_state(
+                q2, v2, S[i, 4, q], S[i, 5, q], ur, wk[1, q], wk[2, q], e0, e1[q], Kn, lam1,
+                lam2, G[i, _C_HAT, q],
+            )  # fmt: skip
+            K[ko, i, 5, q] = dc1
+        else:
+            q2d, dq2d, ddq2d[q], dc0 = desired_motor_sigma(
+                q2, v2, S[i, 4, q], ur, wk[1, q], wk[2, q], e0, e1[q], Kn, lam1, lam2,
+                G[i, _C_HAT, q],
+            )  # fmt: skip
+        u, eps2 = motor_torque(
+            q2, v2, q2d, dq2d, ddq2d[q], ur, pm[ng + _P_J * n + q], pm[ng + _P_B2 * n + q],
+            lam2, G[i, _KD2, q], G[i, _B2, q], velocity_damping,
+        )  # fmt: skip
+        wk[i0 + _IU, q] = u
+        dqt[q] = v2 - dq2d
+        eps1 = S[i, 1, q] + lam1 * e0
+        K[ko, i, 4, q] = dc0
+        K[ko, i, R - 2, q] = eps1
+        K[ko, i, R - 1, q] = eps2
+        if want_sig:
+            sig[i, 0, q] = u
+            sig[i, 1, q] = e0
+            sig[i, 2, q] = eps1
+            sig[i, 3, q] = eps2
+            sig[i, 4, q] = ur
+            sig[i, 7, q] = q2d
 
 
 @register_jitable
@@ -302,14 +359,20 @@ def _identity(i, S, q1, v1, a1, a2, dqt, ddq2d, e1, p, G, sig):
 
 
 @register_jitable
-def _left_rates(cls, S, K, kk, DJm, net, receivers, Pm):
-    """Left rates ``(a1, a1n', j1n')`` of the receivers' jets at the node equal to delay
-    class ``cls``, kept per channel of that class (state ``S``, left derivative
-    ``K[kk]``)."""
+def _left_rates(cls, S, K, kk, DJm, net, receivers, Pm, motor):
+    """Left rates ``(a1, a1n', j1n')`` of the receivers' jets (``motor``: ``(a2, 0,
+    0)`` of their motor packets) at the node equal to delay class ``cls``, kept per
+    channel of that class (state ``S``, left derivative ``K[kk]``)."""
     classes = net[3]
     n = S.shape[2]
     for ch in range(classes.shape[0]):
-        if classes[ch] == cls:
+        if classes[ch] == cls and motor:
+            i = receivers[ch]
+            for q in range(n):
+                DJm[ch, 0, q] = K[kk, i, 3, q]
+                DJm[ch, 1, q] = 0.0
+                DJm[ch, 2, q] = 0.0
+        elif classes[ch] == cls:
             i = receivers[ch]
             da1n, dj1n = arm_jet_rate(
                 S[i, 0], S[i, 1], S[i, 2], S[i, 3], K[kk, i, 1], K[kk, i, 3], Pm[i]
@@ -447,7 +510,9 @@ def _arm_driver(parallel: bool):
                 elif job == 4:
                     # The left rates of the receivers' jets, kept for the channels of that
                     # delay.
-                    _left_rates(node_class[k], S, K, 4, DJm, net, receivers, Pm)
+                    _left_rates(
+                        node_class[k], S, K, 4, DJm, net, receivers, Pm, motor_packets(flags[2])
+                    )
                 job += 1
             if want:
                 for i in range(N):  # one slab per recorded state row and signal
@@ -535,7 +600,6 @@ def integrate(
         classes.astype(np.int64).reshape(-1),
     )
     tol = _SNAP * grid.dt
-    gains = np.ascontiguousarray(np.stack([loop.gains[k] for k in GAIN_NAMES], axis=1))
     rows, cols = all_records(R, rows, cols)
     rec_x = empty_record((rows.size, grid.record.size, N, n), spill, "states")
     rec_sig = empty_record((cols.size, grid.record.size, N, n), spill, "signals")
@@ -547,9 +611,10 @@ def integrate(
         node_classes(grid, unique, tol), grid.record.astype(np.int64),
         ring_size(grid.times, float(loop.delays.max(initial=0.0))), net,
         loop.receivers.astype(np.int64), np.ascontiguousarray(loop.plant_p),
-        np.ascontiguousarray(loop.model_p), gains,
+        np.ascontiguousarray(loop.model_p), loop.gain_rows,
         np.ascontiguousarray(loop.past_jet, dtype=float), loop.in_degree.astype(float),
-        (bool(loop.two_state), bool(loop.velocity_damping)), unique.astype(float), tol,
+        (bool(loop.two_state), bool(loop.velocity_damping), int(loop.law)),
+        unique.astype(float), tol,
         float(blowup), rec_x, rec_sig, rows, cols, nblk,
     )  # fmt: skip
     status = "success" if bad < 0 else "diverged"
