@@ -127,6 +127,14 @@ def test_motor_pd_brings_identical_arms_to_consensus():
     assert np.ptp(r.q2[-1], axis=0).max() < 2e-3
 
 
+def test_stability_of_arms_under_a_baseline_is_refused():
+    from flexsync import stability
+
+    sc = fs.arm_scenario(n_agents=3).replace(controller=fs.MotorPD())
+    with pytest.raises(ValueError, match="arms under MotorPD are simulated only"):
+        stability.analyse(sc)
+
+
 # --- closed-loop identity (20) for n = 2, 3 -------------------------------------
 
 # Measured (dt = 1e-3): 1.5e-9 (n = 2) and 2e-10 (n = 3) without delay; with per-edge

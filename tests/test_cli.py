@@ -299,9 +299,9 @@ def test_validate_describes_baseline_controllers(capsys):
     assert info["robot_type"] == "decoupled"
 
 
-@pytest.mark.parametrize("command", ["tune", "compare"])
-def test_one_joint_commands_refuse_arms_with_exit_2(command, tmp_path, capsys):
-    """(``flexsync stability`` takes arms: tests/test_cli_analysis.py.)"""
+def test_tune_refuses_arms_with_exit_2(tmp_path, capsys):
+    """(``flexsync stability`` and ``compare`` take arms: tests/test_cli_analysis.py.)"""
+    command = "tune"
     args = [command, str(EXAMPLES / "arms.toml"), "--out", str(tmp_path / "out")]
     assert cli.main(args) == 2
     err = capsys.readouterr().err

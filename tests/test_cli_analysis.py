@@ -68,6 +68,25 @@ def test_compare_command_writes_table_and_figure(tmp_path):
     assert bad.returncode == 2 and "magic" in bad.stderr
 
 
+def test_compare_takes_arm_files(tmp_path):
+    """The arms of examples/arms.toml under the paper's law and the two baselines, on
+    the compiled arm kernel; the rows are those of the runs made directly."""
+    arms = PAPER.with_name("arms.toml")
+    done = run_cli("compare", str(arms), "--t-end", "2", "--out", str(tmp_path))
+    assert done.returncode == 0, done.stderr
+    rows = {r["controller"]: r for r in json.loads((tmp_path / "comparison.json").read_text())}
+    assert set(rows) == {"paper", "rigid", "pd"}
+    from flexsync import compare, files, metrics
+
+    run = files.load(arms)
+    for name, controller in compare.default_controllers(run.scenario).items():
+        res = flexsync.simulate(
+            run.scenario.replace(controller=controller), **dict(run.simulation, t_end=2.0)
+        )
+        assert rows[name]["status"] == res.status == "success", name
+        assert rows[name]["final_disagreement_rad"] == float(metrics.disagreement(res)[-1])
+
+
 def test_compare_runs_the_files_solver(tmp_path):
     """stiff_joints.toml runs on ros34pw2, with outputs every 0.01 s: RK4 at that step
     (what compare used to run, whatever the file said) diverges on its stiff joints."""

@@ -16,6 +16,7 @@ import scipy.sparse.linalg
 from flexsync.armloop import ArmLoop, arm_derivatives, arm_transmitted
 from flexsync.arms import PlanarArms
 from flexsync.closedloop import ClosedLoop, derivatives, transmitted
+from flexsync.controllers.paper import PaperController
 from flexsync.robots import Robots
 from flexsync.scenario import Scenario
 from flexsync.stability.system import SparseDelaySystem
@@ -331,6 +332,13 @@ def check_scenario(scenario) -> None:
             "the stability analysis linearises one-joint robots (flexsync.Robots) and "
             "planar arms (flexsync.PlanarArms); "
             f"a plant of {type(scenario.plant).__name__} is not covered"
+        )
+    if isinstance(scenario.plant, PlanarArms) and not isinstance(
+        scenario.controller, PaperController
+    ):
+        raise ValueError(
+            "the stability analysis of planar arms covers the paper's controller; arms "
+            f"under {type(scenario.controller).__name__} are simulated only"
         )
 
 
