@@ -127,12 +127,23 @@ def test_motor_pd_brings_identical_arms_to_consensus():
     assert np.ptp(r.q2[-1], axis=0).max() < 2e-3
 
 
-def test_stability_of_arms_under_a_baseline_is_refused():
+def test_certified_rate_of_arms_under_motor_pd_is_the_simulated_one():
+    """MotorPD on six identical arms with delays: the certificate at the consensus the
+    simulation reaches (``q_c="simulate"``; it is not the initial mean under this law)
+    predicts the simulated slowest mode. Measured: 0.1903653 against 0.1903654 1/s, and
+    2.0139808 rad/s both; at the initial mean the rate is 0.1928 (1.3 % off: the arms'
+    configuration sets D(q) and G(q))."""
     from flexsync import stability
 
-    sc = fs.arm_scenario(n_agents=3).replace(controller=fs.MotorPD())
-    with pytest.raises(ValueError, match="arms under MotorPD are simulated only"):
-        stability.analyse(sc)
+    sc = fs.arm_scenario(spread=0.0).replace(controller=fs.MotorPD(kp=2.0, kd=1.0))
+    report = stability.analyse(sc, q_c="simulate")
+    fitted = metrics.decay_modes(fs.simulate(sc, t_end=60.0, dt=5e-4, save_every=100))[0]
+    assert report.rate == pytest.approx(-fitted.real, rel=1e-4)
+    assert report.frequency == pytest.approx(abs(fitted.imag), rel=1e-4)
+    # Motor-measured P+d compensates gravity at the motor angles: links at rest under
+    # gravity need q1 != q2, so there is no consensus equilibrium, and the analysis says so.
+    with pytest.raises(ValueError, match="no consensus equilibrium"):
+        stability.analyse(sc.replace(controller=fs.RigidConsensus()))
 
 
 # --- closed-loop identity (20) for n = 2, 3 -------------------------------------

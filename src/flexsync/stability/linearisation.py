@@ -16,7 +16,6 @@ import scipy.sparse.linalg
 from flexsync.armloop import ArmLoop, arm_derivatives, arm_transmitted
 from flexsync.arms import PlanarArms
 from flexsync.closedloop import ClosedLoop, derivatives, transmitted
-from flexsync.controllers.paper import PaperController
 from flexsync.robots import Robots
 from flexsync.scenario import Scenario
 from flexsync.stability.system import SparseDelaySystem
@@ -61,7 +60,7 @@ class _Reduction:
         # a user's law may not be analytic (abs, min, max): then central differences
         self.complex_step = not self.custom or bool(getattr(cl.custom[0], "complex_step", True))
         self.dtype = complex if self.complex_step else float
-        self.lam2 = cl.gains["lam2"] if arms else cl.gains[1]
+        self.lam2 = cl.gains.get("lam2") if arms else cl.gains[1]
         self.rows = 4 + (self.n_states if self.custom else min(self.n_states, 1))
         self.shape = (cl.n_agents, self.rows, cl.n_joints)
 
@@ -332,13 +331,6 @@ def check_scenario(scenario) -> None:
             "the stability analysis linearises one-joint robots (flexsync.Robots) and "
             "planar arms (flexsync.PlanarArms); "
             f"a plant of {type(scenario.plant).__name__} is not covered"
-        )
-    if isinstance(scenario.plant, PlanarArms) and not isinstance(
-        scenario.controller, PaperController
-    ):
-        raise ValueError(
-            "the stability analysis of planar arms covers the paper's controller; arms "
-            f"under {type(scenario.controller).__name__} are simulated only"
         )
 
 
