@@ -31,8 +31,8 @@ class Scenario:
     ----------
     plant : Robots or PlanarArms
         The true robots that are simulated: one-joint-model robots, or n-joint planar
-        flexible arms (:mod:`flexsync.arms`; simulated by the reference solver with
-        the paper's controller only, see :mod:`flexsync.armloop`).
+        flexible arms (:mod:`flexsync.arms`; under the paper's controller or a
+        baseline, see :mod:`flexsync.armloop`).
     graph : Graph
         Who hears whom; ``graph.n_agents`` must equal ``plant.n_agents``.
     controller : PaperController, RigidConsensus or MotorPD
