@@ -11,7 +11,7 @@ from test_armloop import IDENTITY_CASES, exact_arm_scenario, random_arms
 import flexsync as fs
 from flexsync import armloop, metrics
 from flexsync.armloop import ArmLoop
-from flexsync.channels import SineDelay
+from flexsync.channels import Sampled, SineDelay, SwitchingDelay
 from flexsync.closedloop import SIGNALS, ClosedLoop
 from flexsync.simulate import _grid, _integrate_reference, _to_result
 from flexsync.solvers import armkernel
@@ -126,6 +126,63 @@ def test_compiled_baselines_agree_with_the_reference(law, n_joints):
     assert tuple(compiled[3:]) == tuple(reference[3:])
 
 
+def every_channel_kind(sc):
+    """``sc`` with its channels cycling through every kind the compiled kernels run
+    (sine, switching, jitter, random walk, sampled with loss) and a plain delay."""
+    kinds = [
+        SineDelay(mean=0.25, amplitude=0.05, frequency=0.7),
+        SwitchingDelay((0.0, 0.4, 0.7), (0.3, 0.1, 0.35)),
+        SwitchingDelay.jitter(minimum=0.05, spread=0.2, period=0.1, t_end=1.0, seed=1),
+        SwitchingDelay.random_walk(
+            start=0.3, step=0.05, lower=0.1, upper=0.5, period=0.2, t_end=1.0, seed=2
+        ),  # fmt: skip
+        Sampled(rate=20.0, delay=0.12, loss=0.2, seed=3),
+        None,
+    ]
+    return sc.replace(channels=[kinds[e % len(kinds)] for e in range(sc.graph.n_edges)])
+
+
+def swinging(t):
+    """A past that varies in time: arms swinging at 1 rad/s before the start."""
+    return 0.2 * np.sin(t + np.arange(8.0)[:4, None]), 0.2 * np.cos(t + np.arange(8.0)[:4, None])
+
+
+def both_ways(sc, t_end, dt, parallel=False):
+    loop = ArmLoop.from_scenario(sc)
+    grid = _grid(sc, t_end, dt, 3, 1, "rk4")
+    compiled = armkernel.integrate(loop, grid, parallel=parallel)
+    reference = _integrate_reference(
+        loop, grid, 1e6, armloop.arm_derivatives, armloop.arm_transmitted,
+        armloop.arm_transmitted_rate,
+    )  # fmt: skip
+    assert compiled[3] == reference[3] == "success"
+    return compiled, reference
+
+
+@pytest.mark.parametrize("law", ["paper", "pd"])
+@pytest.mark.parametrize("parallel", [False, True])
+def test_compiled_arms_over_every_channel_kind_agree_with_the_reference(law, parallel):
+    """Arms over time-varying, sampled and lossy channels: the compiled kernel (serial
+    and in blocks) is the reference to the last bit."""
+    sc = every_channel_kind(network(2, True))
+    if law != "paper":
+        sc = sc.replace(controller=BASELINES[law])
+    compiled, reference = both_ways(sc, 1.0, 5e-3, parallel)
+    assert np.abs(compiled[2]["e1"]).max() > 0.05
+    np.testing.assert_array_equal(compiled[1], reference[1])
+    for name, ref in reference[2].items():
+        np.testing.assert_array_equal(compiled[2][name], ref, err_msg=name)
+
+
+def test_compiled_arms_with_a_past_that_varies_agree_with_the_reference():
+    """A past that varies in time (PastFunction): the compiled kernel samples it into its
+    history ring, the reference evaluates it. Measured 1.0e-12 rad apart (links moving
+    0.2 rad), as for one-joint robots (tests/test_history.py)."""
+    sc = every_channel_kind(network(2, True)).replace(history=fs.PastFunction(swinging))
+    compiled, reference = both_ways(sc, 1.0, 5e-3)
+    assert np.abs(compiled[1] - reference[1]).max() < 5e-12
+
+
 @pytest.mark.parametrize("law", ["paper", "pd"])
 def test_parallel_blocks_give_the_serial_result(law):
     sc = network(2, True, n_agents=5)
@@ -206,6 +263,3 @@ def test_inputs_are_checked():
     grid = _grid(sc, 0.1, 1e-2, 3, 1, "rk4")
     with pytest.raises(TypeError, match="ArmLoop"):
         armkernel.integrate(ClosedLoop.from_scenario(fs.paper_scenario(0.3)), grid)
-    sine = sc.replace(channels=SineDelay(mean=0.3, amplitude=0.05, frequency=0.5))
-    with pytest.raises(ValueError, match="rk4-reference"):
-        armkernel.integrate(ArmLoop.from_scenario(sine), grid)

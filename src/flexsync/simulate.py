@@ -18,7 +18,7 @@ from flexsync.closedloop import (
     transmitted_rate,
 )
 from flexsync.controllers.custom import CustomController
-from flexsync.history import PastFunction, past_nodes
+from flexsync.history import past_nodes
 from flexsync.result import RECORDABLE, Result, SimulationError, check_record, empty_record
 from flexsync.scenario import Scenario
 from flexsync.solvers import reference
@@ -239,8 +239,8 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
     * ``"bs32"``, ``"dp54"`` and ``"ros34pw2"`` (compiled) run what ``"rk4"`` runs,
       every channel kind included;
     * arms (:class:`~flexsync.arms.PlanarArms`) run on ``"rk4"`` (the compiled arm
-      kernel, :mod:`flexsync.solvers.armkernel`) with constant delays and a constant
-      past, and on ``"rk4-reference"`` with any channels and history;
+      kernel, :mod:`flexsync.solvers.armkernel`) with the channels ``"rk4"`` runs and
+      any history, and on ``"rk4-reference"``;
     * a :class:`CustomController` that writes ``torque`` (NumPy) runs on
       ``"rk4-reference"`` only.
     """
@@ -254,23 +254,18 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
                 "the adaptive solvers simulate the one-joint model only; a scenario of "
                 f"PlanarArms runs on solver='rk4' or 'rk4-reference' (got solver={solver!r})"
             )
-        if any(c is not None for c in scenario.channels or ()):
-            return (
-                "the compiled arm kernel takes constant delays; arms with time-varying, "
-                "sampled or lossy channels run on solver='rk4-reference'"
-            )
-        if isinstance(scenario.history, PastFunction):
-            return (
-                "the compiled arm kernel reads a constant past; arms with a PastFunction "
-                "history run on solver='rk4-reference'"
-            )
-        return None
+        return _channel_problem(scenario, solver)
     ctrl = scenario.controller
     if isinstance(ctrl, CustomController) and ctrl.law is None:
         return (
             f"{type(ctrl).__name__} writes torque (NumPy), which runs on "
             f"solver='rk4-reference' only; write its law to compile it (got solver={solver!r})"
         )
+    return _channel_problem(scenario, solver)
+
+
+def _channel_problem(scenario: Scenario, solver: str) -> str | None:
+    """Why the compiled ``solver`` cannot run ``scenario``'s channels, or ``None``."""
     channels = [c for c in scenario.channels or () if c is not None]
     if channels:
         from flexsync.solvers.flat import CHANNEL_TYPES

@@ -75,9 +75,16 @@ from flexsync.controllers.paper import (
 )
 from flexsync.result import empty_record
 from flexsync.solvers import compiled
-from flexsync.solvers.flat import all_records, ring_size
+from flexsync.solvers.flat import (
+    all_records,
+    channel_tables,
+    lookup_rows,
+    past_history,
+    ring_size,
+)
 from flexsync.solvers.grid import TimeGrid
 from flexsync.solvers.kernel import (
+    _HELD,
     _INNER,
     _L_JUMP,
     _L_MODE,
@@ -86,14 +93,17 @@ from flexsync.solvers.kernel import (
     _PAST,
     _first_bad,
     _locate,
+    _locate_channels_block_call,
+    _locate_channels_parallel,
     _rk4_update_block,
     _rk4_update_parallel,
+    _store_past,
     n_blocks,
 )
 from flexsync.solvers.reference import _SNAP
 from flexsync.solvers.rk4 import rk4_evaluation
 
-__all__ = ["integrate", "node_classes", "PARALLEL_MIN_AGENTS"]
+__all__ = ["integrate", "PARALLEL_MIN_AGENTS"]
 
 #: Arms from which the parallel build runs by default (a stage then takes about half a
 #: millisecond). ``NUMBA_NUM_THREADS=1`` keeps every run serial.
@@ -139,7 +149,7 @@ def _jets_block(lo, hi, X, S, K, m0, ns, acoef, J, Pm):
 
 @register_jitable
 def _dynamics_block(
-    lo, hi, S, K, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc, net, Pp, Pm, G, past,
+    lo, hi, S, K, ko, sig, want_sig, J, node_slot, Hh, Hm, latch, Li, Lc, net, Pp, Pm, G, past_jet,
     deg, flags,
 ):  # fmt: skip
     """Derivative ``K[ko]`` of agents ``lo..hi-1`` at the stage state ``S`` (own jets
@@ -176,38 +186,43 @@ def _dynamics_block(
                 r = senders[ch]
                 c = classes[ch]
                 w = weights[ch]
+                pr = r * n + q
                 mode = Li[c, _L_MODE]
                 if mode == _INNER:
                     s0 = Li[c, _L_S0]
                     s1 = Li[c, _L_S1]
-                    l4 = Hh[s1, r, 4, q]
-                    l5 = Hh[s1, r, 5, q]
-                    l6 = Hh[s1, r, 6, q]
+                    l4 = Hh[s1, pr, 4]
+                    l5 = Hh[s1, pr, 5]
+                    l6 = Hh[s1, pr, 6]
                     cj = Li[c, _L_JUMP]
-                    if cj >= 0:  # the right node is a jump of this sender's input: left rates
-                        for ch2 in range(indptr[r], indptr[r + 1]):
-                            if classes[ch2] == cj:
-                                l4 = DJm[ch2, 0, q]
-                                l5 = DJm[ch2, 1, q]
-                                l6 = DJm[ch2, 2, q]
-                                break
+                    if cj >= 0:  # the right node is a jump node: the left rates
+                        js = cj & (Hm.shape[0] - 1)
+                        l4 = Hm[js, pr, 0]
+                        l5 = Hm[js, pr, 1]
+                        l6 = Hm[js, pr, 2]
                     h0 = Lc[c, 0]
                     h1 = Lc[c, 1]
                     h2 = Lc[c, 2]
                     h3 = Lc[c, 3]
-                    g0 += w * (h0 * Hh[s0, r, 0, q] + h1 * Hh[s0, r, 1, q]
-                               + h2 * Hh[s1, r, 0, q] + h3 * Hh[s1, r, 1, q])  # fmt: skip
-                    g1 += w * (h0 * Hh[s0, r, 1, q] + h1 * Hh[s0, r, 4, q]
-                               + h2 * Hh[s1, r, 1, q] + h3 * l4)  # fmt: skip
-                    g2 += w * (h0 * Hh[s0, r, 2, q] + h1 * Hh[s0, r, 5, q]
-                               + h2 * Hh[s1, r, 2, q] + h3 * l5)  # fmt: skip
-                    g3 += w * (h0 * Hh[s0, r, 3, q] + h1 * Hh[s0, r, 6, q]
-                               + h2 * Hh[s1, r, 3, q] + h3 * l6)  # fmt: skip
+                    g0 += w * (h0 * Hh[s0, pr, 0] + h1 * Hh[s0, pr, 1]
+                               + h2 * Hh[s1, pr, 0] + h3 * Hh[s1, pr, 1])  # fmt: skip
+                    g1 += w * (h0 * Hh[s0, pr, 1] + h1 * Hh[s0, pr, 4]
+                               + h2 * Hh[s1, pr, 1] + h3 * l4)  # fmt: skip
+                    g2 += w * (h0 * Hh[s0, pr, 2] + h1 * Hh[s0, pr, 5]
+                               + h2 * Hh[s1, pr, 2] + h3 * l5)  # fmt: skip
+                    g3 += w * (h0 * Hh[s0, pr, 3] + h1 * Hh[s0, pr, 6]
+                               + h2 * Hh[s1, pr, 3] + h3 * l6)  # fmt: skip
                 elif mode == _PAST:
-                    g0 += w * past[r, 0, q]
-                    g1 += w * past[r, 1, q]
-                    g2 += w * past[r, 2, q]
-                    g3 += w * past[r, 3, q]
+                    g0 += w * past_jet[r, 0, q]
+                    g1 += w * past_jet[r, 1, q]
+                    g2 += w * past_jet[r, 2, q]
+                    g3 += w * past_jet[r, 3, q]
+                elif mode == _HELD:  # a held packet, latched per channel
+                    v = Li[c, _L_S0] * n + q
+                    g0 += w * latch[v, 0]
+                    g1 += w * latch[v, 1]
+                    g2 += w * latch[v, 2]
+                    g3 += w * latch[v, 3]
                 elif motor:  # no delay: the sender's motor angle at its stage state
                     g0 += w * S[r, 2, q]
                     g1 += w * S[r, 3, q]
@@ -247,23 +262,25 @@ def _dynamics_block(
             _identity(i, S, q1, v1, a1, a2, dqt, ddq2d, e1, pm, G, sig)
         if node_slot >= 0 and motor:
             for q in range(n):
-                Hh[node_slot, i, 0, q] = S[i, 2, q]
-                Hh[node_slot, i, 1, q] = S[i, 3, q]
-                Hh[node_slot, i, 2, q] = 0.0
-                Hh[node_slot, i, 3, q] = 0.0
-                Hh[node_slot, i, 4, q] = a2[q]
-                Hh[node_slot, i, 5, q] = 0.0
-                Hh[node_slot, i, 6, q] = 0.0
+                pr = i * n + q
+                Hh[node_slot, pr, 0] = S[i, 2, q]
+                Hh[node_slot, pr, 1] = S[i, 3, q]
+                Hh[node_slot, pr, 2] = 0.0
+                Hh[node_slot, pr, 3] = 0.0
+                Hh[node_slot, pr, 4] = a2[q]
+                Hh[node_slot, pr, 5] = 0.0
+                Hh[node_slot, pr, 6] = 0.0
         elif node_slot >= 0:
             jet_rate_in(wk, pm)  # d/dt a1n, d/dt j1n to rows n + 3, n + 5
             for q in range(n):
-                Hh[node_slot, i, 0, q] = S[i, 0, q]
-                Hh[node_slot, i, 1, q] = S[i, 1, q]
-                Hh[node_slot, i, 2, q] = J[i, 0, q]
-                Hh[node_slot, i, 3, q] = J[i, 1, q]
-                Hh[node_slot, i, 4, q] = a1[q]
-                Hh[node_slot, i, 5, q] = wk[n + 3, q]
-                Hh[node_slot, i, 6, q] = wk[n + 5, q]
+                pr = i * n + q
+                Hh[node_slot, pr, 0] = S[i, 0, q]
+                Hh[node_slot, pr, 1] = S[i, 1, q]
+                Hh[node_slot, pr, 2] = J[i, 0, q]
+                Hh[node_slot, pr, 3] = J[i, 1, q]
+                Hh[node_slot, pr, 4] = a1[q]
+                Hh[node_slot, pr, 5] = wk[n + 3, q]
+                Hh[node_slot, pr, 6] = wk[n + 5, q]
 
 
 @register_jitable(inline="always")
@@ -359,28 +376,25 @@ def _identity(i, S, q1, v1, a1, a2, dqt, ddq2d, e1, p, G, sig):
 
 
 @register_jitable
-def _left_rates(cls, S, K, kk, DJm, net, receivers, Pm, motor):
-    """Left rates ``(a1, a1n', j1n')`` of the receivers' jets (``motor``: ``(a2, 0,
-    0)`` of their motor packets) at the node equal to delay class ``cls``, kept per
-    channel of that class (state ``S``, left derivative ``K[kk]``)."""
-    classes = net[3]
-    n = S.shape[2]
-    for ch in range(classes.shape[0]):
-        if classes[ch] == cls and motor:
-            i = receivers[ch]
+def _left_rates(slot, S, K, kk, Hm, Pm, motor):
+    """Left rates of every arm's packet at a jump node (state ``S``, left derivative
+    ``K[kk]``) into slot ``slot`` of the left-rate ring ``Hm``: ``(a1, a1n', j1n')``, or
+    ``(a2, 0, 0)`` of a motor packet (``motor``)."""
+    N, n = S.shape[0], S.shape[2]
+    for i in range(N):
+        if motor:
             for q in range(n):
-                DJm[ch, 0, q] = K[kk, i, 3, q]
-                DJm[ch, 1, q] = 0.0
-                DJm[ch, 2, q] = 0.0
-        elif classes[ch] == cls:
-            i = receivers[ch]
-            da1n, dj1n = arm_jet_rate(
-                S[i, 0], S[i, 1], S[i, 2], S[i, 3], K[kk, i, 1], K[kk, i, 3], Pm[i]
-            )
-            for q in range(n):
-                DJm[ch, 0, q] = K[kk, i, 1, q]
-                DJm[ch, 1, q] = da1n[q]
-                DJm[ch, 2, q] = dj1n[q]
+                Hm[slot, i * n + q, 0] = K[kk, i, 3, q]
+                Hm[slot, i * n + q, 1] = 0.0
+                Hm[slot, i * n + q, 2] = 0.0
+            continue
+        da1n, dj1n = arm_jet_rate(
+            S[i, 0], S[i, 1], S[i, 2], S[i, 3], K[kk, i, 1], K[kk, i, 3], Pm[i]
+        )
+        for q in range(n):
+            Hm[slot, i * n + q, 0] = K[kk, i, 1, q]
+            Hm[slot, i * n + q, 1] = da1n[q]
+            Hm[slot, i * n + q, 2] = dj1n[q]
 
 
 # Parallel passes: one block of agents per thread and pass, inlined into the parallel
@@ -394,19 +408,19 @@ def _jets_block_call(lo, hi, X, S, K, m0, ns, acoef, J, Pm):
 
 @nb.njit(error_model="numpy")
 def _dynamics_block_call(
-    lo, hi, S, K, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc, net, Pp, Pm, G, past,
+    lo, hi, S, K, ko, sig, want_sig, J, node_slot, Hh, Hm, latch, Li, Lc, net, Pp, Pm, G, past_jet,
     deg, flags,
 ):  # fmt: skip
     _dynamics_block(
-        lo, hi, S, K, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc, net, Pp, Pm, G,
-        past, deg, flags,
+        lo, hi, S, K, ko, sig, want_sig, J, node_slot, Hh, Hm, latch, Li, Lc, net, Pp, Pm,
+        G, past_jet, deg, flags,
     )  # fmt: skip
 
 
 @nb.njit(inline="always", error_model="numpy")
 def _stage_parallel(
-    nblk, X, S, K, m0, ns, acoef, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc, net,
-    Pp, Pm, G, past, deg, flags,
+    nblk, X, S, K, m0, ns, acoef, ko, sig, want_sig, J, node_slot, Hh, Hm, latch, Li, Lc,
+    net, Pp, Pm, G, past_jet, deg, flags,
 ):  # fmt: skip
     N = X.shape[0]
     size = (N + nblk - 1) // nblk
@@ -415,7 +429,7 @@ def _stage_parallel(
     for b in nb.prange(nblk):
         _dynamics_block_call(
             b * size, min(N, (b + 1) * size), S, K, ko, sig, want_sig, J, node_slot, Hh,
-            DJm, Li, Lc, net, Pp, Pm, G, past, deg, flags,
+            Hm, latch, Li, Lc, net, Pp, Pm, G, past_jet, deg, flags,
         )  # fmt: skip
 
 
@@ -425,37 +439,40 @@ def _stage_parallel(
 
 @nb.njit(inline="always", error_model="numpy")
 def _evaluate(
-    parallel, nblk, X, S, K, m0, ns, acoef, ko, sig, want_sig, J, node_slot, Hh, DJm, Li,
-    Lc, net, Pp, Pm, G, past, deg, flags,
+    parallel, nblk, X, S, K, m0, ns, acoef, ko, sig, want_sig, J, node_slot, Hh, Hm, latch,
+    Li, Lc, net, Pp, Pm, G, past_jet, deg, flags,
 ):  # fmt: skip
     """One right-hand side of all agents: both passes, in ``nblk`` blocks if
     ``parallel`` (a driver's compile-time constant)."""
     if parallel:
         _stage_parallel(
-            nblk, X, S, K, m0, ns, acoef, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc,
-            net, Pp, Pm, G, past, deg, flags,
+            nblk, X, S, K, m0, ns, acoef, ko, sig, want_sig, J, node_slot, Hh, Hm, latch, Li,
+            Lc, net, Pp, Pm, G, past_jet, deg, flags,
         )  # fmt: skip
     else:
         N = X.shape[0]
         _jets_block(0, N, X, S, K, m0, ns, acoef, J, Pm)
         _dynamics_block(
-            0, N, S, K, ko, sig, want_sig, J, node_slot, Hh, DJm, Li, Lc, net, Pp, Pm, G,
-            past, deg, flags,
+            0, N, S, K, ko, sig, want_sig, J, node_slot, Hh, Hm, latch, Li, Lc, net, Pp, Pm,
+            G, past_jet, deg, flags,
         )  # fmt: skip
 
 
-def _arm_driver(parallel: bool):
-    """The arms' RK4 driver, serial or in ``nblk`` blocks of arms (``parallel``)."""
+def _arm_driver(parallel: bool, channels: bool):
+    """The arms' RK4 driver, serial or in ``nblk`` blocks of arms (``parallel``), with
+    or without the lookups of non-constant channels (``channels``)."""
 
     def run(
-        x0, times, node_class, record, B, net, receivers, Pp, Pm, G, past, deg, flags,
-        cls_delay, tol, blowup, rec_x, rec_sig, rows, cols, nblk,
+        x0, times, jump, record, B, BJ, net, Pp, Pm, G, past_jet, deg, flags, cls_delay,
+        var, past, tol, blowup, rec_x, rec_sig, rows, cols, nblk,
     ):  # fmt: skip
-        """Records the state ``rows`` and signal ``cols``. Returns
-        ``(k_end, bad, n_rhs, n_rec)``: the last node reached, the flat index of
-        the first entry beyond ``blowup`` (-1: none), evaluations and recorded nodes."""
+        """RK4 on the nodes ``times``; at nodes with ``jump`` the left rates of every
+        packet are kept (in a ring of ``BJ`` jump nodes); records the state ``rows`` and
+        signal ``cols``; ``var`` are the non-constant channels' tables, ``past`` the
+        nodes of a past that varies in time. Returns ``(k_end, bad, n_rhs, n_rec)``: the
+        last node reached, the flat index of the first entry beyond ``blowup`` (-1:
+        none), evaluations and recorded nodes."""
         N, R, n = x0.shape
-        E = net[3].shape[0]
         mask = B - 1
         X = x0.copy()
         S = np.empty_like(X)  # the stage state
@@ -465,19 +482,24 @@ def _arm_driver(parallel: bool):
         K_rows = K.reshape((5, N, R * n))
         J = np.empty((N, 2, n))
         sig = np.empty((N, N_SIGNALS, n))
-        Hh = np.zeros((B, N, H_ROWS, n))
+        Hh = np.zeros((B, N * n, H_ROWS))  # one row per agent-joint, as the lookups read
         Th = np.zeros(B)
         Ch = np.full(B, -1, dtype=np.int64)
-        DJm = np.zeros((max(E, 1), 3, n))
+        Hm = np.zeros((BJ, N * n, 3))
         n_cls = cls_delay.shape[0]
-        Li = np.zeros((n_cls, 5), dtype=np.int64)
-        Lc = np.zeros((n_cls, 4))
+        n_var = var[0].shape[0]
+        latch = var[8]
+        Li = np.zeros((n_cls + n_var, 5), dtype=np.int64)
+        Lc = np.zeros((n_cls + n_var, 4))
         acoef = np.zeros(3)
+        n_past, t_past = _store_past(past, Hh, Th)
+        motor = motor_packets(flags[2])
         n_rhs = 0
         n_rec = 0
+        n_jump = 0
         n_nodes = times.shape[0]
         for k in range(n_nodes):
-            first = max(0, k - B + 2)
+            first = max(-n_past, k - B + 2)
             slot = k & mask
             h = times[k] - times[k - 1] if k > 0 else 0.0
             want = n_rec < record.shape[0] and record[n_rec] == k
@@ -485,19 +507,27 @@ def _arm_driver(parallel: bool):
             # stage 1 is that node's derivative), the left-hand derivative where received
             # jets jump (job 4), the node itself (job 5). One call site keeps the inlined
             # evaluation, and the parallel variant's regions, single.
-            job = 1 if k > 0 else 5
+            job = 1 if k > 0 else 4
             while job <= 5:
-                if job == 4 and node_class[k] < 0:
+                if job == 4 and not jump[k]:
                     job = 5
                 ts, side, m0, ns, ko, node_slot = rk4_evaluation(job, k, times, h, acoef, slot)
-                _locate(ts, side, first, k - 1, mask, Th, Ch, cls_delay, tol, 0.0, Li, Lc)
+                _locate(ts, side, first, k - 1, mask, Th, Ch, cls_delay, tol, t_past, Li, Lc)
+                if channels and n_var > 0:  # the other channels' lookups
+                    at = (ts, side, first, k - 1, tol, t_past)
+                    if parallel:
+                        _locate_channels_parallel(nblk, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net)
+                    else:
+                        _locate_channels_block_call(
+                            0, n_var, n, at, Th, Ch, var, Li, Lc, Hh, Hm, net
+                        )
                 if job == 5:
                     Th[slot] = times[k]
-                    Ch[slot] = node_class[k]
+                    Ch[slot] = n_jump if jump[k] else -1
                 _evaluate(
                     parallel, nblk, X, S, K, m0, ns, acoef, ko, sig,
                     want and job == 5 and cols.shape[0] > 0, J,
-                    node_slot, Hh, DJm, Li, Lc, net, Pp, Pm, G, past, deg, flags,
+                    node_slot, Hh, Hm, latch, Li, Lc, net, Pp, Pm, G, past_jet, deg, flags,
                 )  # fmt: skip
                 n_rhs += 1
                 if job == 3:
@@ -507,13 +537,11 @@ def _arm_driver(parallel: bool):
                         n_bad = _rk4_update_block(0, N, X_rows, K_rows, h, blowup)
                     if n_bad > 0:
                         return k, _first_bad(X, blowup), n_rhs, n_rec
-                elif job == 4:
-                    # The left rates of the receivers' jets, kept for the channels of that
-                    # delay.
-                    _left_rates(
-                        node_class[k], S, K, 4, DJm, net, receivers, Pm, motor_packets(flags[2])
-                    )
+                elif job == 4:  # kept for the lookups whose right node this is
+                    _left_rates(n_jump & (BJ - 1), S, K, 4, Hm, Pm, motor)
                 job += 1
+            if jump[k]:
+                n_jump += 1
             if want:
                 for i in range(N):  # one slab per recorded state row and signal
                     for q in range(n):
@@ -524,26 +552,16 @@ def _arm_driver(parallel: bool):
                 n_rec += 1
         return n_nodes, -1, n_rhs, n_rec
 
-    return compiled.driver(run, "arms-parallel" if parallel else "arms", parallel=parallel)
+    name = "arms" + ("-parallel" if parallel else "-channels" if channels else "")
+    return compiled.driver(run, name, parallel=parallel)
 
 
-#: The arms' RK4 drivers by ``parallel``.
-_ARMS = {parallel: _arm_driver(parallel) for parallel in (False, True)}
+#: The arms' RK4 drivers by ``(parallel, channels)``; the parallel one takes every channel.
+_ARMS = compiled.Variants(_arm_driver, ((False, False), (False, True), (True, True)))
 
 
 # ---------------------------------------------------------------------------
 # Python side
-
-
-def node_classes(grid: TimeGrid, delays: np.ndarray, tol: float) -> np.ndarray:
-    """Per grid node the index into ``delays`` (distinct, sorted) of the delay it equals
-    where the received jets jump (``grid.jump``), else -1."""
-    out = np.full(grid.times.size, -1, dtype=np.int64)
-    if delays.size:
-        nearest = np.argmin(np.abs(grid.times[:, None] - delays[None, :]), axis=1)
-        hit = grid.jump & (np.abs(grid.times - delays[nearest]) <= tol)
-        out[hit] = nearest[hit]
-    return out
 
 
 def integrate(
@@ -586,20 +604,20 @@ def integrate(
     """
     if not isinstance(loop, ArmLoop):
         raise TypeError(f"loop must be an ArmLoop, got {type(loop).__name__}")
-    if loop.channels is not None and any(c is not None for c in loop.channels):
-        raise ValueError(
-            "time-varying, sampled or lossy channels of arm scenarios run on "
-            "solver='rk4-reference' only (the compiled arm kernel takes constant delays)"
-        )
     N, R, n = loop.x0.shape
-    unique, classes = np.unique(loop.delays, return_inverse=True)
+    unique, lookup = lookup_rows(loop)
     net = (
         loop.indptr.astype(np.int64),
         loop.senders.astype(np.int64),
         loop.weights.astype(float),
-        classes.astype(np.int64).reshape(-1),
+        lookup,
     )
     tol = _SNAP * grid.dt
+    tables, lookback = channel_tables(loop, float(grid.times[-1]), grid.dt)
+    lookback = max(lookback, float(unique.max(initial=0.0)))
+    past = past_history(loop, lookback, grid.dt)
+    jump_times = grid.times[grid.jump]
+    BJ = ring_size(jump_times, lookback + grid.dt) if jump_times.size else 1
     rows, cols = all_records(R, rows, cols)
     rec_x = empty_record((rows.size, grid.record.size, N, n), spill, "states")
     rec_sig = empty_record((cols.size, grid.record.size, N, n), spill, "signals")
@@ -607,15 +625,16 @@ def integrate(
         parallel = N >= PARALLEL_MIN_AGENTS
     nblk = n_blocks(N, parallel)
     k_end, bad, n_rhs, n_rec = compiled.call(
-        _ARMS[nblk > 1], np.ascontiguousarray(loop.x0, dtype=float), grid.times,
-        node_classes(grid, unique, tol), grid.record.astype(np.int64),
-        ring_size(grid.times, float(loop.delays.max(initial=0.0))), net,
-        loop.receivers.astype(np.int64), np.ascontiguousarray(loop.plant_p),
-        np.ascontiguousarray(loop.model_p), loop.gain_rows,
-        np.ascontiguousarray(loop.past_jet, dtype=float), loop.in_degree.astype(float),
+        _ARMS(nblk > 1, nblk > 1 or tables[0].size > 0),
+        np.ascontiguousarray(loop.x0, dtype=float), grid.times, grid.jump,
+        grid.record.astype(np.int64),
+        ring_size(np.concatenate([past[0], grid.times]), lookback), BJ, net,
+        np.ascontiguousarray(loop.plant_p), np.ascontiguousarray(loop.model_p),
+        loop.gain_rows, np.ascontiguousarray(loop.past_jet, dtype=float),
+        loop.in_degree.astype(float),
         (bool(loop.two_state), bool(loop.velocity_damping), int(loop.law)),
-        unique.astype(float), tol,
-        float(blowup), rec_x, rec_sig, rows, cols, nblk,
+        unique.astype(float), tables, past, tol, float(blowup), rec_x, rec_sig, rows, cols,
+        nblk,
     )  # fmt: skip
     status = "success" if bad < 0 else "diverged"
     return (

@@ -33,6 +33,7 @@ from flexsync.solvers.kernel import (
 
 __all__ = [
     "flatten",
+    "lookup_rows",
     "channel_tables",
     "past_history",
     "ring_size",
@@ -77,10 +78,7 @@ def flatten(cl: closedloop.ClosedLoop, *, channels: bool = False):
             "delays"
         )
     N, R, n = cl.x0.shape
-    unique, classes = np.unique(cl.delays[plain], return_inverse=True)
-    rows = np.empty(plain.size, dtype=np.int64)
-    rows[plain] = classes.reshape(-1)
-    rows[~plain] = unique.size + np.arange(np.count_nonzero(~plain))
+    unique, rows = lookup_rows(cl)
     net = (
         cl.indptr.astype(np.int64),
         cl.senders.astype(np.int64),
@@ -102,6 +100,17 @@ def flatten(cl: closedloop.ClosedLoop, *, channels: bool = False):
         flags,
         unique.astype(float),
     )
+
+
+def lookup_rows(cl) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct constant delays [s] and per channel (CSR order) its lookup row: its
+    delay class, or ``n_classes + v`` for the ``v``-th other channel."""
+    plain = _constant_channels(cl)
+    unique, classes = np.unique(cl.delays[plain], return_inverse=True)
+    rows = np.empty(plain.size, dtype=np.int64)
+    rows[plain] = classes.reshape(-1)
+    rows[~plain] = unique.size + np.arange(np.count_nonzero(~plain))
+    return unique, rows
 
 
 def _constant_channels(cl: closedloop.ClosedLoop) -> np.ndarray:
