@@ -40,8 +40,8 @@ q2(0)) + u_r(0))`` on the link row and its negative on the motor row, is removed
 
 This module is the NumPy reference path of arms (``solver="rk4-reference"``); the
 compiled RK4 kernel of arms, :mod:`flexsync.solvers.armkernel` (``solver="rk4"``),
-compiles the same functions and agrees with it to the last bit. The compiled kernel
-takes constant delays; the adaptive solvers are one-joint only.
+compiles the same functions and agrees with it to the last bit, over every channel
+kind; the adaptive solvers are one-joint only.
 """
 
 from __future__ import annotations

@@ -10,12 +10,16 @@ layout of :class:`~flexsync.armloop.ArmLoop`: agent ``i`` owns ``x[i]`` of shape
 physics couples its joints (``D(q1)`` is full).
 
 * History: a ring of the last ``B`` nodes (:func:`~flexsync.solvers.flat.ring_size`)
-  of 7 rows per agent and joint, ``q1, q1', a1n, j1n`` and the rates of the last
-  three (``a1``, ``a1n'``, ``j1n'``; the rate of ``q1`` is ``q1'``).
-* Channels are CSR by receiver and grouped by delay: one search pointer and one set of
-  Hermite weights per distinct delay and stage
-  (:func:`~flexsync.solvers.kernel._locate`); at the node equal to a delay the left
-  rates of its receivers' jets are kept per channel of that delay.
+  of 7 rows per agent-joint (agent ``i``, joint ``q``: row ``i n + q``, the one-joint
+  kernel's layout), the packet ``q1, q1', a1n, j1n`` (or a motor packet ``q2, q2', 0,
+  0``) and the rates of the last three; a past that varies in time is stored as nodes
+  before 0 (:func:`~flexsync.solvers.flat.past_history`).
+* Channels are CSR by receiver: one lookup row per distinct constant delay
+  (:func:`~flexsync.solvers.kernel._locate`) and one per other channel, filled by the
+  one-joint kernel's :func:`~flexsync.solvers.kernel._locate_channels_block` (sine
+  delays, switching delays, jitter, random walks, sampled channels with loss, their
+  held packets latched per channel). At every jump node (``grid.jump``) the left rates
+  of every packet are kept in a ring, which a lookup whose right node it is reads.
 * One evaluation of the right-hand side is two passes over the agents: the stage
   state ``x + sum_m a_m k_m`` and each arm's own nominal jet (what a channel without
   delay delivers), then the consensus errors, the controller and the plant. For
@@ -579,7 +583,7 @@ def integrate(
     Parameters
     ----------
     loop : ArmLoop
-        The closed loop (constant delays only).
+        The closed loop (every channel kind of :data:`flexsync.solvers.flat.CHANNEL_TYPES`).
     grid : TimeGrid
         Step nodes (:func:`flexsync.solvers.grid.make_grid`).
     blowup : float
