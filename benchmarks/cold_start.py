@@ -59,6 +59,10 @@ FIRST_USE = {
         "solver='ros34pw2')"
     ),
     "arms (six-arm demo)": "fs.simulate(fs.arm_scenario(model_error=0.2, lam1=1.5), t_end=0.5)",
+    "arms with channels (six-arm demo, sine delay)": (
+        "fs.simulate(fs.arm_scenario(model_error=0.2, lam1=1.5)"
+        ".replace(channels=fs.SineDelay(0.5, 0.2, 0.5)), t_end=0.5)"
+    ),
     "RK4 parallel (ring of 16, forced)": (
         "sc = cases.ring_scenario(16); rk4.integrate(ClosedLoop.from_scenario(sc), "
         "make_grid(0.3, 1e-3, sc.delays), blowup=1e6, parallel=True)"
