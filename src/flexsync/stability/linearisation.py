@@ -15,7 +15,7 @@ import scipy.sparse.linalg
 
 from flexsync.armloop import ArmLoop, arm_derivatives, arm_transmitted
 from flexsync.arms import PlanarArms
-from flexsync.closedloop import ClosedLoop, derivatives, transmitted
+from flexsync.closedloop import PAPER, ClosedLoop, derivatives, motor_packets, transmitted
 from flexsync.robots import Robots
 from flexsync.scenario import Scenario
 from flexsync.stability.system import SparseDelaySystem
@@ -228,12 +228,19 @@ def _equilibrium(red: _Reduction, q_c: np.ndarray) -> np.ndarray:
     bad = np.abs(f) > _EQUILIBRIUM_TOL * scale
     if np.any(bad):
         agent, row, joint = (int(k) for k in np.argwhere(bad)[0])
+        cause = (
+            "the law brings the motor angles together, and under gravity the links of "
+            "different robots (or a gravity compensation at the motor angles) then hang "
+            "apart"
+            if motor_packets(getattr(red.cl, "law", PAPER))
+            else "the nominal gravity or stiffness differs from the plant's, so the "
+            "controller's gravity compensation cannot hold the links at q_c"
+        )
         raise ValueError(
             f"the scenario has no consensus equilibrium at q_c = {q_c.tolist()}: at rest "
             f"the derivative of {red.row_names[row]} of agent {agent}, joint {joint} is "
-            f"{f[agent, row, joint]:.3g} (not 0). Likely cause: the nominal gravity or "
-            "stiffness differs from the plant's, so the controller's gravity compensation "
-            "cannot hold the links at q_c; q_c = 0 or pi (no gravity torque) is an equilibrium"
+            f"{f[agent, row, joint]:.3g} (not 0). Likely cause: {cause}; q_c = 0 or pi "
+            "(no gravity torque) is an equilibrium"
         )
     return r
 
