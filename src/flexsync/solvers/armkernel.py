@@ -90,15 +90,14 @@ from flexsync.solvers.grid import TimeGrid
 from flexsync.solvers.kernel import (
     _HELD,
     _INNER,
-    _L_JUMP,
     _L_MODE,
     _L_S0,
-    _L_S1,
     _PAST,
     _first_bad,
     _locate,
     _locate_channels_block_call,
     _locate_channels_parallel,
+    _received,
     _rk4_update_block,
     _rk4_update_parallel,
     _store_past,
@@ -192,30 +191,12 @@ def _dynamics_block(
                 w = weights[ch]
                 pr = r * n + q
                 mode = Li[c, _L_MODE]
-                if mode == _INNER:
-                    s0 = Li[c, _L_S0]
-                    s1 = Li[c, _L_S1]
-                    l4 = Hh[s1, pr, 4]
-                    l5 = Hh[s1, pr, 5]
-                    l6 = Hh[s1, pr, 6]
-                    cj = Li[c, _L_JUMP]
-                    if cj >= 0:  # the right node is a jump node: the left rates
-                        js = cj & (Hm.shape[0] - 1)
-                        l4 = Hm[js, pr, 0]
-                        l5 = Hm[js, pr, 1]
-                        l6 = Hm[js, pr, 2]
-                    h0 = Lc[c, 0]
-                    h1 = Lc[c, 1]
-                    h2 = Lc[c, 2]
-                    h3 = Lc[c, 3]
-                    g0 += w * (h0 * Hh[s0, pr, 0] + h1 * Hh[s0, pr, 1]
-                               + h2 * Hh[s1, pr, 0] + h3 * Hh[s1, pr, 1])  # fmt: skip
-                    g1 += w * (h0 * Hh[s0, pr, 1] + h1 * Hh[s0, pr, 4]
-                               + h2 * Hh[s1, pr, 1] + h3 * l4)  # fmt: skip
-                    g2 += w * (h0 * Hh[s0, pr, 2] + h1 * Hh[s0, pr, 5]
-                               + h2 * Hh[s1, pr, 2] + h3 * l5)  # fmt: skip
-                    g3 += w * (h0 * Hh[s0, pr, 3] + h1 * Hh[s0, pr, 6]
-                               + h2 * Hh[s1, pr, 3] + h3 * l6)  # fmt: skip
+                if mode == _INNER:  # Hermite between stored nodes
+                    z0, z1, z2, z3 = _received(Hh, Hm, Li, Lc, c, pr)
+                    g0 += w * z0
+                    g1 += w * z1
+                    g2 += w * z2
+                    g3 += w * z3
                 elif mode == _PAST:
                     g0 += w * past_jet[r, 0, q]
                     g1 += w * past_jet[r, 1, q]
