@@ -125,11 +125,11 @@ def test_a_past_function_is_checked_and_stays_in_python():
     with pytest.raises(ValueError, match="a scenario file cannot describe .*PastFunction"):
         provenance.rerun_text(attrs, "swinging.nc")
     arms = fs.arm_scenario().replace(history=fs.PastFunction(lambda t: (0.1, 0.0)))
-    with pytest.raises(ValueError, match="arms with a PastFunction history run on solver='rk4-ref"):
-        fs.simulate(arms, t_end=0.1)
-    moved = fs.simulate(arms, t_end=0.05, dt=1e-3, solver="rk4-reference")
-    still = fs.simulate(arms.replace(history="rest"), t_end=0.05, dt=1e-3, solver="rk4-reference")
-    assert moved.ok and np.abs(moved.q1 - still.q1).max() > 1e-6
+    moved = fs.simulate(arms, t_end=0.05, dt=1e-3)  # on the compiled arm kernel
+    reference = fs.simulate(arms, t_end=0.05, dt=1e-3, solver="rk4-reference")
+    still = fs.simulate(arms.replace(history="rest"), t_end=0.05, dt=1e-3)
+    assert moved.ok and np.abs(moved.q1 - reference.q1).max() < 5e-12
+    assert np.abs(moved.q1 - still.q1).max() > 1e-6
 
 
 def test_the_readings_send_different_pasts_and_give_different_runs():
