@@ -1,6 +1,7 @@
-"""The compiled arm kernel (flexsync.solvers.armkernel) against the NumPy reference.
+"""The compiled RK4 of arms (the arms' parts, flexsync.solvers.armkernel, in the RK4
+driver) against the NumPy reference.
 
-The first call compiles the kernel (about 30 s on the CI machine, once per machine:
+The first call compiles the driver (about 30 s on the CI machine, once per machine:
 numba caches it on disk); the tests then take a few seconds.
 """
 
@@ -12,9 +13,9 @@ import flexsync as fs
 from flexsync import armloop, metrics
 from flexsync.armloop import ArmLoop
 from flexsync.channels import Sampled, SineDelay, SwitchingDelay
-from flexsync.closedloop import SIGNALS, ClosedLoop
+from flexsync.closedloop import SIGNALS
 from flexsync.simulate import _grid, _integrate_reference, _to_result
-from flexsync.solvers import armkernel
+from flexsync.solvers import rk4
 
 
 def network(n_joints, delays=True, seed=3, n_agents=4, **controller):
@@ -61,7 +62,7 @@ def network(n_joints, delays=True, seed=3, n_agents=4, **controller):
 def both(sc, t_end, dt, blowup=1e6, **kw):
     loop = ArmLoop.from_scenario(sc)
     grid = _grid(sc, t_end, dt, 3, 1, "rk4")
-    compiled = armkernel.integrate(loop, grid, blowup=blowup, **kw)
+    compiled = rk4.integrate(loop, grid, blowup=blowup, **kw)
     reference = _integrate_reference(
         loop, grid, blowup, armloop.arm_derivatives, armloop.arm_transmitted,
         armloop.arm_transmitted_rate,
@@ -150,7 +151,7 @@ def swinging(t):
 def both_ways(sc, t_end, dt, parallel=False):
     loop = ArmLoop.from_scenario(sc)
     grid = _grid(sc, t_end, dt, 3, 1, "rk4")
-    compiled = armkernel.integrate(loop, grid, parallel=parallel)
+    compiled = rk4.integrate(loop, grid, parallel=parallel)
     reference = _integrate_reference(
         loop, grid, 1e6, armloop.arm_derivatives, armloop.arm_transmitted,
         armloop.arm_transmitted_rate,
@@ -190,8 +191,8 @@ def test_parallel_blocks_give_the_serial_result(law):
         sc = sc.replace(controller=BASELINES[law])
     loop = ArmLoop.from_scenario(sc)
     grid = _grid(sc, 0.3, 5e-3, 3, 1, "rk4")  # past the first releases (0.17, 0.29 s)
-    serial = armkernel.integrate(loop, grid, parallel=False)
-    par = armkernel.integrate(loop, grid, parallel=True)
+    serial = rk4.integrate(loop, grid, parallel=False)
+    par = rk4.integrate(loop, grid, parallel=True)
     np.testing.assert_array_equal(par[1], serial[1])
     for name in serial[2]:
         np.testing.assert_array_equal(par[2][name], serial[2][name])
@@ -205,7 +206,7 @@ def test_compiled_identity_residual_when_the_model_is_exact(n_joints, delays, t_
     sc = exact_arm_scenario(n_joints, delays)
     loop = ArmLoop.from_scenario(sc)
     grid = _grid(sc, t_end, 1e-3, 3, 1, "rk4")
-    res = _to_result(sc, loop, grid, armkernel.integrate(loop, grid), "rk4", 0.0)
+    res = _to_result(sc, loop, grid, rk4.integrate(loop, grid), "rk4", 0.0)
     assert np.abs(res.u).max() > 0.5
     assert metrics.identity_residual(res).max() < tol
 
@@ -215,7 +216,7 @@ def test_compiled_identity_fails_with_an_uncertain_model():
     sc = sc.replace(model=sc.plant.replace(mass=sc.plant.mass * 1.05))
     loop = ArmLoop.from_scenario(sc)
     grid = _grid(sc, 0.25, 1e-3, 3, 1, "rk4")
-    res = _to_result(sc, loop, grid, armkernel.integrate(loop, grid), "rk4", 0.0)
+    res = _to_result(sc, loop, grid, rk4.integrate(loop, grid), "rk4", 0.0)
     assert metrics.identity_residual(res).max() > 1e-3
 
 
@@ -243,7 +244,7 @@ def test_shapes_and_signals():
     sc = network(3, True, realisation="two_state")
     loop = ArmLoop.from_scenario(sc)
     grid = _grid(sc, 0.2, 5e-3, 3, 4, "rk4")
-    times, states, signals, status, failed_time, failed_index, n_rhs = armkernel.integrate(
+    times, states, signals, status, failed_time, failed_index, n_rhs = rk4.integrate(
         loop, grid
     )
     T = grid.record.size
@@ -256,10 +257,3 @@ def test_shapes_and_signals():
     assert (status, failed_time, failed_index) == ("success", None, None)
     # Four evaluations per step, one more at each node equal to a delay.
     assert n_rhs == 1 + 4 * grid.n_steps + np.count_nonzero(grid.jump)
-
-
-def test_inputs_are_checked():
-    sc = exact_arm_scenario(2, 0.3)
-    grid = _grid(sc, 0.1, 1e-2, 3, 1, "rk4")
-    with pytest.raises(TypeError, match="ArmLoop"):
-        armkernel.integrate(ClosedLoop.from_scenario(fs.paper_scenario(0.3)), grid)

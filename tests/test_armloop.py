@@ -207,12 +207,6 @@ def test_identity_fails_with_an_uncertain_model():
 # --- the API --------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("solver", ["bs32", "dp54"])
-def test_adaptive_solvers_refuse_arms(solver):
-    with pytest.raises(ValueError, match="solver='rk4' or 'rk4-reference'"):
-        fs.simulate(exact_arm_scenario(2, 0.0), t_end=0.1, solver=solver)
-
-
 def test_compiled_arm_kernel_is_the_default_and_equals_the_reference():
     sc = exact_arm_scenario(2, 0.3)
     fast, ref = fs.simulate(sc, t_end=0.4), run(sc, 0.4)

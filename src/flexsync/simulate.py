@@ -185,19 +185,15 @@ def _simulate_fixed(
     cl = armloop.ArmLoop.from_scenario(scenario) if arm else ClosedLoop.from_scenario(scenario)
     rows, cols = record_plan(record, cl.x0.shape[1])
     start = time.perf_counter()
-    if arm and solver == "rk4":
-        from flexsync.solvers import armkernel
+    if solver == "rk4":
+        from flexsync.solvers import rk4
 
-        traj = armkernel.integrate(cl, grid, blowup=blowup, rows=rows, cols=cols, spill=spill)
+        traj = rk4.integrate(cl, grid, blowup=blowup, rows=rows, cols=cols, spill=spill)
     elif arm:
         traj = _integrate_reference(
             cl, grid, blowup, armloop.arm_derivatives, armloop.arm_transmitted,
             armloop.arm_transmitted_rate,
         )  # fmt: skip
-    elif solver == "rk4":
-        from flexsync.solvers import rk4
-
-        traj = rk4.integrate(cl, grid, blowup=blowup, rows=rows, cols=cols, spill=spill)
     else:
         traj = _integrate_reference(cl, grid, blowup)
     if solver == "rk4-reference":  # it records everything: keep what was asked for
@@ -238,9 +234,11 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
       sampled with loss), mixed freely;
     * ``"bs32"``, ``"dp54"`` and ``"ros34pw2"`` (compiled) run what ``"rk4"`` runs,
       every channel kind included;
-    * arms (:class:`~flexsync.arms.PlanarArms`) run on ``"rk4"`` (the compiled arm
-      kernel, :mod:`flexsync.solvers.armkernel`) with the channels ``"rk4"`` runs and
-      any history, and on ``"rk4-reference"``;
+    * arms (:class:`~flexsync.arms.PlanarArms`) under the paper's law and the
+      baselines (:class:`~flexsync.armloop.ArmLoop` refuses other controllers) run on
+      every solver, the compiled ones through the arms' parts
+      (:mod:`flexsync.solvers.armkernel`), with the channels they run and any
+      history;
     * a :class:`CustomController` that writes ``torque`` (NumPy) runs on
       ``"rk4-reference"`` only.
     """
@@ -249,11 +247,6 @@ def solver_problem(scenario: Scenario, solver: str) -> str | None:
     if solver == "rk4-reference":
         return None
     if armloop.is_arm_scenario(scenario):
-        if solver != "rk4":
-            return (
-                "the adaptive solvers simulate the one-joint model only; a scenario of "
-                f"PlanarArms runs on solver='rk4' or 'rk4-reference' (got solver={solver!r})"
-            )
         return _channel_problem(scenario, solver)
     ctrl = scenario.controller
     if isinstance(ctrl, CustomController) and ctrl.law is None:
@@ -293,7 +286,8 @@ def _simulate_adaptive(
         times = check_output_times(times, positive_float(t_end, "t_end"), save_every)
     rtol, atol = adaptive.check_tolerances(rtol, atol)
     _channel_delays(scenario, float(t_end))
-    cl = ClosedLoop.from_scenario(scenario)
+    arm = armloop.is_arm_scenario(scenario)
+    cl = armloop.ArmLoop.from_scenario(scenario) if arm else ClosedLoop.from_scenario(scenario)
     rows, cols = record_plan(record, cl.x0.shape[1])
     start = time.perf_counter()
     traj, info = adaptive.integrate(

@@ -45,6 +45,7 @@ from numpy.polynomial import polynomial as poly
 
 from flexsync import closedloop
 from flexsync._validation import int_at_least, positive_float
+from flexsync.armloop import ArmLoop
 from flexsync.solvers import compiled, explicit, flat, kernel, rosenbrock, stepping
 from flexsync.solvers.grid import (
     capped_breakpoints,
@@ -328,7 +329,7 @@ def _landings(plain, varying, jumps, starts, t_end, order, budget):
 
 
 def integrate(
-    cl: closedloop.ClosedLoop,
+    cl: closedloop.ClosedLoop | ArmLoop,
     method: EmbeddedPair,
     *,
     t_end: float,
@@ -350,7 +351,8 @@ def integrate(
 
     Parameters
     ----------
-    cl : ClosedLoop
+    cl : ClosedLoop or ArmLoop
+        One-joint robots or arms.
     method : EmbeddedPair or WMethod
     t_end : float
         Final time [s].
@@ -395,6 +397,7 @@ def integrate(
         else int_at_least(discontinuity_order, "discontinuity_order", minimum=0)
     )
     x0, net, Pr, flags, unique = flat.flatten(cl, channels=True)
+    model = flat.model_of(cl)
     plain, varying, jumps, starts = channel_breaks(cl.delays, cl.channels, t_end)
     least = _least_delays(plain, varying, t_end)
     positive = least[least > 0]
@@ -423,7 +426,7 @@ def integrate(
     control = (
         1.0 / (method.error_order + 1) - 0.75 * method.beta, method.beta,
     )  # fmt: skip
-    nblk = kernel.n_blocks(x0.shape[0], parallel)
+    nblk = kernel.n_blocks(x0.shape[0], parallel, model.parallel_min_rows)
     # Times this close are one: sender times at 0, and a switch or arrival landed on as
     # one with a jump that close (:func:`_landings`).
     tol = max(1e-12 * max(1.0, lookback), landing_spacing(t_end))
@@ -435,16 +438,18 @@ def integrate(
     )  # fmt: skip
     # The parallel build takes every channel; a serial one only where there are some.
     variant = nblk > 1, nblk > 1 or tables[0].size > 0
+    law = getattr(cl, "compiled", None)
     if isinstance(method, WMethod):
+        two_state = bool(cl.two_state) and not model.coupled  # (arms: from the state)
         run = compiled.call(
-            rosenbrock.w_driver(*variant, bool(cl.two_state), law=cl.compiled), x0,
+            rosenbrock.w_driver(*variant, two_state, model=model, law=law), x0,
             method.alpha, method.a, method.c, method.m, method.e, method.gamma, *control,
             *common,
         )  # fmt: skip
     else:
         run = compiled.call(
-            explicit.explicit_driver(*variant, law=cl.compiled), x0, method.A, method.c,
-            method.e, method.dense, *control, float(method.order), *common,
+            explicit.explicit_driver(*variant, model=model, law=law), x0, method.A,
+            method.c, method.e, method.dense, *control, float(method.order), *common,
         )  # fmt: skip
     code, t_fail, bad, n_acc, n_rej, n_rhs, n_out, B = run
     messages = {

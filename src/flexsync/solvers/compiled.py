@@ -1,11 +1,14 @@
 """The compiled drivers: built per variant, cached on disk, announced when they compile.
 
-Each driver (fixed-step RK4, the explicit pairs, the W-method, the arms' RK4) is written
-once, as a Python function inside a factory whose arguments (``parallel``,
-``channels``) are compile-time constants: numba prunes the branches they switch off,
-so a small network never compiles or loads parallel code, and a scenario without
-time-varying channels never compiles their lookups. Only the drivers are cached; the
-functions they call are compiled into them.
+Each driver (fixed-step RK4, the explicit pairs, the W-method) is written once, as a
+Python function inside a factory whose arguments (``parallel``, ``channels``) are
+compile-time constants: numba prunes the branches they switch off, so a small network
+never compiles or loads parallel code, and a scenario without time-varying channels
+never compiles their lookups. A driver is generic over the model: a :class:`Model`
+(the one-joint robots of :mod:`flexsync.solvers.kernel`, the arms of
+:mod:`flexsync.solvers.armkernel`) gives it the stage function and the node functions
+it calls, by name. Only the drivers are cached; the functions they call are compiled
+into them.
 
 Why the variants are kept apart:
 
@@ -35,11 +38,15 @@ import hashlib
 import logging
 import time
 import types
+from dataclasses import dataclass
 from pathlib import Path
 
 import numba as nb
 
-__all__ = ["driver", "Variants", "rebind", "call", "cache_info", "clear_cache", "DRIVERS", "SOURCE"]
+__all__ = [
+    "Model", "driver", "Variants", "rebind", "call", "cache_info", "clear_cache", "DRIVERS",
+    "SOURCE",
+]  # fmt: skip
 
 log = logging.getLogger("flexsync.compile")
 
@@ -78,18 +85,50 @@ COMPILE_SECONDS = {
     "rk4": 15, "rk4-channels": 13, "rk4-parallel": 20, "explicit": 17,
     "explicit-channels": 20, "explicit-parallel": 15, "w-method": 20, "w-method-channels": 24,
     "w-method-parallel": 25, "w-method-two-state": 20, "w-method-two-state-channels": 24,
-    "w-method-two-state-parallel": 25, "arms": 25, "arms-parallel": 60,
+    "w-method-two-state-parallel": 25, "arms-rk4": 25, "arms-rk4-channels": 25,
+    "arms-rk4-parallel": 60, "arms-explicit": 30, "arms-explicit-channels": 30,
+    "arms-explicit-parallel": 60, "arms-w-method": 30, "arms-w-method-channels": 30,
+    "arms-w-method-parallel": 60,
 }  # fmt: skip
 
 
-def driver(pyfunc, name: str, *, parallel: bool, law=None, reads=None):
+@dataclass(frozen=True, eq=False)
+class Model:
+    """The compiled parts of a model, as the drivers read them.
+
+    Attributes
+    ----------
+    name : str
+        Prefix of its drivers' names (``""`` for the one-joint robots).
+    reads : dict
+        The stage and node functions (``_stage_block``, ``_stage_parallel``,
+        ``_node_block``, ``_node_parallel``, ``_left_rates``) in place of the one-joint
+        kernel's, by name; empty for the one-joint robots.
+    coupled : bool
+        Whether an agent's joints are coupled (the W-method then takes one Jacobian
+        block per agent, not per agent-joint).
+    parallel_min_rows : int
+        Agent-joints from which the parallel build runs by default.
+    """
+
+    name: str
+    reads: dict
+    coupled: bool
+    parallel_min_rows: int
+
+
+def driver(pyfunc, name: str, *, parallel: bool, law=None, reads=None, model=None):
     """Compile ``pyfunc`` (a driver variant made by a factory) as the cached driver
     ``name``; ``parallel``: its ``prange`` loops run on numba's threads. With ``law``
     (a :class:`~flexsync.controllers.custom.CompiledLaw`), the driver of that law: its
     stage functions (:func:`flexsync.solvers.kernel.stage_functions`) replace the
     built-in ones, and its name carries the law's key. ``reads``: compiled functions
     the driver reads as module-level names (see :func:`rebind`: a closure holding them
-    would make every process miss the cache)."""
+    would make every process miss the cache). ``model``: a :class:`Model` whose parts
+    replace the one-joint kernel's, its name the prefix of the driver's."""
+    if model is not None and model.name:
+        name = f"{model.name}-{name}"
+    reads = {**(model.reads if model is not None else {}), **(reads or {})}
     if reads:
         pyfunc = rebind(pyfunc, **reads)
     if law is not None:
@@ -107,18 +146,23 @@ def driver(pyfunc, name: str, *, parallel: bool, law=None, reads=None):
 
 
 class Variants:
-    """A driver's variants by key (``parallel``, ``channels``, ...): those of the
-    built-in laws made at import, those of a user's law on its first use."""
+    """A driver's variants by model and key (``parallel``, ``channels``, ...): those of
+    the built-in laws made at import (``keys``: per :class:`Model` its keys), those of a
+    user's law on its first use."""
 
-    def __init__(self, factory, keys):
+    def __init__(self, factory, keys: dict):
         self._factory = factory
-        self._made = {(key, None): factory(*key) for key in keys}
+        self._made = {
+            (key, None, model.name): factory(*key, model=model)
+            for model, model_keys in keys.items()
+            for key in model_keys
+        }  # fmt: skip
 
-    def __call__(self, *key, law=None):
-        """The variant ``key`` for ``law`` (``None``: the built-in laws)."""
-        entry = (key, None if law is None else law.key)
+    def __call__(self, *key, model: Model, law=None):
+        """The variant ``key`` of ``model`` for ``law`` (``None``: the built-in laws)."""
+        entry = (key, None if law is None else law.key, model.name)
         if entry not in self._made:
-            self._made[entry] = self._factory(*key, law=law)
+            self._made[entry] = self._factory(*key, law=law, model=model)
         return self._made[entry]
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from flexsync.solvers import compiled
+from flexsync.solvers import armkernel, compiled, kernel
 from flexsync.solvers.kernel import (
     _END,
     _MID,
@@ -55,10 +55,10 @@ __all__ = ["explicit_driver"]
 _JOB_NODE0, _JOB_HINIT, _JOB_TRIAL, _JOB_RIGHT, _JOB_OUT = 0, 1, 2, 3, 4
 
 
-def _explicit_driver(parallel: bool, channels: bool, law=None):
+def _explicit_driver(parallel: bool, channels: bool, law=None, model=kernel.MODEL):
     """The driver of the explicit embedded pairs, serial or in ``nblk`` blocks of agents
     (``parallel``), with or without the lookups of non-constant channels
-    (``channels``)."""
+    (``channels``), of the ``model``'s agents."""
 
     def run(
         x0, A, c, e, P, expo, beta, order, rtol, atol, h_first, hmax, hmin, max_steps,
@@ -265,7 +265,7 @@ def _explicit_driver(parallel: bool, channels: bool, law=None):
                             0, Np, new_slot, X3, xn, K, S - 1, jets, Hh, Pr, flags, blowup
                         )
                     if n_bad > 0:
-                        bad = _first_bad(X3[xn], blowup)
+                        bad = _first_bad(X3[xn], n_agents, blowup)
                         return DIVERGED, t_new, bad, n_acc, n_rej, n_rhs, io, B
                     # Step-size control: Hairer's PI controller; a step shortened to land
                     # on a breakpoint does not shorten the next one.
@@ -328,9 +328,12 @@ def _explicit_driver(parallel: bool, channels: bool, law=None):
                     return STEP_TOO_SMALL, t, worst, n_acc, n_rej, n_rhs, io, B
 
     name = "explicit" + ("-parallel" if parallel else "-channels" if channels else "")
-    return compiled.driver(run, name, parallel=parallel, law=law)
+    return compiled.driver(run, name, parallel=parallel, law=law, model=model)
 
 
+_KEYS = ((False, False), (False, True), (True, True))
 #: The explicit pairs' drivers by ``(parallel, channels)``; the parallel one takes every
 #: channel.
-explicit_driver = compiled.Variants(_explicit_driver, ((False, False), (False, True), (True, True)))
+explicit_driver = compiled.Variants(
+    _explicit_driver, {kernel.MODEL: _KEYS, armkernel.MODEL: _KEYS}
+)

@@ -13,10 +13,12 @@ from __future__ import annotations
 import numpy as np
 
 from flexsync import closedloop
+from flexsync.armloop import ArmLoop
 from flexsync.channels import ConstantDelay, Sampled, SineDelay, SwitchingDelay
 from flexsync.closedloop import PAPER
 from flexsync.history import past_nodes
 from flexsync.result import empty_record
+from flexsync.solvers import armkernel, compiled, kernel
 from flexsync.solvers.kernel import (
     _CH_HOLD,
     _CH_SINE,
@@ -33,6 +35,7 @@ from flexsync.solvers.kernel import (
 
 __all__ = [
     "flatten",
+    "model_of",
     "lookup_rows",
     "channel_tables",
     "past_history",
@@ -56,15 +59,23 @@ def ring_size(times: np.ndarray, max_delay: float) -> int:
     return 1 << int(np.ceil(np.log2(max(need, 2))))
 
 
-def flatten(cl: closedloop.ClosedLoop, *, channels: bool = False):
-    """The kernels' inputs: ``x0`` as ``(N n, rows)``, the network tuple,
-    parameter rows ``(N n, N_PARAMS)``, flags and the distinct constant delays.
+def model_of(cl: closedloop.ClosedLoop | ArmLoop) -> compiled.Model:
+    """The compiled parts that run ``cl``: the arms' or the one-joint robots'."""
+    return armkernel.MODEL if isinstance(cl, ArmLoop) else kernel.MODEL
 
-    The network tuple's ``classes`` give each constant-delay channel its delay class
-    and the ``v``-th other channel (in CSR order) the lookup row ``n_classes + v``;
-    such channels need ``channels=True`` (the RK4 kernel, with
-    :func:`channel_tables`), else this raises.
+
+def flatten(cl: closedloop.ClosedLoop | ArmLoop, *, channels: bool = False):
+    """The kernels' inputs: ``x0`` as ``(N n, rows)``, the network tuple,
+    parameters, flags and the distinct constant delays.
+
+    The parameters are the rows ``(N n, N_PARAMS)`` of the one-joint robots, or for
+    arms the tuple of :mod:`flexsync.solvers.armkernel`. The network tuple's
+    ``classes`` give each constant-delay channel its delay class and the ``v``-th other
+    channel (in CSR order) the lookup row ``n_classes + v``; such channels need
+    ``channels=True`` (with :func:`channel_tables`), else this raises.
     """
+    if isinstance(cl, ArmLoop):
+        return _flatten_arms(cl)
     if cl.custom is not None and cl.compiled is None:
         raise ValueError(
             "a custom controller that writes torque runs on solver='rk4-reference' only; "
@@ -100,6 +111,27 @@ def flatten(cl: closedloop.ClosedLoop, *, channels: bool = False):
         flags,
         unique.astype(float),
     )
+
+
+def _flatten_arms(loop: ArmLoop):
+    N, R, n = loop.x0.shape
+    unique, rows = lookup_rows(loop)
+    net = (
+        loop.indptr.astype(np.int64),
+        loop.senders.astype(np.int64),
+        loop.weights.astype(float),
+        rows,
+    )
+    params = (
+        np.ascontiguousarray(loop.plant_p, dtype=float),
+        np.ascontiguousarray(loop.model_p, dtype=float),
+        np.ascontiguousarray(loop.gain_rows, dtype=float),
+        np.ascontiguousarray(loop.past_jet, dtype=float),
+        loop.in_degree.astype(float),
+    )
+    x0 = np.ascontiguousarray(loop.x0.transpose(0, 2, 1).reshape(N * n, R), dtype=float)
+    flags = (bool(loop.two_state), bool(loop.velocity_damping), int(loop.law))
+    return x0, net, params, flags, unique.astype(float)
 
 
 def lookup_rows(cl) -> tuple[np.ndarray, np.ndarray]:
@@ -243,7 +275,7 @@ def all_records(n_rows: int, rows=None, cols=None) -> tuple[np.ndarray, np.ndarr
     return np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
 
 
-def _unflatten_index(flat: int, cl: closedloop.ClosedLoop) -> int:
+def _unflatten_index(flat: int, cl: closedloop.ClosedLoop | ArmLoop) -> int:
     """A flat index into the kernel's ``(N n, rows)`` state as one into ``(N, rows, n)``."""
     N, R, n = cl.x0.shape
     p, row = divmod(flat, R)

@@ -79,7 +79,7 @@ from flexsync.closedloop import closed_loop_dynamics, motor_packets
 from flexsync.robots import link_acceleration, link_jerk, link_jet_rate
 from flexsync.solvers import compiled
 
-__all__ = ["n_blocks", "stage_functions", "PARALLEL_MIN_AGENTS", "N_PARAMS"]
+__all__ = ["n_blocks", "stage_functions", "MODEL", "PARALLEL_MIN_AGENTS", "N_PARAMS"]
 
 _SNAP = 1e-9
 _PAST, _INNER, _NOW = 0, 1, 2
@@ -109,10 +109,11 @@ N_PARAMS = 24
 _L_MODE, _L_S0, _L_S1, _L_JUMP, _L_PTR = 0, 1, 2, 3, 4
 
 
-def n_blocks(n_rows: int, parallel: bool | None) -> int:
-    """Agent blocks per stage: 1 (serial) or one per numba thread (parallel)."""
+def n_blocks(n_rows: int, parallel: bool | None, minimum: int = PARALLEL_MIN_AGENTS) -> int:
+    """Agent blocks per stage: 1 (serial) or one per numba thread (parallel; by default
+    from ``minimum`` agent-joints)."""
     if parallel is None:
-        parallel = n_rows >= PARALLEL_MIN_AGENTS
+        parallel = n_rows >= minimum
     return max(1, nb.get_num_threads()) if parallel else 1
 
 
@@ -702,11 +703,15 @@ def _worst_error(K, ecoef, X3, ib, it, rtol, atol):
 
 
 @register_jitable
-def _first_bad(x, blowup):
-    flat = x.ravel()
-    for idx in range(flat.size):
-        if not (abs(flat[idx]) <= blowup):
-            return idx
+def _first_bad(x, n_agents, blowup):
+    """Flat index (``p * R + row``) of the first entry of the state ``x`` beyond
+    ``blowup`` in the reference's order (agent, row, joint)."""
+    n = x.shape[0] // n_agents
+    for i in range(n_agents):
+        for a in range(x.shape[1]):
+            for q in range(n):
+                if not (abs(x[i * n + q, a]) <= blowup):
+                    return (i * n + q) * x.shape[1] + a
     return 0
 
 
@@ -802,3 +807,6 @@ def stage_functions(law) -> dict:
 
 
 _STAGES: dict[str, dict] = {}
+
+#: The one-joint robots' parts: the drivers' own names (:class:`compiled.Model`).
+MODEL = compiled.Model(name="", reads={}, coupled=False, parallel_min_rows=PARALLEL_MIN_AGENTS)

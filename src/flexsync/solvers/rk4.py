@@ -15,12 +15,14 @@ import numba as nb
 import numpy as np
 
 from flexsync import closedloop
-from flexsync.solvers import compiled
+from flexsync.armloop import ArmLoop
+from flexsync.solvers import armkernel, compiled, kernel
 from flexsync.solvers.flat import (
     _unflatten_index,
     all_records,
     channel_tables,
     flatten,
+    model_of,
     past_history,
     recording,
     ring_size,
@@ -72,10 +74,10 @@ def rk4_evaluation(job, k, times, h, acoef, slot):
     return times[k], _START, 0, 0, 0, slot
 
 
-def _rk4_driver(parallel: bool, channels: bool, law=None):
+def _rk4_driver(parallel: bool, channels: bool, law=None, model=kernel.MODEL):
     """The fixed-step RK4 driver: serial or in ``nblk`` blocks of agents (``parallel``),
     with or without the lookups of non-constant channels (``channels``), for the
-    built-in laws or a user's ``law``."""
+    built-in laws or a user's ``law``, of the ``model``'s agents."""
 
     def run(
         x0, times, jump, record, B, BJ, net, Pr, flags, cls_delay, var, past, tol, blowup,
@@ -155,7 +157,7 @@ def _rk4_driver(parallel: bool, channels: bool, law=None):
                     else:
                         n_bad = _rk4_update_block(0, Np, X3, K, h, blowup)
                     if n_bad > 0:
-                        return k, _first_bad(X3[0], blowup), n_rhs, n_rec
+                        return k, _first_bad(X3[0], n_agents, blowup), n_rhs, n_rec
                 elif job == 4:
                     # Kept for the lookups whose right node this is.
                     _left_rates(n_jump & (BJ - 1), X3, 1, K, 4, jets, Hm, Pr, flags)
@@ -171,18 +173,19 @@ def _rk4_driver(parallel: bool, channels: bool, law=None):
         return n_nodes, -1, n_rhs, n_rec
 
     name = "rk4" + ("-parallel" if parallel else "-channels" if channels else "")
-    return compiled.driver(run, name, parallel=parallel, law=law)
+    return compiled.driver(run, name, parallel=parallel, law=law, model=model)
 
 
+_KEYS = ((False, False), (False, True), (True, True))
 #: The RK4 drivers by ``(parallel, channels)``; the parallel one takes every channel.
-rk4_driver = compiled.Variants(_rk4_driver, ((False, False), (False, True), (True, True)))
+rk4_driver = compiled.Variants(_rk4_driver, {kernel.MODEL: _KEYS, armkernel.MODEL: _KEYS})
 
 
 def integrate(
-    cl: closedloop.ClosedLoop,
+    cl: closedloop.ClosedLoop | ArmLoop,
     grid: TimeGrid,
     *,
-    blowup: float,
+    blowup: float = 1e6,
     rows=None,
     cols=None,
     spill=None,
@@ -190,11 +193,11 @@ def integrate(
 ):
     """Run the RK4 kernel on ``grid``; returns the tuple ``simulate`` turns into a Result.
 
-    ``grid`` must land on the jumps and releases of ``cl``'s channels
-    (``simulate._grid``). ``rows``, ``cols``: the state rows and signal columns recorded
-    (default: all); ``spill``: a folder for the records (:func:`recording`).
-    ``parallel``: split every stage over the numba threads (default: for networks of at
-    least :data:`PARALLEL_MIN_AGENTS` agent-joints).
+    ``cl``: one-joint robots or arms. ``grid`` must land on the jumps and releases of
+    ``cl``'s channels (``simulate._grid``). ``rows``, ``cols``: the state rows and
+    signal columns recorded (default: all); ``spill``: a folder for the records
+    (:func:`recording`). ``parallel``: split every stage over the numba threads
+    (default: for networks of at least the model's ``parallel_min_rows`` agent-joints).
     """
     x0, net, Pr, flags, unique = flatten(cl, channels=True)
     t_end = float(grid.times[-1])
@@ -207,8 +210,10 @@ def integrate(
     N = cl.n_agents
     rows, cols = all_records(x0.shape[1], rows, cols)
     rec_x, rec_sig = recording(grid.record.size, x0, rows, cols, spill)
-    nblk = n_blocks(x0.shape[0], parallel)
-    run = rk4_driver(nblk > 1, nblk > 1 or tables[0].size > 0, law=cl.compiled)
+    model = model_of(cl)
+    nblk = n_blocks(x0.shape[0], parallel, model.parallel_min_rows)
+    run = rk4_driver(nblk > 1, nblk > 1 or tables[0].size > 0, model=model,
+                     law=getattr(cl, "compiled", None))  # fmt: skip
     k_end, bad, n_rhs, n_rec = compiled.call(
         run, x0, grid.times, grid.jump, grid.record.astype(np.int64),
         ring_size(np.concatenate([past[0], grid.times]), lookback), BJ, net, Pr, flags, unique,

@@ -8,9 +8,10 @@ shortens it by ``sqrt(K)``. A W-method solves, per stage, one linear system with
 hold for *any* matrix ``W`` (Hairer & Wanner, *Solving ODEs II*, IV.7), so ``W`` need
 not be the exact Jacobian.
 
-Here ``W`` is block diagonal, one ``R x R`` block per agent-joint: the derivative of
-the agent's rates by its own state at ``t = 0`` (forward differences, every agent
-perturbed at once: ``R`` evaluations once per run). Delayed packets are known history,
+Here ``W`` is block diagonal, one ``R x R`` block per agent-joint (for arms, whose
+joints are coupled, one ``n R x n R`` block per arm): the derivative of the agent's
+rates by its own state at ``t = 0`` (forward differences, every agent perturbed at
+once: ``R`` evaluations once per run, ``n R`` for arms). Delayed packets are known history,
 so the blocks hold all that is stiff: the spring, the motor loop and the controller's
 own states. A zero-delay channel couples agents at the same time; the differences fold
 that coupling into each block as if the neighbours moved alike. ``W`` is not refreshed,
@@ -36,8 +37,9 @@ from dataclasses import dataclass, field
 
 import numba as nb
 import numpy as np
+from numba.extending import register_jitable
 
-from flexsync.solvers import compiled
+from flexsync.solvers import armkernel, compiled, kernel
 from flexsync.solvers.explicit import _JOB_NODE0
 from flexsync.solvers.kernel import (
     _END,
@@ -160,6 +162,31 @@ ROS34PW2 = _ros34pw2()
 # Compiled driver
 
 
+@nb.njit(inline="always", error_model="numpy")
+def _new_row(p, K, X3, ix, mcoef, ecoef, kd, err_rows, rtol, atol, blowup):
+    """After the last stage, row ``p``'s new state ``X3[1 - ix]``, its increment
+    ``K[kd]`` and its sum of squared scaled errors ``err_rows[p]``; returns its count of
+    entries beyond ``blowup``."""
+    S = mcoef.shape[0]
+    bad = 0
+    acc = 0.0
+    for a in range(X3.shape[2]):
+        d = 0.0
+        err = 0.0
+        for j in range(S):
+            d += mcoef[j] * K[j, p, a]
+            err += ecoef[j] * K[j, p, a]
+        x_old = X3[ix, p, a]
+        x_new = x_old + d
+        X3[1 - ix, p, a] = x_new
+        K[kd, p, a] = d
+        acc += _scaled_square(err, x_old, x_new, rtol, atol)
+        if not (abs(x_new) <= blowup):
+            bad += 1
+    err_rows[p] = acc
+    return bad
+
+
 def _rows_solver(F: int):
     """The stage solve for ``F`` rows that feed back (``F = R - 2``: 5 with one
     controller state, 6 with the paper's two), ``F`` a compile-time constant: numba
@@ -236,21 +263,7 @@ def _rows_solver(F: int):
                     v += W[p, r, q] * K[s, p, q]
                 K[s, p, r] = v / inv_hg
             if s == S - 1:
-                acc = 0.0
-                for a in range(R):
-                    d = 0.0
-                    err = 0.0
-                    for j in range(S):
-                        d += mcoef[j] * K[j, p, a]
-                        err += ecoef[j] * K[j, p, a]
-                    x_old = X3[ix, p, a]
-                    x_new = x_old + d
-                    X3[1 - ix, p, a] = x_new
-                    K[kd, p, a] = d
-                    acc += _scaled_square(err, x_old, x_new, rtol, atol)
-                    if not (abs(x_new) <= blowup):
-                        bad += 1
-                err_rows[p] = acc
+                bad += _new_row(p, K, X3, ix, mcoef, ecoef, kd, err_rows, rtol, atol, blowup)
         return bad
 
     @nb.njit(error_model="numpy")
@@ -284,18 +297,197 @@ def _rows_solver(F: int):
 #: The stage solves by ``two_state``: rows q1, q1', q2, q2', sigma, and the paper's
 #: (zeta, z) in place of sigma.
 _SOLVES = {False: _rows_solver(5), True: _rows_solver(6)}
-#: The stage solves a driver calls: each variant is given its own pair as these
-#: module-level names (``compiled.driver(reads=...)``), not through its closure.
+
+
+@nb.njit(inline="always", error_model="numpy")
+def _arm_solve(
+    lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef, kd,
+    err_rows, rtol, atol, blowup,
+):  # fmt: skip
+    """The stage solve of :func:`_rows_solver` for rows ``lo..hi-1`` (whole arms), one
+    block per arm: its ``n F`` entries that feed back (``F = R - 2`` per joint, entry
+    ``l`` being row ``l // F``, column ``l % F`` of the arm), ``W`` and ``LU`` of shape
+    ``(N, n R, n R)`` (``W`` indexed by joint ``q`` and row ``a`` as ``q R + a``)."""
+    N = W.shape[0]
+    R = X3.shape[2]
+    n = X3.shape[1] // N
+    F = R - 2
+    nF = n * F
+    S = mcoef.shape[0]
+    bad = 0
+    for i in range(lo // n, hi // n):
+        p0 = i * n
+        if refactor:  # G = I inv_hg - W on the entries that feed back
+            for r in range(nF):
+                for q in range(nF):
+                    LU[i, r, q] = -W[i, (r // F) * R + r % F, (q // F) * R + q % F]
+                LU[i, r, r] += inv_hg
+            for k in range(nF):
+                big = k
+                for r in range(k + 1, nF):
+                    if abs(LU[i, r, k]) > abs(LU[i, big, k]):
+                        big = r
+                piv[i, k] = big
+                if big != k:
+                    for q in range(nF):
+                        v = LU[i, k, q]
+                        LU[i, k, q] = LU[i, big, q]
+                        LU[i, big, q] = v
+                LU[i, k, k] = 1.0 / LU[i, k, k]  # kept inverted
+                for r in range(k + 1, nF):
+                    f = LU[i, r, k] * LU[i, k, k]
+                    LU[i, r, k] = f
+                    for q in range(k + 1, nF):
+                        LU[i, r, q] -= f * LU[i, k, q]
+        for p in range(p0, p0 + n):
+            for a in range(R):
+                v = K[src, p, a]
+                for j in range(s):
+                    v += ccoef[j] * K[j, p, a]
+                K[tmp, p, a] = v
+        for k in range(nF):  # the row swaps, then L^-1 and U^-1
+            big = piv[i, k]
+            if big != k:
+                v = K[tmp, p0 + k // F, k % F]
+                K[tmp, p0 + k // F, k % F] = K[tmp, p0 + big // F, big % F]
+                K[tmp, p0 + big // F, big % F] = v
+        for r in range(nF):
+            v = K[tmp, p0 + r // F, r % F]
+            for q in range(r):
+                v -= LU[i, r, q] * K[tmp, p0 + q // F, q % F]
+            K[tmp, p0 + r // F, r % F] = v
+        for r in range(nF - 1, -1, -1):
+            v = K[tmp, p0 + r // F, r % F]
+            for q in range(r + 1, nF):
+                v -= LU[i, r, q] * K[s, p0 + q // F, q % F]
+            K[s, p0 + r // F, r % F] = v * LU[i, r, r]
+        for j in range(n):  # the integrals: their rows of G are (-W[., feeding], inv_hg)
+            for r in range(F, R):
+                v = K[tmp, p0 + j, r]
+                for q in range(nF):
+                    v += W[i, j * R + r, (q // F) * R + q % F] * K[s, p0 + q // F, q % F]
+                K[s, p0 + j, r] = v / inv_hg
+        if s == S - 1:
+            for p in range(p0, p0 + n):
+                bad += _new_row(p, K, X3, ix, mcoef, ecoef, kd, err_rows, rtol, atol, blowup)
+    return bad
+
+
+@nb.njit(error_model="numpy")
+def _arm_solve_call(
+    lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef, kd,
+    err_rows, rtol, atol, blowup,
+):  # fmt: skip
+    return _arm_solve(
+        lo, hi, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef,
+        kd, err_rows, rtol, atol, blowup,
+    )  # fmt: skip
+
+
+@nb.njit(inline="always", error_model="numpy")
+def _arm_solve_parallel(
+    nblk, K, s, src, tmp, ccoef, refactor, inv_hg, W, LU, piv, X3, ix, mcoef, ecoef, kd,
+    err_rows, rtol, atol, blowup,
+):  # fmt: skip
+    N = W.shape[0]
+    n = X3.shape[1] // N
+    size = (N + nblk - 1) // nblk
+    bad = np.zeros(nblk, dtype=np.int64)
+    for b in nb.prange(nblk):
+        bad[b] = _arm_solve_call(
+            b * size * n, min(N, (b + 1) * size) * n, K, s, src, tmp, ccoef, refactor, inv_hg,
+            W, LU, piv, X3, ix, mcoef, ecoef, kd, err_rows, rtol, atol, blowup,
+        )  # fmt: skip
+    return bad.sum()
+
+
+# W by forward differences: column ``col`` of every block from one evaluation with the
+# state entry ``col`` of every block perturbed (per agent-joint: entry ``col``; per arm:
+# joint ``col // R``, entry ``col % R``).
+
+
+@register_jitable
+def _w_arrays(Np, R, n_agents):
+    """``W``, ``LU`` and the pivots of one ``R x R`` block per agent-joint."""
+    return np.zeros((Np, R, R)), np.zeros((Np, R, R)), np.zeros((Np, R), dtype=np.int64)
+
+
+@register_jitable
+def _w_perturb(K, KP, x, col, n_agents):
+    """The perturbation of entry ``col`` of every agent-joint of the state ``x`` into
+    ``K[KP]``."""
+    for p in range(x.shape[0]):
+        K[KP, p, col] = 1.5e-8 * max(1.0, abs(x[p, col]))
+
+
+@register_jitable
+def _w_column(W, K, KF, K0, KP, col, n_agents):
+    """Column ``col`` of every block: the rates ``K[KF]`` at the perturbed state less
+    ``K[K0]``, over the perturbation ``K[KP]`` (then cleared)."""
+    for p in range(K.shape[1]):
+        d = K[KP, p, col]
+        for r in range(K.shape[2]):
+            W[p, r, col] = (K[KF, p, r] - K[K0, p, r]) / d
+        K[KP, p, col] = 0.0
+
+
+@register_jitable
+def _arm_w_arrays(Np, R, n_agents):
+    """``W``, ``LU`` and the pivots of one ``n R x n R`` block per arm."""
+    m = Np // n_agents * R
+    return (
+        np.zeros((n_agents, m, m)), np.zeros((n_agents, m, m)),
+        np.zeros((n_agents, m), dtype=np.int64),
+    )  # fmt: skip
+
+
+@register_jitable
+def _arm_w_perturb(K, KP, x, col, n_agents):
+    R = x.shape[1]
+    n = x.shape[0] // n_agents
+    q, a = col // R, col % R
+    for i in range(n_agents):
+        K[KP, i * n + q, a] = 1.5e-8 * max(1.0, abs(x[i * n + q, a]))
+
+
+@register_jitable
+def _arm_w_column(W, K, KF, K0, KP, col, n_agents):
+    R = K.shape[2]
+    n = K.shape[1] // n_agents
+    q, a = col // R, col % R
+    for i in range(n_agents):
+        d = K[KP, i * n + q, a]
+        for j in range(n):
+            for r in range(R):
+                W[i, j * R + r, col] = (K[KF, i * n + j, r] - K[K0, i * n + j, r]) / d
+        K[KP, i * n + q, a] = 0.0
+
+
+def _w_parts(model, two_state: bool) -> dict:
+    """The W-method's parts of ``model`` (and ``two_state``, where the one-joint solve is
+    specialised): each driver variant is given its own as module-level names
+    (``compiled.driver(reads=...)``), not through its closure."""
+    if model.coupled:
+        return dict(
+            _solve_block=_arm_solve, _solve_parallel=_arm_solve_parallel,
+            _w_arrays=_arm_w_arrays, _w_perturb=_arm_w_perturb, _w_column=_arm_w_column,
+        )  # fmt: skip
+    solve_block, solve_parallel = _SOLVES[two_state]
+    return dict(_solve_block=solve_block, _solve_parallel=solve_parallel)
+
+
+# The names the driver reads, before a variant is given its own (``_w_parts``).
 _solve_block, _solve_parallel = _SOLVES[False]
 
 
 _JOB_JAC, _JOB_STAGE, _JOB_LEFT, _JOB_RIGHT, _JOB_OUT = 1, 2, 3, 4, 5
 
 
-def _w_driver(parallel: bool, channels: bool, two_state: bool, law=None):
+def _w_driver(parallel: bool, channels: bool, two_state: bool, law=None, model=kernel.MODEL):
     """The W-method's driver, serial or in ``nblk`` blocks of agents (``parallel``), with
     or without the lookups of non-constant channels (``channels``), for one or two
-    controller states per agent-joint (``two_state``)."""
+    controller states per agent-joint (``two_state``; arms read it from the state), of
+    the ``model``'s agents."""
 
     def run(
         x0, alpha, A, C, mcoef, ecoef, gamma, expo, beta, rtol, atol, h_first, hmax, hmin,
@@ -321,9 +513,8 @@ def _w_driver(parallel: bool, channels: bool, two_state: bool, law=None):
         _copy_into(X3[0], x0)
         ix = 0
         K = np.zeros((S + 6, Np, R))
-        W = np.zeros((Np, R, R))
-        LU = np.zeros((Np, R, R))
-        piv = np.zeros((Np, R), dtype=np.int64)
+        W, LU, piv = _w_arrays(Np, R, n_agents)
+        n_cols = W.shape[2]  # evaluations for W
         sig = np.empty((Np, N_SIGNALS))
         jets = np.empty((Np, 2))
         n_var = var[0].shape[0]
@@ -445,11 +636,7 @@ def _w_driver(parallel: bool, channels: bool, two_state: bool, law=None):
                 job = _JOB_JAC
                 col = 0
             elif job == _JOB_JAC:  # column col - 1 of every block, from this evaluation
-                for p in range(Np):
-                    d = K[KP, p, col - 1]
-                    for r in range(R):
-                        W[p, r, col - 1] = (K[KF, p, r] - K[K0, p, r]) / d
-                    K[KP, p, col - 1] = 0.0
+                _w_column(W, K, KF, K0, KP, col - 1, n_agents)
             elif job == _JOB_STAGE:
                 solve = True
             elif job == _JOB_LEFT:
@@ -473,9 +660,8 @@ def _w_driver(parallel: bool, channels: bool, two_state: bool, law=None):
                 io += 1
                 after_step = True
             if job == _JOB_JAC:
-                if col < R:  # perturb entry col of every row
-                    for p in range(Np):
-                        K[KP, p, col] = 1.5e-8 * max(1.0, abs(X3[0, p, col]))
+                if col < n_cols:  # perturb entry col of every block
+                    _w_perturb(K, KP, X3[0], col, n_agents)
                     col += 1
                     continue
                 acoef[KP] = 0.0
@@ -538,7 +724,7 @@ def _w_driver(parallel: bool, channels: bool, two_state: bool, law=None):
                 if err <= 1.0:
                     n_acc += 1
                     if n_bad > 0:
-                        bad = _first_bad(X3[1 - ix], blowup)
+                        bad = _first_bad(X3[1 - ix], n_agents, blowup)
                         return DIVERGED, t_new, bad, n_acc, n_rej, n_rhs, io, B
                     if last + 1 - first >= B - 1:
                         Hh, Th, Ch = grown_ring(Hh, Th, Ch, Li, first, last)
@@ -562,20 +748,19 @@ def _w_driver(parallel: bool, channels: bool, two_state: bool, law=None):
 
     name = "w-method" + ("-two-state" if two_state else "")
     name += "-parallel" if parallel else "-channels" if channels else ""
-    solve_block, solve_parallel = _SOLVES[two_state]
     return compiled.driver(
-        run, name, parallel=parallel, law=law,
-        reads=dict(_solve_block=solve_block, _solve_parallel=solve_parallel),
-    )  # fmt: skip
+        run, name, parallel=parallel, law=law, model=model, reads=_w_parts(model, two_state)
+    )
 
 
+_KEYS = ((False, False), (False, True), (True, True))
 #: The W-method's drivers by ``(parallel, channels, two_state)``; the parallel ones take
-#: every channel.
+#: every channel. The arms' block solve reads the controller's states from the state:
+#: their key's ``two_state`` is always ``False``.
 w_driver = compiled.Variants(
     _w_driver,
-    [
-        (p, ch, two)
-        for p, ch in ((False, False), (False, True), (True, True))
-        for two in (False, True)
-    ],  # fmt: skip
+    {
+        kernel.MODEL: [(p, ch, two) for p, ch in _KEYS for two in (False, True)],
+        armkernel.MODEL: [(p, ch, False) for p, ch in _KEYS],
+    },
 )
