@@ -1,11 +1,13 @@
-"""Benchmark cases of the compiled arm kernel (:mod:`flexsync.solvers.armkernel`).
+"""Benchmark cases of arms on the compiled solvers (:mod:`flexsync.solvers.armkernel`).
 
 :func:`rows` times fixed-step RK4 (dt = 1 ms) on rings of ``n``-joint arms against the
 one-joint compiled kernel on the ring of :func:`flexsync.ring_scenario`, per step and
 agent-joint, and the six-arm demonstration network of :func:`flexsync.presets.arm_scenario`
-compiled and on the NumPy reference; :func:`cold_compile` the first call with an empty
-numba cache. Run ``python benchmarks/arms_cases.py`` for a table (a few minutes with the
-reference rows).
+compiled and on the NumPy reference; :func:`adaptive_rows` the adaptive solvers against
+RK4 at equal accuracy on the demonstration network, on the same arms with joints 100
+times stiffer and on a ring of 100 two-link arms; :func:`cold_compile` the first call
+with an empty numba cache. Run ``python benchmarks/arms_cases.py`` for the tables (a
+few minutes with the reference rows).
 """
 
 from __future__ import annotations
@@ -139,6 +141,59 @@ def rows(
     return out
 
 
+def stiff(scenario: Scenario, factor: float = 100.0) -> Scenario:
+    """``scenario`` with its joints ``factor`` times stiffer, in the plant and the model
+    (harmonic drives are a hundred or more times stiffer than Table I's spring)."""
+    return scenario.replace(
+        plant=scenario.plant.replace(stiffness=scenario.plant.stiffness * factor),
+        model=scenario.nominal.replace(stiffness=scenario.nominal.stiffness * factor),
+    )
+
+
+def _run(sc, t_end, solver, step, repeat):
+    """Best wall time of ``repeat`` runs (after one that compiles) and the last result:
+    RK4 at ``dt = step``, an adaptive solver at ``rtol = atol = step``, outputs every
+    10 ms."""
+    if solver == "rk4":
+        kw = dict(dt=step, save_every=int(round(0.01 / step)))
+    else:
+        kw = dict(dt=0.01, solver=solver, rtol=step, atol=step)
+    fs.simulate(sc, t_end=min(t_end, 0.1), **kw)
+    wall = np.inf
+    for _ in range(repeat):
+        start = time.perf_counter()
+        res = fs.simulate(sc, t_end=t_end, **kw)
+        wall = min(wall, time.perf_counter() - start)
+    return res, wall
+
+
+def adaptive_rows(*, repeat: int = 3, demo_t_end: float = 12.0, ring_t_end: float = 20.0):
+    """Rows ``case, solver, step, run_s, steps, error_rad`` (the largest link-angle error
+    against the case's reference, every 10 ms): the demonstration network (reference:
+    RK4 at dt = 0.25 ms), the same arms with joints 100 times stiffer and a ring of 100
+    two-link arms (reference: dp54 at 1e-11), RK4 at several steps and each adaptive
+    solver at several tolerances."""
+    demo = arm_scenario(**DEMO)
+    cases = [
+        (f"arm demo {demo_t_end:g}s", demo, demo_t_end, ("rk4", 2.5e-4),
+         [("rk4", 1e-3), ("rk4", 5e-4)], (1e-6,)),
+        (f"arm demo, joints x100, {demo_t_end:g}s", stiff(demo), demo_t_end, ("dp54", 1e-11),
+         [("rk4", 1e-3), ("rk4", 5e-4), ("rk4", 2.5e-4)], (1e-5, 1e-6, 1e-7)),
+        (f"ring of 100 two-link arms {ring_t_end:g}s", arm_ring(100, 2), ring_t_end,
+         ("dp54", 1e-11), [("rk4", 1e-3)], (1e-6,)),
+    ]  # fmt: skip
+    out = []
+    for case, sc, t_end, (ref_solver, ref_step), fixed, tolerances in cases:
+        ref, _ = _run(sc, t_end, ref_solver, ref_step, 1)
+        runs = fixed + [(s, tol) for s in ("bs32", "dp54", "ros34pw2") for tol in tolerances]
+        for solver, step in runs:
+            res, wall = _run(sc, t_end, solver, step, repeat)
+            out.append(dict(case=case, solver=solver, step=step, run_s=wall,
+                            steps=res.stats["n_steps"],
+                            error_rad=float(np.abs(res.q1 - ref.q1).max())))  # fmt: skip
+    return out
+
+
 def cold_compile() -> float:
     """Seconds of the first arm-kernel call with an empty numba cache (a new process with
     ``NUMBA_CACHE_DIR`` in a new directory), less the same call warm."""
@@ -165,6 +220,13 @@ def main() -> None:
     for r in table:
         cells = [r["case"], r["N"], r["n"], r["method"]]
         cells += [f"{r[k]:.3g}" for k in ("run_s", "cpu_s", "us_per_agent_joint", "x_one_joint")]
+        print("| " + " | ".join(str(c) for c in cells) + " |")
+    print()
+    print("| case | solver | dt or tol | run s | steps | error rad |")
+    print("|---|---|---|---|---|---|")
+    for r in adaptive_rows():
+        cells = [r["case"], r["solver"], f"{r['step']:g}", f"{r['run_s']:.3g}", r["steps"],
+                 f"{r['error_rad']:.2g}"]  # fmt: skip
         print("| " + " | ".join(str(c) for c in cells) + " |")
     print(f"cold compile of the arm kernel: {cold_compile():.1f} s")
 

@@ -59,6 +59,14 @@ FIRST_USE = {
         "solver='ros34pw2')"
     ),
     "arms (six-arm demo)": "fs.simulate(fs.arm_scenario(model_error=0.2, lam1=1.5), t_end=0.5)",
+    "arms on the explicit pairs (six-arm demo, dp54)": (
+        "fs.simulate(fs.arm_scenario(model_error=0.2, lam1=1.5), t_end=0.5, dt=0.1, "
+        "solver='dp54')"
+    ),
+    "arms on the W-method (six-arm demo, ros34pw2)": (
+        "fs.simulate(fs.arm_scenario(model_error=0.2, lam1=1.5), t_end=0.5, dt=0.1, "
+        "solver='ros34pw2')"
+    ),
     "arms with channels (six-arm demo, sine delay)": (
         "fs.simulate(fs.arm_scenario(model_error=0.2, lam1=1.5)"
         ".replace(channels=fs.SineDelay(0.5, 0.2, 0.5)), t_end=0.5)"

@@ -29,15 +29,16 @@ def demo():
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_the_six_arm_demo_meets_the_tolerance(demo, solver):
     """At rtol = atol = 1e-6 every adaptive solver stays within 1e-6 rad of RK4 at
-    dt = 0.25 ms. Measured over these 4 s: bs32 1.2e-7, dp54 2.6e-7, ros34pw2 5.2e-7 rad;
-    over the demo's 12 s (benchmarks/arms_cases.py) 1.3e-7, 4.5e-7 and 1.0e-6."""
+    dt = 0.25 ms. Measured over these 4 s: bs32 1.3e-7, dp54 1.2e-7, ros34pw2 2.6e-7 rad
+    (torques within 4.9e-5 of their largest); over the demo's 12 s
+    (benchmarks/arms_cases.py) 1.3e-7, 4.5e-7 and 1.0e-6."""
     sc, rk4 = demo
     res = fs.simulate(sc, t_end=4.0, dt=1e-2, solver=solver, rtol=1e-6, atol=1e-6)
     assert res.ok and res.stats["solver"] == solver
     np.testing.assert_array_equal(res.t, rk4.t)
     assert np.abs(res.q1 - rk4.q1).max() < 1e-6
     assert np.abs(res.q1 - rk4.q1).max() > 1e-9  # not RK4's own numbers
-    assert np.abs(res.u - rk4.u).max() < 1e-3 * np.abs(rk4.u).max()
+    assert np.abs(res.u - rk4.u).max() < 2e-4 * np.abs(rk4.u).max()
 
 
 @pytest.mark.parametrize("solver", ["dp54", "ros34pw2"])
@@ -47,8 +48,9 @@ def test_arms_over_every_channel_kind(solver, law):
     time-varying, sampled and lossy channels and one without delay: the adaptive
     solvers land on every jump of what the channels deliver and converge to RK4 at
     dt = 0.25 ms (itself 2.6e-9 rad from the limit: the solvers at 1e-10 agree to that
-    with RK4, and RK4 at 1 ms is 8.8e-7 off). Measured at 1e-8 under the paper's law:
-    dp54 5.1e-9, ros34pw2 3.9e-9 rad; at 1e-6: 1.4e-7 and 1.3e-7."""
+    with RK4, and RK4 at 1 ms is 8.8e-7 off). Measured at 1e-6 and 1e-8, the paper's
+    law: dp54 1.4e-7, 5.1e-9, ros34pw2 1.3e-7, 3.9e-9 rad; MotorPD: dp54 6.8e-8,
+    4.0e-9, ros34pw2 2.0e-7, 3.8e-9."""
     sc = every_channel_kind(network(2, True))
     if law != "paper":
         sc = sc.replace(controller=BASELINES[law])
@@ -75,13 +77,14 @@ def test_parallel_build_agrees_with_the_serial_one(method):
 
 @pytest.mark.parametrize("solver", ["dp54", "ros34pw2"])
 def test_divergence_names_the_arm_and_joint(solver):
-    """A run leaving a small bound stops where RK4's does: the same arm, joint and
-    state, at nearly the same time."""
+    """A run leaving a bound stops where RK4's does: the same arm, joint and state, in
+    the same step of RK4's (measured: RK4 at 6 ms, dp54 at 5.63 ms, ros34pw2 at 5.75
+    ms)."""
     sc = network(3, False, seed=5)
-    rk4 = fs.simulate(sc, t_end=1.0, dt=1e-3, blowup=0.55, throw=False)
-    res = fs.simulate(sc, t_end=1.0, dt=1e-2, solver=solver, blowup=0.55, throw=False)
+    rk4 = fs.simulate(sc, t_end=1.0, dt=1e-3, blowup=8.0, throw=False)
+    res = fs.simulate(sc, t_end=1.0, dt=1e-2, solver=solver, blowup=8.0, throw=False)
     assert not rk4.ok and not res.ok
     pattern = r"diverged at t = (\S+) s: (.+) left the bound"
     (t_rk4, where_rk4), (t_res, where) = (re.search(pattern, r.message).groups() for r in (rk4, res))
     assert where == where_rk4 and where.startswith("robot ")
-    assert abs(float(t_res) - float(t_rk4)) < 0.02
+    assert float(t_rk4) - 1e-3 < float(t_res) <= float(t_rk4)

@@ -39,9 +39,9 @@ q2(0)) + u_r(0))`` on the link row and its negative on the motor row, is removed
 :func:`flexsync.simulate` exactly as for the one-joint loop.
 
 This module is the NumPy reference path of arms (``solver="rk4-reference"``); the
-compiled RK4 kernel of arms, :mod:`flexsync.solvers.armkernel` (``solver="rk4"``),
-compiles the same functions and agrees with it to the last bit, over every channel
-kind; the adaptive solvers are one-joint only.
+arms' compiled parts, :mod:`flexsync.solvers.armkernel`, compile the same functions for
+every compiled solver: on ``solver="rk4"`` they agree with it to the last bit, over
+every channel kind; ``bs32``, ``dp54`` and ``ros34pw2`` run them too.
 """
 
 from __future__ import annotations
