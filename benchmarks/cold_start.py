@@ -60,8 +60,7 @@ FIRST_USE = {
     ),
     "arms (six-arm demo)": "fs.simulate(fs.arm_scenario(model_error=0.2, lam1=1.5), t_end=0.5)",
     "arms on the explicit pairs (six-arm demo, dp54)": (
-        "fs.simulate(fs.arm_scenario(model_error=0.2, lam1=1.5), t_end=0.5, dt=0.1, "
-        "solver='dp54')"
+        "fs.simulate(fs.arm_scenario(model_error=0.2, lam1=1.5), t_end=0.5, dt=0.1, solver='dp54')"
     ),
     "arms on the W-method (six-arm demo, ros34pw2)": (
         "fs.simulate(fs.arm_scenario(model_error=0.2, lam1=1.5), t_end=0.5, dt=0.1, "

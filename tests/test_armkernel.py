@@ -244,9 +244,7 @@ def test_shapes_and_signals():
     sc = network(3, True, realisation="two_state")
     loop = ArmLoop.from_scenario(sc)
     grid = _grid(sc, 0.2, 5e-3, 3, 4, "rk4")
-    times, states, signals, status, failed_time, failed_index, n_rhs = rk4.integrate(
-        loop, grid
-    )
+    times, states, signals, status, failed_time, failed_index, n_rhs = rk4.integrate(loop, grid)
     T = grid.record.size
     assert times.shape == (T,) and times[-1] == 0.2
     assert states.shape == (T, 4, 4 + 2 + 2, 3)

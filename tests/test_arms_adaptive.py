@@ -85,6 +85,7 @@ def test_divergence_names_the_arm_and_joint(solver):
     res = fs.simulate(sc, t_end=1.0, dt=1e-2, solver=solver, blowup=8.0, throw=False)
     assert not rk4.ok and not res.ok
     pattern = r"diverged at t = (\S+) s: (.+) left the bound"
-    (t_rk4, where_rk4), (t_res, where) = (re.search(pattern, r.message).groups() for r in (rk4, res))
+    (t_rk4, where_rk4), (t_res, where) = (re.search(pattern, r.message).groups()
+                                          for r in (rk4, res))  # fmt: skip
     assert where == where_rk4 and where.startswith("robot ")
     assert float(t_rk4) - 1e-3 < float(t_res) <= float(t_rk4)

@@ -169,7 +169,6 @@ def _simulate_fixed(
     scenario, solver, t_end, dt, save_every, times, discontinuity_order, blowup, record, spill
 ) -> Result:
     """:func:`simulate` with RK4, compiled or the reference."""
-    arm = armloop.is_arm_scenario(scenario)
     order = (
         default_discontinuity_order(
             solver,
@@ -182,14 +181,14 @@ def _simulate_fixed(
         else discontinuity_order
     )
     grid = _grid(scenario, t_end, dt, order, save_every, solver, times)
-    cl = armloop.ArmLoop.from_scenario(scenario) if arm else ClosedLoop.from_scenario(scenario)
+    cl = _closed_loop(scenario)
     rows, cols = record_plan(record, cl.x0.shape[1])
     start = time.perf_counter()
     if solver == "rk4":
         from flexsync.solvers import rk4
 
         traj = rk4.integrate(cl, grid, blowup=blowup, rows=rows, cols=cols, spill=spill)
-    elif arm:
+    elif isinstance(cl, armloop.ArmLoop):
         traj = _integrate_reference(
             cl, grid, blowup, armloop.arm_derivatives, armloop.arm_transmitted,
             armloop.arm_transmitted_rate,
@@ -203,6 +202,13 @@ def _simulate_fixed(
     result = _to_result(scenario, cl, grid, traj, solver, wall, record, rows, spill)
     result.stats["discontinuity_order"] = order
     return result
+
+
+def _closed_loop(scenario: Scenario) -> ClosedLoop | armloop.ArmLoop:
+    """The flat closed loop of ``scenario``: of arms or of one-joint robots."""
+    if armloop.is_arm_scenario(scenario):
+        return armloop.ArmLoop.from_scenario(scenario)
+    return ClosedLoop.from_scenario(scenario)
 
 
 def default_discontinuity_order(solver: str, delays, t_end: float, dt: float, channels=None) -> int:
@@ -286,8 +292,7 @@ def _simulate_adaptive(
         times = check_output_times(times, positive_float(t_end, "t_end"), save_every)
     rtol, atol = adaptive.check_tolerances(rtol, atol)
     _channel_delays(scenario, float(t_end))
-    arm = armloop.is_arm_scenario(scenario)
-    cl = armloop.ArmLoop.from_scenario(scenario) if arm else ClosedLoop.from_scenario(scenario)
+    cl = _closed_loop(scenario)
     rows, cols = record_plan(record, cl.x0.shape[1])
     start = time.perf_counter()
     traj, info = adaptive.integrate(

@@ -512,9 +512,12 @@ def _node_parallel(nblk, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
 MODEL = compiled.Model(
     name="arms",
     reads=dict(
-        _stage_block=_stage_block, _stage_parallel=_stage_parallel, _node_block=_node_block,
-        _node_parallel=_node_parallel, _left_rates=_left_rates,
-    ),  # fmt: skip
+        _stage_block=_stage_block,
+        _stage_parallel=_stage_parallel,
+        _node_block=_node_block,
+        _node_parallel=_node_parallel,
+        _left_rates=_left_rates,
+    ),
     coupled=True,
     parallel_min_rows=PARALLEL_MIN_ROWS,
 )

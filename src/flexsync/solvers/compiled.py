@@ -85,9 +85,9 @@ COMPILE_SECONDS = {
     "rk4": 15, "rk4-channels": 13, "rk4-parallel": 20, "explicit": 17,
     "explicit-channels": 20, "explicit-parallel": 15, "w-method": 20, "w-method-channels": 24,
     "w-method-parallel": 25, "w-method-two-state": 20, "w-method-two-state-channels": 24,
-    "w-method-two-state-parallel": 25, "arms-rk4": 25, "arms-rk4-channels": 25,
-    "arms-rk4-parallel": 60, "arms-explicit": 30, "arms-explicit-channels": 30,
-    "arms-explicit-parallel": 60, "arms-w-method": 30, "arms-w-method-channels": 30,
+    "w-method-two-state-parallel": 25, "arms-rk4": 30, "arms-rk4-channels": 30,
+    "arms-rk4-parallel": 60, "arms-explicit": 40, "arms-explicit-channels": 40,
+    "arms-explicit-parallel": 60, "arms-w-method": 35, "arms-w-method-channels": 35,
     "arms-w-method-parallel": 60,
 }  # fmt: skip
 

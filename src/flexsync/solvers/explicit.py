@@ -334,6 +334,4 @@ def _explicit_driver(parallel: bool, channels: bool, law=None, model=kernel.MODE
 _KEYS = ((False, False), (False, True), (True, True))
 #: The explicit pairs' drivers by ``(parallel, channels)``; the parallel one takes every
 #: channel.
-explicit_driver = compiled.Variants(
-    _explicit_driver, {kernel.MODEL: _KEYS, armkernel.MODEL: _KEYS}
-)
+explicit_driver = compiled.Variants(_explicit_driver, {kernel.MODEL: _KEYS, armkernel.MODEL: _KEYS})

@@ -89,13 +89,7 @@ def flatten(cl: closedloop.ClosedLoop | ArmLoop, *, channels: bool = False):
             "delays"
         )
     N, R, n = cl.x0.shape
-    unique, rows = lookup_rows(cl)
-    net = (
-        cl.indptr.astype(np.int64),
-        cl.senders.astype(np.int64),
-        cl.weights.astype(float),
-        rows,
-    )
+    unique, net = _network(cl)
     Pr = np.empty((N, n, N_PARAMS))
     Pr[:, :, _PLANT : _PLANT + 6] = cl.plant.transpose(1, 2, 0)
     Pr[:, :, _MODEL : _MODEL + 6] = cl.model.transpose(1, 2, 0)
@@ -113,15 +107,18 @@ def flatten(cl: closedloop.ClosedLoop | ArmLoop, *, channels: bool = False):
     )
 
 
+def _network(cl):
+    """The distinct constant delays and the network tuple ``(indptr, senders, weights,
+    lookup rows)`` of the CSR graph by receiver."""
+    unique, rows = lookup_rows(cl)
+    net = (cl.indptr.astype(np.int64), cl.senders.astype(np.int64), cl.weights.astype(float),
+           rows)  # fmt: skip
+    return unique, net
+
+
 def _flatten_arms(loop: ArmLoop):
     N, R, n = loop.x0.shape
-    unique, rows = lookup_rows(loop)
-    net = (
-        loop.indptr.astype(np.int64),
-        loop.senders.astype(np.int64),
-        loop.weights.astype(float),
-        rows,
-    )
+    unique, net = _network(loop)
     params = (
         np.ascontiguousarray(loop.plant_p, dtype=float),
         np.ascontiguousarray(loop.model_p, dtype=float),

@@ -163,14 +163,37 @@ ROS34PW2 = _ros34pw2()
 
 
 @nb.njit(inline="always", error_model="numpy")
-def _new_row(p, K, X3, ix, mcoef, ecoef, kd, err_rows, rtol, atol, blowup):
-    """After the last stage, row ``p``'s new state ``X3[1 - ix]``, its increment
-    ``K[kd]`` and its sum of squared scaled errors ``err_rows[p]``; returns its count of
-    entries beyond ``blowup``."""
+def _factor(LU, piv, b, m):
+    """LU with partial pivoting of block ``LU[b, :m, :m]`` in place, the pivots to
+    ``piv[b]``, the diagonal of ``U`` kept inverted."""
+    for k in range(m):
+        big = k
+        for r in range(k + 1, m):
+            if abs(LU[b, r, k]) > abs(LU[b, big, k]):
+                big = r
+        piv[b, k] = big
+        if big != k:
+            for q in range(m):
+                v = LU[b, k, q]
+                LU[b, k, q] = LU[b, big, q]
+                LU[b, big, q] = v
+        LU[b, k, k] = 1.0 / LU[b, k, k]
+        for r in range(k + 1, m):
+            f = LU[b, r, k] * LU[b, k, k]
+            LU[b, r, k] = f
+            for q in range(k + 1, m):
+                LU[b, r, q] -= f * LU[b, k, q]
+
+
+@nb.njit(inline="always", error_model="numpy")
+def _new_row(p, R, K, X3, ix, mcoef, ecoef, kd, err_rows, rtol, atol, blowup):
+    """After the last stage, row ``p``'s new state ``X3[1 - ix]`` (``R`` entries), its
+    increment ``K[kd]`` and its sum of squared scaled errors ``err_rows[p]``; returns
+    its count of entries beyond ``blowup``."""
     S = mcoef.shape[0]
     bad = 0
     acc = 0.0
-    for a in range(X3.shape[2]):
+    for a in range(R):
         d = 0.0
         err = 0.0
         for j in range(S):
@@ -219,23 +242,7 @@ def _rows_solver(F: int):
                     for q in range(F):
                         LU[p, r, q] = -W[p, r, q]
                     LU[p, r, r] += inv_hg
-                for k in range(F):
-                    big = k
-                    for r in range(k + 1, F):
-                        if abs(LU[p, r, k]) > abs(LU[p, big, k]):
-                            big = r
-                    piv[p, k] = big
-                    if big != k:
-                        for q in range(F):
-                            v = LU[p, k, q]
-                            LU[p, k, q] = LU[p, big, q]
-                            LU[p, big, q] = v
-                    LU[p, k, k] = 1.0 / LU[p, k, k]  # kept inverted
-                    for r in range(k + 1, F):
-                        f = LU[p, r, k] * LU[p, k, k]
-                        LU[p, r, k] = f
-                        for q in range(k + 1, F):
-                            LU[p, r, q] -= f * LU[p, k, q]
+                _factor(LU, piv, p, F)
             for a in range(R):
                 v = K[src, p, a]
                 for j in range(s):
@@ -263,7 +270,7 @@ def _rows_solver(F: int):
                     v += W[p, r, q] * K[s, p, q]
                 K[s, p, r] = v / inv_hg
             if s == S - 1:
-                bad += _new_row(p, K, X3, ix, mcoef, ecoef, kd, err_rows, rtol, atol, blowup)
+                bad += _new_row(p, R, K, X3, ix, mcoef, ecoef, kd, err_rows, rtol, atol, blowup)
         return bad
 
     @nb.njit(error_model="numpy")
@@ -322,23 +329,7 @@ def _arm_solve(
                 for q in range(nF):
                     LU[i, r, q] = -W[i, (r // F) * R + r % F, (q // F) * R + q % F]
                 LU[i, r, r] += inv_hg
-            for k in range(nF):
-                big = k
-                for r in range(k + 1, nF):
-                    if abs(LU[i, r, k]) > abs(LU[i, big, k]):
-                        big = r
-                piv[i, k] = big
-                if big != k:
-                    for q in range(nF):
-                        v = LU[i, k, q]
-                        LU[i, k, q] = LU[i, big, q]
-                        LU[i, big, q] = v
-                LU[i, k, k] = 1.0 / LU[i, k, k]  # kept inverted
-                for r in range(k + 1, nF):
-                    f = LU[i, r, k] * LU[i, k, k]
-                    LU[i, r, k] = f
-                    for q in range(k + 1, nF):
-                        LU[i, r, q] -= f * LU[i, k, q]
+            _factor(LU, piv, i, nF)
         for p in range(p0, p0 + n):
             for a in range(R):
                 v = K[src, p, a]
@@ -369,7 +360,7 @@ def _arm_solve(
                 K[s, p0 + j, r] = v / inv_hg
         if s == S - 1:
             for p in range(p0, p0 + n):
-                bad += _new_row(p, K, X3, ix, mcoef, ecoef, kd, err_rows, rtol, atol, blowup)
+                bad += _new_row(p, R, K, X3, ix, mcoef, ecoef, kd, err_rows, rtol, atol, blowup)
     return bad
 
 
