@@ -156,3 +156,16 @@ def test_every_driver_closes_over_plain_constants_only():
     for name, driver in compiled._all_drivers().items():
         cells = [c.cell_contents for c in driver.py_func.__closure__ or ()]
         assert all(isinstance(c, bool | int | float | str) for c in cells), name
+
+
+def test_cache_info_lists_every_driver_in_one_column(tmp_path):
+    """`flexsync cache info` names every driver variant (the arms' too) and its state, the
+    states aligned however long the names."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    out = subprocess.run([sys.executable, "-m", "flexsync.cli", "cache", "info"], env=env,
+                         capture_output=True, text=True, check=True).stdout  # fmt: skip
+    lines = [line for line in out.splitlines() if line.startswith("  ")]
+    names = [line.split()[0] for line in lines]
+    assert {"rk4", "arms-rk4", "arms-explicit-channels", "arms-w-method-parallel"} <= set(names)
+    assert {line.split(maxsplit=1)[1] for line in lines} == {"not compiled"}
+    assert len({line.index("not compiled") for line in lines}) == 1

@@ -996,9 +996,10 @@ def _cache(args: argparse.Namespace) -> int:
     for folder in info["folders"]:
         print(f"cache folder: {folder}")
     print(f"size: {info['bytes'] / 1e6:.1f} MB")
+    width = max(map(len, info["kernels"]), default=0)
     for name, done in info["kernels"].items():
         state = {True: "compiled", False: "not compiled", None: "unknown"}[done]
-        print(f"  {name:<20} {state}")
+        print(f"  {name:<{width}}  {state}")
     return EXIT_OK
 
 
