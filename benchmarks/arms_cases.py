@@ -5,13 +5,16 @@ one-joint compiled kernel on the ring of :func:`flexsync.ring_scenario`, per ste
 agent-joint, and the six-arm demonstration network of :func:`flexsync.presets.arm_scenario`
 compiled and on the NumPy reference; :func:`adaptive_rows` the adaptive solvers against
 RK4 at equal accuracy on the demonstration network, on the same arms with joints 100
-times stiffer and on a ring of 100 two-link arms; :func:`cold_compile` the first call
-with an empty numba cache. Run ``python benchmarks/arms_cases.py`` for the tables (a
-few minutes with the reference rows).
+times stiffer and on a ring of 100 two-link arms, and the jitcdde peer of
+:mod:`benchmarks.peers.jitcdde_arms` on the same cases when jitcdde is installed
+(``pip install .[bench]``); :func:`cold_compile` the first call with an empty numba
+cache. Run ``python benchmarks/arms_cases.py`` for the tables (a few minutes with the
+reference rows); ``--peer-reference`` rewrites ``peers/arm_reference_q1.csv``.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import subprocess
 import sys
@@ -30,7 +33,13 @@ from flexsync.arms import PlanarArms  # noqa: E402
 from flexsync.presets import arm_scenario  # noqa: E402
 from flexsync.scenario import Scenario  # noqa: E402
 
+try:
+    from benchmarks.peers.jitcdde_arms import ARM_FIELDS, GAINS, JitcddeArms
+except ImportError:  # jitcdde is the optional [bench] extra
+    JitcddeArms = None
+
 DT = 1e-3
+PEER_REFERENCE = ROOT / "benchmarks" / "peers" / "arm_reference_q1.csv"
 DEMO = dict(model_error=0.2, lam1=1.5)
 
 
@@ -176,22 +185,71 @@ def adaptive_rows(*, repeat: int = 3, demo_t_end: float = 12.0, ring_t_end: floa
     demo = arm_scenario(**DEMO)
     cases = [
         (f"arm demo {demo_t_end:g}s", demo, demo_t_end, ("rk4", 2.5e-4),
-         [("rk4", 1e-3), ("rk4", 5e-4)], (1e-6,)),
+         [("rk4", 1e-3), ("rk4", 5e-4)], (1e-6,), (1e-6, 1e-7)),
         (f"arm demo, joints x100, {demo_t_end:g}s", stiff(demo), demo_t_end, ("dp54", 1e-11),
-         [("rk4", 1e-3), ("rk4", 5e-4), ("rk4", 2.5e-4)], (1e-5, 1e-6, 1e-7)),
+         [("rk4", 1e-3), ("rk4", 5e-4), ("rk4", 2.5e-4)], (1e-5, 1e-6, 1e-7), (1e-5, 1e-6)),
         (f"ring of 100 two-link arms {ring_t_end:g}s", arm_ring(100, 2), ring_t_end,
-         ("dp54", 1e-11), [("rk4", 1e-3)], (1e-6,)),
+         ("dp54", 1e-11), [("rk4", 1e-3)], (1e-6,), (1e-6,)),
     ]  # fmt: skip
     out = []
-    for case, sc, t_end, (ref_solver, ref_step), fixed, tolerances in cases:
+    for case, sc, t_end, (ref_solver, ref_step), fixed, tolerances, peer_tols in cases:
         ref, _ = _run(sc, t_end, ref_solver, ref_step, 1)
+
+        def add(solver, step, wall, steps, q1, case=case, ref=ref, **extra):
+            out.append(dict(case=case, solver=solver, step=step, run_s=wall, steps=steps,
+                            error_rad=float(np.abs(q1 - ref.q1).max()), **extra))  # fmt: skip
+
         runs = fixed + [(s, tol) for s in ("bs32", "dp54", "ros34pw2") for tol in tolerances]
         for solver, step in runs:
             res, wall = _run(sc, t_end, solver, step, repeat)
-            out.append(dict(case=case, solver=solver, step=step, run_s=wall,
-                            steps=res.stats["n_steps"],
-                            error_rad=float(np.abs(res.q1 - ref.q1).max())))  # fmt: skip
+            add(solver, step, wall, res.stats["n_steps"], res.q1)
+        if JitcddeArms is not None:
+            peer = JitcddeArms(**peer_problem(sc))
+            for tol in peer_tols:
+                runs = [peer.run(sc.q1_0, t_end, ref.t, rtol=tol, atol=tol) for _ in range(repeat)]
+                best = min(runs, key=lambda r: r["integrate_s"])
+                add("jitcdde", tol, best["integrate_s"], best["n_steps"], best["q1"],
+                    compile_s=peer.compile_s)  # fmt: skip
     return out
+
+
+def peer_problem(scenario: Scenario) -> dict:
+    """The inputs of :class:`benchmarks.peers.jitcdde_arms.JitcddeArms` for an arm
+    ``scenario`` under the paper's law with constant delays: plain arrays of the true
+    and nominal arms, the channels and the gains (no flexsync objects)."""
+
+    def arm(a: PlanarArms) -> dict:
+        return {f: np.asarray(getattr(a, f)) for f in ARM_FIELDS + ("gravity", "zero_angle")}
+
+    g = scenario.graph
+    delays = np.broadcast_to(scenario.delays, g.senders.shape)
+    shape = scenario.q1_0.shape
+    return dict(
+        plant=arm(scenario.plant),
+        model=arm(scenario.nominal),
+        edges=list(zip(g.receivers, g.senders, delays, g.weights, strict=True)),
+        gains={k: np.broadcast_to(scenario.gains[k], shape) for k in GAINS},
+    )
+
+
+def write_peer_reference(t_end: float = 12.0, tol: float = 1e-10) -> Path:
+    """Write ``PEER_REFERENCE``: ``q1`` of the six-arm demo every 0.5 s from the jitcdde
+    peer at ``rtol = atol = tol`` (``tests/test_arms_peer.py`` checks flexsync on it)."""
+    sc = arm_scenario(**DEMO)
+    peer = JitcddeArms(**peer_problem(sc))
+    times = np.linspace(0.0, t_end, int(round(t_end / 0.5)) + 1)
+    out = peer.run(sc.q1_0, t_end, times, rtol=tol, atol=tol)
+    header = (
+        "q1 (rad) of the six-arm demo, flexsync.arm_scenario(model_error=0.2, lam1=1.5),\n"
+        f"from the jitcdde peer (benchmarks/peers/jitcdde_arms.py) at rtol = atol = {tol:g};\n"
+        "columns: t (s), then agent a joint k as q1_a_k, agent-major"
+    )
+    n_agents, n_joints = sc.q1_0.shape
+    names = ["t"] + [f"q1_{a}_{k}" for a in range(n_agents) for k in range(n_joints)]
+    data = np.column_stack([times, out["q1"].reshape(len(times), -1)])
+    np.savetxt(PEER_REFERENCE, data, delimiter=",", fmt="%.17g",
+               header=header + "\n" + ",".join(names))  # fmt: skip
+    return PEER_REFERENCE
 
 
 def cold_compile() -> float:
@@ -214,6 +272,12 @@ def cold_compile() -> float:
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--peer-reference", action="store_true",
+                        help="only rewrite the jitcdde reference of the six-arm demo")  # fmt: skip
+    if parser.parse_args().peer_reference:
+        print(f"wrote {write_peer_reference()}")
+        return
     table = rows()
     print("| case | N | n | method | run s | cpu s | us / step / agent-joint | x one-joint |")
     print("|---|---|---|---|---|---|---|---|")
@@ -222,11 +286,12 @@ def main() -> None:
         cells += [f"{r[k]:.3g}" for k in ("run_s", "cpu_s", "us_per_agent_joint", "x_one_joint")]
         print("| " + " | ".join(str(c) for c in cells) + " |")
     print()
-    print("| case | solver | dt or tol | run s | steps | error rad |")
-    print("|---|---|---|---|---|---|")
+    print("| case | solver | dt or tol | run s | steps | error rad | compile s |")
+    print("|---|---|---|---|---|---|---|")
     for r in adaptive_rows():
+        compile_s = f"{r['compile_s']:.1f}" if "compile_s" in r else ""
         cells = [r["case"], r["solver"], f"{r['step']:g}", f"{r['run_s']:.3g}", r["steps"],
-                 f"{r['error_rad']:.2g}"]  # fmt: skip
+                 f"{r['error_rad']:.2g}", compile_s]  # fmt: skip
         print("| " + " | ".join(str(c) for c in cells) + " |")
     print(f"cold compile of the arm kernel: {cold_compile():.1f} s")
 

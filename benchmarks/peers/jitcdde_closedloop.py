@@ -59,27 +59,35 @@ from .problems import check_params, edge_list, paper_problem, ring_problem
 
 __all__ = [
     "JitcddeClosedLoop",
+    "ReleasedDDE",
     "landmarks",
     "paper_problem",
     "ring_problem",
     "simulate_jitcdde",
 ]
 
-NV = 5  # state variables per agent: q1, v1, q2, v2, sigma
+VARIABLES = ("q1", "v1", "q2", "v2", "sigma")
+NV = len(VARIABLES)  # state variables per agent
 
 
-def landmarks(delays, t_end: float, max_count: int = 100_000, tol: float = 1e-12) -> np.ndarray:
+def landmarks(
+    delays, t_end: float, max_count: int = 100_000, tol: float = 1e-12, max_terms=None
+) -> np.ndarray:
     """All sums of positive ``delays`` (with repetition) in ``(0, t_end]``, sorted.
 
     These are the points where the solution of a DDE with a kink at t = 0 (and
     releases at the delays) can be non-smooth; the integrator lands on them.
+    ``max_terms`` keeps only sums of at most that many delays (the discontinuities
+    of low order: each further delay smooths the solution by one more derivative).
     """
     ds = sorted({float(d) for d in delays if d > 0})
     if not ds:
         return np.empty(0)
     points = {0.0}
     frontier = [0.0]
-    while frontier:
+    depth = 0
+    while frontier and (max_terms is None or depth < max_terms):
+        depth += 1
         new = []
         for p in frontier:
             for d in ds:
@@ -96,7 +104,129 @@ def landmarks(delays, t_end: float, max_count: int = 100_000, tol: float = 1e-12
     return arr[keep]
 
 
-class JitcddeClosedLoop:
+class ReleasedDDE:
+    """A compiled jitcdde model whose received jets are released by switches; ``run``.
+
+    Subclasses build ``self.dde`` with one control parameter per distinct channel
+    delay (``self.switches``, ``self.delays``, ``self.max_delay``, ``self.edges`` as
+    ``(receiver, sender, delay)`` triples) and define ``_initial_state`` and
+    ``_unpack``. ``landmark_terms`` bounds the delay sums the steps land on
+    (:func:`landmarks`; ``None``: all).
+    """
+
+    landmark_terms = None
+
+    def run(
+        self,
+        q0,
+        t_end: float,
+        times=None,
+        rtol: float = 1e-9,
+        atol: float = 1e-9,
+        *,
+        q20=None,
+        first_step: float = 1e-4,
+        min_step: float = 1e-14,
+        max_step: float | None = None,
+        shift_ratio: float = 1e-6,
+    ) -> dict:
+        """Integrate from the constant past on ``[0, t_end]``.
+
+        ``times`` (default: every 0.01 s) are filled by jitcdde's cubic Hermite
+        dense output of the step containing them.  Returns a dict with ``t``,
+        the state variables (``q1, v1, q2, v2, sigma``, shape ``(len(t), N)``, or
+        ``(len(t), N, n)`` for arms), ``integrate_s``, ``n_steps`` (accepted),
+        ``n_rejected``.
+        """
+        start = perf_counter()
+        dde = self.dde
+        state0 = self._initial_state(q0, q20)
+        if times is None:
+            times = np.linspace(0.0, t_end, int(round(t_end / 0.01)) + 1)
+        times = np.asarray(times, dtype=float)
+        if np.any(np.diff(times) < 0) or times[0] < 0 or times[-1] > t_end * (1 + 1e-12):
+            raise ValueError("times must be sorted and lie in [0, t_end]")
+
+        size = state0.shape[0]
+        dde.purge_past()
+        dde.add_past_point(-max(1.0, self.max_delay), state0, np.zeros_like(state0))
+        dde.add_past_point(0.0, state0, np.zeros_like(state0))
+        dde.set_integration_parameters(
+            atol=atol,
+            rtol=rtol,
+            first_step=first_step,
+            min_step=min_step,
+            max_step=max_step if max_step is not None else max(t_end, 1.0),
+        )
+        dde.set_parameters(*[0.0] * len(self.switches))
+        DDE = dde.DDE
+        dde.initial_discontinuities_handled = True  # handled below and at every release
+
+        out = np.empty((len(times), size))
+        idx = 0
+        while idx < len(times) and times[idx] <= 0.0:
+            out[idx] = state0
+            idx += 1
+
+        # replace the zero derivative of the constant past at t = 0 by f(0+)
+        last_step = self.max_delay
+        DDE.apply_jump(np.zeros(size), -shift_ratio * last_step, shift_ratio * last_step)
+
+        marks = landmarks([d for _, _, d in self.edges], t_end, max_terms=self.landmark_terms)
+        marks = list(marks[marks < t_end * (1 - 1e-12)]) + [float(t_end)]
+        release_at = {d: k for k, d in enumerate(self.delays)}
+        switch_values = [0.0] * len(self.switches)
+        n_steps = n_rej = 0
+        for target in marks:
+            while True:
+                t_now = DDE.get_t()
+                remaining = target - t_now
+                if remaining <= 1e-13 * max(1.0, target):
+                    break
+                dt_ctrl = dde.dt
+                if remaining <= dt_ctrl:
+                    h = remaining
+                elif remaining < 2.0 * dt_ctrl:
+                    h = 0.5 * remaining
+                else:
+                    h = dt_ctrl
+                accepted = dde.try_single_step(h)
+                if h < dt_ctrl:
+                    # step-size control acted on a clipped step: rescale from h, and
+                    # never let the clipping shrink the controller's step
+                    factor = dde.dt / dt_ctrl
+                    dde.dt = max(dt_ctrl, h * factor) if accepted else h * factor
+                if not accepted:
+                    n_rej += 1
+                    continue
+                DDE.accept_step()
+                n_steps += 1
+                t_new = DDE.get_t()
+                last_step = t_new - t_now
+                while idx < len(times) and times[idx] <= t_new:
+                    out[idx] = DDE.get_recent_state(times[idx])
+                    idx += 1
+                if n_steps % 2000 == 0:
+                    DDE.forget(self.max_delay)
+            # landed on a landmark: release the channels whose delay is reached
+            k = release_at.get(_match(target, self.delays))
+            if k is not None and target < t_end:
+                switch_values[k] = 1.0
+                dde.set_parameters(*switch_values)
+                dde.initial_discontinuities_handled = True
+                w = shift_ratio * last_step
+                DDE.apply_jump(np.zeros(size), DDE.get_t() - w, w)
+            DDE.forget(self.max_delay)
+        while idx < len(times):  # times within rounding of t_end
+            out[idx] = DDE.get_recent_state(times[idx])
+            idx += 1
+
+        res = {"t": times, **self._unpack(out)}
+        res.update(integrate_s=perf_counter() - start, n_steps=n_steps, n_rejected=n_rej)
+        return res
+
+
+class JitcddeClosedLoop(ReleasedDDE):
     """Compiled jitcdde model of the networked closed loop; ``run`` integrates it.
 
     Compile once, then ``run`` as often as needed (other initial angles,
@@ -248,118 +378,16 @@ class JitcddeClosedLoop:
             )
         self.compile_s = perf_counter() - start
 
-    # ------------------------------------------------------------------
-    def run(
-        self,
-        q0,
-        t_end: float,
-        times=None,
-        rtol: float = 1e-9,
-        atol: float = 1e-9,
-        *,
-        q20=None,
-        first_step: float = 1e-4,
-        min_step: float = 1e-14,
-        max_step: float | None = None,
-        shift_ratio: float = 1e-6,
-    ) -> dict:
-        """Integrate from the constant past on ``[0, t_end]``.
-
-        ``times`` (default: every 0.01 s) are filled by jitcdde's cubic Hermite
-        dense output of the step containing them.  Returns a dict with ``t``,
-        ``q1, v1, q2, v2, sigma`` (shape ``(len(t), N)``), ``integrate_s``,
-        ``n_steps`` (accepted), ``n_rejected``.
-        """
-        start = perf_counter()
-        n, dde = self.n_agents, self.dde
+    def _initial_state(self, q0, q20) -> np.ndarray:
+        n = self.n_agents
         q0 = np.broadcast_to(np.asarray(q0, dtype=float), (n,))
         q20 = q0 if q20 is None else np.broadcast_to(np.asarray(q20, dtype=float), (n,))
-        if times is None:
-            times = np.linspace(0.0, t_end, int(round(t_end / 0.01)) + 1)
-        times = np.asarray(times, dtype=float)
-        if np.any(np.diff(times) < 0) or times[0] < 0 or times[-1] > t_end * (1 + 1e-12):
-            raise ValueError("times must be sorted and lie in [0, t_end]")
-
         state0 = np.zeros(NV * n)
         state0[0::NV], state0[2::NV] = q0, q20
-        dde.purge_past()
-        dde.add_past_point(-max(1.0, self.max_delay), state0, np.zeros_like(state0))
-        dde.add_past_point(0.0, state0, np.zeros_like(state0))
-        dde.set_integration_parameters(
-            atol=atol,
-            rtol=rtol,
-            first_step=first_step,
-            min_step=min_step,
-            max_step=max_step if max_step is not None else max(t_end, 1.0),
-        )
-        dde.set_parameters(*[0.0] * len(self.switches))
-        DDE = dde.DDE
-        dde.initial_discontinuities_handled = True  # handled below and at every release
+        return state0
 
-        out = np.empty((len(times), NV * n))
-        idx = 0
-        while idx < len(times) and times[idx] <= 0.0:
-            out[idx] = state0
-            idx += 1
-
-        # replace the zero derivative of the constant past at t = 0 by f(0+)
-        last_step = self.max_delay
-        DDE.apply_jump(np.zeros(NV * n), -shift_ratio * last_step, shift_ratio * last_step)
-
-        marks = landmarks([d for _, _, d in self.edges], t_end)
-        marks = list(marks[marks < t_end * (1 - 1e-12)]) + [float(t_end)]
-        release_at = {d: k for k, d in enumerate(self.delays)}
-        switch_values = [0.0] * len(self.switches)
-        n_steps = n_rej = 0
-        for target in marks:
-            while True:
-                t_now = DDE.get_t()
-                remaining = target - t_now
-                if remaining <= 1e-13 * max(1.0, target):
-                    break
-                dt_ctrl = dde.dt
-                if remaining <= dt_ctrl:
-                    h = remaining
-                elif remaining < 2.0 * dt_ctrl:
-                    h = 0.5 * remaining
-                else:
-                    h = dt_ctrl
-                accepted = dde.try_single_step(h)
-                if h < dt_ctrl:
-                    # step-size control acted on a clipped step: rescale from h, and
-                    # never let the clipping shrink the controller's step
-                    factor = dde.dt / dt_ctrl
-                    dde.dt = max(dt_ctrl, h * factor) if accepted else h * factor
-                if not accepted:
-                    n_rej += 1
-                    continue
-                DDE.accept_step()
-                n_steps += 1
-                t_new = DDE.get_t()
-                last_step = t_new - t_now
-                while idx < len(times) and times[idx] <= t_new:
-                    out[idx] = DDE.get_recent_state(times[idx])
-                    idx += 1
-                if n_steps % 2000 == 0:
-                    DDE.forget(self.max_delay)
-            # landed on a landmark: release the channels whose delay is reached
-            k = release_at.get(_match(target, self.delays))
-            if k is not None and target < t_end:
-                switch_values[k] = 1.0
-                dde.set_parameters(*switch_values)
-                dde.initial_discontinuities_handled = True
-                w = shift_ratio * last_step
-                DDE.apply_jump(np.zeros(NV * n), DDE.get_t() - w, w)
-            DDE.forget(self.max_delay)
-        while idx < len(times):  # times within rounding of t_end
-            out[idx] = DDE.get_recent_state(times[idx])
-            idx += 1
-
-        res = {"t": times}
-        for k, name in enumerate(("q1", "v1", "q2", "v2", "sigma")):
-            res[name] = out[:, k::NV].copy()
-        res.update(integrate_s=perf_counter() - start, n_steps=n_steps, n_rejected=n_rej)
-        return res
+    def _unpack(self, out: np.ndarray) -> dict:
+        return {name: out[:, k::NV].copy() for k, name in enumerate(VARIABLES)}
 
 
 def _match(x: float, values, tol: float = 1e-12):
