@@ -49,7 +49,7 @@ from jitcdde import jitcdde, t, y
 
 from .jitcdde_closedloop import ReleasedDDE
 
-__all__ = ["ARM_FIELDS", "JitcddeArms", "arm_terms"]
+__all__ = ["ARM_FIELDS", "GAINS", "JitcddeArms"]
 
 #: Per-joint parameters of an arm (arrays ``(N, n)``); ``gravity`` and ``zero_angle``
 #: are per arm (``(N,)``).
@@ -67,48 +67,132 @@ GAINS = ("lam1", "lam2", "kd1", "kd2", "b1", "b2", "c_hat")
 VARIABLES = ("q1", "v1", "q2", "v2", "sigma")
 
 
-def arm_terms(mass, length, com, inertia, gravity, zero_angle, q, v):
-    """``D(q)``, ``C(q, v)`` (Christoffel form) and ``G(q)`` of a planar chain, from its
-    Lagrangian; ``q``, ``v`` are lists of SymEngine expressions, the parameters numbers
-    or expressions (link ``k``: ``mass[k]``, ...)."""
+def _num(x) -> se.Expr:
+    return se.RealDouble(float(x))
+
+
+class _Helpers:
+    """Named intermediate quantities (jitcdde helpers, in dependency order) and the time
+    derivative of every symbol along the flow (``rates``, themselves helpers), so that
+    ``dt`` differentiates through helpers by the chain rule: forward mode over the
+    helpers' graph, with no expression expanded into its leaves (about 150 helpers per
+    two-link arm, where SymEngine's ``cse`` of the expanded expressions made 350 and
+    slower code)."""
+
+    def __init__(self, constants=()):
+        self.constants = set(constants)
+        self.helpers: list[tuple[se.Symbol, se.Expr]] = []
+        self.rates: dict = {}
+        self._expr: dict = {}
+        self._memo: dict = {}
+
+    def __call__(self, expr, rate=None) -> se.Symbol:
+        """A helper for ``expr`` (the same one for the same expression), with the time
+        derivative ``rate`` (default: ``dt(expr)`` when first needed)."""
+        expr = se.sympify(expr)
+        sym = self._memo.get(expr)
+        if sym is None:
+            sym = self._new(expr)
+            self._memo[expr] = sym
+        if rate is not None:
+            self.rates[sym] = rate
+        return sym
+
+    def _new(self, expr) -> se.Symbol:
+        sym = se.Symbol(f"h{len(self.helpers)}")
+        self.helpers.append((sym, expr))
+        self._expr[sym] = expr
+        return sym
+
+    def dt(self, f):
+        """Total time derivative of ``f`` along ``rates``."""
+        f = se.sympify(f)
+        total = se.Integer(0)
+        for sym in f.free_symbols - self.constants:
+            if sym not in self.rates:
+                self.rates[sym] = self(self.dt(self._expr[sym]))
+            total += f.diff(sym) * self.rates[sym]
+        return total
+
+
+def _link_side(h: _Helpers, arm: dict, i: int, q, v, q2):
+    """``D`` (helpers), ``C(q, v)``, ``G`` and ``rhs = -C v - G - B1 v - K (q - q2)``
+    of arm ``i`` (``D q1'' = rhs``), from the Lagrangian of the planar chain.
+
+    The cosines and sines of the absolute link angles are helpers (rates ``-s w``,
+    ``c w``); ``D`` is the Hessian of the kinetic energy in the joint rates, ``C`` its
+    Christoffel matrix, ``G`` the gradient of the potential energy, by the chain rule
+    through the cosines and sines."""
     n = len(q)
-    theta = [zero_angle + sum(q[: k + 1]) for k in range(n)]
+    p = {f: [_num(x) for x in np.asarray(arm[f])[i]] for f in ARM_FIELDS}
+    zero, gravity = _num(arm["zero_angle"][i]), _num(arm["gravity"][i])
     omega = [sum(v[: k + 1]) for k in range(n)]
+    c, s = [], []
+    for k in range(n):
+        theta = zero + sum(q[: k + 1])
+        c.append(h(se.cos(theta)))
+        s.append(h(se.sin(theta)))
+    for k in range(n):
+        h.rates[c[k]], h.rates[s[k]] = -s[k] * omega[k], c[k] * omega[k]
+
+    def dq(f, j):
+        """``d f / d q_j`` of ``f`` in the cosines and sines (link ``k >= j`` turns)."""
+        return sum(-f.diff(c[k]) * s[k] + f.diff(s[k]) * c[k] for k in range(j, n))
+
     kinetic, potential = 0, 0
     y_joint, dx_joint, dy_joint = 0, 0, 0  # height and velocity of joint k
     for k in range(n):
-        c, s = se.cos(theta[k]), se.sin(theta[k])
-        dx_c, dy_c = dx_joint - com[k] * s * omega[k], dy_joint + com[k] * c * omega[k]
-        kinetic += (mass[k] * (dx_c**2 + dy_c**2) + inertia[k] * omega[k] ** 2) / 2
-        potential += mass[k] * gravity * (y_joint + com[k] * s)
-        y_joint += length[k] * s
-        dx_joint -= length[k] * s * omega[k]
-        dy_joint += length[k] * c * omega[k]
-    D = se.DenseMatrix(
-        n, n, [se.expand(kinetic.diff(v[a]).diff(v[b])) for a in range(n) for b in range(n)]
-    )
-    C = se.DenseMatrix(
-        n,
-        n,
-        [
-            sum(
-                (D[k, j].diff(q[i]) + D[k, i].diff(q[j]) - D[i, j].diff(q[k])) * v[i] / 2
-                for i in range(n)
-            )
-            for k in range(n)
-            for j in range(n)
-        ],
-    )
-    G = [potential.diff(q[k]) for k in range(n)]
-    return D, C, G
+        lc, ln = p["com"][k], p["length"][k]
+        dx_c, dy_c = dx_joint - lc * s[k] * omega[k], dy_joint + lc * c[k] * omega[k]
+        kinetic += (p["mass"][k] * (dx_c**2 + dy_c**2) + p["link_inertia"][k] * omega[k] ** 2) / 2
+        potential += p["mass"][k] * gravity * (y_joint + lc * s[k])
+        y_joint += ln * s[k]
+        dx_joint -= ln * s[k] * omega[k]
+        dy_joint += ln * c[k] * omega[k]
+    inertia = [[se.expand(kinetic.diff(v[a]).diff(v[b])) for b in range(n)] for a in range(n)]
+    D = se.DenseMatrix(n, n, [h(inertia[min(a, b)][max(a, b)]) for a in range(n) for b in range(n)])
+    C = se.DenseMatrix(n, n, [
+        h(sum((dq(inertia[k][j], m) + dq(inertia[k][m], j) - dq(inertia[m][j], k)) * v[m] / 2
+              for m in range(n)))
+        for k in range(n) for j in range(n)
+    ])  # fmt: skip
+    G = [h(dq(potential, k)) for k in range(n)]
+    Cv = C * se.DenseMatrix(n, 1, list(v))
+    rhs = [
+        h(-Cv[k] - G[k] - p["link_damping"][k] * v[k] - p["stiffness"][k] * (q[k] - q2[k]))
+        for k in range(n)
+    ]
+    return D, C, G, rhs, p
 
 
-def _column(values) -> se.DenseMatrix:
-    return se.DenseMatrix(len(values), 1, list(values))
+def _solve(h: _Helpers, D, rhs) -> list:
+    """``D^-1 rhs`` by Gaussian elimination, every intermediate a helper."""
+    n = len(rhs)
+    A = [[D[a, b] for b in range(n)] for a in range(n)]
+    b = list(rhs)
+    for k in range(n):
+        for i in range(k + 1, n):
+            m = h(A[i][k] / A[k][k])
+            A[i] = [h(A[i][j] - m * A[k][j]) for j in range(n)]
+            b[i] = h(b[i] - m * b[k])
+    x = [None] * n
+    for i in range(n - 1, -1, -1):
+        x[i] = h((b[i] - sum(A[i][j] * x[j] for j in range(i + 1, n))) / A[i][i])
+    return x
 
 
-def _num(x) -> se.Expr:
-    return se.RealDouble(float(x))
+def _jet(h: _Helpers, model: dict, i: int, q, v, q2, v2):
+    """The nominal link acceleration and jerk of arm ``i`` at the state ``(q, v, q2,
+    v2)`` (helpers): ``a1n = D^-1 rhs``, ``j1n = d/dt a1n`` with ``q' = v``, ``v' =
+    a1n``, ``q2' = v2``."""
+    D, C, G, rhs, p = _link_side(h, model, i, q, v, q2)
+    a1n = _solve(h, D, rhs)
+    for k in range(len(q)):
+        h.rates[q[k]], h.rates[v[k]], h.rates[q2[k]] = v[k], a1n[k], v2[k]
+    j1n = [h(h.dt(h._expr[x])) for x in a1n]
+    for x, rate in zip(a1n, j1n, strict=True):
+        h.rates[x] = rate
+    return a1n, j1n, (D, C, G, p)
 
 
 class JitcddeArms(ReleasedDDE):
@@ -153,128 +237,78 @@ class JitcddeArms(ReleasedDDE):
         self.switches = [se.Symbol(f"release_{k}") for k in range(len(self.delays))]
         switch_of = dict(zip(self.delays, self.switches, strict=True))
 
-        # Per-arm expressions in local symbols, then substituted per use.
-        q, v, q2, v2, e, acc, jerk = (
-            [se.Symbol(f"{name}{k}") for k in range(n)]
-            for name in ("q", "v", "q2_", "v2_", "e", "acc", "jerk")
-        )
-        e1, e2, e3 = ([se.Symbol(f"e{d}_{k}") for k in range(n)] for d in (1, 2, 3))
-
-        def link_side(arm: dict, agent: int):
-            """``(D, C, rhs)`` of arm ``agent`` with ``D q1'' = rhs``."""
-            p = {f: [_num(x) for x in np.asarray(arm[f])[agent]] for f in ARM_FIELDS}
-            D, C, G = arm_terms(
-                p["mass"], p["length"], p["com"], p["link_inertia"],
-                _num(arm["gravity"][agent]), _num(arm["zero_angle"][agent]), q, v,
-            )  # fmt: skip
-            Cv = C * _column(v)
-            rhs = [
-                -Cv[k] - G[k] - p["link_damping"][k] * v[k] - p["stiffness"][k] * (q[k] - q2[k])
-                for k in range(n)
-            ]
-            return D, C, G, _column(rhs), p
-
-        def time_derivative(f, rates):
-            return sum(f.diff(s) * r for s, r in rates)
-
-        jets, refs, plants = [], [], []
-        for i in range(N):
-            D, C, G, rhs, p = link_side(model, i)
-            a1n = D.LUsolve(rhs)
-            rates = [
-                (s, r) for k in range(n) for s, r in ((q[k], v[k]), (v[k], a1n[k]), (q2[k], v2[k]))
-            ]
-            j1n = [time_derivative(a1n[k], rates) for k in range(n)]
-            jets.append([a1n[k] for k in range(n)] + j1n)
-            g = {name: [_num(x) for x in np.asarray(gains[name])[i]] for name in GAINS}
-            lam_e = _column([g["lam1"][k] * e[k] for k in range(n)])
-            lam_e1 = _column([g["lam1"][k] * e1[k] for k in range(n)])
-            Dl, Cl = D * lam_e1, C * lam_e
-            ur = [
-                -Dl[k] - Cl[k] + G[k] + p["link_damping"][k] * v[k]
-                - g["kd1"][k] * (v[k] + g["lam1"][k] * e[k]) - g["b1"][k] * e1[k]
-                for k in range(n)
-            ]  # fmt: skip
-            flow = [
-                (s, r)
-                for k in range(n)
-                for s, r in ((q[k], v[k]), (v[k], acc[k]), (acc[k], jerk[k]), (e[k], e1[k]),
-                             (e1[k], e2[k]), (e2[k], e3[k]))
-            ]  # fmt: skip
-            dur = [time_derivative(x, flow) for x in ur]
-            ddur = [time_derivative(x, flow) for x in dur]
-            refs.append((ur, dur, ddur, p))
-            Dp, _, _, rhs_p, pp = link_side(plant, i)
-            plants.append((Dp.LUsolve(rhs_p), pp))
-
-        helpers = []
-        counter = [0]
-
-        def helper(expr):
-            counter[0] += 1
-            sym = se.Symbol(f"h{counter[0]}")
-            helpers.append((sym, expr))
-            return sym
-
-        def shared(exprs, subs):
-            """Helpers for ``exprs`` with ``subs`` applied (and for their common
-            subexpressions)."""
-            exprs = [se.sympify(x).subs(subs) for x in exprs]
-            replacements, reduced = se.cse(exprs)
-            rename = {}
-            for sym, expr in replacements:
-                rename[sym] = helper(expr.subs(rename))
-            return [helper(x.subs(rename)) for x in reduced]
-
         def index(agent, var, joint):
             return (len(VARIABLES) * agent + var) * n + joint
 
+        # Symbols of the states an arm's equations read, replaced at the end by jitcdde's
+        # y: now directly, from a channel's past through one helper each (one lookup of
+        # the past per value and evaluation).
+        where, past = {}, []
+
         def state(agent, delay=None):
-            at = t if delay is None else t - delay
-            return [[y(index(agent, k, a), at) for a in range(n)] for k in range(4)]
+            tag = f"{agent}" if delay is None else f"{agent}_{delay!r}"
+            rows = []
+            for var in range(4):
+                row = [se.Symbol(f"{VARIABLES[var]}_{tag}_{k}") for k in range(n)]
+                for k, x in enumerate(row):
+                    if delay is None:
+                        where[x] = y(index(agent, var, k))
+                    elif x not in where:
+                        where[x] = se.Symbol(f"past_{x}")
+                        past.append((where[x], y(index(agent, var, k), t - delay)))
+                rows.append(row)
+            return rows
 
-        def state_subs(agent, delay=None):
-            qq, vv, qq2, vv2 = state(agent, delay)
-            return {s: x for syms, xs in ((q, qq), (v, vv), (q2, qq2), (v2, vv2))
-                    for s, x in zip(syms, xs, strict=True)}  # fmt: skip
-
-        own = [shared(jets[i], state_subs(i)) for i in range(N)]
+        h = _Helpers(constants=self.switches)
+        own, terms = [], []
+        for i in range(N):
+            a1n, j1n, parts = _jet(h, model, i, *state(i))
+            own.append((a1n, j1n))
+            terms.append(parts)
         received = {}
         for _, r, d in self.edges:
             if (r, d) not in received:
-                s = switch_of[d]
-                jet = shared([s * x for x in jets[r]], state_subs(r, d))
-                qq, vv, _, _ = state(r, d)
-                received[(r, d)] = (qq, vv, jet[:n], jet[n:])
+                qq, vv, qq2, vv2 = state(r, d)
+                a1n, j1n, _ = _jet(h, model, r, qq, vv, qq2, vv2)
+                sw = switch_of[d]
+                received[(r, d)] = (qq, vv, [sw * x for x in a1n], [sw * x for x in j1n])
 
         f = [None] * (len(VARIABLES) * N * n)
         for i in range(N):
             qq, vv, qq2, vv2 = state(i)
-            sg = [y(index(i, 4, a)) for a in range(n)]
-            mine = (qq, vv, own[i][:n], own[i][n:])
+            sg = [y(index(i, 4, k)) for k in range(n)]
+            a1n, j1n = own[i]
+            mine = (qq, vv, a1n, j1n)
             err = [[se.Integer(0)] * n for _ in range(4)]
             for rcv, r, d in self.edges:
                 if rcv == i:
                     w = _num(self.weights[(rcv, r, d)])
-                    for k in range(4):
-                        for a in range(n):
-                            err[k][a] += w * (mine[k][a] - received[(r, d)][k][a])
-            err = [shared(row, {}) for row in err]
-            ur, dur, ddur, p = refs[i]
-            subs = state_subs(i)
-            for syms, xs in ((e, err[0]), (e1, err[1]), (e2, err[2]), (e3, err[3]),
-                             (acc, own[i][:n]), (jerk, own[i][n:])):  # fmt: skip
-                subs.update(zip(syms, xs, strict=True))
-            ur, dur, ddur = (shared(x, subs) for x in (ur, dur, ddur))
+                    for o in range(4):
+                        for k in range(n):
+                            err[o][k] += w * (mine[o][k] - received[(r, d)][o][k])
+            err = [[h(x) for x in row] for row in err]
+            for o in range(3):
+                for k in range(n):
+                    h.rates[err[o][k]] = err[o + 1][k]
+            D, C, G, p = terms[i]
             g = {name: [_num(x) for x in np.asarray(gains[name])[i]] for name in GAINS}
-            acc1, pp = plants[i]
-            acc1 = shared([acc1[k] for k in range(n)], state_subs(i))
+            lam_e = se.DenseMatrix(n, 1, [g["lam1"][k] * err[0][k] for k in range(n)])
+            lam_e1 = se.DenseMatrix(n, 1, [g["lam1"][k] * err[1][k] for k in range(n)])
+            Dl, Cl = D * lam_e1, C * lam_e
+            ur = [h(
+                -Dl[k] - Cl[k] + G[k] + p["link_damping"][k] * vv[k]
+                - g["kd1"][k] * (vv[k] + g["lam1"][k] * err[0][k]) - g["b1"][k] * err[1][k]
+            ) for k in range(n)]  # fmt: skip
+            dur = [h(h.dt(h._expr[x])) for x in ur]
+            ddur = [h(h.dt(h._expr[x])) for x in dur]
+            Dp, _, _, rhs_p, pp = _link_side(h, plant, i, qq, vv, qq2)
+            acc1 = _solve(h, Dp, rhs_p)
             for k in range(n):
                 K, J, B2 = p["stiffness"][k], p["motor_inertia"][k], p["motor_damping"][k]
                 lam1, lam2 = g["lam1"][k], g["lam2"][k]
-                q2d = ur[k] / K + g["c_hat"][k] - sg[k]
-                sdot = lam1 * err[0][k] - lam2 * (qq2[k] - q2d)
-                dq2d = dur[k] / K - sdot
+                q2d = h(ur[k] / K + g["c_hat"][k] - sg[k])
+                sdot = h(lam1 * err[0][k] - lam2 * (qq2[k] - q2d))
+                dq2d = h(dur[k] / K - sdot)
                 ddq2d = ddur[k] / K - (lam1 * err[1][k] - lam2 * (vv2[k] - dq2d))
                 qt, dqt = qq2[k] - q2d, vv2[k] - dq2d
                 u = ur[k] - g["kd2"][k] * (dqt + lam2 * qt) + J * (ddq2d - lam2 * dqt)
@@ -282,7 +316,7 @@ class JitcddeArms(ReleasedDDE):
                 spring = pp["stiffness"][k] * (qq[k] - qq2[k])
                 motor = (u - pp["motor_damping"][k] * vv2[k] + spring) / pp["motor_inertia"][k]
                 for var, rate in enumerate((vv[k], acc1[k], vv2[k], motor, sdot)):
-                    f[index(i, var, k)] = rate
+                    f[index(i, var, k)] = se.sympify(rate).subs(where)
 
         self.dde = jitcdde(
             f,
@@ -290,13 +324,12 @@ class JitcddeArms(ReleasedDDE):
             delays=self.delays,
             max_delay=self.max_delay,
             control_pars=self.switches,
-            # the common-subexpression pass already made a helper of each past lookup
-            automatic_anchor_helpers=False,
+            automatic_anchor_helpers=True,
             verbose=False,
         )
         # helpers come in dependency order (jitcdde's own sort recurses too deep)
-        self.dde.helpers = helpers
-        self.n_helpers = len(helpers)
+        self.dde.helpers = past + [(sym, expr.subs(where)) for sym, expr in h.helpers]
+        self.n_helpers = len(self.dde.helpers)
         with TemporaryDirectory() as build_dir, chdir(build_dir):
             self.dde.compile_C(
                 simplify=False,
