@@ -185,9 +185,10 @@ def adaptive_rows(*, repeat: int = 3, demo_t_end: float = 12.0, ring_t_end: floa
     demo = arm_scenario(**DEMO)
     cases = [
         (f"arm demo {demo_t_end:g}s", demo, demo_t_end, ("rk4", 2.5e-4),
-         [("rk4", 1e-3), ("rk4", 5e-4)], (1e-6,), (1e-6, 1e-7)),
+         [("rk4", 1e-3), ("rk4", 5e-4)], (1e-6, 1e-7), (1e-6, 1e-7)),
         (f"arm demo, joints x100, {demo_t_end:g}s", stiff(demo), demo_t_end, ("dp54", 1e-11),
-         [("rk4", 1e-3), ("rk4", 5e-4), ("rk4", 2.5e-4)], (1e-5, 1e-6, 1e-7), (1e-5, 1e-6)),
+         [("rk4", 1e-3), ("rk4", 5e-4), ("rk4", 2.5e-4)], (1e-5, 1e-6, 1e-7),
+         (1e-4, 1e-5, 1e-6)),
         (f"ring of 100 two-link arms {ring_t_end:g}s", arm_ring(100, 2), ring_t_end,
          ("dp54", 1e-11), [("rk4", 1e-3)], (1e-6,), (1e-6,)),
     ]  # fmt: skip

@@ -396,7 +396,7 @@ def integrate(
         if discontinuity_order is None
         else int_at_least(discontinuity_order, "discontinuity_order", minimum=0)
     )
-    x0, net, Pr, flags, unique = flat.flatten(cl, channels=True)
+    x0, net, Pr, flags, unique = flat.flatten(cl)
     model = flat.model_of(cl)
     plain, varying, jumps, starts = channel_breaks(cl.delays, cl.channels, t_end)
     least = _least_delays(plain, varying, t_end)

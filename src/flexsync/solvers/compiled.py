@@ -145,6 +145,11 @@ def driver(pyfunc, name: str, *, parallel: bool, law=None, reads=None, model=Non
     return dispatcher
 
 
+#: The ``(parallel, channels)`` keys of a driver's variants made at import; the parallel
+#: one takes every channel.
+DRIVER_KEYS = ((False, False), (False, True), (True, True))
+
+
 class Variants:
     """A driver's variants by model and key (``parallel``, ``channels``, ...): those of
     the built-in laws made at import (``keys``: per :class:`Model` its keys), those of a

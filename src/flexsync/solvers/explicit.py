@@ -331,7 +331,7 @@ def _explicit_driver(parallel: bool, channels: bool, law=None, model=kernel.MODE
     return compiled.driver(run, name, parallel=parallel, law=law, model=model)
 
 
-_KEYS = ((False, False), (False, True), (True, True))
-#: The explicit pairs' drivers by ``(parallel, channels)``; the parallel one takes every
-#: channel.
-explicit_driver = compiled.Variants(_explicit_driver, {kernel.MODEL: _KEYS, armkernel.MODEL: _KEYS})
+#: The explicit pairs' drivers by ``(parallel, channels)``.
+explicit_driver = compiled.Variants(
+    _explicit_driver, {kernel.MODEL: compiled.DRIVER_KEYS, armkernel.MODEL: compiled.DRIVER_KEYS}
+)

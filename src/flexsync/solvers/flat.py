@@ -64,15 +64,15 @@ def model_of(cl: closedloop.ClosedLoop | ArmLoop) -> compiled.Model:
     return armkernel.MODEL if isinstance(cl, ArmLoop) else kernel.MODEL
 
 
-def flatten(cl: closedloop.ClosedLoop | ArmLoop, *, channels: bool = False):
+def flatten(cl: closedloop.ClosedLoop | ArmLoop):
     """The kernels' inputs: ``x0`` as ``(N n, rows)``, the network tuple,
     parameters, flags and the distinct constant delays.
 
     The parameters are the rows ``(N n, N_PARAMS)`` of the one-joint robots, or for
     arms the tuple of :mod:`flexsync.solvers.armkernel`. The network tuple's
     ``classes`` give each constant-delay channel its delay class and the ``v``-th other
-    channel (in CSR order) the lookup row ``n_classes + v``; such channels need
-    ``channels=True`` (with :func:`channel_tables`), else this raises.
+    channel (in CSR order) the lookup row ``n_classes + v`` (its tables:
+    :func:`channel_tables`).
     """
     if isinstance(cl, ArmLoop):
         return _flatten_arms(cl)
@@ -80,13 +80,6 @@ def flatten(cl: closedloop.ClosedLoop | ArmLoop, *, channels: bool = False):
         raise ValueError(
             "a custom controller that writes torque runs on solver='rk4-reference' only; "
             "write its law (CustomController.law) to compile it"
-        )
-    plain = _constant_channels(cl)
-    if not channels and not plain.all():
-        raise ValueError(
-            "time-varying, sampled or lossy channels run on the fixed-step RK4 kernel "
-            "(solver='rk4') or the NumPy reference; the adaptive solvers take constant "
-            "delays"
         )
     N, R, n = cl.x0.shape
     unique, net = _network(cl)

@@ -176,9 +176,10 @@ def _rk4_driver(parallel: bool, channels: bool, law=None, model=kernel.MODEL):
     return compiled.driver(run, name, parallel=parallel, law=law, model=model)
 
 
-_KEYS = ((False, False), (False, True), (True, True))
-#: The RK4 drivers by ``(parallel, channels)``; the parallel one takes every channel.
-rk4_driver = compiled.Variants(_rk4_driver, {kernel.MODEL: _KEYS, armkernel.MODEL: _KEYS})
+#: The RK4 drivers by ``(parallel, channels)``.
+rk4_driver = compiled.Variants(
+    _rk4_driver, {kernel.MODEL: compiled.DRIVER_KEYS, armkernel.MODEL: compiled.DRIVER_KEYS}
+)
 
 
 def integrate(
@@ -199,7 +200,7 @@ def integrate(
     (:func:`recording`). ``parallel``: split every stage over the numba threads
     (default: for networks of at least the model's ``parallel_min_rows`` agent-joints).
     """
-    x0, net, Pr, flags, unique = flatten(cl, channels=True)
+    x0, net, Pr, flags, unique = flatten(cl)
     t_end = float(grid.times[-1])
     tables, lookback = channel_tables(cl, t_end, grid.dt)
     lookback = max(lookback, float(unique.max(initial=0.0)))

@@ -744,14 +744,13 @@ def _w_driver(parallel: bool, channels: bool, two_state: bool, law=None, model=k
     )
 
 
-_KEYS = ((False, False), (False, True), (True, True))
-#: The W-method's drivers by ``(parallel, channels, two_state)``; the parallel ones take
-#: every channel. The arms' block solve reads the controller's states from the state:
-#: their key's ``two_state`` is always ``False``.
+#: The W-method's drivers by ``(parallel, channels, two_state)``. The arms' block solve
+#: reads the controller's states from the state: their key's ``two_state`` is always
+#: ``False``.
 w_driver = compiled.Variants(
     _w_driver,
     {
-        kernel.MODEL: [(p, ch, two) for p, ch in _KEYS for two in (False, True)],
-        armkernel.MODEL: [(p, ch, False) for p, ch in _KEYS],
+        kernel.MODEL: [(p, ch, two) for p, ch in compiled.DRIVER_KEYS for two in (False, True)],
+        armkernel.MODEL: [(p, ch, False) for p, ch in compiled.DRIVER_KEYS],
     },
 )
