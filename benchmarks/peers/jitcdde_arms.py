@@ -86,26 +86,21 @@ class _Helpers:
         self._expr: dict = {}
         self._memo: dict = {}
 
-    def __call__(self, expr, rate=None) -> se.Symbol:
-        """A helper for ``expr`` (the same one for the same expression), with the time
-        derivative ``rate`` (default: ``dt(expr)`` when first needed)."""
+    def __call__(self, expr) -> se.Symbol:
+        """A helper for ``expr`` (the same one for the same expression); its rate is
+        ``dt(expr)`` unless set in ``rates``."""
         expr = se.sympify(expr)
         sym = self._memo.get(expr)
         if sym is None:
-            sym = self._new(expr)
+            sym = se.Symbol(f"h{len(self.helpers)}")
+            self.helpers.append((sym, expr))
+            self._expr[sym] = expr
             self._memo[expr] = sym
-        if rate is not None:
-            self.rates[sym] = rate
-        return sym
-
-    def _new(self, expr) -> se.Symbol:
-        sym = se.Symbol(f"h{len(self.helpers)}")
-        self.helpers.append((sym, expr))
-        self._expr[sym] = expr
         return sym
 
     def dt(self, f):
-        """Total time derivative of ``f`` along ``rates``."""
+        """Total time derivative of ``f`` along ``rates`` (of a helper: the helper of its
+        rate)."""
         f = se.sympify(f)
         total = se.Integer(0)
         for sym in f.free_symbols - self.constants:
@@ -189,10 +184,7 @@ def _jet(h: _Helpers, model: dict, i: int, q, v, q2, v2):
     a1n = _solve(h, D, rhs)
     for k in range(len(q)):
         h.rates[q[k]], h.rates[v[k]], h.rates[q2[k]] = v[k], a1n[k], v2[k]
-    j1n = [h(h.dt(h._expr[x])) for x in a1n]
-    for x, rate in zip(a1n, j1n, strict=True):
-        h.rates[x] = rate
-    return a1n, j1n, (D, C, G, p)
+    return a1n, [h.dt(x) for x in a1n], (D, C, G, p)
 
 
 class JitcddeArms(ReleasedDDE):
@@ -299,8 +291,8 @@ class JitcddeArms(ReleasedDDE):
                 -Dl[k] - Cl[k] + G[k] + p["link_damping"][k] * vv[k]
                 - g["kd1"][k] * (vv[k] + g["lam1"][k] * err[0][k]) - g["b1"][k] * err[1][k]
             ) for k in range(n)]  # fmt: skip
-            dur = [h(h.dt(h._expr[x])) for x in ur]
-            ddur = [h(h.dt(h._expr[x])) for x in dur]
+            dur = [h.dt(x) for x in ur]
+            ddur = [h.dt(x) for x in dur]
             Dp, _, _, rhs_p, pp = _link_side(h, plant, i, qq, vv, qq2)
             acc1 = _solve(h, Dp, rhs_p)
             for k in range(n):
