@@ -39,13 +39,11 @@ No flexsync code is used.
 
 from __future__ import annotations
 
-from contextlib import chdir
-from tempfile import TemporaryDirectory
 from time import perf_counter
 
 import numpy as np
 import symengine as se
-from jitcdde import jitcdde, t, y
+from jitcdde import t, y
 
 from .jitcdde_closedloop import ReleasedDDE
 
@@ -310,25 +308,8 @@ class JitcddeArms(ReleasedDDE):
                 for var, rate in enumerate((vv[k], acc1[k], vv2[k], motor, sdot)):
                     f[index(i, var, k)] = se.sympify(rate).subs(where)
 
-        self.dde = jitcdde(
-            f,
-            n=len(f),
-            delays=self.delays,
-            max_delay=self.max_delay,
-            control_pars=self.switches,
-            automatic_anchor_helpers=True,
-            verbose=False,
-        )
-        # helpers come in dependency order (jitcdde's own sort recurses too deep)
-        self.dde.helpers = past + [(sym, expr.subs(where)) for sym, expr in h.helpers]
-        self.n_helpers = len(self.dde.helpers)
-        with TemporaryDirectory() as build_dir, chdir(build_dir):
-            self.dde.compile_C(
-                simplify=False,
-                do_cse=False,
-                chunk_size=chunk_size,
-                extra_compile_args=extra_compile_args,
-            )
+        helpers = past + [(sym, expr.subs(where)) for sym, expr in h.helpers]
+        self._compile(f, helpers, False, chunk_size, extra_compile_args)
         self.compile_s = perf_counter() - start
 
     def _initial_state(self, q0, q20) -> np.ndarray:

@@ -116,6 +116,31 @@ class ReleasedDDE:
 
     landmark_terms = None
 
+    def _compile(self, f, helpers, do_cse: bool, chunk_size: int, extra_compile_args) -> None:
+        """``self.dde``: the right-hand side ``f`` with ``helpers``, compiled to C."""
+        self.dde = jitcdde(
+            f,
+            n=len(f),
+            delays=self.delays,
+            max_delay=self.max_delay,
+            control_pars=self.switches,
+            automatic_anchor_helpers=True,
+            verbose=False,
+        )
+        # The helpers were generated in dependency order.  jitcdde's own
+        # (recursive, quadratic) helper sort would overflow the recursion
+        # limit for N = 100, so they are installed after construction.
+        self.dde.helpers = [(se.sympify(h), se.sympify(expr)) for h, expr in helpers]
+        self.n_helpers = len(helpers)
+        # build outside any project directory (setuptools would read its pyproject.toml)
+        with TemporaryDirectory() as build_dir, chdir(build_dir):
+            self.dde.compile_C(
+                simplify=False,
+                do_cse=do_cse,
+                chunk_size=chunk_size,
+                extra_compile_args=extra_compile_args,
+            )
+
     def run(
         self,
         q0,
@@ -354,28 +379,7 @@ class JitcddeClosedLoop(ReleasedDDE):
                 sdot,
             ]
 
-        self.dde = jitcdde(
-            f,
-            n=NV * n,
-            delays=self.delays,
-            max_delay=self.max_delay,
-            control_pars=self.switches,
-            automatic_anchor_helpers=True,
-            verbose=False,
-        )
-        # The helpers were generated in dependency order.  jitcdde's own
-        # (recursive, quadratic) helper sort would overflow the recursion
-        # limit for N = 100, so they are installed after construction.
-        self.dde.helpers = [(se.sympify(h), se.sympify(expr)) for h, expr in helpers]
-        self.n_helpers = len(helpers)
-        # build outside any project directory (setuptools would read its pyproject.toml)
-        with TemporaryDirectory() as build_dir, chdir(build_dir):
-            self.dde.compile_C(
-                simplify=False,
-                do_cse=do_cse,
-                chunk_size=chunk_size,
-                extra_compile_args=extra_compile_args,
-            )
+        self._compile(f, helpers, do_cse, chunk_size, extra_compile_args)
         self.compile_s = perf_counter() - start
 
     def _initial_state(self, q0, q20) -> np.ndarray:
