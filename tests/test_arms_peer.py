@@ -5,7 +5,7 @@ model_error=0.2, lam1=1.5)`` every 0.5 s on [0, 12] s from
 ``benchmarks/peers/jitcdde_arms.py``: the arm dynamics derived there from the
 Lagrangian (SymEngine), the control law written from the design note, integrated by
 jitcdde at rtol = atol = 1e-10 (rewrite it with ``python benchmarks/arms_cases.py
---peer-reference``). Against flexsync's dp54 at 1e-11 the peer is 2.5e-11 rad off.
+--peer-reference``). Against flexsync's dp54 at 1e-11 the peer is 2.9e-11 rad off.
 """
 
 from pathlib import Path
