@@ -45,7 +45,7 @@ import numpy as np
 import symengine as se
 from jitcdde import t, y
 
-from .jitcdde_closedloop import ReleasedDDE
+from .jitcdde_closedloop import VARIABLES, ReleasedDDE
 
 __all__ = ["ARM_FIELDS", "GAINS", "JitcddeArms"]
 
@@ -62,7 +62,6 @@ ARM_FIELDS = (
     "motor_damping",
 )
 GAINS = ("lam1", "lam2", "kd1", "kd2", "b1", "b2", "c_hat")
-VARIABLES = ("q1", "v1", "q2", "v2", "sigma")
 
 
 def _num(x) -> se.Expr:

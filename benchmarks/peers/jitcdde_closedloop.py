@@ -107,10 +107,10 @@ def landmarks(
 class ReleasedDDE:
     """A compiled jitcdde model whose received jets are released by switches; ``run``.
 
-    Subclasses build ``self.dde`` with one control parameter per distinct channel
-    delay (``self.switches``, ``self.delays``, ``self.max_delay``, ``self.edges`` as
-    ``(receiver, sender, delay)`` triples) and define ``_initial_state`` and
-    ``_unpack``. ``landmark_terms`` bounds the delay sums the steps land on
+    Subclasses set ``self.switches`` (one control parameter per distinct channel
+    delay), ``self.delays``, ``self.max_delay`` and ``self.edges`` (``(receiver,
+    sender, delay)`` triples), build ``self.dde`` with :meth:`_compile` and define
+    ``_initial_state`` and ``_unpack``. ``landmark_terms`` bounds the delay sums the steps land on
     (:func:`landmarks`; ``None``: all).
     """
 
