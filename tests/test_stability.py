@@ -189,7 +189,8 @@ def test_missing_consensus_mode_warns():
 @pytest.mark.parametrize("delay", [0.5, 5.0])
 def test_roots_converge_in_degree(delay):
     """Unpolished collocation roots converge to the polished ones as the degree grows;
-    at the default degree (30) the 10 rightmost are resolved to 1e-10 before Newton."""
+    at degree 30 (the base of the adaptive ladder, which solves from 45 on) the 10
+    rightmost are resolved to 1e-10 before Newton."""
     scenario = flexsync.paper_scenario(delay, proposition=2)
     reference_report = stability.analyse(scenario, degree=60)
     exact = reference_report.roots[reference_report.kind != "consensus"][:10]
@@ -203,12 +204,13 @@ def test_roots_converge_in_degree(delay):
     assert all(b < a for a, b in zip(errors[:3], errors[1:4], strict=True))
     assert errors[0] > 1e-3  # a coarse degree is visibly off: the test can fail
     assert errors[-1] < 1e-10
-    assert stability.default_degree(delay) == 30
+    assert stability.default_degree(delay) == 45
     for degree in (14, 20, 30):
         report = stability.analyse(scenario, degree=degree)
         assert report.rate == pytest.approx(reference_report.rate, rel=1e-10)
-    report = stability.analyse(scenario)  # adaptive: 30, confirmed and kept at 45
-    assert report.degree == 45 and report.degree_change < 1e-9
+    report = stability.analyse(scenario)  # adaptive: 45, its roots within what 30 resolves
+    assert report.degree == 45 and report.rate == pytest.approx(reference_report.rate, rel=1e-10)
+    assert abs(report.dominant_root) * delay <= 1.4 * (30 - 18)
 
 
 def mismatched_motor(delay: float):
@@ -229,39 +231,47 @@ def motor_speed_growth(scenario, t_end: float, start: float) -> float:
 
 def test_adaptive_degree_finds_a_fast_unstable_root():
     """At 0.6 s the mismatched motor loop is unstable at 94 rad/s (|lam| T ~ 56): degree
-    30 alone misses it, the adaptive default finds it, and a simulation grows at its
-    rate."""
+    30 alone misses it; the adaptive default finds it at 45, beyond what 30 resolves,
+    climbs until it lies within what the degree before resolves (68 -> 102), and a
+    simulation grows at its rate."""
     scenario = mismatched_motor(0.6)
     assert stability.analyse(scenario, degree=30).abscissa < 0
+    assert stability.analyse(scenario, degree=45).abscissa > 0
     report = stability.analyse(scenario)
-    assert report.degree == 68 and report.resolved_frequency > 94
+    assert report.degree == 102 and 1.4 * (68 - 18) / 0.6 > 94 > 1.4 * (45 - 18) / 0.6
     assert report.abscissa == pytest.approx(0.042835, rel=1e-4)
     assert report.frequency == pytest.approx(93.82, rel=1e-3)
     assert motor_speed_growth(scenario, 120.0, 40.0) == pytest.approx(report.abscissa, rel=0.02)
 
 
-@pytest.mark.parametrize("delay", [0.6, 2.5])
-def test_first_two_degrees_on_two_threads_match_one_thread(delay, monkeypatch):
-    """Large collocations solve degrees 30 and 45 at once on two threads; forced onto
-    that path (size threshold 0), the reports are the same as one after the other,
-    also where the adaptive ladder goes on to 68 (the mismatched motor at 0.6 s)."""
+def test_adaptive_ladder_warns_when_it_ends_unresolved(monkeypatch):
+    """Capped at 68, the ladder cannot bring the mismatched motor's 94 rad/s pair within
+    what the degree before resolves (63 rad/s at 45): the report is degree 68's, with
+    a warning that gives both frequencies."""
     from flexsync.stability import report as report_module
 
-    scenario = mismatched_motor(delay)
-    one_thread = stability.analyse(scenario)
-    monkeypatch.setattr(report_module, "_CONCURRENT_MIN", 0)
-    system = stability.linearise(scenario, sparse=True)
-    assert report_module._concurrent(system, [30, 45], "auto")
-    two_threads = stability.analyse(scenario)
-    assert two_threads.degree == one_thread.degree == (68 if delay == 0.6 else 45)
-    np.testing.assert_array_equal(two_threads.roots, one_thread.roots)
-    assert two_threads.degree_change == one_thread.degree_change
+    monkeypatch.setattr(report_module, "DEGREE_CAP", 68)
+    with pytest.warns(RuntimeWarning, match=r"lie at \|lam\| = 93.8 rad/s, beyond the 63 rad/s"):
+        report = stability.analyse(mismatched_motor(0.6))
+    assert report.degree == 68 and report.abscissa == pytest.approx(0.042835, rel=1e-4)
+
+
+def test_check_degree_compares_with_one_and_a_half_times_the_degree():
+    """An explicit degree with ``check_degree`` is compared with 1.5 times it: the
+    paper's network agrees to rounding; the mismatched motor at 0.6 s moves (45 finds
+    the unstable pair that 30 misses), with a warning that names both degrees."""
+    checked = stability.analyse(flexsync.paper_scenario(2.5), degree=30, check_degree=True)
+    assert checked.degree == 30 and checked.degree_change < 1e-9
+    assert np.isnan(stability.analyse(flexsync.paper_scenario(2.5), degree=30).degree_change)
+    with pytest.warns(RuntimeWarning, match="between collocation degrees 30 and 45"):
+        moved = stability.analyse(mismatched_motor(0.6), degree=30, check_degree=True)
+    assert moved.abscissa < 0 < moved.degree_change
 
 
 @pytest.mark.slow
 def test_root_beyond_the_adaptive_window_needs_an_explicit_degree():
     """The documented limitation: at 1 s the unstable pair (94 rad/s, |lam| T ~ 94) lies
-    beyond what degrees 30 and 45 resolve; degree 150 finds it."""
+    beyond what degree 45 finds; degree 150 finds it."""
     scenario = mismatched_motor(1.0)
     default = stability.analyse(scenario)
     assert default.abscissa < 0 and default.resolved_frequency < 94

@@ -4,9 +4,7 @@ rate, frequency and predicted settling; :func:`analyse`."""
 from __future__ import annotations
 
 import math
-import os
 import warnings
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,14 +16,15 @@ import scipy.sparse.linalg
 from flexsync.scenario import Scenario
 from flexsync.stability.linearisation import Linearisation, linearisation
 from flexsync.stability.roots import (
-    DEFAULT_DEGREE,
     DEGREE_CAP,
     DEGREE_RTOL,
     DENSE_MAX,
+    LADDER_BASE,
     SOLVERS,
     collocation_size,
+    ladder_step,
     mode_disagreement,
-    one_blas_thread,
+    resolved_frequency,
     rightmost_roots,
 )
 from flexsync.stability.system import SparseDelaySystem
@@ -33,9 +32,6 @@ from flexsync.stability.system import SparseDelaySystem
 #: Relative size of the link disagreement in a unit eigenvector below which a mode is
 #: hidden (exactly hidden modes measure ~1e-15, the faintest visible ones ~1e-4).
 _HIDDEN_TOL = 1e-9
-#: Collocation size from which the first two degrees are solved at once (see
-#: :func:`_concurrent`).
-_CONCURRENT_MIN = 500
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,8 +84,9 @@ class StabilityReport:
         Fraction that defines the settling time (0.02: 2 %).
     degree_change : float
         Largest change of ``rate`` and ``abscissa`` (relative to ``1e-3 + |value|``)
-        between ``degree`` and the degree before (adaptive default) or 1.5 times it
-        (``check_degree``); ``nan`` if unchecked or without delay.
+        between an explicit ``degree`` and 1.5 times it (``check_degree``); ``nan``
+        otherwise (the adaptive default accepts a degree by resolution instead, see
+        :func:`~flexsync.stability.default_degree`).
     """
 
     name: str
@@ -116,9 +113,7 @@ class StabilityReport:
         """Frequency [rad/s] up to which the collocation resolves roots to about 1e-10
         before Newton's polish, ``1.4 (degree - 18) / tau_max`` (``inf`` without delay).
         A root beyond it can be missed (see :func:`default_degree`)."""
-        if self.delays.size == 0:
-            return float("inf")
-        return 1.4 * max(self.degree - 18, 0) / float(self.delays.max())
+        return resolved_frequency(self.degree, float(self.delays.max(initial=0.0)))
 
     @property
     def stable(self) -> bool:
@@ -191,7 +186,7 @@ class StabilityReport:
             ("delays", ", ".join(f"{d:g}" for d in self.delays[:6]) + " s"
              + (" ..." if self.delays.size > 6 else "") if self.delays.size else "none"),
             ("roots", ", ".join(f"{n} {k}" for k, n in counts.items())),
-            ("degree", f"{self.degree} (change {self.degree_change:.2g})"),
+            ("degree", f"{self.degree} (resolves {self.resolved_frequency:.3g} rad/s)"),
         ]  # fmt: skip
         return _display.html_card(f"flexsync StabilityReport: {self.name}", rows, self.plot())
 
@@ -277,71 +272,72 @@ def _summary(found, zero_tol) -> tuple[float, float]:
     return _rate_of(roots, _classify(roots, shares, zero_tol))[:2]
 
 
-def _ladder(system, degree, solver, adaptive: bool) -> list[int]:
-    """Degrees to try: ``degree``, then factors of 1.5 up to ``DEGREE_CAP`` (on the
-    automatic solver no further than the dense solver goes once it started there); with
-    an explicit degree only the one check above it."""
+def _ladder(system, solver) -> list[int]:
+    """The adaptive ladder: ``LADDER_BASE``, then factors of 1.5 up to ``DEGREE_CAP``
+    (on the automatic solver no further than the dense solver goes once it starts
+    there)."""
     limit = DEGREE_CAP
     p = system.delayed_outputs.shape[0]
-    if solver == "auto" and collocation_size(system, degree) <= DENSE_MAX and p:
+    first = ladder_step(LADDER_BASE)
+    if solver == "auto" and collocation_size(system, first) <= DENSE_MAX and p:
         limit = min(limit, (DENSE_MAX - system.dim) // p)  # stay on the dense solver
-    ladder = [degree]
-    while (finer := min(int(math.ceil(1.5 * ladder[-1])), limit)) > ladder[-1]:
+    ladder = [LADDER_BASE]
+    while (finer := min(ladder_step(ladder[-1]), limit)) > ladder[-1]:
         ladder.append(finer)
-    return ladder if adaptive else ladder[:2]
+    return ladder
 
 
-def _concurrent(system, degrees, solver) -> bool:
-    """Whether to solve the first two degrees on two threads at once: dense matrices
-    from ``_CONCURRENT_MIN`` on (below it the BLAS calls of two threads contend and
-    nothing is gained; 12 robots with 28 delays: 0.86 s -> 0.56 s)."""
-    sizes = [collocation_size(system, d) for d in degrees]
-    dense = solver == "dense" or (solver == "auto" and max(sizes) <= DENSE_MAX)
-    two_cores = (os.cpu_count() or 1) >= 2
-    return len(sizes) == 2 and dense and min(sizes) >= _CONCURRENT_MIN and two_cores
+def _needed_frequency(found, zero_tol) -> float:
+    """``|lam|`` [rad/s] of the roots that set the abscissa and the rate (0 if none)."""
+    roots, _, shares = found
+    kind = _classify(roots, shares, zero_tol)
+    setting = [roots[kind != "consensus"][:1], roots[kind == "visible"][:1]]
+    return float(np.abs(np.concatenate(setting)).max(initial=0.0))
 
 
 def _spectrum(lin, system, *, degree, n_roots, solver, zero_tol, check_degree, stacklevel):
     """Roots at a fixed or the adaptive degree: ``(roots, residuals, shares, degree, change)``.
 
-    ``degree=None``: degrees 30, 45, 68, ... (see :func:`_ladder`) until the abscissa and
-    the rate agree to ``DEGREE_RTOL`` between consecutive degrees; the last is kept. An
-    explicit degree is used as it is (``check_degree``: compared with 1.5 times it).
+    ``degree=None``: degrees 45, 68, 102, ... until the roots that set the abscissa and
+    the rate lie within what the degree before resolves (see :func:`default_degree`);
+    ``change`` is ``nan``. An explicit degree is used as it is (``check_degree``:
+    compared with 1.5 times it, ``change`` the relative change of abscissa and rate).
     """
-    if system.tau_max == 0:
+    tau = system.tau_max
+    if tau == 0:
         return (*_roots(lin, system, 0, n_roots, solver), 0, float("nan"))
-    adaptive = degree is None
-    ladder = [DEFAULT_DEGREE if adaptive else int(degree)]
-    if adaptive or check_degree:
-        ladder = _ladder(system, ladder[0], solver, adaptive)
-
-    def solve(d):
-        return _roots(lin, system, d, n_roots, solver)
-
-    if _concurrent(system, ladder[:2], solver):
-        with one_blas_thread(), ThreadPoolExecutor(2) as pool:
-            found = list(pool.map(solve, ladder[:2]))
+    if degree is not None:
+        found = _roots(lin, system, int(degree), n_roots, solver)
+        if not check_degree:
+            return (*found, int(degree), float("nan"))
+        finer_degree = ladder_step(int(degree))
+        finer = _roots(lin, system, finer_degree, n_roots, solver)
+        change = _change(_summary(found, zero_tol), _summary(finer, zero_tol))
+        if change > DEGREE_RTOL:
+            warnings.warn(
+                f"{lin.name}: the rate or abscissa changed by {change:.2g} (relative) "
+                f"between collocation degrees {degree} and {finer_degree}; pass a larger "
+                "degree (and solver='dense' or n_roots)",
+                RuntimeWarning,
+                stacklevel=stacklevel,
+            )
+        return (*found, int(degree), change)
+    ladder = _ladder(system, solver)
+    for coarser, current in zip(ladder, ladder[1:], strict=False):
+        found = _roots(lin, system, current, n_roots, solver)
+        needed = _needed_frequency(found, zero_tol)
+        if needed <= resolved_frequency(coarser, tau):
+            break
     else:
-        found = [solve(ladder[0])]
-    current, current_degree, change = found[0], ladder[0], float("nan")
-    for i, finer_degree in enumerate(ladder[1:], start=1):
-        finer = found[i] if i < len(found) else solve(finer_degree)
-        change = _change(_summary(current, zero_tol), _summary(finer, zero_tol))
-        compared = (current_degree, finer_degree)
-        if not adaptive:
-            break
-        current, current_degree = finer, finer_degree
-        if change <= DEGREE_RTOL:
-            break
-    if change > DEGREE_RTOL:
         warnings.warn(
-            f"{lin.name}: the rate or abscissa changed by {change:.2g} (relative) between "
-            f"collocation degrees {compared[0]} and {compared[1]}; pass a larger degree "
-            "(and solver='dense' or n_roots)",
+            f"{lin.name}: the roots that set the rate and abscissa lie at |lam| = "
+            f"{needed:.3g} rad/s, beyond the {resolved_frequency(coarser, tau):.3g} rad/s "
+            f"that degree {coarser} resolves (delay {tau:g} s), up to degree {current}; "
+            "pass a larger degree (and solver='dense' or n_roots)",
             RuntimeWarning,
             stacklevel=stacklevel,
         )
-    return (*current, current_degree, change)
+    return (*found, current, float("nan"))
 
 
 def analyse_system(
@@ -428,7 +424,7 @@ def analyse(
         Consensus link angle [rad] (see :func:`equilibrium`; default: the mean initial
         link angle).
     degree : int, optional
-        Collocation degree. Default: adaptive from 30 (see :func:`default_degree`).
+        Collocation degree. Default: adaptive from 45 (see :func:`default_degree`).
     n_roots : int, optional
         How many roots to compute and polish: the rightmost (default 40). Required for
         large systems (collocation matrix above 2000: ``m + p N`` for ``m`` states, ``p``
@@ -445,7 +441,7 @@ def analyse(
     check_degree : bool
         With an explicit ``degree``: also compute at 1.5 times it and warn if the rate or
         abscissa moves by more than 1e-6 (relative); the change is
-        ``report.degree_change`` (the adaptive default always records it).
+        ``report.degree_change``.
 
     Returns
     -------

@@ -28,9 +28,10 @@ from flexsync.stability.system import SparseDelaySystem
 DENSE_MAX = 2000
 #: Roots polished by Newton and reported when ``n_roots`` is not given.
 _DEFAULT_N_ROOTS = 40
-#: First collocation degree with delays, and the adaptive ceiling and tolerance (see
-#: :func:`default_degree`).
-DEFAULT_DEGREE = 30
+#: The adaptive default's ladder of degrees: 30, 45, 68, ... (factor 1.5) up to
+#: ``DEGREE_CAP``, solved from the second on (see :func:`default_degree`); with an
+#: explicit degree, ``check_degree`` compares with 1.5 times it to ``DEGREE_RTOL``.
+LADDER_BASE = 30
 DEGREE_CAP = 160
 DEGREE_RTOL = 1e-6
 _NEWTON_MAXITER = 30
@@ -45,15 +46,36 @@ _SPURIOUS_MARGIN = 10
 SOLVERS = ("auto", "dense", "sparse")
 
 
+def resolved_frequency(degree: int, tau_max: float) -> float:
+    """Frequency [rad/s] up to which a collocation of ``degree`` on ``[-tau_max, 0]``
+    resolves roots to about 1e-10 before Newton's polish: ``1.4 (degree - 18) / tau_max``
+    (``inf`` without delay; measured on ``y' = -a y(t - T)``, see
+    :func:`flexsync.spectrum.characteristic_roots`)."""
+    if not tau_max > 0:
+        return float("inf")
+    return 1.4 * max(degree - 18, 0) / tau_max
+
+
+def ladder_step(degree: int) -> int:
+    """The next degree of the adaptive ladder (factor 1.5, rounded up)."""
+    return int(math.ceil(1.5 * degree))
+
+
 def default_degree(tau_max: float) -> int:
-    """First collocation degree of the adaptive default: 30 with delays, 0 without.
+    """First collocation degree of the adaptive default: 45 with delays, 0 without.
 
-    With ``degree=None`` the analysis uses 30, then 45, 68, 102, ... (factor 1.5, up to
-    160) until the abscissa and the rate agree to 1e-6 (relative) between consecutive
-    degrees, and keeps the last: 45 for the paper's network at every delay.
+    With ``degree=None`` the analysis solves at 45, then 68, 102, ... (factor 1.5, up to
+    160), and keeps the first degree ``N`` at which the roots that set the abscissa and
+    the rate lie within what the degree before it on the ladder (30 for 45, 45 for 68,
+    ...) resolves, ``|lam| tau_max <= 1.4 (N / 1.5 - 18)`` (:func:`resolved_frequency`):
+    degree ``N`` has then searched the band that it resolves beyond the coarser degree
+    and found no root to their right there. This is what comparing the roots of two
+    consecutive degrees checks, at the cost of one dense eigenvalue problem instead of
+    two (the paper's network: 28 ms at 45, against 11 ms more for 30). For the paper's
+    network it keeps 45 at every delay.
 
-    Why start at 30: a root comes out of the collocation accurate to about 1e-10
-    (before Newton's polish) for ``|lam| tau_max <= 1.4 (N - 18)`` (measured on
+    Why the law and the start: a root comes out of the collocation accurate to about
+    1e-10 (before Newton's polish) for ``|lam| tau_max <= 1.4 (N - 18)`` (measured on
     ``y' = -a y(t - T)``, see :func:`flexsync.spectrum.characteristic_roots`), i.e.
     ``|lam| tau_max <= 17`` at ``N = 30`` and ``<= 38`` at 45. In the paper's network
     the roots that set the rate are delay roots whose frequency scales like
@@ -61,23 +83,23 @@ def default_degree(tau_max: float) -> int:
     to 40 s), and the chains of delay roots move left as the frequency grows (checked up
     to 200 rad/s): the rate is the same to 1e-12 from degree 14 on, and the 10
     rightmost roots are resolved to 1e-12 unpolished from degree 20 on, for delays from
-    0.05 s to 40 s (``tests/test_stability.py``). One degree therefore serves every
-    delay. The check at 45 is not a luxury: a loop whose fast motor resonance
+    0.05 s to 40 s (``tests/test_stability.py``). One start therefore serves every
+    delay. Degree 45 and the climb are not a luxury: a loop whose fast motor resonance
     (``sqrt(K / J)`` ~ 90 rad/s) is destabilised by the delay has its rightmost root at
     ``|lam| tau`` ~ 56 (the paper's network with a nominal motor inertia of 0.3 J and
     ``K_d2 = 0.11`` at a 0.6 s delay: an unstable pair at 94 rad/s, growth 0.043 1/s,
-    confirmed by simulation), which degree 30 misses and the adaptive default finds at
-    68. A rightmost root beyond what two consecutive degrees resolve is missed by both:
-    the same loop at a 1 s delay (unstable at 94 rad/s, ``|lam| tau`` ~ 94) needs an
-    explicit ``degree=150, solver="dense"``. :attr:`StabilityReport.resolved_frequency`
-    says up to which frequency roots are resolved; for long delays with fast
-    resonances pass a larger ``degree``. The norm-based default of
-    :mod:`flexsync.spectrum` is not usable here: the stiff motor loop (entries ~1e4 1/s)
-    would ask for a degree above 2000.
+    confirmed by simulation), which degree 30 misses; 45 finds it, beyond what 30
+    resolves, and the ladder keeps 102, where the root lies within what 68 resolves. A
+    rightmost root beyond what degree 45 finds is missed: the same loop at a 1 s delay
+    (unstable at 94 rad/s, ``|lam| tau`` ~ 94) needs an explicit ``degree=150,
+    solver="dense"``. :attr:`StabilityReport.resolved_frequency` says up to which
+    frequency roots are resolved; for long delays with fast resonances pass a larger
+    ``degree``. The norm-based default of :mod:`flexsync.spectrum` is not usable here:
+    the stiff motor loop (entries ~1e4 1/s) would ask for a degree above 2000.
     """
     if not tau_max > 0:
         return 0
-    return DEFAULT_DEGREE
+    return ladder_step(LADDER_BASE)
 
 
 def collocation_size(system: SparseDelaySystem, degree: int, outputs=None) -> int:
@@ -142,8 +164,7 @@ def dense_eigenvalues(matrix: np.ndarray) -> np.ndarray:
 
     QR on these sizes (up to ``DENSE_MAX``) gains little from a second thread and loses
     much when the cores are busy (size 1140 on this project's 2-core machine with the
-    other core loaded: 1.1 s on one thread, 4.3 s on two). NumPy's ``eigvals`` releases
-    the GIL (SciPy's does not), so two matrices can be solved on two threads at once.
+    other core loaded: 1.1 s on one thread, 4.3 s on two).
     """
     with one_blas_thread():
         return np.linalg.eigvals(matrix).astype(complex)
