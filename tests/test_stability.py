@@ -256,6 +256,20 @@ def test_adaptive_ladder_warns_when_it_ends_unresolved(monkeypatch):
     assert report.degree == 68 and report.abscissa == pytest.approx(0.042835, rel=1e-4)
 
 
+def test_adaptive_ladder_stopped_at_its_base_by_the_dense_limit(monkeypatch):
+    """Where the dense solver's size limit leaves only degree 30 on the ladder, the
+    adaptive default solves there (no finer degree to climb to) and still gives the
+    paper network's rate."""
+    from flexsync.stability import report as report_module
+
+    reference = stability.analyse(flexsync.paper_scenario(2.5))
+    monkeypatch.setattr(report_module, "DENSE_MAX", 15 + 6 * 30)
+    report = stability.analyse(flexsync.paper_scenario(2.5))
+    assert report.degree == 30 and report.rate == pytest.approx(reference.rate, rel=1e-10)
+    checked = stability.analyse(flexsync.paper_scenario(2.5), degree=30, check_degree=True)
+    assert np.isnan(checked.degree_change)  # nothing finer within the limit
+
+
 def test_check_degree_compares_with_one_and_a_half_times_the_degree():
     """An explicit degree with ``check_degree`` is compared with 1.5 times it: the
     paper's network agrees to rounding; the mismatched motor at 0.6 s moves (45 finds

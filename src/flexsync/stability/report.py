@@ -272,16 +272,14 @@ def _summary(found, zero_tol) -> tuple[float, float]:
     return _rate_of(roots, _classify(roots, shares, zero_tol))[:2]
 
 
-def _ladder(system, solver) -> list[int]:
-    """The adaptive ladder: ``LADDER_BASE``, then factors of 1.5 up to ``DEGREE_CAP``
-    (on the automatic solver no further than the dense solver goes once it starts
-    there)."""
+def _ladder(system, solver, start: int) -> list[int]:
+    """Degrees ``start``, then factors of 1.5 up to ``DEGREE_CAP`` (on the automatic
+    solver no further than the dense solver goes once it starts there)."""
     limit = DEGREE_CAP
     p = system.delayed_outputs.shape[0]
-    first = ladder_step(LADDER_BASE)
-    if solver == "auto" and collocation_size(system, first) <= DENSE_MAX and p:
+    if solver == "auto" and collocation_size(system, start) <= DENSE_MAX and p:
         limit = min(limit, (DENSE_MAX - system.dim) // p)  # stay on the dense solver
-    ladder = [LADDER_BASE]
+    ladder = [start]
     while (finer := min(ladder_step(ladder[-1]), limit)) > ladder[-1]:
         ladder.append(finer)
     return ladder
@@ -308,9 +306,10 @@ def _spectrum(lin, system, *, degree, n_roots, solver, zero_tol, check_degree, s
         return (*_roots(lin, system, 0, n_roots, solver), 0, float("nan"))
     if degree is not None:
         found = _roots(lin, system, int(degree), n_roots, solver)
-        if not check_degree:
+        ladder = _ladder(system, solver, int(degree)) if check_degree else []
+        if len(ladder) < 2:  # unchecked, or no finer degree within the limits
             return (*found, int(degree), float("nan"))
-        finer_degree = ladder_step(int(degree))
+        finer_degree = ladder[1]
         finer = _roots(lin, system, finer_degree, n_roots, solver)
         change = _change(_summary(found, zero_tol), _summary(finer, zero_tol))
         if change > DEGREE_RTOL:
@@ -322,8 +321,9 @@ def _spectrum(lin, system, *, degree, n_roots, solver, zero_tol, check_degree, s
                 stacklevel=stacklevel,
             )
         return (*found, int(degree), change)
-    ladder = _ladder(system, solver)
-    for coarser, current in zip(ladder, ladder[1:], strict=False):
+    ladder = _ladder(system, solver, LADDER_BASE)
+    steps = list(zip(ladder, ladder[1:], strict=False)) or [(ladder[0], ladder[0])]
+    for coarser, current in steps:  # one degree only where the dense limit stops at it
         found = _roots(lin, system, current, n_roots, solver)
         needed = _needed_frequency(found, zero_tol)
         if needed <= resolved_frequency(coarser, tau):
