@@ -261,9 +261,11 @@ def test_adaptive_ladder_stopped_at_its_base_by_the_dense_limit(monkeypatch):
     adaptive default solves there (no finer degree to climb to) and still gives the
     paper network's rate."""
     from flexsync.stability import report as report_module
+    from flexsync.stability.roots import collocation_size
 
     reference = stability.analyse(flexsync.paper_scenario(2.5))
-    monkeypatch.setattr(report_module, "DENSE_MAX", 15 + 6 * 30)
+    system = stability.linearise(flexsync.paper_scenario(2.5), sparse=True)
+    monkeypatch.setattr(report_module, "DENSE_MAX", collocation_size(system, 30))
     report = stability.analyse(flexsync.paper_scenario(2.5))
     assert report.degree == 30 and report.rate == pytest.approx(reference.rate, rel=1e-10)
     checked = stability.analyse(flexsync.paper_scenario(2.5), degree=30, check_degree=True)
@@ -454,7 +456,7 @@ PAPER = flexsync.paper_scenario(0.5)
         (lambda: stability.analyse(PAPER, q_c="median"), "q_c"),
         (lambda: stability.analyse(PAPER, q_c=[0.1, 0.2]), "q_c"),
         (lambda: stability.analyse(PAPER, q_c=float("nan")), "q_c"),
-        (lambda: stability.analyse(flexsync.ring_scenario(40), degree=30), "n_roots"),
+        (lambda: stability.analyse(flexsync.ring_scenario(70), degree=30), "n_roots"),
         (lambda: stability.rate_against_delay(PAPER, [0.5, -1.0]), "delays"),
         (lambda: stability.rate_against_delay(PAPER, []), "delays"),
         (lambda: stability.rate_against_delay(PAPER, [0.5], quantity="speed"), "quantity"),
@@ -549,17 +551,91 @@ def test_collocation_on_the_delayed_outputs_has_the_full_collocations_roots():
     for a in system.matrices:  # the delayed terms read y only
         a = a.toarray()
         assert np.abs(a - a @ outputs.T @ outputs).max() < 1e-12 * np.abs(a).max()
-    assert collocation_size(system, 30) == 15 + 6 * 30
     for degree in (30, 45):
-        reduced = scipy.linalg.eigvals(collocation(system, degree, outputs).toarray())
+        history = (outputs, (outputs.T,))
+        reduced = scipy.linalg.eigvals(collocation(system, degree, history).toarray())
         full = characteristic_roots(system.to_dense(), degree=degree, refine=False).roots[:30]
         gap = np.abs(full[:, None] - reduced[None, :]).min(axis=1)
         # measured: 1.2e-12 (degree 30), 2.9e-12 (45); polished: 1.6e-13, 1.4e-13
         assert gap.max() < 1e-9 * (1 + np.abs(full).max())
         polished = characteristic_roots(system.to_dense(), degree=degree).roots[:20]
-        kept = rightmost_roots(system, degree, 30, "dense")[0]
+        kept = rightmost_roots(system, degree, 30, "dense")[0]  # on the link jets
         gap = np.abs(polished[:, None] - kept[None, :]).min(axis=1)
         assert gap.max() < 1e-11 * (1 + np.abs(polished).max())
+    assert collocation_size(system, 30) == 15 + 3 * 30  # one history per link
+
+
+def test_collocation_on_the_link_jets_keeps_one_history_per_link():
+    """The link angle is a flat output of a flexible joint: its jet (angle and three
+    derivatives) gives the whole physical state, so the collocation keeps one history
+    per link (3 for the paper's network instead of 6 delayed outputs, 12 for the six
+    two-link arms instead of 36). The delayed terms read the past through it exactly,
+    its eigenvalues are the full collocation's, and the polished roots are those of
+    the delayed outputs' collocation."""
+    import scipy.linalg
+
+    from flexsync.stability import roots
+    from flexsync.stability.linearisation import linearisation
+    from flexsync.stability.roots import collocation, history, trusted_roots
+
+    system = linearisation(flexsync.paper_scenario(0.5, delays=[0.3, 0.7, 1.1])).system()
+    c, reads = history(system, 45)
+    assert c.shape == (3, 15) and len(reads) == 4
+    chain = [c]
+    for _ in range(3):
+        chain.append(chain[-1] @ system.a0)
+    through = sum(r @ k for r, k in zip(reads, chain, strict=True))
+    for a in system.matrices:  # A_k x = A_k sum_j R_j y^(j) for every past state x
+        a = a.toarray()
+        assert np.abs(a @ through.toarray() - a).max() < 1e-12 * np.abs(a).max()
+    jets = scipy.linalg.eigvals(collocation(system, 45).toarray())
+    full = characteristic_roots(system.to_dense(), degree=45, refine=False).roots[:30]
+    # measured: 2.7e-11
+    assert np.abs(full[:, None] - jets[None, :]).min(axis=1).max() < 1e-9 * np.abs(full).max()
+    outputs = system.delayed_outputs
+
+    def polished(on):
+        values = roots.dense_eigenvalues(collocation(system, 45, on, dense=True))
+        return trusted_roots(system.to_dense(), values, 30)[0]
+
+    np.testing.assert_allclose(polished(None), polished((outputs, (outputs.T,))), atol=1e-11)
+    arms = linearisation(flexsync.arm_scenario(model_error=0.2, lam1=1.5)).system()
+    assert history(arms, 45)[0].shape == (12, 60) and arms.delayed_outputs.shape == (36, 60)
+
+
+def test_link_jets_give_way_to_the_delayed_outputs_where_they_would_not_serve():
+    """Short delays: the third derivative at 0.05 s weighs the node values so much that
+    rounding would move the consensus root by about 5e-7 (estimated; forced onto the
+    jets it moves by 7e-7, against 1e-11 on the delayed outputs), above the 1e-8 allowed:
+    the delayed outputs are kept. A delayed term that reads a controller state: no link
+    jets."""
+    import scipy.sparse
+
+    from flexsync.stability import roots
+    from flexsync.stability.linearisation import linearisation
+    from flexsync.stability.roots import collocation, history
+    from flexsync.stability.system import SparseDelaySystem
+
+    short = linearisation(flexsync.paper_scenario(0.05)).system()
+    estimate = roots._jet_rounding(short, 45, short.link_jets[1])
+    assert estimate > roots._JET_ROUNDING
+    assert history(short, 45)[0].shape == (6, 15)
+
+    def consensus_error(outputs):
+        values = roots.dense_eigenvalues(collocation(short, 45, outputs, dense=True))
+        return np.abs(values).min()
+
+    forced = consensus_error(short.link_jets)
+    assert estimate / 10 < forced < 10 * estimate  # measured 7.1e-7 against 5.3e-7
+    assert consensus_error(None) < 1e-10  # measured 6e-12
+    long = linearisation(flexsync.paper_scenario(2.5)).system()
+    assert history(long, 45)[0].shape == (3, 15)
+    reads_sigma = long.matrices[0].tolil()
+    reads_sigma[3, 4] = 1.0  # agent 0's motor reads agent 0's controller state, delayed
+    changed = SparseDelaySystem(
+        long.a0, long.delays, (scipy.sparse.csr_array(reads_sigma),), long.block, long.links
+    )
+    assert changed.link_jets is None and history(changed, 45)[0].shape[0] > 3
 
 
 def test_arms_linearise_through_the_same_code_and_one_link_arms_are_the_one_joint_robots():
@@ -620,7 +696,7 @@ def test_trusted_roots_are_the_same_polished_stacked_or_one_by_one():
     from flexsync.stability.linearisation import linearisation
 
     system = linearisation(flexsync.paper_scenario(0.5, delays=[0.3, 0.7, 1.1])).system()
-    matrix = roots.collocation(system, 30, system.delayed_outputs, dense=True)
+    matrix = roots.collocation(system, 30, dense=True)
     values = roots.dense_eigenvalues(matrix)
     stacked = roots.trusted_roots(system.to_dense(), values, 20)
     one_by_one = roots.trusted_roots(system, values, 20)

@@ -218,9 +218,7 @@ class _Problem:
                 scipy.sparse.csr_array(a0), np.array([t]), (scipy.sparse.csr_array(a1),)
             )
             degree = anchor_degree(t, self.omega)
-            values = dense_eigenvalues(
-                collocation(system, degree, system.delayed_outputs, dense=True)
-            )
+            values = dense_eigenvalues(collocation(system, degree, dense=True))
         z, unit, _ = trusted_roots(system.to_dense(), values, 4 * _TRACKED + 8, distinct=True)
         shares = np.array([self.share(u) for u in unit])
         keep = np.flatnonzero((np.abs(z) >= self.zero_tol) & (shares > _HIDDEN_TOL))

@@ -312,8 +312,9 @@ class Linearisation:
             )
             for t in taus
         )
+        links = np.arange(self.dim).reshape(self.shape)[:, Q1].ravel()
         return SparseDelaySystem(
-            a0=a0, delays=taus, matrices=mats, block=self.shape[1] * self.shape[2]
+            a0=a0, delays=taus, matrices=mats, block=self.shape[1] * self.shape[2], links=links
         )
 
 

@@ -22,6 +22,7 @@ from flexsync.stability.roots import (
     LADDER_BASE,
     SOLVERS,
     collocation_size,
+    history,
     ladder_step,
     mode_disagreement,
     resolved_frequency,
@@ -275,12 +276,15 @@ def _summary(found, zero_tol) -> tuple[float, float]:
 def _ladder(system, solver, start: int) -> list[int]:
     """Degrees ``start``, then factors of 1.5 up to ``DEGREE_CAP`` (on the automatic
     solver no further than the dense solver goes once it starts there)."""
-    limit = DEGREE_CAP
-    p = system.delayed_outputs.shape[0]
-    if solver == "auto" and collocation_size(system, start) <= DENSE_MAX and p:
-        limit = min(limit, (DENSE_MAX - system.dim) // p)  # stay on the dense solver
+    dense = solver == "auto" and collocation_size(system, start) <= DENSE_MAX
     ladder = [start]
-    while (finer := min(ladder_step(ladder[-1]), limit)) > ladder[-1]:
+    while (finer := min(ladder_step(ladder[-1]), DEGREE_CAP)) > ladder[-1]:
+        if dense and collocation_size(system, finer) > DENSE_MAX:  # stay on the dense solver
+            p = history(system, finer)[0].shape[0]
+            finer = (DENSE_MAX - system.dim) // p
+            if finer > ladder[-1] and collocation_size(system, finer) <= DENSE_MAX:
+                ladder.append(finer)
+            break
         ladder.append(finer)
     return ladder
 
@@ -428,8 +432,10 @@ def analyse(
     n_roots : int, optional
         How many roots to compute and polish: the rightmost (default 40). Required for
         large systems (collocation matrix above 2000: ``m + p N`` for ``m`` states, ``p``
-        delayed outputs and degree ``N``, e.g. 22 or more one-joint robots with delays at
-        degree 45): the sparse shift-invert solver then returns the
+        histories and degree ``N``, e.g. 41 or more one-joint robots at degree 45, 22 or
+        more where short delays keep the delayed outputs' history, see
+        :func:`~flexsync.stability.roots.history`): the sparse shift-invert solver then
+        returns the
         ``n_roots`` roots nearest 0.
     zero_tol : float
         Roots with ``|lam| < zero_tol`` [1/s] are the consensus modes.

@@ -71,12 +71,14 @@ def default_degree(tau_max: float) -> int:
     degree ``N`` has then searched the band that it resolves beyond the coarser degree
     and found no root to their right there. This is what comparing the roots of two
     consecutive degrees checks, at the cost of one dense eigenvalue problem instead of
-    two (the paper's network: 28 ms at 45, against 11 ms more for 30). For the paper's
-    network it keeps 45 at every delay.
+    two (the paper's network on its link jets, :func:`history`: 5 ms at 45, and 3 ms
+    more for 30). For the paper's network it keeps 45 at every delay.
 
     Why the law and the start: a root comes out of the collocation accurate to about
     1e-10 (before Newton's polish) for ``|lam| tau_max <= 1.4 (N - 18)`` (measured on
-    ``y' = -a y(t - T)``, see :func:`flexsync.spectrum.characteristic_roots`), i.e.
+    ``y' = -a y(t - T)``, see :func:`flexsync.spectrum.characteristic_roots`; on the
+    link jets' history, whose derivatives lose digits, 2e-10 at degree 45 and 1e-9 at 68
+    on the paper's network and the loop below, ample for Newton's polish), i.e.
     ``|lam| tau_max <= 17`` at ``N = 30`` and ``<= 38`` at 45. In the paper's network
     the roots that set the rate are delay roots whose frequency scales like
     ``1 / tau_max`` (``|lam| tau_max`` between 1 and 3 for the dominant pair from 0.05 s
@@ -91,8 +93,8 @@ def default_degree(tau_max: float) -> int:
     confirmed by simulation), which degree 30 misses; 45 finds it, beyond what 30
     resolves, and the ladder keeps 102, where the root lies within what 68 resolves. A
     rightmost root beyond what degree 45 finds is missed: the same loop at a 1 s delay
-    (unstable at 94 rad/s, ``|lam| tau`` ~ 94) needs an explicit ``degree=150,
-    solver="dense"``. :attr:`StabilityReport.resolved_frequency` says up to which
+    (unstable at 94 rad/s, ``|lam| tau`` ~ 94) needs an explicit degree (55 finds it).
+    :attr:`StabilityReport.resolved_frequency` says up to which
     frequency roots are resolved; for long delays with fast resonances pass a larger
     ``degree``. The norm-based default of :mod:`flexsync.spectrum` is not usable here:
     the stiff motor loop (entries ~1e4 1/s) would ask for a degree above 2000.
@@ -102,33 +104,91 @@ def default_degree(tau_max: float) -> int:
     return ladder_step(LADDER_BASE)
 
 
-def collocation_size(system: SparseDelaySystem, degree: int, outputs=None) -> int:
+#: Largest rounding, relative to the state, that reading the past through the link
+#: angles' derivatives may add at a degree (:func:`history`); well below the 1e-6 by
+#: which :func:`trusted_roots` tells a repeated root from a moved candidate.
+_JET_ROUNDING = 1e-8
+
+
+def history(system: SparseDelaySystem, degree: int) -> tuple:
+    """What a collocation of ``degree`` keeps the history of: ``(C, reads)``, the
+    outputs ``y = C x`` (p, m) and how the delayed terms read the past state,
+    ``x = sum_j reads[j] y^(j)``.
+
+    The link angles' jets (:attr:`SparseDelaySystem.link_jets`, one history per link)
+    where their derivatives at the delays stay accurate: the ``j``-th derivative of the
+    interpolant weighs the node values by up to ``(2 N^2 / tau)^j``, and rounding then
+    moves a root by about ``eps`` times that weight (measured on the paper's network:
+    the consensus root moves by 7e-13 at 2.5 s and degree 45, by 1.5e-4 at 0.01 s).
+    Where that estimate exceeds ``_JET_ROUNDING`` (the paper's network at 45: below
+    0.19 s), and for systems without link jets, the delayed outputs
+    (:attr:`SparseDelaySystem.delayed_outputs`, ``reads = (C^T,)``).
+    """
+    jets = system.link_jets
+    if jets is not None and _jet_rounding(system, degree, jets[1]) <= _JET_ROUNDING:
+        return jets
+    c = system.delayed_outputs
+    return c, (scipy.sparse.csr_array(c.T),)
+
+
+def _jet_weights(system: SparseDelaySystem, degree: int, order: int) -> list[np.ndarray]:
+    """Per delay, the weights ``(order + 1, N + 1)`` that give the value and the first
+    ``order`` derivatives of the history's interpolant at ``-tau_k`` from its node
+    values."""
+    tau = system.tau_max
+    x, d = _chebyshev(degree)
+    powers = [np.eye(degree + 1)]
+    for _ in range(order):
+        powers.append(powers[-1] @ (d * (2.0 / tau)))
+    out = []
+    for t in system.delays:
+        row = _interpolation_row(x, 1.0 - 2.0 * t / tau)
+        weights = np.array([row @ power for power in powers])
+        weights[np.abs(weights) < 1e-300] = 0.0
+        out.append(weights)
+    return out
+
+
+def _jet_rounding(system: SparseDelaySystem, degree: int, reads) -> float:
+    """Rounding that the derivatives add to the delayed terms, relative to the values'."""
+    weights = _jet_weights(system, degree, len(reads) - 1)
+    size = np.array(
+        [
+            [np.abs(a @ r).sum(axis=1).max() * np.abs(w[j]).sum() for j, r in enumerate(reads)]
+            for a, w in zip(system.matrices, weights, strict=True)
+        ]
+    )
+    return float(np.finfo(float).eps * size.max() / size[:, 0].max())
+
+
+def collocation_size(system: SparseDelaySystem, degree: int) -> int:
     """Size ``m + p N`` of :func:`collocation` (``m`` without delays)."""
     if system.tau_max == 0:
         return system.dim
-    p = (system.delayed_outputs if outputs is None else outputs).shape[0]
-    return system.dim + p * degree
+    return system.dim + history(system, degree)[0].shape[0] * degree
 
 
-def collocation(system: SparseDelaySystem, degree: int, outputs, *, dense: bool = False):
-    """The generator discretised on the history of the delayed outputs ``y = C x`` only.
+def collocation(system: SparseDelaySystem, degree: int, outputs=None, *, dense: bool = False):
+    """The generator discretised on the history of ``y = C x`` only.
 
     The scheme of :mod:`flexsync.spectrum` (Chebyshev collocation on ``theta_j = tau_max
     (x_j - 1) / 2``) with the state ``[x(0); y(theta_1); ...; y(theta_N)]``, size
-    ``m + p N`` instead of ``m (N + 1)``: block row 0 is ``x' = A0 x + sum_k A_k C^T
-    y(-tau_k)`` (``y(theta_0) = C x(0)``, ``y(-tau_k)`` interpolated), the others
-    ``y' = D y``. Its eigenvalues are those of the full collocation less ``m - p`` copies
-    of the spectrum of ``D`` with a zero boundary value (spurious ones, far left), as
-    the history of ``(I - C^T C) x`` decouples. An ndarray with ``dense``, else a
-    ``scipy.sparse.csr_array``.
+    ``m + p N`` instead of ``m (N + 1)``: block row 0 is ``x' = A0 x + sum_k A_k
+    sum_j R_j y^(j)(-tau_k)`` (``y(theta_0) = C x(0)``; ``y^(j)(-tau_k)`` the ``j``-th
+    derivative of the interpolant there), the others ``y' = D y``. ``outputs`` is
+    ``(C, (R_0, R_1, ...))``, default :func:`history`: the link angles and their jets
+    (``p`` = one per link), or the delayed outputs with ``R_0 = C^T`` (the full
+    collocation's eigenvalues less ``m - p`` copies of the spectrum of ``D`` with a zero
+    boundary value, spurious ones far left, as the history of ``(I - C^T C) x``
+    decouples). An ndarray with ``dense``, else a ``scipy.sparse.csr_array``.
     """
-    tau = system.tau_max
+    c, reads = history(system, degree) if outputs is None else outputs
     if dense:
-        a0, matrices, c = system.a0.toarray(), [a.toarray() for a in system.matrices], outputs
-        c = c.toarray() if scipy.sparse.issparse(c) else c
+        a0, matrices = system.a0.toarray(), [a.toarray() for a in system.matrices]
+        c, reads = _dense(c), [_dense(r) for r in reads]
         kron, eye, block, zeros = np.kron, np.eye, np.block, np.zeros
     else:
-        a0, matrices, c = system.a0.copy(), system.matrices, outputs
+        a0, matrices = system.a0.copy(), system.matrices
 
         def kron(a, b):
             return scipy.sparse.kron(a, b, format="csr")
@@ -138,15 +198,20 @@ def collocation(system: SparseDelaySystem, degree: int, outputs, *, dense: bool 
 
         eye, zeros = scipy.sparse.eye_array, scipy.sparse.csr_array
     p = c.shape[0]
-    x, d = _chebyshev(degree)
-    d = d * (2.0 / tau)
+    _, d = _chebyshev(degree)
+    d = d * (2.0 / system.tau_max)
     top_left, top_right = a0, zeros((system.dim, p * degree))
-    for t, a in zip(system.delays, matrices, strict=True):
-        row = _interpolation_row(x, 1.0 - 2.0 * t / tau)
-        row[np.abs(row) < 1e-300] = 0.0
-        top_left = top_left + row[0] * a
-        top_right = top_right + kron(row[None, 1:], a @ c.T)
+    weights = _jet_weights(system, degree, len(reads) - 1)
+    for a, w in zip(matrices, weights, strict=True):
+        for row, read in zip(w, reads, strict=True):
+            through = a @ read
+            top_left = top_left + row[0] * (through @ c)
+            top_right = top_right + kron(row[None, 1:], through)
     return block([[top_left, top_right], [kron(d[1:, :1], c), kron(d[1:, 1:], eye(p))]])
+
+
+def _dense(matrix):
+    return matrix.toarray() if scipy.sparse.issparse(matrix) else np.asarray(matrix)
 
 
 @functools.cache
@@ -178,8 +243,8 @@ def rightmost_roots(system: SparseDelaySystem, degree: int, n_roots: int | None,
     Sparse: the ``n_roots`` nearest 0 by shift-invert, trusted if their eigenvectors are
     exponentials, then polished one by one (:func:`polish_root`)."""
     m, tau = system.dim, system.tau_max
-    outputs = system.delayed_outputs if tau > 0 else None
-    size = collocation_size(system, degree, outputs)
+    outputs = history(system, degree)[0] if tau > 0 else None
+    size = collocation_size(system, degree)
     if solver == "auto":
         solver = "dense" if size <= DENSE_MAX else "sparse"
     if solver == "dense" and tau == 0:
@@ -195,13 +260,13 @@ def rightmost_roots(system: SparseDelaySystem, degree: int, n_roots: int | None,
             "shift-invert solver then finds the n_roots roots nearest 0"
         )
     if solver == "dense":
-        values = dense_eigenvalues(collocation(system, degree, outputs, dense=True))
+        values = dense_eigenvalues(collocation(system, degree, dense=True))
         stacked = system.to_dense() if m <= DENSE_MAX else system
         return trusted_roots(stacked, values, n_roots or _DEFAULT_N_ROOTS)
     if tau == 0:
         matrix = scipy.sparse.csc_array(system.a0 + sum(system.matrices, 0 * system.a0))
     else:
-        matrix = collocation(system, degree, outputs)
+        matrix = collocation(system, degree)
     shift = 0.01 / tau if tau > 0 else 1e-3
     start = np.random.default_rng(0).standard_normal(matrix.shape[0])
     values, vectors = scipy.sparse.linalg.eigs(
@@ -209,9 +274,9 @@ def rightmost_roots(system: SparseDelaySystem, degree: int, n_roots: int | None,
     )
     if tau > 0:
         theta = tau * (_chebyshev_points(degree) - 1.0) / 2.0
-        history = np.concatenate([outputs @ vectors[:m], vectors[m:]])
+        past = np.concatenate([outputs @ vectors[:m], vectors[m:]])
         scale = np.linalg.norm(vectors, axis=0)
-        trusted = _exponential_mismatch(values, history, theta, scale) <= 1e-3
+        trusted = _exponential_mismatch(values, past, theta, scale) <= 1e-3
         values, vectors = values[trusted], vectors[:, trusted]
     order = np.lexsort((-values.imag, -values.real))[: n_roots or _DEFAULT_N_ROOTS]
     return _polish_each(system, values[order], vectors[:m, order].T)

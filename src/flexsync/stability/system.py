@@ -36,12 +36,16 @@ class SparseDelaySystem:
         Size of the diagonal blocks the state is made of (an agent's rows; 0: one
         block), over which the delayed outputs are found
         (:attr:`delayed_outputs`).
+    links : ndarray of int, optional
+        State indices of the link angles, whose jets (angle and three derivatives)
+        give every other physical state of a flexible joint (:attr:`link_jets`).
     """
 
     a0: scipy.sparse.csr_array
     delays: np.ndarray
     matrices: tuple
     block: int = 0
+    links: np.ndarray | None = None
 
     @property
     def dim(self) -> int:
@@ -91,6 +95,59 @@ class SparseDelaySystem:
         return scipy.sparse.csr_array(
             (np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))), shape=(p, m)
         )
+
+    @functools.cached_property
+    def link_jets(self) -> tuple[scipy.sparse.csr_array, tuple] | None:
+        """``(C, reads)``: ``y = C x`` the link angles (:attr:`links`), and the physical
+        state as ``x = sum_j reads[j] y^(j)`` (each ``(m, p)``; ``y^(j)`` the ``j``-th
+        derivative), wherever the delayed terms read; ``None`` where that does not hold.
+
+        In a flexible joint the link angle is a flat output: its first three
+        derivatives give the link rate, the motor angle and the motor rate (the link's
+        acceleration reads no delayed value, nor does its derivative), so a collocation
+        can keep one history per link instead of the two or more directions of
+        :attr:`delayed_outputs` (the paper's network: 3 histories instead of 6; see
+        :func:`flexsync.stability.roots.history`). ``None`` without ``links``, where a
+        delayed term reads a controller state, or where a link acceleration reads a
+        delayed value.
+        """
+        if self.links is None or not self.matrices:
+            return None
+        m, links = self.dim, np.asarray(self.links)
+        p = links.size
+        chain = [scipy.sparse.csr_array((np.ones(p), (np.arange(p), links)), shape=(p, m))]
+        for _ in range(3):
+            chain.append(scipy.sparse.csr_array(chain[-1] @ self.a0))
+        delayed = scipy.sparse.hstack(self.matrices, format="csr")
+        scale = np.abs(delayed).max()
+        if any(np.abs(c @ delayed).max() > 1e-13 * scale for c in chain[:3]):
+            return None  # the jet up to the third derivative reads a delayed value
+        jets = scipy.sparse.vstack(chain, format="csr")  # row j p + i: d^j/dt^j of link i
+        owner = np.tile(links // (self.block or m), 4)
+        rows, cols, data = [], [], []
+        for agent in np.unique(owner):
+            mine = np.flatnonzero(owner == agent)
+            part = jets[mine]
+            support = np.unique(part.nonzero()[1])
+            if support.size != mine.size:
+                return None
+            square = part[:, support].toarray()
+            if np.linalg.cond(square) > 1e10:
+                return None
+            inverse = np.linalg.inv(square)  # the agent's physical state from its jets
+            r, c = np.nonzero(np.ones(inverse.shape, bool))
+            rows.append(support[r])
+            cols.append(mine[c])
+            data.append(inverse.ravel())
+        inverse = scipy.sparse.csr_array(
+            (np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))), shape=(m, 4 * p)
+        )
+        reads = tuple(scipy.sparse.csr_array(inverse[:, j * p : (j + 1) * p]) for j in range(4))
+        stacked = scipy.sparse.vstack(self.matrices, format="csr")
+        through = stacked @ sum(r @ c for r, c in zip(reads, chain, strict=True))
+        if np.abs(through - stacked).max() > 1e-9 * np.abs(stacked).max():
+            return None  # a delayed term reads a state the jets do not give
+        return chain[0], reads
 
     def characteristic_matrix(self, lam: complex) -> scipy.sparse.csc_array:
         """``Delta(lam) = lam I - A0 - sum_k A_k exp(-lam tau_k)`` (sparse, complex)."""
