@@ -617,7 +617,7 @@ def test_link_jets_give_way_to_the_delayed_outputs_where_they_would_not_serve():
     from flexsync.stability.system import SparseDelaySystem
 
     short = linearisation(flexsync.paper_scenario(0.05)).system()
-    estimate = roots._jet_rounding(short, 45, short.link_jets[1])
+    estimate = roots._jet_rounding(short, 45, short.link_jets[2])
     assert estimate > roots._JET_ROUNDING
     assert history(short, 45)[0].shape == (6, 15)
 
@@ -625,7 +625,7 @@ def test_link_jets_give_way_to_the_delayed_outputs_where_they_would_not_serve():
         values = roots.dense_eigenvalues(collocation(short, 45, outputs, dense=True))
         return np.abs(values).min()
 
-    forced = consensus_error(short.link_jets)
+    forced = consensus_error(short.link_jets[:2])
     assert estimate / 10 < forced < 10 * estimate  # measured 7.1e-7 against 5.3e-7
     assert consensus_error(None) < 1e-10  # measured 6e-12
     long = linearisation(flexsync.paper_scenario(2.5)).system()

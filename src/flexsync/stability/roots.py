@@ -125,40 +125,42 @@ def history(system: SparseDelaySystem, degree: int) -> tuple:
     (:attr:`SparseDelaySystem.delayed_outputs`, ``reads = (C^T,)``).
     """
     jets = system.link_jets
-    if jets is not None and _jet_rounding(system, degree, jets[1]) <= _JET_ROUNDING:
-        return jets
+    if jets is not None and _jet_rounding(system, degree, jets[2]) <= _JET_ROUNDING:
+        return jets[:2]
     c = system.delayed_outputs
     return c, (scipy.sparse.csr_array(c.T),)
 
 
-def _jet_weights(system: SparseDelaySystem, degree: int, order: int) -> list[np.ndarray]:
+@functools.lru_cache(maxsize=256)
+def _jet_weights(degree: int, tau_max: float, delays: tuple, order: int) -> tuple:
     """Per delay, the weights ``(order + 1, N + 1)`` that give the value and the first
     ``order`` derivatives of the history's interpolant at ``-tau_k`` from its node
-    values."""
-    tau = system.tau_max
+    values (read-only, cached)."""
     x, d = _chebyshev(degree)
     powers = [np.eye(degree + 1)]
     for _ in range(order):
-        powers.append(powers[-1] @ (d * (2.0 / tau)))
+        powers.append(powers[-1] @ (d * (2.0 / tau_max)))
     out = []
-    for t in system.delays:
-        row = _interpolation_row(x, 1.0 - 2.0 * t / tau)
+    for t in delays:
+        row = _interpolation_row(x, 1.0 - 2.0 * t / tau_max)
         weights = np.array([row @ power for power in powers])
         weights[np.abs(weights) < 1e-300] = 0.0
+        weights.setflags(write=False)
         out.append(weights)
-    return out
+    return tuple(out)
 
 
-def _jet_rounding(system: SparseDelaySystem, degree: int, reads) -> float:
-    """Rounding that the derivatives add to the delayed terms, relative to the values'."""
-    weights = _jet_weights(system, degree, len(reads) - 1)
-    size = np.array(
-        [
-            [np.abs(a @ r).sum(axis=1).max() * np.abs(w[j]).sum() for j, r in enumerate(reads)]
-            for a, w in zip(system.matrices, weights, strict=True)
-        ]
-    )
-    return float(np.finfo(float).eps * size.max() / size[:, 0].max())
+def _weights(system: SparseDelaySystem, degree: int, order: int) -> tuple:
+    return _jet_weights(degree, system.tau_max, tuple(system.delays.tolist()), order)
+
+
+def _jet_rounding(system: SparseDelaySystem, degree: int, sizes: np.ndarray) -> float:
+    """Rounding that the derivatives add to the delayed terms, relative to the values'
+    (``sizes`` from :attr:`SparseDelaySystem.link_jets`)."""
+    weights = _weights(system, degree, sizes.shape[1] - 1)
+    sums = np.array([np.abs(w).sum(axis=1) for w in weights])  # (K, order + 1)
+    total = sizes * sums
+    return float(np.finfo(float).eps * total.max() / total[:, 0].max())
 
 
 def collocation_size(system: SparseDelaySystem, degree: int) -> int:
@@ -201,7 +203,7 @@ def collocation(system: SparseDelaySystem, degree: int, outputs=None, *, dense: 
     _, d = _chebyshev(degree)
     d = d * (2.0 / system.tau_max)
     top_left, top_right = a0, zeros((system.dim, p * degree))
-    weights = _jet_weights(system, degree, len(reads) - 1)
+    weights = _weights(system, degree, len(reads) - 1)
     for a, w in zip(matrices, weights, strict=True):
         for row, read in zip(w, reads, strict=True):
             through = a @ read

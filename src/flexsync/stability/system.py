@@ -97,10 +97,12 @@ class SparseDelaySystem:
         )
 
     @functools.cached_property
-    def link_jets(self) -> tuple[scipy.sparse.csr_array, tuple] | None:
-        """``(C, reads)``: ``y = C x`` the link angles (:attr:`links`), and the physical
-        state as ``x = sum_j reads[j] y^(j)`` (each ``(m, p)``; ``y^(j)`` the ``j``-th
-        derivative), wherever the delayed terms read; ``None`` where that does not hold.
+    def link_jets(self) -> tuple[scipy.sparse.csr_array, tuple, np.ndarray] | None:
+        """``(C, reads, sizes)``: ``y = C x`` the link angles (:attr:`links`), the
+        physical state as ``x = sum_j reads[j] y^(j)`` (each ``(m, p)``; ``y^(j)`` the
+        ``j``-th derivative) wherever the delayed terms read, and ``sizes[k, j] =
+        ||A_k reads[j]||_inf`` (for the rounding estimate of
+        :func:`flexsync.stability.roots.history`); ``None`` where that does not hold.
 
         In a flexible joint the link angle is a flat output: its first three
         derivatives give the link rate, the motor angle and the motor rate (the link's
@@ -118,11 +120,10 @@ class SparseDelaySystem:
         chain = [scipy.sparse.csr_array((np.ones(p), (np.arange(p), links)), shape=(p, m))]
         for _ in range(3):
             chain.append(scipy.sparse.csr_array(chain[-1] @ self.a0))
-        delayed = scipy.sparse.hstack(self.matrices, format="csr")
-        scale = np.abs(delayed).max()
-        if any(np.abs(c @ delayed).max() > 1e-13 * scale for c in chain[:3]):
-            return None  # the jet up to the third derivative reads a delayed value
         jets = scipy.sparse.vstack(chain, format="csr")  # row j p + i: d^j/dt^j of link i
+        delayed = scipy.sparse.hstack(self.matrices, format="csr")
+        if np.abs(jets[: 3 * p] @ delayed).max() > 1e-13 * np.abs(delayed).max():
+            return None  # the jet up to the third derivative reads a delayed value
         owner = np.tile(links // (self.block or m), 4)
         rows, cols, data = [], [], []
         for agent in np.unique(owner):
@@ -135,19 +136,20 @@ class SparseDelaySystem:
             if np.linalg.cond(square) > 1e10:
                 return None
             inverse = np.linalg.inv(square)  # the agent's physical state from its jets
-            r, c = np.nonzero(np.ones(inverse.shape, bool))
-            rows.append(support[r])
-            cols.append(mine[c])
+            rows.append(np.repeat(support, mine.size))
+            cols.append(np.tile(mine, support.size))
             data.append(inverse.ravel())
         inverse = scipy.sparse.csr_array(
             (np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))), shape=(m, 4 * p)
         )
-        reads = tuple(scipy.sparse.csr_array(inverse[:, j * p : (j + 1) * p]) for j in range(4))
         stacked = scipy.sparse.vstack(self.matrices, format="csr")
-        through = stacked @ sum(r @ c for r, c in zip(reads, chain, strict=True))
-        if np.abs(through - stacked).max() > 1e-9 * np.abs(stacked).max():
+        if np.abs(stacked @ (inverse @ jets) - stacked).max() > 1e-9 * np.abs(stacked).max():
             return None  # a delayed term reads a state the jets do not give
-        return chain[0], reads
+        reads = tuple(scipy.sparse.csr_array(inverse[:, j * p : (j + 1) * p]) for j in range(4))
+        through = np.abs(stacked @ inverse).tocsc()
+        sums = [through[:, j * p : (j + 1) * p].sum(axis=1) for j in range(4)]
+        sizes = np.array([s.reshape(len(self.matrices), m).max(axis=1) for s in sums]).T
+        return chain[0], reads, sizes
 
     def characteristic_matrix(self, lam: complex) -> scipy.sparse.csc_array:
         """``Delta(lam) = lam I - A0 - sum_k A_k exp(-lam tau_k)`` (sparse, complex)."""
