@@ -94,10 +94,10 @@ def default_degree(tau_max: float) -> int:
     resolves, and the ladder keeps 102, where the root lies within what 68 resolves. A
     rightmost root beyond what degree 45 finds is missed: the same loop at a 1 s delay
     (unstable at 94 rad/s, ``|lam| tau`` ~ 94) needs an explicit degree (55 finds it).
-    :attr:`StabilityReport.resolved_frequency` says up to which
-    frequency roots are resolved; for long delays with fast resonances pass a larger
-    ``degree``. The norm-based default of :mod:`flexsync.spectrum` is not usable here:
-    the stiff motor loop (entries ~1e4 1/s) would ask for a degree above 2000.
+    :attr:`StabilityReport.resolved_frequency` says up to which frequency roots are
+    resolved; for long delays with fast resonances pass a larger ``degree``. The
+    norm-based default of :mod:`flexsync.spectrum` is not usable here: the stiff motor
+    loop (entries ~1e4 1/s) would ask for a degree above 2000.
     """
     if not tau_max > 0:
         return 0
