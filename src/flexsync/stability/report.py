@@ -273,20 +273,21 @@ def _summary(found, zero_tol) -> tuple[float, float]:
     return _rate_of(roots, _classify(roots, shares, zero_tol))[:2]
 
 
-def _ladder(system, solver, start: int) -> list[int]:
-    """Degrees ``start``, then factors of 1.5 up to ``DEGREE_CAP`` (on the automatic
-    solver no further than the dense solver goes once it starts there)."""
-    dense = solver == "auto" and collocation_size(system, start) <= DENSE_MAX
-    ladder = [start]
-    while (finer := min(ladder_step(ladder[-1]), DEGREE_CAP)) > ladder[-1]:
-        if dense and collocation_size(system, finer) > DENSE_MAX:  # stay on the dense solver
-            p = history(system, finer)[0].shape[0]
-            finer = (DENSE_MAX - system.dim) // p
-            if finer > ladder[-1] and collocation_size(system, finer) <= DENSE_MAX:
-                ladder.append(finer)
-            break
-        ladder.append(finer)
-    return ladder
+def _starts_dense(system, solver, degree: int) -> bool:
+    """Whether a ladder from ``degree`` starts on the dense solver (and so stays there)."""
+    return solver == "auto" and collocation_size(system, degree) <= DENSE_MAX
+
+
+def _finer(system, degree: int, dense: bool) -> int | None:
+    """The ladder's degree after ``degree``: 1.5 times it, at most ``DEGREE_CAP`` and,
+    on a ladder that started dense (``dense``), no more than the dense solver takes;
+    ``None`` at the ladder's end."""
+    finer = min(ladder_step(degree), DEGREE_CAP)
+    if dense and collocation_size(system, finer) > DENSE_MAX:
+        finer = (DENSE_MAX - system.dim) // history(system, finer)[0].shape[0]
+        if finer <= degree or collocation_size(system, finer) > DENSE_MAX:
+            return None
+    return finer if finer > degree else None
 
 
 def _needed_frequency(found, zero_tol) -> float:
@@ -310,10 +311,13 @@ def _spectrum(lin, system, *, degree, n_roots, solver, zero_tol, check_degree, s
         return (*_roots(lin, system, 0, n_roots, solver), 0, float("nan"))
     if degree is not None:
         found = _roots(lin, system, int(degree), n_roots, solver)
-        ladder = _ladder(system, solver, int(degree)) if check_degree else []
-        if len(ladder) < 2:  # unchecked, or no finer degree within the limits
+        finer_degree = (
+            _finer(system, int(degree), _starts_dense(system, solver, int(degree)))
+            if check_degree
+            else None
+        )
+        if finer_degree is None:  # unchecked, or no finer degree within the limits
             return (*found, int(degree), float("nan"))
-        finer_degree = ladder[1]
         finer = _roots(lin, system, finer_degree, n_roots, solver)
         change = _change(_summary(found, zero_tol), _summary(finer, zero_tol))
         if change > DEGREE_RTOL:
@@ -325,14 +329,19 @@ def _spectrum(lin, system, *, degree, n_roots, solver, zero_tol, check_degree, s
                 stacklevel=stacklevel,
             )
         return (*found, int(degree), change)
-    ladder = _ladder(system, solver, LADDER_BASE)
-    steps = list(zip(ladder, ladder[1:], strict=False)) or [(ladder[0], ladder[0])]
-    for coarser, current in steps:  # one degree only where the dense limit stops at it
+    dense = _starts_dense(system, solver, LADDER_BASE)
+    # the base itself where the dense limit allows nothing finer
+    coarser, current = LADDER_BASE, _finer(system, LADDER_BASE, dense) or LADDER_BASE
+    while True:
         found = _roots(lin, system, current, n_roots, solver)
         needed = _needed_frequency(found, zero_tol)
         if needed <= resolved_frequency(coarser, tau):
             break
-    else:
+        finer = _finer(system, current, dense)
+        if finer is None:
+            break
+        coarser, current = current, finer
+    if needed > resolved_frequency(coarser, tau):
         warnings.warn(
             f"{lin.name}: the roots that set the rate and abscissa lie at |lam| = "
             f"{needed:.3g} rad/s, beyond the {resolved_frequency(coarser, tau):.3g} rad/s "

@@ -18,6 +18,7 @@ from flexsync.spectrum import (
     LinearDelaySystem,
     _chebyshev,
     _chebyshev_points,
+    _dense,
     _exponential_mismatch,
     _interpolation_row,
 )
@@ -187,7 +188,7 @@ def collocation(system: SparseDelaySystem, degree: int, outputs=None, *, dense: 
     c, reads = history(system, degree) if outputs is None else outputs
     if dense:
         a0, matrices = system.a0.toarray(), [a.toarray() for a in system.matrices]
-        c, reads = _dense(c), [_dense(r) for r in reads]
+        c, reads = _dense(c, "outputs"), [_dense(r, "reads") for r in reads]
         kron, eye, block, zeros = np.kron, np.eye, np.block, np.zeros
     else:
         a0, matrices = system.a0.copy(), system.matrices
@@ -210,10 +211,6 @@ def collocation(system: SparseDelaySystem, degree: int, outputs=None, *, dense: 
             top_left = top_left + row[0] * (through @ c)
             top_right = top_right + kron(row[None, 1:], through)
     return block([[top_left, top_right], [kron(d[1:, :1], c), kron(d[1:, 1:], eye(p))]])
-
-
-def _dense(matrix):
-    return matrix.toarray() if scipy.sparse.issparse(matrix) else np.asarray(matrix)
 
 
 @functools.cache
