@@ -38,6 +38,19 @@ PARALLEL = (
     "print(repr(float(out[1][-1, :, 0].sum())))\n"
 )
 
+# The six-arm demo for 0.2 s on ``SOLVER``: prints the final link angles.
+ARMS = (
+    "import logging; logging.basicConfig(level=logging.INFO)\n"
+    "import flexsync as fs\n"
+    "r = fs.simulate(fs.arm_scenario(model_error=0.2, lam1=1.5), t_end=0.2, dt=1e-3,\n"
+    "                solver=SOLVER)\n"
+    "print(repr(float(r.q1[-1].sum())))\n"
+)
+
+
+def arms(solver: str = "rk4") -> str:
+    return ARMS.replace("SOLVER", repr(solver))
+
 
 def run(code: str, cache: Path, threads: int | None = None, timeout: float = 600):
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
@@ -90,6 +103,62 @@ def test_truncated_entry_recompiles(tmp_path):
     assert value(run(PAPER, tmp_path)) == first
 
 
+def test_arm_blocks_are_shared_and_recovered(tmp_path):
+    """The arms' blocks (cached apart from the drivers): a driver compiled again on the
+    cached blocks, and blocks cut short, are each followed by good runs."""
+    cold = run(arms(), tmp_path)
+    first = value(cold)
+    assert "compiling the arms-rk4 simulation kernel" in cold.stderr
+    blocks = [p for p in tmp_path.rglob("*.nbc") if "_block_" in p.name]
+    names = {p.name.split(".")[1].split("_block")[0] for p in blocks}
+    assert names == {"_jets", "_dynamics", "_left_rates"}, names  # RK4's blocks
+    stamps = {p: p.stat().st_mtime_ns for p in blocks}
+    drivers = [p for p in tmp_path.rglob("*") if p.is_file() and "run_arms_rk4" in p.name]
+    for p in drivers:
+        p.unlink()
+    again = run(arms(), tmp_path)  # the driver alone compiles; the blocks load
+    assert value(again) == first
+    assert "compiling the arms-rk4 simulation kernel" in again.stderr
+    assert {p: p.stat().st_mtime_ns for p in blocks} == stamps
+    for p in blocks:
+        p.write_bytes(p.read_bytes()[:100])
+    for p in tmp_path.rglob("*"):
+        if p.is_file() and "run_arms_rk4" in p.name:
+            p.unlink()
+    recovered = run(arms(), tmp_path)
+    assert value(recovered) == first
+    assert "could not be loaded" in recovered.stderr
+    warm = run(arms(), tmp_path)
+    assert value(warm) == first
+    assert "compiling" not in warm.stderr
+
+
+@pytest.mark.slow
+def test_arm_blocks_have_one_entry_for_every_driver(tmp_path):
+    """Every arm driver (each solver, channels, the parallel build) calls the blocks
+    with the same types: one cache entry each, so two processes that compile them at
+    once write the same entry."""
+    code = (
+        "import flexsync as fs\n"
+        "from flexsync.armloop import ArmLoop\n"
+        "from flexsync.solvers import compiled, rk4\n"
+        "from flexsync.solvers.grid import make_grid\n"
+        "sc = fs.arm_scenario(model_error=0.2, lam1=1.5)\n"
+        "for solver, dt in (('rk4', 1e-3), ('dp54', 0.05), ('ros34pw2', 0.05)):\n"
+        "    fs.simulate(sc, t_end=0.2, dt=dt, solver=solver)\n"
+        "    fs.simulate(sc.replace(channels=fs.SineDelay(0.5, 0.2, 0.5)), t_end=0.2,\n"
+        "                dt=dt, solver=solver)\n"
+        "rk4.integrate(ArmLoop.from_scenario(sc), make_grid(0.05, 1e-3, sc.delays),\n"
+        "              blowup=1e6, parallel=True)\n"
+        "print({name: len(b.signatures) for name, b in compiled.BLOCKS.items()})\n"
+    )
+    proc = run(code, tmp_path, timeout=1200)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    counts = eval(proc.stdout.strip().splitlines()[-1])
+    assert counts == dict.fromkeys(["arms-jets", "arms-dynamics", "arms-nodes",
+                                    "arms-left-rates"], 1)  # fmt: skip
+
+
 def _first_entry(cache: Path, proc, limit: float = 600.0) -> None:
     """Wait until the first cache entry is written (or ``proc`` ends)."""
     deadline = time.monotonic() + limit
@@ -139,6 +208,31 @@ def test_concurrent_cold_compiles(tmp_path):
     third = run(code, tmp_path)
     assert third.returncode == 0, third.stderr[-2000:]
     assert third.stdout == outs[0][0] == outs[1][0]
+
+
+@pytest.mark.slow
+def test_concurrent_cold_compiles_of_two_arm_drivers(tmp_path):
+    """(c) for the arms: two drivers compiled at once from an empty cache, both writing
+    the shared blocks; then each runs again."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    codes = [arms("rk4"), arms("dp54")]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", code],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        for code in codes
+    ]
+    outs = [p.communicate(timeout=900) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [err[-2000:] for _, err in outs]
+    for code, (out, _) in zip(codes, outs, strict=True):
+        again = run(code, tmp_path)
+        assert again.returncode == 0, again.stderr[-2000:]
+        assert again.stdout == out
+        assert "compiling" not in again.stderr
 
 
 @pytest.mark.slow

@@ -16,7 +16,10 @@ the channels are the one-joint kernel's.
 One evaluation of the right-hand side is two passes over the arms: the stage state
 ``x + sum_m a_m k_m`` and each arm's own nominal jet (what a channel without delay
 delivers), then the consensus errors, the controller and the plant. For large networks
-each pass gives one block of arms to each numba thread.
+each pass gives one block of arms to each numba thread. The passes, the node function
+and the left rates are cached blocks (:func:`flexsync.solvers.compiled.block`), which
+every driver calls: they compile once for all drivers (about 25 s of the first arm
+run's 32 s), and another solver's first arm run then compiles only its driver.
 
 The per-arm physics is :mod:`flexsync.arms` (closed-form ``D``, ``C``, ``G``, exact
 derivatives in hyper-dual arithmetic, LDL solves) and the elementwise law of
@@ -99,7 +102,7 @@ _P_K, _P_J, _P_B2 = 2, 3, 4
 # One evaluation: pass 1 (stage state, own jets), pass 2 (the rest)
 
 
-@register_jitable
+@compiled.block("arms-jets")
 def _jets_block(lo, hi, X3, ib, it, K, m0, ns, acoef, jets, Pr):
     """Stage state ``X3[it] = X3[ib] + sum_{m0 <= m < ns} acoef[m] K[m]`` of arms
     ``lo..hi-1`` and their nominal link acceleration and jerk ``jets[p] = (a1n, j1n)``."""
@@ -164,7 +167,7 @@ def _store_packet(Hh, slot, X3, ix, K, kk, jets, wk, i, n, motor):
             Hh[slot, p, 6] = wk[n + 5, q]
 
 
-@register_jitable
+@compiled.block("arms-dynamics")
 def _dynamics_block(
     lo, hi, X3, ib, it, K, ko, sig, want_sig, jets, node_slot, Hh, Hm, latch, Li, Lc, net,
     Pr, flags, ecoef, n_err, rtol, atol,
@@ -389,14 +392,16 @@ def _stage_block(
 ):  # fmt: skip
     """:func:`flexsync.solvers.kernel._stage_block` for arms ``lo..hi-1``: both passes
     (the serial drivers call it on every arm)."""
-    _jets_block(lo, hi, X3, ib, it, K, m0, ns, acoef, jets, Pr)
+    ib, it, m0, ns, ko = np.int64(ib), np.int64(it), np.int64(m0), np.int64(ns), np.int64(ko)
+    _jets_block(np.int64(lo), np.int64(hi), X3, ib, it, K, m0, ns, acoef, jets, Pr)
     return _dynamics_block(
-        lo, hi, X3, ib, it, K, ko, sig, want_sig, jets, node_slot, Hh, Hm, latch, Li, Lc,
-        net, Pr, flags, ecoef, n_err, rtol, atol,
+        np.int64(lo), np.int64(hi), X3, ib, it, K, ko, sig, want_sig, jets,
+        np.int64(node_slot), Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, np.int64(n_err),
+        rtol, atol,
     )  # fmt: skip
 
 
-@register_jitable
+@compiled.block("arms-nodes")
 def _node_block(lo, hi, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
     """Store the history node of rows ``lo..hi-1`` (whole arms) from state ``X3[ix]``,
     rate ``K[kk]`` and own jets; returns the number of state entries beyond
@@ -422,8 +427,8 @@ def _node_block(lo, hi, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
     return bad
 
 
-@register_jitable
-def _left_rates(slot, X3, ix, K, kk, jets, Hm, Pr, flags):
+@compiled.block("arms-left-rates")
+def _left_rates_block(slot, X3, ix, K, kk, jets, Hm, Pr, flags):
     """Left rates of every arm's packet at a jump node (state ``X3[ix]``, left
     derivative ``K[kk]``) into slot ``slot`` of the left-rate ring ``Hm``: ``(a1, a1n',
     j1n')``, or ``(a2, 0, 0)`` of a motor packet."""
@@ -450,29 +455,23 @@ def _left_rates(slot, X3, ix, K, kk, jets, Hm, Pr, flags):
             Hm[slot, i * n + q, 2] = wk[n + 5, q]
 
 
-# Parallel passes: one block of arms per thread and pass, inlined into the parallel
-# drivers; the prange bodies call compiled (not inlined) copies of the block functions.
-
-
-@nb.njit(error_model="numpy")
-def _jets_block_call(lo, hi, X3, ib, it, K, m0, ns, acoef, jets, Pr):
-    _jets_block(lo, hi, X3, ib, it, K, m0, ns, acoef, jets, Pr)
-
-
-@nb.njit(error_model="numpy")
-def _dynamics_block_call(
-    lo, hi, X3, ib, it, K, ko, sig, want_sig, jets, node_slot, Hh, Hm, latch, Li, Lc, net,
-    Pr, flags, ecoef, n_err, rtol, atol,
-):  # fmt: skip
-    return _dynamics_block(
-        lo, hi, X3, ib, it, K, ko, sig, want_sig, jets, node_slot, Hh, Hm, latch, Li, Lc,
-        net, Pr, flags, ecoef, n_err, rtol, atol,
+@nb.njit(inline="always", error_model="numpy")
+def _node_serial(lo, hi, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
+    """:func:`flexsync.solvers.kernel._node_block` for rows ``lo..hi-1`` (whole arms)."""
+    return _node_block(
+        np.int64(lo), np.int64(hi), np.int64(node_slot), X3, np.int64(ix), K, np.int64(kk),
+        jets, Hh, Pr, flags, blowup,
     )  # fmt: skip
 
 
-@nb.njit(error_model="numpy")
-def _node_block_call(lo, hi, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
-    return _node_block(lo, hi, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup)
+@nb.njit(inline="always", error_model="numpy")
+def _left_rates(slot, X3, ix, K, kk, jets, Hm, Pr, flags):
+    """:func:`flexsync.solvers.kernel._left_rates` for arms."""
+    _left_rates_block(np.int64(slot), X3, np.int64(ix), K, np.int64(kk), jets, Hm, Pr, flags)
+
+
+# Parallel passes: one block of arms per thread and pass, inlined into the parallel
+# drivers; the prange bodies call the cached blocks.
 
 
 @nb.njit(inline="always", error_model="numpy")
@@ -482,12 +481,13 @@ def _stage_parallel(
 ):  # fmt: skip
     N = net[0].shape[0] - 1
     size = (N + nblk - 1) // nblk
+    ib, it, m0, ns, ko = np.int64(ib), np.int64(it), np.int64(m0), np.int64(ns), np.int64(ko)
+    node_slot, n_err = np.int64(node_slot), np.int64(n_err)
     for b in nb.prange(nblk):
-        _jets_block_call(b * size, min(N, (b + 1) * size), X3, ib, it, K, m0, ns, acoef, jets,
-                         Pr)  # fmt: skip
+        _jets_block(b * size, min(N, (b + 1) * size), X3, ib, it, K, m0, ns, acoef, jets, Pr)
     part = np.zeros(nblk)
     for b in nb.prange(nblk):
-        part[b] = _dynamics_block_call(
+        part[b] = _dynamics_block(
             b * size, min(N, (b + 1) * size), X3, ib, it, K, ko, sig, want_sig, jets,
             node_slot, Hh, Hm, latch, Li, Lc, net, Pr, flags, ecoef, n_err, rtol, atol,
         )  # fmt: skip
@@ -500,8 +500,9 @@ def _node_parallel(nblk, node_slot, X3, ix, K, kk, jets, Hh, Pr, flags, blowup):
     n = X3.shape[1] // N
     size = (N + nblk - 1) // nblk
     part = np.zeros(nblk, dtype=np.int64)
+    node_slot, ix, kk = np.int64(node_slot), np.int64(ix), np.int64(kk)
     for b in nb.prange(nblk):
-        part[b] = _node_block_call(
+        part[b] = _node_block(
             b * size * n, min(N, (b + 1) * size) * n, node_slot, X3, ix, K, kk, jets, Hh, Pr,
             flags, blowup,
         )  # fmt: skip
@@ -514,10 +515,12 @@ MODEL = compiled.Model(
     reads=dict(
         _stage_block=_stage_block,
         _stage_parallel=_stage_parallel,
-        _node_block=_node_block,
+        _node_block=_node_serial,
         _node_parallel=_node_parallel,
         _left_rates=_left_rates,
     ),
     coupled=True,
     parallel_min_rows=PARALLEL_MIN_ROWS,
+    blocks=(_jets_block, _dynamics_block, _node_block, _left_rates_block),
+    block_seconds=25,
 )

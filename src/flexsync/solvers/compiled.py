@@ -7,8 +7,10 @@ never compiles or loads parallel code, and a scenario without time-varying chann
 never compiles their lookups. A driver is generic over the model: a :class:`Model`
 (the one-joint robots of :mod:`flexsync.solvers.kernel`, the arms of
 :mod:`flexsync.solvers.armkernel`) gives it the stage function and the node functions
-it calls, by name. Only the drivers are cached; the functions they call are compiled
-into them.
+it calls, by name. The drivers are cached, and so are a model's blocks
+(:func:`block`): the serial functions that every driver of the model calls rather than
+inlines (the arms' physics passes). A block compiles once for all the drivers, and the
+first use of another driver then compiles only that driver.
 
 Why the variants are kept apart:
 
@@ -24,12 +26,15 @@ Why the variants are kept apart:
 * numba's cache sees edits to the driver's own file only. A variant's name carries a
   hash of every module compiled into the drivers (:data:`SOURCE`), so an edit or an
   upgrade of any of them compiles afresh, and :func:`call` removes the old entries.
+  A block's name carries it too.
+* A block is serial, and typed the same from every driver (one cache entry each), so
+  two processes that compile it at once write the same entry.
 
 :func:`call` makes the first call of a driver in a process: it says through
 ``logging`` (logger ``flexsync.compile``) when the driver is not in the cache and will
-compile, and if a cached entry fails to load it removes the driver's files and compiles
-once more. :func:`cache_info` and :func:`clear_cache` are ``flexsync cache info`` and
-``flexsync cache clear``.
+compile, and if a cached entry fails to load it removes the files of the driver and of
+its model's blocks and compiles once more. :func:`cache_info` and :func:`clear_cache`
+are ``flexsync cache info`` and ``flexsync cache clear``.
 """
 
 from __future__ import annotations
@@ -44,8 +49,8 @@ from pathlib import Path
 import numba as nb
 
 __all__ = [
-    "Model", "driver", "Variants", "rebind", "call", "cache_info", "clear_cache", "DRIVERS",
-    "SOURCE",
+    "Model", "driver", "block", "Variants", "rebind", "call", "cache_info", "clear_cache",
+    "DRIVERS", "BLOCKS", "SOURCE",
 ]  # fmt: skip
 
 log = logging.getLogger("flexsync.compile")
@@ -79,16 +84,22 @@ SOURCE = _source_hash()
 #: Every driver variant, by name (``rk4``, ``rk4-channels``, ``rk4-parallel``, ...).
 DRIVERS: dict[str, nb.core.registry.CPUDispatcher] = {}
 
-#: About how long each driver takes to compile with an empty cache on a 2-core machine
-#: [s] (``benchmarks/cold_start.py``).
+#: The blocks the drivers of a model share, by name (``arms-jets``, ...).
+BLOCKS: dict[str, nb.core.registry.CPUDispatcher] = {}
+
+#: The model of each driver, by the driver's name.
+_MODEL_OF: dict[str, Model] = {}
+
+#: About how long each driver takes to compile with an empty cache on a 2-core machine,
+#: its model's blocks already compiled [s] (``benchmarks/cold_start.py``).
 COMPILE_SECONDS = {
     "rk4": 15, "rk4-channels": 13, "rk4-parallel": 20, "explicit": 17,
     "explicit-channels": 20, "explicit-parallel": 15, "w-method": 20, "w-method-channels": 24,
     "w-method-parallel": 25, "w-method-two-state": 20, "w-method-two-state-channels": 24,
-    "w-method-two-state-parallel": 25, "arms-rk4": 30, "arms-rk4-channels": 30,
-    "arms-rk4-parallel": 60, "arms-explicit": 40, "arms-explicit-channels": 40,
-    "arms-explicit-parallel": 60, "arms-w-method": 35, "arms-w-method-channels": 35,
-    "arms-w-method-parallel": 60,
+    "w-method-two-state-parallel": 25, "arms-rk4": 7, "arms-rk4-channels": 10,
+    "arms-rk4-parallel": 24, "arms-explicit": 14, "arms-explicit-channels": 17,
+    "arms-explicit-parallel": 42, "arms-w-method": 20, "arms-w-method-channels": 25,
+    "arms-w-method-parallel": 38,
 }  # fmt: skip
 
 
@@ -109,12 +120,18 @@ class Model:
         block per agent, not per agent-joint).
     parallel_min_rows : int
         Agent-joints from which the parallel build runs by default.
+    blocks : tuple
+        Its cached blocks (:func:`block`), which its drivers call.
+    block_seconds : int
+        About how long its blocks take to compile [s], on a 2-core machine.
     """
 
     name: str
     reads: dict
     coupled: bool
     parallel_min_rows: int
+    blocks: tuple = ()
+    block_seconds: int = 0
 
 
 def driver(pyfunc, name: str, *, parallel: bool, law=None, reads=None, model=None):
@@ -142,7 +159,25 @@ def driver(pyfunc, name: str, *, parallel: bool, law=None, reads=None, model=Non
         cache=True, error_model="numpy", nogil=True, parallel=_PRANGE_ONLY if parallel else False
     )(pyfunc)
     DRIVERS[name] = dispatcher
+    if model is not None:
+        _MODEL_OF[name] = model
     return dispatcher
+
+
+def block(name: str):
+    """Decorator: compile the function as the cached block ``name``, a serial function
+    that the drivers of a model call rather than inline (``njit(cache=True)``, its name
+    carrying :data:`SOURCE`). Every driver must call it with the same argument types,
+    so that it has one cache entry: an integer that a driver passes as a constant is
+    typed as a literal, so the callers pass ``np.int64(value)``."""
+
+    def compile_block(pyfunc):
+        pyfunc.__name__ = pyfunc.__qualname__ = f"{pyfunc.__name__}_{SOURCE}"
+        dispatcher = nb.njit(cache=True, error_model="numpy", nogil=True)(pyfunc)
+        BLOCKS[name] = dispatcher
+        return dispatcher
+
+    return compile_block
 
 
 #: The ``(parallel, channels)`` keys of a driver's variants made at import; the parallel
@@ -245,12 +280,15 @@ def call(dispatcher, *args):
     if dispatcher.signatures:  # loaded or compiled in this process already
         return dispatcher(*args)
     name = _name_of(dispatcher)
+    blocks = _MODEL_OF[name].blocks if name in _MODEL_OF else ()
     entries = _entries(dispatcher)
     if entries == 0:
-        _remove(p for p in _files(dispatcher, every_source=True) if SOURCE not in p.name)
-        return _compile(dispatcher, name, args)
-    try:
-        return dispatcher(*args)
+        for kernel in (dispatcher, *blocks):
+            _remove(p for p in _files(kernel, every_source=True) if SOURCE not in p.name)
+        if not any(_entries(b) for b in blocks):
+            return _compile(dispatcher, name, args)  # nothing cached takes part
+    try:  # load the driver, or compile it on the cached blocks
+        return dispatcher(*args) if entries else _compile(dispatcher, name, args)
     except Exception as exc:  # a cached entry that does not load: recompile it
         if dispatcher.signatures:
             raise  # it loaded, and the run itself failed
@@ -259,12 +297,16 @@ def call(dispatcher, *args):
             "again (`flexsync cache clear` removes every cached kernel)",
             name, type(exc).__name__, exc,
         )  # fmt: skip
-        _remove(_files(dispatcher))
+        for kernel in (dispatcher, *blocks):
+            _remove(_files(kernel))
         return _compile(dispatcher, name, args)
 
 
 def _compile(dispatcher, name: str, args):
     seconds = COMPILE_SECONDS.get(name.split("-law-")[0], 30)
+    model = _MODEL_OF.get(name)
+    if model is not None and not all(_entries(b) for b in model.blocks):
+        seconds += model.block_seconds
     log.info(
         "compiling the %s simulation kernel (first run only, about %d s)", name, seconds,
         extra={"flexsync_compile": "start", "seconds": seconds},
@@ -286,6 +328,11 @@ def _all_drivers() -> dict:
     return DRIVERS
 
 
+def _all_kernels() -> dict:
+    """Every cached kernel: the drivers and the blocks."""
+    return {**_all_drivers(), **BLOCKS}
+
+
 def cache_info() -> dict:
     """Where the compiled kernels are cached and which are compiled.
 
@@ -298,11 +345,11 @@ def cache_info() -> dict:
         ``source`` hash the entries are compiled from."""
     from flexsync import __version__
 
-    drivers = _all_drivers()
-    folders = sorted({str(Path(_cache_file(d)._cache_path)) for d in drivers.values()})
-    files = {p for d in drivers.values() for p in _files(d, every_source=True)}
+    cached = _all_kernels()
+    folders = sorted({str(Path(_cache_file(d)._cache_path)) for d in cached.values()})
+    files = {p for d in cached.values() for p in _files(d, every_source=True)}
     kernels = {}
-    for name, d in drivers.items():
+    for name, d in cached.items():
         n = _entries(d)
         kernels[name] = None if n is None else n > 0
     return dict(
@@ -318,5 +365,5 @@ def cache_info() -> dict:
 def clear_cache() -> tuple[int, int]:
     """Remove every cache file of flexsync's kernels (any source, temporary leftovers
     included); returns ``(files, bytes)`` removed. The next run compiles afresh."""
-    files = {p for d in _all_drivers().values() for p in _files(d, every_source=True)}
+    files = {p for d in _all_kernels().values() for p in _files(d, every_source=True)}
     return len(files), _remove(files)
