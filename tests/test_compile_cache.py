@@ -188,34 +188,9 @@ def test_killed_cold_compile(tmp_path, after):
         value(run(PARALLEL, tmp_path))
 
 
-@pytest.mark.slow
-def test_concurrent_cold_compiles(tmp_path):
-    """(c) Two processes compile at once from an empty cache, then a third run."""
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
-    code = PAPER + PARALLEL
-    procs = [
-        subprocess.Popen(
-            [sys.executable, "-c", code],
-            env=env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )  # fmt: skip
-        for _ in range(2)
-    ]
-    outs = [p.communicate(timeout=900) for p in procs]
-    assert [p.returncode for p in procs] == [0, 0], [err[-2000:] for _, err in outs]
-    third = run(code, tmp_path)
-    assert third.returncode == 0, third.stderr[-2000:]
-    assert third.stdout == outs[0][0] == outs[1][0]
-
-
-@pytest.mark.slow
-def test_concurrent_cold_compiles_of_two_arm_drivers(tmp_path):
-    """(c) for the arms: two drivers compiled at once from an empty cache, both writing
-    the shared blocks; then each runs again."""
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
-    codes = [arms("rk4"), arms("dp54")]
+def _at_once(codes: list[str], cache: Path) -> list[str]:
+    """Run ``codes`` in processes started together on ``cache``; their outputs."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
     procs = [
         subprocess.Popen(
             [sys.executable, "-c", code],
@@ -227,8 +202,27 @@ def test_concurrent_cold_compiles_of_two_arm_drivers(tmp_path):
         for code in codes
     ]
     outs = [p.communicate(timeout=900) for p in procs]
-    assert [p.returncode for p in procs] == [0, 0], [err[-2000:] for _, err in outs]
-    for code, (out, _) in zip(codes, outs, strict=True):
+    assert [p.returncode for p in procs] == [0] * len(codes), [err[-2000:] for _, err in outs]
+    return [out for out, _ in outs]
+
+
+@pytest.mark.slow
+def test_concurrent_cold_compiles(tmp_path):
+    """(c) Two processes compile at once from an empty cache, then a third run."""
+    code = PAPER + PARALLEL
+    outs = _at_once([code, code], tmp_path)
+    third = run(code, tmp_path)
+    assert third.returncode == 0, third.stderr[-2000:]
+    assert third.stdout == outs[0] == outs[1]
+
+
+@pytest.mark.slow
+def test_concurrent_cold_compiles_of_two_arm_drivers(tmp_path):
+    """(c) for the arms: two drivers compiled at once from an empty cache, both writing
+    the shared blocks; then each runs again."""
+    codes = [arms("rk4"), arms("dp54")]
+    outs = _at_once(codes, tmp_path)
+    for code, out in zip(codes, outs, strict=True):
         again = run(code, tmp_path)
         assert again.returncode == 0, again.stderr[-2000:]
         assert again.stdout == out

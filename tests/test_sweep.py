@@ -523,6 +523,45 @@ def test_ctrl_c_stops_a_sweep_with_one_line_and_the_same_command_resumes(
     same_results(read_rows(out), reference)
 
 
+def _interrupt_before_the_coroutine_starts(client) -> None:
+    """Ctrl-C while ``client.sync`` waits for a coroutine that its busy event loop has not
+    started yet, then let the loop run its callbacks."""
+    import threading
+
+    async def nothing():
+        return None
+
+    client.loop.add_callback(time.sleep, 1.0)  # the loop is busy for a second
+    threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT)).start()
+    with pytest.raises(KeyboardInterrupt):
+        client.sync(nothing)
+    time.sleep(1.5)  # the loop starts the coroutine, then runs sync's cancel
+
+
+def test_ctrl_c_before_a_coroutine_starts_is_not_reported(caplog):
+    """distributed's ``sync``, interrupted before its coroutine started, cancels a future
+    it has not made (a ``NameError`` that tornado logs with its traceback). The sweep's
+    connection drops that one report; without it the report is there."""
+    import logging
+
+    from distributed import Client
+
+    from flexsync.sweeps.execution import _connect
+
+    def reports():
+        return [r for r in caplog.records if r.name == "tornado.application" and r.exc_info]
+
+    with Client(processes=False, n_workers=1, dashboard_address=None) as client:
+        with caplog.at_level(logging.ERROR, logger="tornado.application"):
+            _interrupt_before_the_coroutine_starts(client)
+            if not any(isinstance(r.exc_info[1], NameError) for r in reports()):
+                pytest.skip("this distributed cancels an unstarted coroutine cleanly")
+            caplog.clear()
+            with _connect(client) as c:
+                _interrupt_before_the_coroutine_starts(c)
+            assert reports() == []
+
+
 def test_a_lost_scheduler_is_one_message_and_the_sweep_resumes(reference, kill_sweep, tmp_path):
     with external_cluster(tmp_path) as (address, procs):
         out = tmp_path / "s"

@@ -18,8 +18,8 @@ One evaluation of the right-hand side is two passes over the arms: the stage sta
 delivers), then the consensus errors, the controller and the plant. For large networks
 each pass gives one block of arms to each numba thread. The passes, the node function
 and the left rates are cached blocks (:func:`flexsync.solvers.compiled.block`), which
-every driver calls: they compile once for all drivers (about 25 s of the first arm
-run's 32 s), and another solver's first arm run then compiles only its driver.
+every driver calls: they compile once for all drivers (about 21 s of the first arm
+run's 27.5 s), and another solver's first arm run then compiles only its driver.
 
 The per-arm physics is :mod:`flexsync.arms` (closed-form ``D``, ``C``, ``G``, exact
 derivatives in hyper-dual arithmetic, LDL solves) and the elementwise law of

@@ -169,8 +169,40 @@ def local_cluster(n_workers: int | None = None):
         )
 
 
+class _UnstartedCancel(logging.Filter):
+    """Drops tornado's report of distributed's ``sync`` cancelling, on Ctrl-C, a
+    coroutine that had not started: its ``cancel`` callback then fails with a
+    ``NameError`` for the future it was to cancel (distributed 2026.11), and tornado
+    prints the traceback. Nothing is lost: the run stops as it does otherwise."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        if not isinstance(exc, NameError):
+            return True
+        tb = exc.__traceback__
+        if tb is None:
+            return True
+        while tb.tb_next is not None:
+            tb = tb.tb_next
+        code = tb.tb_frame.f_code
+        return not (code.co_name == "cancel" and "distributed" in Path(code.co_filename).parts)
+
+
 @contextlib.contextmanager
 def _connect(client=None, scheduler=None, workers=None):
+    """The client to run on, with tornado's report of :class:`_UnstartedCancel` off."""
+    tornado_log = logging.getLogger("tornado.application")
+    race = _UnstartedCancel()
+    tornado_log.addFilter(race)
+    try:
+        with _client(client, scheduler, workers) as c:
+            yield c
+    finally:
+        tornado_log.removeFilter(race)
+
+
+@contextlib.contextmanager
+def _client(client=None, scheduler=None, workers=None):
     if client is not None:
         yield client
         return
