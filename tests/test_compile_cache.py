@@ -106,9 +106,15 @@ def test_truncated_entry_recompiles(tmp_path):
 def test_arm_blocks_are_shared_and_recovered(tmp_path):
     """The arms' blocks (cached apart from the drivers): a driver compiled again on the
     cached blocks, and blocks cut short, are each followed by good runs."""
+    from flexsync.solvers import armkernel, compiled
+
+    driver_alone = compiled.COMPILE_SECONDS["arms-rk4"]
     cold = run(arms(), tmp_path)
     first = value(cold)
-    assert "compiling the arms-rk4 simulation kernel" in cold.stderr
+    with_blocks = driver_alone + armkernel.MODEL.block_seconds
+    assert f"compiling the arms-rk4 simulation kernel (first run only, about {with_blocks} s)" in (
+        cold.stderr
+    )
     blocks = [p for p in tmp_path.rglob("*.nbc") if "_block_" in p.name]
     names = {p.name.split(".")[1].split("_block")[0] for p in blocks}
     assert names == {"_jets", "_dynamics", "_left_rates"}, names  # RK4's blocks
@@ -118,7 +124,9 @@ def test_arm_blocks_are_shared_and_recovered(tmp_path):
         p.unlink()
     again = run(arms(), tmp_path)  # the driver alone compiles; the blocks load
     assert value(again) == first
-    assert "compiling the arms-rk4 simulation kernel" in again.stderr
+    assert f"compiling the arms-rk4 simulation kernel (first run only, about {driver_alone} s)" in (
+        again.stderr
+    )
     assert {p: p.stat().st_mtime_ns for p in blocks} == stamps
     for p in blocks:
         p.write_bytes(p.read_bytes()[:100])

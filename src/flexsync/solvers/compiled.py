@@ -123,7 +123,8 @@ class Model:
     blocks : tuple
         Its cached blocks (:func:`block`), which its drivers call.
     block_seconds : int
-        About how long its blocks take to compile [s], on a 2-core machine.
+        About how long its blocks take to compile [s], on a 2-core machine (added to
+        the driver's announced time when none of them is cached).
     """
 
     name: str
@@ -305,8 +306,8 @@ def call(dispatcher, *args):
 def _compile(dispatcher, name: str, args):
     seconds = COMPILE_SECONDS.get(name.split("-law-")[0], 30)
     model = _MODEL_OF.get(name)
-    if model is not None and not all(_entries(b) for b in model.blocks):
-        seconds += model.block_seconds
+    if model is not None and model.blocks and not any(_entries(b) for b in model.blocks):
+        seconds += model.block_seconds  # none cached yet: the first run of the model
     log.info(
         "compiling the %s simulation kernel (first run only, about %d s)", name, seconds,
         extra={"flexsync_compile": "start", "seconds": seconds},
