@@ -538,6 +538,7 @@ def _interrupt_before_the_coroutine_starts(client) -> None:
     time.sleep(1.5)  # the loop starts the coroutine, then runs sync's cancel
 
 
+@pytest.mark.filterwarnings("ignore:Port .* is already in use")  # its HTTP server moves
 def test_ctrl_c_before_a_coroutine_starts_is_not_reported(caplog):
     """distributed's ``sync``, interrupted before its coroutine started, cancels a future
     it has not made (a ``NameError`` that tornado logs with its traceback). The sweep's
